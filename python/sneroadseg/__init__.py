@@ -1,0 +1,13 @@
+"""sneroadseg: SNE+ surface normals, KITTI road evaluation and RoadSeg+.
+
+The compiled kernels live in :mod:`sneroadseg._core`; this package re-exports
+the public Python API built on them. Heavy optional parts (PyTorch models,
+the renderer) are subpackages imported on demand::
+
+    from sneroadseg import sne_plus            # surface normals
+    from sneroadseg import kitti               # KITTI road data and metrics
+    from sneroadseg import synth               # synthetic RGB-D scenes
+    from sneroadseg.model import RoadSegPlus   # needs torch
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,5 @@
+import sys
+
+from sneroadseg.cli import main
+
+sys.exit(main())

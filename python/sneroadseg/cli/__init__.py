@@ -1,0 +1,70 @@
+"""The ``sneroadseg`` command line.
+
+Each subcommand lives in its own module ``sneroadseg.cli.<name>`` with two
+functions: ``add_parser(subparsers)`` (returns the argparse parser) and
+``run(args) -> int``. Modules are imported lazily when their command runs, so
+``sneroadseg normals`` never imports torch.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# command name -> (module, one-line help). Order is the order of --help.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("demo", "render scenes, train RoadSeg+, evaluate every level, write a report"),
+    "normals": ("normals", "surface normals from a depth image (SNE+ and baselines)"),
+    "evaluate": ("evaluate", "KITTI road evaluation (MaxF, AP, ...) of confidence maps"),
+    "bev": ("bev", "perspective confidence maps to 400x800 bird's-eye-view PNGs"),
+    "synth": ("synth", "render a synthetic RGB-D road scene set in the KITTI layout"),
+    "depth": ("depth", "dense depth from LiDAR scans or stereo disparity"),
+    "train": ("train", "train RoadSeg+"),
+    "predict": ("predict", "confidence maps and overlays from a RoadSeg+ checkpoint"),
+    "export": ("export", "export a (pruned) RoadSeg+ to ONNX or TorchScript"),
+}
+
+
+class CLIError(Exception):
+    """An error to show the user as one line, without a traceback."""
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    found = {}
+    for name, (module, help_) in COMMANDS.items():
+        if importlib.util.find_spec(f"sneroadseg.cli.{module}") is not None:
+            found[name] = (module, help_)
+    return found
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sneroadseg",
+        description="Freespace detection from RGB-D: SNE+ normals, KITTI road evaluation, RoadSeg+.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_) in _available().items():
+        mod = importlib.import_module(f"sneroadseg.cli.{module}")
+        p = mod.add_parser(sub, name, help_)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except (CLIError, ValueError, FileNotFoundError) as exc:
+        print(f"sneroadseg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"sneroadseg {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
