@@ -69,3 +69,31 @@ def intrinsics_from_calib(path: str | os.PathLike) -> tuple[float, float, float,
     """``(fx, fy, u0, v0)`` of camera 2, from ``P2``."""
     p2 = require(parse_calib(path), "P2", path)
     return float(p2[0, 0]), float(p2[1, 1]), float(p2[0, 2]), float(p2[1, 2])
+
+
+def format_calib(matrices: dict[str, np.ndarray]) -> str:
+    """KITTI calib text for ``matrices`` (key -> array), one ``KEY: v ...`` line each, in order."""
+    lines = []
+    for key, value in matrices.items():
+        flat = np.asarray(value, dtype=np.float64).ravel()
+        if flat.size == 0 or not np.all(np.isfinite(flat)):
+            raise ValueError(f"calib entry {key} is empty or not finite")
+        lines.append(f"{key}: " + " ".join(f"{v:.12e}" for v in flat))
+    return "\n".join(lines) + "\n"
+
+
+def write_calib(path: str | os.PathLike, matrices: dict[str, np.ndarray]) -> None:
+    """Write a KITTI calib file atomically (temporary file + rename)."""
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = format_calib(matrices)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
