@@ -1,0 +1,197 @@
+"""RoadSeg+ checkpoints: plain dicts of tensors and numbers, written atomically.
+
+A checkpoint is ``{"format", "version", "config", "state_dict", "extra",
+["optimizer", "scheduler", "epoch"]}``. It holds no pickled classes, so it
+loads with ``torch.load(weights_only=True)``: opening a checkpoint never runs
+code from it.
+
+Example:
+    >>> import os, tempfile
+    >>> from sneroadseg.model import RoadSegPlus
+    >>> path = os.path.join(tempfile.mkdtemp(), "ck.pt")
+    >>> save_checkpoint(path, RoadSegPlus("resnet18", levels=2), extra={"size": [64, 64]})
+    >>> model_from_checkpoint(path).config["levels"]
+    2
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping
+
+import torch
+from torch import nn
+
+from .roadseg import RoadSegPlus, check_levels
+
+FORMAT = "sneroadseg.roadseg_plus"
+VERSION = 1
+_CONFIG_KEYS = ("backbone", "levels", "normal_channels", "normalize")
+
+
+def _unwrap(model: nn.Module) -> nn.Module:
+    # DistributedDataParallel / DataParallel keep the real model in `.module`.
+    return getattr(model, "module", model)
+
+
+def _check_plain(value, where: str) -> None:
+    """Only what ``weights_only=True`` can load back: tensors, numbers, strings, containers."""
+    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            if not isinstance(k, (str, int)):
+                raise ValueError(f"{where} has a key of type {type(k).__name__}; use str or int keys")
+            _check_plain(v, f"{where}[{k!r}]")
+        return
+    raise ValueError(f"{where} is a {type(value).__name__}; checkpoints hold only tensors, "
+                     "numbers, strings, lists and dicts (so they load with weights_only=True)")
+
+
+def save_checkpoint(path: str | os.PathLike, model: nn.Module, *, extra: dict | None = None,
+                    optimizer: torch.optim.Optimizer | None = None, scheduler=None,
+                    epoch: int | None = None) -> None:
+    """Write ``model`` (and optional training state) to ``path`` atomically.
+
+    The file appears complete or not at all: it is written to a temporary
+    file in the same folder and moved over ``path`` with ``os.replace``, so a
+    run killed mid-write keeps the previous checkpoint. ``extra`` is free
+    training-side metadata (input size, best MaxF, seed, ...) made of
+    tensors, numbers, strings, lists and dicts only.
+    """
+    model = _unwrap(model)
+    if not isinstance(model, RoadSegPlus):
+        raise ValueError(f"model must be a RoadSegPlus, got {type(model).__name__}")
+    extra = {} if extra is None else extra
+    if not isinstance(extra, Mapping):
+        raise ValueError(f"extra must be a dict, got {type(extra).__name__}")
+    _check_plain(extra, "extra")
+    ckpt = {"format": FORMAT, "version": VERSION, "config": model.config,
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "extra": dict(extra)}
+    if optimizer is not None:
+        ckpt["optimizer"] = optimizer.state_dict()
+    if scheduler is not None:
+        ckpt["scheduler"] = scheduler.state_dict()
+        _check_plain(ckpt["scheduler"], "scheduler.state_dict()")
+    if epoch is not None:
+        ckpt["epoch"] = int(epoch)
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(ckpt, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """Read a checkpoint with ``torch.load(weights_only=True)`` and check its layout.
+
+    Returns the dict with ``config``, ``state_dict``, ``extra`` and, when
+    saved, ``optimizer``, ``scheduler``, ``epoch``.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such checkpoint file")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # corrupt file, truncated file, pickled code, ...
+        raise ValueError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+    _check_layout(ckpt, path)
+    return ckpt
+
+
+def _check_layout(ckpt, where: str) -> None:
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ValueError(f"{where}: not a sneroadseg RoadSeg+ checkpoint")
+    if ckpt.get("version") != VERSION:
+        raise ValueError(f"{where}: checkpoint version {ckpt.get('version')!r}, this library reads {VERSION}")
+    config = ckpt.get("config")
+    if not isinstance(config, dict) or any(k not in config for k in _CONFIG_KEYS):
+        raise ValueError(f"{where}: checkpoint config must have keys {_CONFIG_KEYS}, got {config!r}")
+    if not isinstance(ckpt.get("state_dict"), dict):
+        raise ValueError(f"{where}: checkpoint has no state_dict")
+    ckpt.setdefault("extra", {})
+
+
+def describe_mismatch(expected: Mapping[str, torch.Tensor], got: Mapping[str, torch.Tensor],
+                      limit: int = 5) -> str:
+    """'' when ``got`` fits ``expected`` key for key and shape for shape, else what differs."""
+    missing = [k for k in expected if k not in got]
+    unexpected = [k for k in got if k not in expected]
+    shapes = [f"{k}: expected {tuple(expected[k].shape)}, got {tuple(got[k].shape)}"
+              for k in expected if k in got and tuple(expected[k].shape) != tuple(got[k].shape)]
+    parts = []
+    for label, items in (("missing keys", missing), ("unexpected keys", unexpected), ("shape mismatches", shapes)):
+        if items:
+            more = f" (+{len(items) - limit} more)" if len(items) > limit else ""
+            parts.append(f"{len(items)} {label}: {', '.join(items[:limit])}{more}")
+    return "; ".join(parts)
+
+
+def model_from_checkpoint(path_or_ckpt: str | os.PathLike | dict, levels: int | None = None, *,
+                          backbone: str | None = None, map_location: str | torch.device = "cpu") -> RoadSegPlus:
+    """Build the RoadSegPlus a checkpoint describes, load its weights (strict), optionally prune.
+
+    Args:
+        path_or_ckpt: a checkpoint file or the dict :func:`load_checkpoint` returned.
+        levels: prune to this many levels (<= the checkpoint's), default: all.
+        backbone: when given, the checkpoint must be of this backbone.
+
+    Raises ValueError saying what differs when the weights do not fit the
+    configuration (or ``backbone``): backbone, missing/unexpected keys, shapes.
+    The model is returned in eval mode.
+    """
+    if isinstance(path_or_ckpt, dict):
+        ckpt, where = path_or_ckpt, "checkpoint"
+        _check_layout(ckpt, where)
+    else:
+        ckpt, where = load_checkpoint(path_or_ckpt, map_location), os.fspath(path_or_ckpt)
+    config = {k: ckpt["config"][k] for k in _CONFIG_KEYS}
+    if backbone is not None and config["backbone"] != backbone:
+        raise ValueError(f"{where}: checkpoint backbone is {config['backbone']!r}, expected {backbone!r}")
+    try:
+        model = RoadSegPlus(**config)
+    except ValueError as exc:
+        raise ValueError(f"{where}: bad checkpoint config: {exc}") from None
+    problem = describe_mismatch(model.state_dict(), ckpt["state_dict"])
+    if problem:
+        raise ValueError(f"{where}: weights do not fit a {config['backbone']} RoadSeg+ with "
+                         f"{config['levels']} levels and {config['normal_channels']} normal channels: {problem}")
+    model.load_state_dict(ckpt["state_dict"], strict=True)
+    if levels is not None:
+        check_levels(levels, config["levels"])
+        if levels != config["levels"]:
+            model = model.prune(levels)
+    return model.eval()
+
+
+def load_weights(model: nn.Module, path_or_ckpt: str | os.PathLike | dict) -> dict:
+    """Load a checkpoint's weights into an existing model (e.g. for ``--resume``); returns the checkpoint.
+
+    Raises ValueError saying what differs if the architectures do not match.
+    """
+    ckpt = path_or_ckpt if isinstance(path_or_ckpt, dict) else load_checkpoint(path_or_ckpt)
+    _check_layout(ckpt, "checkpoint")
+    target = _unwrap(model)
+    if isinstance(target, RoadSegPlus) and target.config != {k: ckpt["config"][k] for k in _CONFIG_KEYS}:
+        diff = {k: (ckpt["config"][k], target.config[k]) for k in _CONFIG_KEYS if ckpt["config"][k] != target.config[k]}
+        raise ValueError("checkpoint config differs from the model: " +
+                         ", ".join(f"{k}: checkpoint {a!r} vs model {b!r}" for k, (a, b) in diff.items()))
+    problem = describe_mismatch(target.state_dict(), ckpt["state_dict"])
+    if problem:
+        raise ValueError(f"checkpoint weights do not fit the model: {problem}")
+    target.load_state_dict(ckpt["state_dict"], strict=True)
+    return ckpt
