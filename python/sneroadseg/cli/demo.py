@@ -1,0 +1,38 @@
+"""``sneroadseg demo``: the out-of-the-box run, no data needed.
+
+Renders a small synthetic train/validation set, trains RoadSeg+ (ResNet-18)
+on the CPU, evaluates every level in perspective and bird's-eye view, and
+writes a report folder (report.md, figures, the checkpoint). About 6 to 9
+minutes on two CPU cores; --quick is a smoke run of well under a minute.
+"""
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help, description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="demo_report", help="report folder (default demo_report)")
+    p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds, poor accuracy)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--epochs", type=int, help="override the number of training epochs")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..demo import DemoConfig, run_demo
+
+    cfg = DemoConfig.quick() if args.quick else DemoConfig()
+    cfg.seed = args.seed
+    if args.epochs is not None:
+        if args.epochs < 1:
+            raise ValueError("--epochs must be >= 1")
+        cfg.epochs = args.epochs
+    cfg.threads = args.threads
+    cfg.progress = not args.quiet
+    summary = run_demo(args.out, cfg)
+    print(summary)
+    return 0

@@ -1,0 +1,42 @@
+"""``sneroadseg predict``: confidence maps (and BEV maps, overlays) from a RoadSeg+ checkpoint.
+
+    sneroadseg predict --checkpoint runs/r18/best.pt --data data --levels 3 --out pred [--bev]
+    sneroadseg evaluate --pred pred --data data        # then score them
+
+Maps are 8-bit PNGs named like the KITTI ground truth (um_road_000000.png) at
+each frame's own size; --bev also writes the 400x800 bird's-eye views to
+OUT/bev/ (a benchmark submission); overlays go to OUT/overlay/ where ground
+truth exists (true positives green, false positives blue, false negatives red).
+"""
+from __future__ import annotations
+
+import argparse
+
+from .train import parse_size
+
+
+def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help, description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="a RoadSeg+ checkpoint (best.pt)")
+    p.add_argument("--data", required=True, help="KITTI-layout root")
+    p.add_argument("--split", default="training", help="training or testing (default training)")
+    p.add_argument("--levels", type=int, default=3, help="network levels to run (1..5, default 3)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--bev", action="store_true", help="also write 400x800 BEV maps to OUT/bev/")
+    p.add_argument("--no-overlays", action="store_true", help="skip the overlay images")
+    p.add_argument("--size", type=parse_size, help="network input WxH (default: the checkpoint's)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    p.add_argument("--cache-dir", help="normals cache folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..predict import predict_dir
+
+    written = predict_dir(args.checkpoint, args.data, args.out, levels=args.levels, split=args.split,
+                          bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
+                          cache_dir=args.cache_dir, progress=not args.quiet)
+    print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
+    return 0

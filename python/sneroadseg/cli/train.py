@@ -1,0 +1,92 @@
+"""``sneroadseg train``: train RoadSeg+ on a KITTI-layout root (real or synthetic).
+
+The defaults are the paper's (SGD, lr 1e-3, momentum 0.9, weight decay 5e-4,
+batch 2, lr x0.9 every 25 epochs). Run with ``torchrun --nproc-per-node N -m
+sneroadseg train ...`` for DistributedDataParallel.
+
+    sneroadseg train --data synth_data --backbone resnet18 --epochs 30 --size 320x96 --out runs/r18
+"""
+from __future__ import annotations
+
+import argparse
+
+from . import CLIError
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"WxH"`` -> (W, H)."""
+    w, sep, h = text.lower().partition("x")
+    try:
+        if not sep:
+            raise ValueError
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 320x96 (W x H), got {text!r}") from None
+
+
+def parse_floats(text: str) -> list[float]:
+    try:
+        return [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help, description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="KITTI-layout root to train on")
+    p.add_argument("--val", help="separate validation root (default: split --data by --val-fraction)")
+    p.add_argument("--split", default="training", help="sub-folder of the roots (default: training)")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="validation share without --val (0.2)")
+    p.add_argument("--backbone", default="resnet18", help="resnet18|34|50|101|152 (default resnet18)")
+    p.add_argument("--levels", type=int, default=5, help="levels to train (1..5, default 5)")
+    p.add_argument("--normalize", choices=("none", "imagenet"), default="none",
+                   help="input normalisation inside the model (imagenet with ImageNet weights)")
+    p.add_argument("--epochs", type=int, default=100)
+    p.add_argument("--size", type=parse_size, help="network input WxH, multiples of 32 "
+                   "(default: the first frame's size rounded to multiples of 32)")
+    p.add_argument("--batch-size", type=int, default=2)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--momentum", type=float, default=0.9)
+    p.add_argument("--weight-decay", type=float, default=5e-4)
+    p.add_argument("--lr-step", type=int, default=25, help="epochs between lr decays (25)")
+    p.add_argument("--lr-gamma", type=float, default=0.9, help="lr factor per decay (0.9)")
+    p.add_argument("--loss-weights", type=parse_floats, help="alpha_1..alpha_L, e.g. 1,1,1,1,1 (default all 1)")
+    p.add_argument("--val-level", type=int, help="level whose validation MaxF selects best.pt (default 3)")
+    p.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement "
+                   "(default 20; 0 = never stop early)")
+    p.add_argument("--out", default="runs/roadseg", help="run folder: best.pt, last.pt, log.csv, curves.png")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0)")
+    p.add_argument("--no-augment", action="store_true", help="no flips or photometric jitter")
+    p.add_argument("--cache-dir", help="normals cache folder (default OUT/normals_cache)")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..train import TrainConfig, train
+
+    if args.patience is not None and args.patience < 0:
+        raise CLIError("--patience must be >= 0")
+    cfg = TrainConfig(
+        data=args.data, val=args.val, split=args.split, val_fraction=args.val_fraction,
+        backbone=args.backbone, levels=args.levels, normalize=args.normalize, size=args.size,
+        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, momentum=args.momentum,
+        weight_decay=args.weight_decay, lr_step=args.lr_step, lr_gamma=args.lr_gamma,
+        loss_weights=args.loss_weights, val_level=args.val_level,
+        patience=args.patience or None, out=args.out, resume=args.resume, seed=args.seed,
+        device=args.device, workers=args.workers, augment=not args.no_augment,
+        cache_dir=args.cache_dir, threads=args.threads, progress=not args.quiet)
+    result = train(cfg)
+    import torch.distributed as dist
+
+    if not dist.is_initialized() or dist.get_rank() == 0:
+        print(f"best validation MaxF (level {cfg.resolved_val_level()}): {100 * result.best_maxf:.2f} % "
+              f"at epoch {result.best_epoch}; {result.epochs_run} epochs logged in {result.out}")
+    if dist.is_initialized():
+        dist.destroy_process_group()
+    return 0

@@ -1,0 +1,397 @@
+"""RoadSeg+ training data: RGB, SNE+ normals and road labels from a KITTI-layout root.
+
+:class:`RoadDataset` works on any folder in the KITTI road layout, real or
+rendered by :mod:`sneroadseg.synth`::
+
+    <root>/<split>/image_2/<name>.png     8-bit RGB
+    <root>/<split>/depth_u16/<name>.png   16-bit depth in mm (0 = none)
+    <root>/<split>/calib/<name>.txt       P2 gives the intrinsics
+    <root>/<split>/gt_image_2/<cat>_road_<id>.png   optional ground truth
+
+Each sample is a dict of tensors at the network's input size ``(W, H)``
+(multiples of 32)::
+
+    rgb     3 x H x W float32 in [0, 1]
+    normals 3 x H x W float32 in [-1, 1]   (SNE+ at native resolution, then resized)
+    label   H x W int64, 1 = road          (0 where there is no ground truth)
+    valid   H x W bool, pixels that count  (all False without ground truth)
+    index   int, name str
+
+Normals are computed at the frame's native resolution (where SNE+ sees the
+true pixel neighbourhoods and the true intrinsics) and then area-averaged to
+the input size and renormalised; see ``docs/decisions.md``.
+
+>>> from sneroadseg.data import split_frames
+>>> train, val = split_frames(["um_000000", "um_000001", "uu_000000", "uu_000001"], 0.5, seed=0)
+>>> sorted(train + val) == ["um_000000", "um_000001", "uu_000000", "uu_000001"]
+True
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+
+from . import io as sio
+
+#: Bump when the cached normals would change (method, orientation, dtype).
+NORMALS_CACHE_VERSION = "sne_plus-v1"
+
+
+def nearest_valid_size(w: int, h: int) -> tuple[int, int]:
+    """The closest ``(W, H)`` whose sides are positive multiples of 32."""
+    return max(32, int(round(w / 32)) * 32), max(32, int(round(h / 32)) * 32)
+
+
+def check_size(size: Sequence[int], name: str = "size") -> tuple[int, int]:
+    """``size`` as ``(W, H)`` ints, or ``ValueError`` naming the nearest valid size."""
+    if len(size) != 2:
+        raise ValueError(f"{name} must be (W, H), got {size!r}")
+    w, h = (int(v) for v in size)
+    if w <= 0 or h <= 0 or w % 32 or h % 32:
+        nw, nh = nearest_valid_size(max(w, 1), max(h, 1))
+        raise ValueError(f"{name} {w}x{h} is not a multiple of 32; nearest valid size is {nw}x{nh}")
+    return w, h
+
+
+# --------------------------------------------------------------------------- splits
+
+
+def split_frames(names: Sequence[str], val_fraction: float, seed: int = 0) -> tuple[list[str], list[str]]:
+    """Deterministic train/validation split of frame names, stratified by category.
+
+    Within each category (``um``, ``umm``, ``uu``, ...: the text before the
+    first ``_``) frames are ranked by ``sha1(f"{seed}:{name}")`` and the first
+    ``round(n * val_fraction)`` go to validation. The result depends only on
+    the set of names and the seed, not on their order, and a frame keeps its
+    side when unrelated categories change.
+
+    >>> split_frames(["a_1", "a_2", "a_3", "a_4"], 0.25, seed=1)[1]
+    ['a_4']
+    """
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    if len(set(names)) != len(names):
+        raise ValueError("split_frames: names contain duplicates")
+    by_cat: dict[str, list[str]] = {}
+    for n in names:
+        by_cat.setdefault(n.split("_", 1)[0], []).append(n)
+    train, val = [], []
+    for cat in sorted(by_cat):
+        ranked = sorted(by_cat[cat], key=lambda n: hashlib.sha1(f"{seed}:{n}".encode()).hexdigest())
+        k = int(round(len(ranked) * val_fraction))
+        val += ranked[:k]
+        train += ranked[k:]
+    if val_fraction > 0 and not val and len(names) >= 2:
+        # Too few frames per category to round up: still give validation one frame.
+        val, train = train[:1], train[1:]
+    return sorted(train), sorted(val)
+
+
+# --------------------------------------------------------------------------- frames
+
+
+@dataclass(frozen=True)
+class FrameFiles:
+    """The files of one frame; ``gt`` is None where there is no ground truth."""
+
+    name: str
+    image: Path
+    depth: Path
+    calib: Path
+    gt: Path | None
+
+    @property
+    def gt_name(self) -> str:
+        """The KITTI ground-truth file name (``um_road_000000.png``), also used for predictions."""
+        if self.gt is not None:
+            return self.gt.name
+        cat, _, fid = self.name.rpartition("_")
+        return f"{cat}_road_{fid}.png" if cat else f"{self.name}_road.png"
+
+
+def list_frames(root: str | os.PathLike, split: str = "training") -> list[FrameFiles]:
+    """The frames of ``root/split`` with their image, depth, calib and ground-truth paths.
+
+    Uses :class:`sneroadseg.kitti.KittiRoad` for the layout and then checks
+    what RoadSeg+ needs beyond it: a depth map and a calib file for every
+    image. Raises ``ValueError`` for an empty root and ``FileNotFoundError``
+    naming the first missing file.
+    """
+    from .kitti import KittiRoad  # the KITTI engineer's layout reader
+
+    root = Path(root)
+    if not (root / split).is_dir():
+        raise FileNotFoundError(f"{root / split}: no such data folder (expected the KITTI road layout)")
+    frames = list(KittiRoad(root, split).frames)
+    if not frames:
+        raise ValueError(f"{root / split / 'image_2'}: no images, the data root is empty")
+    out = []
+    for f in frames:
+        depth = Path(f.depth) if getattr(f, "depth", None) else root / split / "depth_u16" / f"{f.name}.png"
+        calib = Path(f.calib) if getattr(f, "calib", None) else root / split / "calib" / f"{f.name}.txt"
+        for kind, p in (("depth", depth), ("calib", calib)):
+            if not p.is_file():
+                raise FileNotFoundError(f"{p}: missing {kind} file for frame {f.name}")
+        gt = Path(f.gt) if getattr(f, "gt", None) and Path(f.gt).is_file() else None
+        out.append(FrameFiles(f.name, Path(f.image), depth, calib, gt))
+    return out
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    try:
+        with Image.open(path) as img:  # reads the header only
+            return img.size
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable image ({exc})") from exc
+
+
+# --------------------------------------------------------------------------- normals
+
+
+def _file_digest(*paths: Path) -> str:
+    h = hashlib.sha1(NORMALS_CACHE_VERSION.encode())
+    for p in paths:
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def compute_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """SNE+ normals (H x W x 3 float32) with invalid pixels set to 0 instead of NaN."""
+    from .normals import sne_plus
+
+    n = np.asarray(sne_plus(depth, K), dtype=np.float32)
+    return np.nan_to_num(n, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def frame_normals(frame: FrameFiles, depth: np.ndarray, K: np.ndarray,
+                  cache_dir: str | os.PathLike | None) -> np.ndarray:
+    """Normals of a frame, read from or written to ``cache_dir`` when given.
+
+    The cache key hashes the depth and calib file contents and the method
+    version, so an edited depth map or calibration never serves stale normals.
+    """
+    if cache_dir is None:
+        return compute_normals(depth, K)
+    cache = Path(cache_dir) / f"{frame.name}.{_file_digest(frame.depth, frame.calib)}.npy"
+    if cache.is_file():
+        try:
+            n = np.load(cache)
+            if n.shape == depth.shape + (3,) and n.dtype == np.float32:
+                return n
+        except (OSError, ValueError):
+            pass  # a corrupt cache entry is recomputed below
+    n = compute_normals(depth, K)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{cache.name}.", suffix=".tmp", dir=cache.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, n)
+        os.replace(tmp, cache)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return n
+
+
+# --------------------------------------------------------------------------- resizing
+
+
+def resize_rgb(rgb: torch.Tensor, w: int, h: int) -> torch.Tensor:
+    """3 x H0 x W0 float -> 3 x h x w, bilinear (antialiased when shrinking)."""
+    if rgb.shape[-2:] == (h, w):
+        return rgb
+    shrink = h < rgb.shape[-2] or w < rgb.shape[-1]
+    out = F.interpolate(rgb[None], size=(h, w), mode="bilinear", align_corners=False, antialias=shrink)
+    return out[0].clamp_(0.0, 1.0)
+
+
+def resize_normals(n: torch.Tensor, w: int, h: int) -> torch.Tensor:
+    """3 x H0 x W0 unit normals (0 = invalid) -> 3 x h x w, area-averaged and renormalised.
+
+    Averaging then renormalising is the mean direction of the pixels a cell
+    covers; nearest sampling would alias the depth noise. Cells whose
+    pixels are all invalid stay 0.
+    """
+    if n.shape[-2:] == (h, w):
+        return n
+    if h <= n.shape[-2] and w <= n.shape[-1]:
+        m = F.adaptive_avg_pool2d(n[None], (h, w))[0]
+    else:
+        m = F.interpolate(n[None], size=(h, w), mode="bilinear", align_corners=False)[0]
+    norm = torch.linalg.vector_norm(m, dim=0, keepdim=True)
+    return torch.where(norm > 1e-6, m / norm.clamp_min(1e-6), torch.zeros_like(m))
+
+
+def resize_mask(mask: torch.Tensor, w: int, h: int) -> torch.Tensor:
+    """H0 x W0 integer/bool mask -> h x w, nearest."""
+    if mask.shape[-2:] == (h, w):
+        return mask
+    out = F.interpolate(mask[None, None].to(torch.uint8), size=(h, w), mode="nearest")[0, 0]
+    return out.to(mask.dtype)
+
+
+# --------------------------------------------------------------------------- augmentation
+
+
+@dataclass(frozen=True)
+class Augment:
+    """Random horizontal flip and photometric jitter (RGB only); factors are ranges around 1."""
+
+    flip: float = 0.5
+    brightness: float = 0.2
+    contrast: float = 0.2
+    saturation: float = 0.2
+
+    def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
+        rgb, normals = sample["rgb"], sample["normals"]
+        if rng.random() < self.flip:
+            rgb = rgb.flip(-1)
+            # A mirrored image sees the mirrored scene: the camera-frame x axis
+            # changes sign, so does the normals' x component.
+            normals = normals.flip(-1) * torch.tensor([-1.0, 1.0, 1.0]).view(3, 1, 1)
+            sample = {**sample, "label": sample["label"].flip(-1), "valid": sample["valid"].flip(-1)}
+        b, c, s = (1.0 + rng.uniform(-r, r) for r in (self.brightness, self.contrast, self.saturation))
+        rgb = rgb * b
+        grey = rgb.mean(dim=0, keepdim=True)
+        rgb = grey + (rgb - grey) * s                    # saturation around each pixel's grey
+        rgb = rgb.mean() + (rgb - rgb.mean()) * c        # contrast around the image mean
+        return {**sample, "rgb": rgb.clamp(0.0, 1.0), "normals": normals}
+
+
+# --------------------------------------------------------------------------- dataset
+
+
+class RoadDataset(torch.utils.data.Dataset):
+    """RGB + SNE+ normals + road labels of a KITTI-layout root, at a network input size.
+
+    Args:
+        root: data root holding ``split/image_2`` etc.
+        split: ``"training"`` or ``"testing"`` (any sub-folder name works).
+        size: ``(W, H)``, multiples of 32; ``None`` = the first frame's size
+            rounded to the nearest multiple of 32.
+        frames: frame names to keep (e.g. one side of :func:`split_frames`);
+            ``None`` = all.
+        augment: flip + jitter (``True`` = :class:`Augment` defaults, or an
+            :class:`Augment`). Random draws depend only on ``seed``, the
+            epoch (:meth:`set_epoch`) and the index, so runs are reproducible
+            whatever the worker count.
+        cache_dir: folder for cached normals (``.npy``), or ``None``.
+        in_memory: keep decoded, resized samples in RAM (small sets, e.g. the demo).
+
+    >>> ds = RoadDataset("demo_data", size=(320, 96))  # doctest: +SKIP
+    >>> ds[0]["rgb"].shape                              # doctest: +SKIP
+    torch.Size([3, 96, 320])
+    """
+
+    def __init__(self, root: str | os.PathLike, split: str = "training", size: Sequence[int] | None = None,
+                 frames: Sequence[str] | None = None, augment: bool | Augment = False,
+                 cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False):
+        self.root = Path(root)
+        self.split = split
+        all_frames = list_frames(root, split)
+        if frames is not None:
+            by_name = {f.name: f for f in all_frames}
+            missing = [n for n in frames if n not in by_name]
+            if missing:
+                raise ValueError(f"{self.root / split}: unknown frames {missing[:5]}")
+            all_frames = [by_name[n] for n in frames]
+            if not all_frames:
+                raise ValueError("frames is empty: nothing to load")
+        self.frames = all_frames
+        self.check_sizes()  # fail before training starts, not at epoch 7
+        if size is None:
+            size = nearest_valid_size(*_image_size(self.frames[0].image))
+        self.size = check_size(size)
+        self.augment = Augment() if augment is True else (augment or None)
+        self.cache_dir = cache_dir
+        self.seed = int(seed)
+        self.epoch = 0
+        self._memory: dict[int, dict] | None = {} if in_memory else None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation draws of ``epoch`` (call before each epoch)."""
+        self.epoch = int(epoch)
+
+    @property
+    def names(self) -> list[str]:
+        return [f.name for f in self.frames]
+
+    def load_native(self, i: int) -> dict:
+        """Frame ``i`` at its native resolution as NumPy arrays (no resizing, no augmentation).
+
+        Keys: ``rgb`` (H x W x 3 uint8), ``depth`` (H x W float32 m),
+        ``normals`` (H x W x 3 float32), ``K`` (3 x 3), ``road``/``valid``
+        (H x W bool or None), ``frame`` (:class:`FrameFiles`).
+        """
+        from .calib import intrinsics_from_calib
+
+        f = self.frames[i]
+        rgb = sio.read_rgb(f.image)
+        depth = sio.read_depth_u16(f.depth)
+        if depth.shape != rgb.shape[:2]:
+            raise ValueError(f"{f.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but image "
+                             f"{f.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+        fx, fy, u0, v0 = intrinsics_from_calib(f.calib)
+        K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
+        normals = frame_normals(f, depth, K, self.cache_dir)
+        road = valid = None
+        if f.gt is not None:
+            from .kitti import decode_gt
+
+            gt = sio.read_rgb(f.gt)
+            if gt.shape != rgb.shape:
+                raise ValueError(f"{f.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]} but image "
+                                 f"{f.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+            road, valid = decode_gt(gt)
+            road, valid = np.asarray(road, bool), np.asarray(valid, bool)
+        return {"rgb": rgb, "depth": depth, "normals": normals, "K": K, "road": road, "valid": valid, "frame": f}
+
+    def _base(self, i: int) -> dict:
+        if self._memory is not None and i in self._memory:
+            return self._memory[i]
+        nat = self.load_native(i)
+        w, h = self.size
+        rgb = torch.from_numpy(nat["rgb"]).permute(2, 0, 1).float().div_(255.0)
+        normals = torch.from_numpy(nat["normals"]).permute(2, 0, 1).contiguous()
+        hh, ww = nat["rgb"].shape[:2]
+        road = torch.zeros(hh, ww, dtype=torch.bool) if nat["road"] is None else torch.from_numpy(nat["road"])
+        valid = torch.zeros(hh, ww, dtype=torch.bool) if nat["valid"] is None else torch.from_numpy(nat["valid"])
+        sample = {
+            "rgb": resize_rgb(rgb, w, h),
+            "normals": resize_normals(normals, w, h),
+            "label": resize_mask(road & valid, w, h).long(),
+            "valid": resize_mask(valid, w, h),
+            "index": i,
+            "name": nat["frame"].name,
+        }
+        if self._memory is not None:
+            self._memory[i] = sample
+        return sample
+
+    def __getitem__(self, i: int) -> dict:
+        if not 0 <= i < len(self):
+            raise IndexError(f"index {i} out of range for {len(self)} frames")
+        sample = self._base(i)
+        if self.augment is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, i])
+            sample = self.augment(sample, rng)
+        return sample
+
+    def check_sizes(self) -> None:
+        """Raise ``ValueError`` when an image and its depth map differ in size (headers only)."""
+        for f in self.frames:
+            si, sd = _image_size(f.image), _image_size(f.depth)
+            if si != sd:
+                raise ValueError(f"{f.depth}: depth is {sd[0]}x{sd[1]} but image {f.image.name} is {si[0]}x{si[1]}")

@@ -1,0 +1,258 @@
+"""The out-of-the-box demo: synthetic scenes -> RoadSeg+ training -> per-level evaluation -> report.
+
+:func:`run_demo` needs no data and no GPU. It
+
+1. renders a small synthetic train and validation set in the KITTI layout
+   (:mod:`sneroadseg.synth`, different seeds for the two),
+2. trains a five-level RoadSeg+ (ResNet-18) on the CPU
+   (:func:`sneroadseg.train.train`; tqdm progress, ``log.csv``, ``curves.png``),
+3. evaluates every level 1..5 of the best checkpoint on the validation
+   scenes in perspective and in the KITTI bird's-eye view
+   (:class:`sneroadseg.kitti.Accumulator`), and times each pruned level,
+4. writes ``OUT/report.md`` with figures (normals, overlays, PR curves,
+   accuracy and time per level) and returns a short text summary.
+
+>>> from sneroadseg.demo import DemoConfig, run_demo
+>>> print(run_demo("demo_report", DemoConfig.quick()))  # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import shutil
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import io as sio
+
+
+@dataclass
+class DemoConfig:
+    """Sizes and training settings of the demo, tuned to finish in minutes on two CPU cores.
+
+    The learning rate is higher than the paper's 1e-3 (which is for batch 2
+    on full KITTI frames over hundreds of epochs): the demo has minutes, not
+    hours, and a larger rate with the same schedule shape converges in time.
+    """
+
+    n_train: int = 48
+    n_val: int = 16
+    size: tuple[int, int] = (256, 64)        # (W, H): renders at this size, no resizing
+    epochs: int = 20
+    batch_size: int = 4
+    lr: float = 0.02
+    lr_step: int = 8
+    lr_gamma: float = 0.5
+    levels: int = 5
+    seed: int = 0
+    threads: int = 0
+    progress: bool = True
+    timing_runs: int = 5
+    figure_frames: int = 4
+
+    @classmethod
+    def quick(cls) -> "DemoConfig":
+        """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
+        return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2)
+
+
+# --------------------------------------------------------------------------- steps
+
+
+def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
+    """Render the train and validation roots (fresh each run: the demo owns ``out/data``)."""
+    from .synth import SceneConfig, write_dataset
+
+    data = out / "data"
+    if data.exists():
+        shutil.rmtree(data)
+    scene = SceneConfig(size=tuple(cfg.size))
+    train_root, val_root = data / "train", data / "val"
+    write_dataset(train_root, cfg.n_train, cfg.seed, scene, split="training", progress=cfg.progress)
+    # A distant seed keeps the validation scenes disjoint from the training ones.
+    write_dataset(val_root, cfg.n_val, cfg.seed + 1_000_003, scene, split="training", progress=cfg.progress)
+    return train_root, val_root
+
+
+def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
+    from .train import TrainConfig, train
+
+    run = out / "run"
+    if run.exists():
+        shutil.rmtree(run)
+    tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=tuple(cfg.size), levels=cfg.levels,
+                       epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
+                       lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
+                       in_memory=True, threads=cfg.threads, progress=cfg.progress)
+    return train(tcfg)
+
+
+@torch.no_grad()
+def evaluate_levels(model, val_root: Path, size: tuple[int, int]) -> dict:
+    """Per level: perspective and BEV metrics on the validation root, plus what the figures need."""
+    from .data import RoadDataset
+    from .kitti import Accumulator, Calibration, decode_gt, to_bev
+    from .predict import upsample_prob
+    from .train import level_probabilities, to_confidence_u8
+
+    ds = RoadDataset(val_root, size=size)
+    model.eval()
+    persp = [Accumulator() for _ in range(model.levels)]
+    bev = [Accumulator() for _ in range(model.levels)]
+    keep = []
+    for i in range(len(ds)):
+        nat, s = ds.load_native(i), ds[i]
+        h, w = nat["rgb"].shape[:2]
+        probs = level_probabilities(model(s["rgb"][None], s["normals"][None]))
+        calib = Calibration.from_file(nat["frame"].calib)
+        gt_rgb = sio.read_rgb(nat["frame"].gt)
+        bev_road, bev_valid = decode_gt(np.asarray(to_bev(gt_rgb, calib), np.uint8))
+        confs = []
+        for lv, p in enumerate(probs):
+            conf = to_confidence_u8(upsample_prob(p[0], h, w))
+            persp[lv].add(conf, nat["road"], nat["valid"])
+            bev[lv].add(np.asarray(to_bev(conf, calib), np.uint8), bev_road, bev_valid)
+            confs.append(conf)
+        keep.append({"nat": nat, "confs": confs})
+    return {"perspective": [a.result() for a in persp], "bev": [a.result() for a in bev], "frames": keep}
+
+
+def time_levels(model, size: tuple[int, int], runs: int) -> list[float]:
+    """Median seconds of one batch-1 forward per pruned level, at ``size`` (W, H)."""
+    w, h = size
+    rgb, nrm = torch.rand(1, 3, h, w), torch.rand(1, 3, h, w) * 2 - 1
+    out = []
+    for lv in range(1, model.levels + 1):
+        small = model.prune(lv).eval()
+        small.predict(rgb, nrm)  # warm-up: allocator and oneDNN primitive caches
+        ts = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            small.predict(rgb, nrm)
+            ts.append(time.perf_counter() - t0)
+        out.append(statistics.median(ts))
+    return out
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figures(out: Path, ev: dict, times: list[float], n: int, level: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .normals import normals_to_rgb
+    from .predict import overlay
+
+    frames = ev["frames"][:n]
+    fig, axes = plt.subplots(len(frames), 2, figsize=(9, 1.6 * len(frames) + 0.4), squeeze=False)
+    for row, f in zip(axes, frames):
+        row[0].imshow(f["nat"]["rgb"]), row[1].imshow(np.asarray(normals_to_rgb(f["nat"]["normals"])))
+    axes[0][0].set_title("RGB"), axes[0][1].set_title("SNE+ normals")
+    for a in axes.ravel():
+        a.axis("off")
+    _save(fig, out / "normals.png")
+
+    fig, axes = plt.subplots(len(frames), 1, figsize=(6, 1.6 * len(frames) + 0.4), squeeze=False)
+    for a, f in zip(axes[:, 0], frames):
+        nat = f["nat"]
+        a.imshow(overlay(nat["rgb"], f["confs"][level - 1] >= 128, nat["road"], nat["valid"]))
+        a.axis("off")
+    axes[0][0].set_title(f"level {level}: TP green, FP blue, FN red")
+    _save(fig, out / "overlays.png")
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for a, space in zip(axes, ("perspective", "bev")):
+        for lv, m in enumerate(ev[space], start=1):
+            a.plot(100 * np.asarray(m.recall_curve), 100 * np.asarray(m.precision_curve),
+                   label=f"level {lv} (MaxF {100 * m.maxf:.2f})")
+        a.set_title(f"{'BEV' if space == 'bev' else 'perspective'} precision-recall")
+        a.set_xlabel("recall (%)"), a.set_ylabel("precision (%)"), a.grid(alpha=0.3), a.legend(fontsize=7)
+    _save(fig, out / "pr_curves.png")
+
+    lv = np.arange(1, len(times) + 1)
+    fig, a = plt.subplots(figsize=(6, 3.6))
+    a.plot(lv, [100 * m.maxf for m in ev["perspective"]], "o-", label="MaxF perspective")
+    a.plot(lv, [100 * m.maxf for m in ev["bev"]], "s-", label="MaxF BEV")
+    a.set_xlabel("network level L"), a.set_ylabel("validation MaxF (%)"), a.set_xticks(lv), a.grid(alpha=0.3)
+    b = a.twinx()
+    b.bar(lv, [1000 * t for t in times], alpha=0.25, color="grey", label="forward time")
+    b.set_ylabel("forward time, batch 1 (ms)")
+    a.legend(loc="lower right", fontsize=7)
+    _save(fig, out / "levels.png")
+
+
+# --------------------------------------------------------------------------- report
+
+
+def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float], params: list[int],
+                 macs: list[int], seconds: dict) -> str:
+    w, h = cfg.size
+    rows = []
+    for lv in range(len(times)):
+        p, b = ev["perspective"][lv], ev["bev"][lv]
+        rows.append(f"| {lv + 1} | {params[lv] / 1e6:.2f} | {macs[lv] / 1e9:.2f} | {100 * p.maxf:.2f} | "
+                    f"{100 * p.ap:.2f} | {100 * b.maxf:.2f} | {100 * b.ap:.2f} | {1000 * times[lv]:.1f} |")
+    text = "\n".join([
+        "# sneroadseg demo report", "",
+        f"RoadSeg+ (ResNet-18, {cfg.levels} levels, deep supervision) trained on {cfg.n_train} synthetic "
+        f"scenes and validated on {cfg.n_val} others, all rendered at {w} x {h} (seed {cfg.seed}).",
+        f"{result.epochs_run} epochs, SGD lr {cfg.lr} (x{cfg.lr_gamma} every {cfg.lr_step} epochs), batch "
+        f"{cfg.batch_size}; best level-{min(3, cfg.levels)} validation MaxF at epoch {result.best_epoch}.", "",
+        "Each level is the pruned network (the mean of its first L heads). MaxF and AP in %, pixels pooled "
+        "over the validation scenes; BEV is the KITTI bird's-eye view (0.05 m cells). Time: median CPU "
+        f"forward pass, batch 1, {w} x {h}, {torch.get_num_threads()} threads.", "",
+        "| level | params (M) | MACs (G) | MaxF persp. | AP persp. | MaxF BEV | AP BEV | time (ms) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |", *rows, "",
+        "Wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",
+        "![normals](normals.png)", "", "![overlays](overlays.png)", "", "![pr](pr_curves.png)", "",
+        "![levels](levels.png)", "", "![training](run/curves.png)", "",
+        "Files: `run/best.pt` (checkpoint), `run/log.csv` (per-epoch log), `data/` (the scenes).", ""])
+    (out / "report.md").write_text(text)
+    lv3 = min(3, len(times)) - 1
+    return (f"demo: level {lv3 + 1} validation MaxF {100 * ev['perspective'][lv3].maxf:.2f} % perspective, "
+            f"{100 * ev['bev'][lv3].maxf:.2f} % BEV; levels 1..{len(times)} perspective MaxF " +
+            " / ".join(f"{100 * m.maxf:.1f}" for m in ev["perspective"]) +
+            f"; total {sum(seconds.values()):.0f} s; report in {out / 'report.md'}")
+
+
+def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None) -> str:
+    """Run the whole demo into ``out``; returns the printed summary."""
+    from .model import count_macs, count_parameters
+    from .model.checkpoint import model_from_checkpoint
+
+    cfg = cfg or DemoConfig()
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    seconds = {}
+    t0 = time.perf_counter()
+    train_root, val_root = render_sets(out, cfg)
+    seconds["rendering"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = train_model(out, train_root, val_root, cfg)
+    seconds["training"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    model = model_from_checkpoint(out / "run" / "best.pt")
+    ev = evaluate_levels(model, val_root, tuple(cfg.size))
+    times = time_levels(model, tuple(cfg.size), cfg.timing_runs)
+    w, h = cfg.size
+    params = [count_parameters(model, levels=lv) for lv in range(1, model.levels + 1)]
+    macs = [count_macs(model, levels=lv, size=(h, w)) for lv in range(1, model.levels + 1)]
+    figures(out, ev, times, cfg.figure_frames, min(3, model.levels))
+    seconds["evaluation"] = time.perf_counter() - t0
+    return write_report(out, cfg, result, ev, times, params, macs, seconds)

@@ -1,0 +1,120 @@
+"""Prediction with a trained RoadSeg+: confidence maps, BEV maps and overlays.
+
+For every frame of a KITTI-layout root, :func:`predict_dir` runs the
+``levels``-level network at the checkpoint's input size, upsamples the road
+probability (bilinear) back to the frame's own size and writes
+
+    OUT/<cat>_road_<id>.png          8-bit perspective confidence (round(255 p)),
+                                     named like the ground truth: input for
+                                     ``sneroadseg evaluate --space perspective|bev``
+    OUT/bev/<cat>_road_<id>.png      with ``bev=True``: the 400 x 800 bird's-eye
+                                     view of that map, a benchmark submission
+    OUT/overlay/<name>.png           where ground truth exists: the image with true
+                                     positives green, false positives blue and false
+                                     negatives red (the paper's colours) at p >= 0.5
+
+>>> from sneroadseg.predict import predict_dir
+>>> predict_dir("runs/roadseg/best.pt", "data/kitti", "out", levels=3)  # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from . import io as sio
+from .data import RoadDataset
+
+#: The paper's overlay colours (RGB).
+TP_COLOUR = (0, 255, 0)
+FP_COLOUR = (0, 0, 255)
+FN_COLOUR = (255, 0, 0)
+
+
+def overlay(rgb: np.ndarray, road_pred: np.ndarray, road: np.ndarray, valid: np.ndarray,
+            alpha: float = 0.5) -> np.ndarray:
+    """The image with TP green, FP blue and FN red blended in (``alpha``), on valid pixels.
+
+    Args:
+        rgb: H x W x 3 uint8.
+        road_pred, road, valid: H x W bool (prediction, ground-truth road, evaluated pixels).
+
+    >>> im = np.zeros((1, 3, 3), np.uint8)
+    >>> overlay(im, np.array([[1, 1, 0]], bool), np.array([[1, 0, 1]], bool), np.ones((1, 3), bool), 1.0)[0].tolist()
+    [[0, 255, 0], [0, 0, 255], [255, 0, 0]]
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be H x W x 3 uint8, got {rgb.dtype} {rgb.shape}")
+    for name, m in (("road_pred", road_pred), ("road", road), ("valid", valid)):
+        if np.shape(m) != rgb.shape[:2]:
+            raise ValueError(f"{name} has shape {np.shape(m)}, expected {rgb.shape[:2]}")
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+    pred, gt, v = (np.asarray(m, bool) for m in (road_pred, road, valid))
+    out = rgb.astype(np.float32)
+    for mask, colour in ((pred & gt & v, TP_COLOUR), (pred & ~gt & v, FP_COLOUR), (~pred & gt & v, FN_COLOUR)):
+        out[mask] = (1 - alpha) * out[mask] + alpha * np.asarray(colour, np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def upsample_prob(prob: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """h x w probability -> height x width, bilinear (the network's grid to the frame's)."""
+    if prob.shape[-2:] == (height, width):
+        return prob
+    return F.interpolate(prob[None, None], size=(height, width), mode="bilinear", align_corners=False)[0, 0]
+
+
+def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.device):
+    """(model pruned to ``levels``, input size (W, H) or None) from a checkpoint file."""
+    from .model.checkpoint import load_checkpoint, model_from_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    full_levels = int(ckpt["config"]["levels"])
+    if levels is not None and not 1 <= int(levels) <= full_levels:
+        raise ValueError(f"levels must be in 1..{full_levels} for {checkpoint}, got {levels}")
+    model = model_from_checkpoint(ckpt, levels=levels).to(device).eval()
+    size = (ckpt.get("extra") or {}).get("input_size")
+    return model, (tuple(int(v) for v in size) if size else None)
+
+
+@torch.no_grad()
+def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device) -> tuple[np.ndarray, dict]:
+    """(native-size uint8 confidence, native sample) of frame ``i``."""
+    nat = dataset.load_native(i)
+    s = dataset[i]
+    prob = model.predict(s["rgb"][None].to(device), s["normals"][None].to(device))[0].float().cpu()
+    h, w = nat["rgb"].shape[:2]
+    conf = torch.round(upsample_prob(prob, h, w).clamp(0, 1) * 255).to(torch.uint8).numpy()
+    return conf, nat
+
+
+def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str | os.PathLike,
+                levels: int | None = 3, split: str = "training", bev: bool = False,
+                overlays: bool = True, size: tuple[int, int] | None = None, device: str = "cpu",
+                cache_dir: str | os.PathLike | None = None, progress: bool = True) -> list[Path]:
+    """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written."""
+    from .kitti import Calibration, to_bev, write_confidence
+
+    dev = torch.device(device if device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu"))
+    model, ck_size = load_model(checkpoint, levels, dev)
+    ds = RoadDataset(data, split=split, size=size or ck_size, cache_dir=cache_dir)
+    out = Path(out)
+    written = []
+    for i in tqdm(range(len(ds)), desc="predict", disable=None if progress else True):
+        conf, nat = predict_frame(model, ds, i, dev)
+        frame = nat["frame"]
+        path = out / frame.gt_name
+        write_confidence(path, conf.astype(np.float32) / 255.0)
+        written.append(path)
+        if bev:
+            bev_conf = to_bev(conf, Calibration.from_file(frame.calib))
+            sio.write_png(out / "bev" / frame.gt_name, np.asarray(bev_conf, np.uint8))
+        if overlays and nat["road"] is not None:
+            img = overlay(nat["rgb"], conf >= 128, nat["road"], nat["valid"])
+            sio.write_png(out / "overlay" / f"{frame.name}.png", img)
+    return written
