@@ -1,7 +1,276 @@
+// Python bindings of the KITTI road kernels (kitti_bev.*, kitti_road_metrics.*).
+// Every argument is validated here, before any data is touched; the kernels
+// then run with the GIL released.
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include <cmath>
+#include <string>
+
 #include "bindings.hpp"
+#include "kitti_bev.hpp"
+#include "kitti_road_metrics.hpp"
+
+namespace py = pybind11;
 
 namespace sneroadseg {
-void bind_kitti(pybind11::module_& m) {
-  (void)m;  // TODO(owner of this area): bind the kitti kernels here.
+namespace {
+
+using namespace sneroadseg::kitti;
+
+[[noreturn]] void fail(const std::string& msg) { throw py::value_error(msg); }
+
+std::string shape_str(const py::array& a) {
+  std::string s = "(";
+  for (py::ssize_t i = 0; i < a.ndim(); ++i) s += (i ? ", " : "") + std::to_string(a.shape(i));
+  return s + (a.ndim() == 1 ? ",)" : ")");
 }
+
+py::array as_array(const py::object& obj, const char* name) {
+  if (obj.is_none()) fail(std::string(name) + " must be an array, got None");
+  return py::array::ensure(obj);
+}
+
+// A mask of bool or uint8 (nonzero = true), C-contiguous, with the given shape.
+py::array_t<uint8_t> as_mask(const py::object& obj, const char* name, const py::array& like) {
+  py::array a = as_array(obj, name);
+  if (!a) fail(std::string(name) + " must be an array");
+  const char kind = a.dtype().kind();
+  if (!(kind == 'b' || (kind == 'u' && a.itemsize() == 1)))
+    fail(std::string(name) + " must be bool or uint8, got " + std::string(py::str(a.dtype())));
+  if (a.ndim() != like.ndim() || !std::equal(a.shape(), a.shape() + a.ndim(), like.shape()))
+    fail(std::string(name) + " must have the confidence's shape " + shape_str(like) + ", got " +
+         shape_str(a));
+  // bool and uint8 share the layout; view as uint8 without copying.
+  py::array c = py::array::ensure(a, py::array::c_style);
+  return py::array_t<uint8_t>(py::buffer_info(const_cast<void*>(c.data()), 1,
+                                              py::format_descriptor<uint8_t>::format(), 1,
+                                              {c.size()}, {py::ssize_t(1)}),
+                              c);
+}
+
+py::array_t<int64_t> lookup_binding(const py::object& tr33_obj, int64_t width, int64_t height,
+                                    int num_threads) {
+  auto tr = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(tr33_obj);
+  if (!tr || tr.ndim() != 2 || tr.shape(0) != 3 || tr.shape(1) != 3)
+    fail("tr33 must be a 3x3 float array");
+  Eigen::Matrix3d t;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      t(i, j) = tr.at(i, j);
+      if (!std::isfinite(t(i, j))) fail("tr33 must be finite");
+    }
+  if (width < 1 || height < 1 || width > (1 << 20) || height > (1 << 20))
+    fail("width and height must be in [1, 2^20], got " + std::to_string(width) + " x " +
+         std::to_string(height));
+  std::vector<int64_t> out;
+  {
+    py::gil_scoped_release release;
+    out = bev_lookup(t, width, height, num_threads);
+  }
+  py::array_t<int64_t> res({kBevHeight, kBevWidth});
+  std::copy(out.begin(), out.end(), res.mutable_data());
+  return res;
+}
+
+template <class T>
+py::array gather_typed(const py::array& img, const py::array_t<int64_t>& lookup, int num_threads) {
+  auto src = py::array_t<T, py::array::c_style>::ensure(img);
+  const int64_t h = img.shape(0), w = img.shape(1);
+  const int64_t ch = img.ndim() == 3 ? img.shape(2) : 1;
+  std::vector<py::ssize_t> shape = {kBevHeight, kBevWidth};
+  if (img.ndim() == 3) shape.push_back(ch);
+  py::array_t<T> out(shape);
+  const int64_t* lk = lookup.data();
+  const T* s = src.data();
+  T* d = out.mutable_data();
+  int64_t bad;
+  {
+    py::gil_scoped_release release;
+    bad = bev_check_lookup(lk, kBevHeight * kBevWidth, h * w);
+    if (bad < 0) bev_gather<T>(s, ch, lk, kBevHeight * kBevWidth, d, num_threads);
+  }
+  if (bad >= 0)
+    fail("lookup entry " + std::to_string(bad) + " = " + std::to_string(lk[bad]) +
+         " is outside an image of " + std::to_string(w) + " x " + std::to_string(h) +
+         " pixels (lookup made for another image size?)");
+  return out;
+}
+
+py::array gather_binding(const py::object& image_obj, const py::object& lookup_obj,
+                         int num_threads) {
+  py::array img = as_array(image_obj, "image");
+  auto lookup = py::array_t<int64_t, py::array::c_style>::ensure(lookup_obj);
+  if (!lookup || py::array(lookup_obj).dtype().kind() != 'i')
+    fail("lookup must be an int64 array from bev_lookup");
+  if (lookup.ndim() != 2 || lookup.shape(0) != kBevHeight || lookup.shape(1) != kBevWidth)
+    fail("lookup must have shape (800, 400), got " + shape_str(lookup));
+  if (img.ndim() != 2 && img.ndim() != 3)
+    fail("image must be H x W or H x W x C, got shape " + shape_str(img));
+  if (img.shape(0) < 1 || img.shape(1) < 1 || (img.ndim() == 3 && img.shape(2) < 1))
+    fail("image must not be empty, got shape " + shape_str(img));
+  const auto dt = img.dtype();
+  if (dt.is(py::dtype::of<uint8_t>())) return gather_typed<uint8_t>(img, lookup, num_threads);
+  if (dt.is(py::dtype::of<float>())) return gather_typed<float>(img, lookup, num_threads);
+  if (dt.kind() == 'b') {
+    py::array as_u8 = img.attr("view")(py::dtype::of<uint8_t>());
+    return gather_typed<uint8_t>(as_u8, lookup, num_threads).attr("view")(dt);
+  }
+  fail("image must be uint8, bool or float32, got " + std::string(py::str(dt)));
+}
+
+py::tuple decode_gt_binding(const py::object& rgb_obj, int num_threads) {
+  py::array a = as_array(rgb_obj, "rgb");
+  if (!a.dtype().is(py::dtype::of<uint8_t>()))
+    fail("rgb must be uint8, got " + std::string(py::str(a.dtype())));
+  if (a.ndim() != 3 || a.shape(2) != 3) fail("rgb must be H x W x 3, got shape " + shape_str(a));
+  auto c = py::array_t<uint8_t, py::array::c_style>::ensure(a);
+  const int64_t h = a.shape(0), w = a.shape(1);
+  py::array_t<bool> road({h, w}), valid({h, w});
+  const uint8_t* src = c.data();
+  auto* r = reinterpret_cast<uint8_t*>(road.mutable_data());
+  auto* v = reinterpret_cast<uint8_t*>(valid.mutable_data());
+  int64_t bad;
+  {
+    py::gil_scoped_release release;
+    bad = decode_gt(src, h * w, r, v, num_threads);
+  }
+  return py::make_tuple(road, valid, bad);
+}
+
+py::tuple counts_binding(const py::object& conf_obj, const py::object& road_obj,
+                         const py::object& valid_obj, int num_threads) {
+  py::array conf = as_array(conf_obj, "confidence");
+  auto road = as_mask(road_obj, "road", conf);
+  py::array_t<uint8_t> valid;
+  const uint8_t* vp = nullptr;
+  if (!valid_obj.is_none()) {
+    valid = as_mask(valid_obj, "valid", conf);
+    vp = valid.data();
+  }
+  const int64_t n = conf.size();
+  const uint8_t* rp = road.data();
+  Histogram hist;
+  int64_t bad = -1;
+  const auto dt = conf.dtype();
+  if (dt.is(py::dtype::of<uint8_t>())) {
+    auto c = py::array_t<uint8_t, py::array::c_style>::ensure(conf);
+    const uint8_t* cp = c.data();
+    py::gil_scoped_release release;
+    histogram_u8(cp, rp, vp, n, hist, num_threads);
+  } else if (dt.is(py::dtype::of<float>())) {
+    auto c = py::array_t<float, py::array::c_style>::ensure(conf);
+    const float* cp = c.data();
+    py::gil_scoped_release release;
+    bad = histogram_float<float>(cp, rp, vp, n, hist, num_threads);
+  } else if (dt.is(py::dtype::of<double>())) {
+    auto c = py::array_t<double, py::array::c_style>::ensure(conf);
+    const double* cp = c.data();
+    py::gil_scoped_release release;
+    bad = histogram_float<double>(cp, rp, vp, n, hist, num_threads);
+  } else {
+    fail("confidence must be uint8, float32 or float64, got " + std::string(py::str(dt)));
+  }
+  if (bad >= 0)
+    fail("confidence must be finite and in [0, 1]; element " + std::to_string(bad) + " is not");
+  const Counts c = counts_from_histogram(hist);
+  py::array_t<int64_t> fn(kThresholds), fp(kThresholds);
+  std::copy(c.fn.begin(), c.fn.end(), fn.mutable_data());
+  std::copy(c.fp.begin(), c.fp.end(), fp.mutable_data());
+  return py::make_tuple(fn, fp, c.pos, c.neg);
+}
+
+py::tuple reduce_binding(const py::object& fn_obj, const py::object& fp_obj,
+                         const py::object& pos_obj, const py::object& neg_obj) {
+  using I64 = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
+  auto fn = I64::ensure(fn_obj), fp = I64::ensure(fp_obj);
+  auto pos = I64::ensure(pos_obj), neg = I64::ensure(neg_obj);
+  if (!fn || !fp || !pos || !neg) fail("fn, fp, pos, neg must be integer arrays");
+  if (fn.ndim() != 2 || fn.shape(1) != kThresholds)
+    fail("fn must be F x 256, got shape " + shape_str(fn));
+  const int64_t f = fn.shape(0);
+  if (fp.ndim() != 2 || fp.shape(0) != f || fp.shape(1) != kThresholds)
+    fail("fp must be F x 256 like fn, got shape " + shape_str(fp));
+  if (pos.ndim() != 1 || pos.shape(0) != f) fail("pos must have shape (F,), got " + shape_str(pos));
+  if (neg.ndim() != 1 || neg.shape(0) != f) fail("neg must have shape (F,), got " + shape_str(neg));
+  py::array_t<int64_t> sfn(kThresholds), sfp(kThresholds);
+  int64_t spos = 0, sneg = 0;
+  const int64_t *a = fn.data(), *b = fp.data(), *p = pos.data(), *q = neg.data();
+  int64_t* oa = sfn.mutable_data();
+  int64_t* ob = sfp.mutable_data();
+  {
+    py::gil_scoped_release release;
+    for (int k = 0; k < kThresholds; ++k) oa[k] = ob[k] = 0;
+    for (int64_t i = 0; i < f; ++i) {
+      for (int k = 0; k < kThresholds; ++k) {
+        oa[k] += a[i * kThresholds + k];
+        ob[k] += b[i * kThresholds + k];
+      }
+      spos += p[i];
+      sneg += q[i];
+    }
+  }
+  return py::make_tuple(sfn, sfp, spos, sneg);
+}
+
+py::dict metrics_binding(const py::object& fn_obj, const py::object& fp_obj, int64_t pos,
+                         int64_t neg) {
+  using I64 = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
+  auto fn = I64::ensure(fn_obj), fp = I64::ensure(fp_obj);
+  if (!fn || fn.ndim() != 1 || fn.shape(0) != kThresholds) fail("fn must have shape (256,)");
+  if (!fp || fp.ndim() != 1 || fp.shape(0) != kThresholds) fail("fp must have shape (256,)");
+  if (pos <= 0) fail("no road pixels in the valid area (pos = 0): recall and MaxF are undefined");
+  if (neg < 0) fail("neg must be >= 0");
+  const int64_t *a = fn.data(), *b = fp.data();
+  for (int k = 0; k < kThresholds; ++k) {
+    if (a[k] < 0 || a[k] > pos) fail("fn[" + std::to_string(k) + "] outside [0, pos]");
+    if (b[k] < 0 || b[k] > neg) fail("fp[" + std::to_string(k) + "] outside [0, neg]");
+    if (k > 0 && (a[k] < a[k - 1] || b[k] > b[k - 1]))
+      fail("counts must be monotone: fn non-decreasing and fp non-increasing in k");
+  }
+  Metrics m;
+  {
+    py::gil_scoped_release release;
+    m = compute_metrics(a, b, pos, neg);
+  }
+  auto vec = [](const std::vector<double>& v) {
+    py::array_t<double> out(static_cast<py::ssize_t>(v.size()));
+    std::copy(v.begin(), v.end(), out.mutable_data());
+    return out;
+  };
+  py::dict d;
+  d["maxf"] = m.maxf;
+  d["ap"] = m.ap;
+  d["precision"] = m.precision;
+  d["recall"] = m.recall;
+  d["fpr"] = m.fpr;
+  d["fnr"] = m.fnr;
+  d["accuracy"] = m.accuracy;
+  d["threshold_index"] = m.threshold_index;
+  d["precision_curve"] = vec(m.precision_curve);
+  d["recall_curve"] = vec(m.recall_curve);
+  d["f_curve"] = vec(m.f_curve);
+  return d;
+}
+
+}  // namespace
+
+void bind_kitti(py::module_& m) {
+  m.def("kitti_bev_lookup", &lookup_binding, py::arg("tr33"), py::arg("width"), py::arg("height"),
+        py::arg("num_threads") = 0,
+        "800 x 400 int64: flat source pixel (row * width + col) of each BEV cell, -1 if none.");
+  m.def("kitti_bev_gather", &gather_binding, py::arg("image"), py::arg("lookup"),
+        py::arg("num_threads") = 0,
+        "Copy image pixels (uint8/bool/float32, H x W or H x W x C) through a BEV lookup.");
+  m.def("kitti_decode_gt", &decode_gt_binding, py::arg("rgb"), py::arg("num_threads") = 0,
+        "(road, valid, first_bad): B > 0, R > 0, flat index of the first non-KITTI colour or -1.");
+  m.def("kitti_frame_counts", &counts_binding, py::arg("confidence"), py::arg("road"),
+        py::arg("valid") = py::none(), py::arg("num_threads") = 0,
+        "(fn[256], fp[256], pos, neg) over valid pixels, thresholds k/255.");
+  m.def("kitti_reduce_counts", &reduce_binding, py::arg("fn"), py::arg("fp"), py::arg("pos"),
+        py::arg("neg"), "Sum F x 256 per-frame counts over frames.");
+  m.def("kitti_metrics", &metrics_binding, py::arg("fn"), py::arg("fp"), py::arg("pos"),
+        py::arg("neg"), "MaxF, AP, PRE, REC, FPR, FNR, accuracy and curves from pooled counts.");
+}
+
 }  // namespace sneroadseg

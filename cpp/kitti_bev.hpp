@@ -1,0 +1,28 @@
+// Perspective -> bird's-eye view of the KITTI road benchmark (spec/kitti_road.md).
+// Plain C++: no Python here. The lookup maps each BEV cell to one source pixel
+// (nearest, no interpolation); the gathers copy through it for any dtype.
+#pragma once
+#include <Eigen/Core>
+#include <cstdint>
+#include <vector>
+
+namespace sneroadseg::kitti {
+
+constexpr int64_t kBevWidth = 400;   // columns: X in [-10, 10) m
+constexpr int64_t kBevHeight = 800;  // rows: Z in [46, 6) m, row 0 far
+constexpr double kBevRes = 0.05;
+
+// Flat source index (row * width + col) for each of the kBevHeight x kBevWidth
+// cells, row-major, or -1 where the cell centre does not project into the image.
+std::vector<int64_t> bev_lookup(const Eigen::Matrix3d& tr33, int64_t width, int64_t height,
+                                int num_threads);
+
+// Index of the first lookup entry outside [-1, npix), or -1 when all are fine.
+int64_t bev_check_lookup(const int64_t* lookup, int64_t ncells, int64_t npix);
+
+// dst[cell, c] = src[lookup[cell], c], or 0 where lookup[cell] < 0.
+template <class T>
+void bev_gather(const T* src, int64_t channels, const int64_t* lookup, int64_t ncells, T* dst,
+                int num_threads);
+
+}  // namespace sneroadseg::kitti

@@ -1,0 +1,161 @@
+"""Evaluate confidence maps against KITTI road ground truth, per category.
+
+Each frame is read (PNG decoding dominates the cost, so frames are decoded
+in a thread pool: Pillow and the C++ kernels release the GIL), optionally
+transformed to BEV, and reduced to its threshold counts; the counts are pooled
+per category and into ``urban_road``.
+
+>>> import numpy as np, tempfile, pathlib
+>>> from sneroadseg.kitti import encode_gt, write_confidence
+>>> from sneroadseg.io import write_png
+>>> root = pathlib.Path(tempfile.mkdtemp()); pred = root / "pred"
+>>> road = np.zeros((40, 60), bool); road[20:] = True
+>>> write_png(root / "training/gt_image_2/um_road_000000.png", encode_gt(road, np.ones_like(road)))
+>>> write_confidence(pred / "um_road_000000.png", road.astype(np.float32))
+>>> res = evaluate_dir(pred, root, space="perspective")
+>>> list(res), round(res["um_road"].maxf, 6)
+(['um_road', 'urban_road'], 1.0)
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .. import _core
+from ..io import read_rgb
+from .bev import BEV_HEIGHT, BEV_WIDTH, bev_lookup, to_bev
+from .calibration import Calibration
+from .dataset import Frame, KittiRoad
+from .groundtruth import decode_gt, read_confidence
+from .metrics import Accumulator, Metrics
+
+PathLike = str | os.PathLike
+SPACES = ("bev", "perspective")
+
+
+def _default_workers() -> int:
+    return max(1, min(8, os.cpu_count() or 1))
+
+
+def _load_prediction(pred: PathLike | np.ndarray) -> tuple[np.ndarray, str]:
+    if isinstance(pred, np.ndarray):
+        return pred, "prediction array"
+    return read_confidence(pred), str(pred)
+
+
+def frame_counts(frame: Frame, pred: PathLike | np.ndarray, space: str = "bev",
+                 *, num_threads: int = 1) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """``(fn, fp, pos, neg)`` of one frame; ``pred`` is a PNG path or a uint8/float array.
+
+    In BEV a prediction may be given in perspective (the ground truth's size)
+    or already in BEV (800 x 400); any other size is an error naming both.
+    """
+    if frame.gt is None:
+        raise FileNotFoundError(f"frame {frame.name} has no ground truth")
+    rgb = read_rgb(frame.gt)
+    conf, pred_name = _load_prediction(pred)
+    h, w = rgb.shape[:2]
+    if conf.ndim != 2:
+        raise ValueError(f"{pred_name}: confidence must be H x W, got shape {conf.shape}")
+    in_bev = space == "bev" and conf.shape == (BEV_HEIGHT, BEV_WIDTH)
+    if conf.shape != (h, w) and not in_bev:
+        expected = f"{w} x {h}" + (f" (or {BEV_WIDTH} x {BEV_HEIGHT} in BEV)" if space == "bev" else "")
+        raise ValueError(f"{pred_name}: prediction is {conf.shape[1]} x {conf.shape[0]}, "
+                         f"ground truth {frame.gt} is {expected}")
+    if space == "bev":
+        if frame.calib is None:
+            raise FileNotFoundError(f"frame {frame.name} has no calib file; BEV needs it")
+        lookup = bev_lookup(Calibration.from_file(frame.calib), (w, h))
+        rgb = to_bev(rgb, lookup, num_threads=num_threads)
+        if not in_bev:
+            conf = to_bev(conf, lookup, num_threads=num_threads)
+    road, valid = decode_gt(rgb, name=str(frame.gt))
+    try:
+        return _core.kitti_frame_counts(conf, road, valid, num_threads)
+    except ValueError as exc:
+        raise ValueError(f"{pred_name}: {exc}") from None
+
+
+def evaluate_frames(frames: Sequence[Frame], predictions: Mapping[str, PathLike | np.ndarray],
+                    space: str = "bev", *, workers: int | None = None,
+                    progress: bool = False) -> dict[str, Metrics]:
+    """Metrics per category (``um_road`` ... and ``urban_road``) of ``predictions[frame.name]``.
+
+    Every frame must have a prediction and a ground truth (and a calib for BEV);
+    all are checked before any file is decoded.
+    """
+    if space not in SPACES:
+        raise ValueError(f"space must be one of {SPACES}, got {space!r}")
+    if not frames:
+        raise ValueError("no frames to evaluate")
+    missing = [f.name for f in frames if f.name not in predictions]
+    if missing:
+        raise FileNotFoundError(f"{len(missing)} frame(s) have no prediction: "
+                                + ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else ""))
+    accs = {f"{cat}_road": Accumulator() for cat in sorted({f.category for f in frames},
+                                                            key=("um", "umm", "uu").index)}
+    workers = workers or _default_workers()
+
+    def job(frame: Frame):
+        return frame.category, frame_counts(frame, predictions[frame.name], space)
+
+    from tqdm import tqdm
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        results = pool.map(job, frames)
+        for cat, counts in tqdm(results, total=len(frames), desc=f"evaluate ({space})",
+                                unit="frame", disable=not progress, leave=False):
+            accs[f"{cat}_road"].add_counts(*counts)
+    urban = Accumulator()
+    for acc in accs.values():
+        urban.merge(acc)
+    out = {name: acc.result() for name, acc in accs.items()}
+    out["urban_road"] = urban.result()
+    return out
+
+
+def find_predictions(pred_dir: PathLike, frames: Sequence[Frame]) -> dict[str, Path]:
+    """Prediction file of each frame: ``<cat>_road_<id>.png`` (as the ground truth),
+    or ``<cat>_<id>.png`` (as the image). Raises when a frame has none or both."""
+    pred_dir = Path(pred_dir)
+    if not pred_dir.is_dir():
+        raise FileNotFoundError(f"{pred_dir}: no such prediction folder")
+    names = {p.name for p in pred_dir.iterdir() if p.suffix == ".png"}
+    if not names:
+        raise ValueError(f"{pred_dir}: no PNG confidence maps in the folder")
+    found, missing, both = {}, [], []
+    for f in frames:
+        gt_style, image_style = f"{f.gt_name}.png", f"{f.name}.png"
+        if gt_style in names and image_style in names:
+            both.append(f.name)
+        elif gt_style in names or image_style in names:
+            found[f.name] = pred_dir / (gt_style if gt_style in names else image_style)
+        else:
+            missing.append(gt_style)
+    if both:
+        raise ValueError(f"{pred_dir}: ambiguous, both {both[0]}.png and its _road_ name exist "
+                         f"({len(both)} frame(s))")
+    if missing:
+        raise FileNotFoundError(f"{pred_dir}: {len(missing)} prediction file(s) missing: "
+                                + ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else ""))
+    return found
+
+
+def evaluate_dir(pred_dir: PathLike, kitti_root: PathLike, split: str = "training",
+                 space: str = "bev", *, workers: int | None = None,
+                 progress: bool = False) -> dict[str, Metrics]:
+    """Evaluate a folder of 8-bit confidence maps against ``kitti_root/<split>/gt_image_2``."""
+    if space not in SPACES:
+        raise ValueError(f"space must be one of {SPACES}, got {space!r}")
+    ds = KittiRoad(kitti_root, split)
+    frames = [f for f in ds.frames if f.gt is not None]
+    if not frames:
+        raise ValueError(f"{ds.dir}: no ground truth (gt_image_2/*_road_*.png) to evaluate against")
+    if space == "bev":
+        ds.require("calib", frames=frames)
+    preds = find_predictions(pred_dir, frames)
+    return evaluate_frames(frames, preds, space, workers=workers, progress=progress)
