@@ -131,11 +131,13 @@ def list_frames(root: str | os.PathLike, split: str = "training") -> list[FrameF
     root = Path(root)
     if not (root / split).is_dir():
         raise FileNotFoundError(f"{root / split}: no such data folder (expected the KITTI road layout)")
-    frames = list(KittiRoad(root, split).frames)
-    if not frames:
-        raise ValueError(f"{root / split / 'image_2'}: no images, the data root is empty")
+    image_dir = root / split / "image_2"
+    if not image_dir.is_dir() or not any(image_dir.glob("*.png")):
+        raise ValueError(f"{image_dir}: no images, the data root is empty")
     out = []
-    for f in frames:
+    for f in KittiRoad(root, split).frames:
+        if f.image is None:
+            raise FileNotFoundError(f"{image_dir / (f.name + '.png')}: missing image for frame {f.name}")
         depth = Path(f.depth) if getattr(f, "depth", None) else root / split / "depth_u16" / f"{f.name}.png"
         calib = Path(f.calib) if getattr(f, "calib", None) else root / split / "calib" / f"{f.name}.txt"
         for kind, p in (("depth", depth), ("calib", calib)):
@@ -259,11 +261,15 @@ class Augment:
             # changes sign, so does the normals' x component.
             normals = normals.flip(-1) * torch.tensor([-1.0, 1.0, 1.0]).view(3, 1, 1)
             sample = {**sample, "label": sample["label"].flip(-1), "valid": sample["valid"].flip(-1)}
+        # Always three draws, so that turning one jitter off leaves the others' draws unchanged.
         b, c, s = (1.0 + rng.uniform(-r, r) for r in (self.brightness, self.contrast, self.saturation))
-        rgb = rgb * b
-        grey = rgb.mean(dim=0, keepdim=True)
-        rgb = grey + (rgb - grey) * s                    # saturation around each pixel's grey
-        rgb = rgb.mean() + (rgb - rgb.mean()) * c        # contrast around the image mean
+        if b != 1.0:
+            rgb = rgb * b
+        if s != 1.0:
+            grey = rgb.mean(dim=0, keepdim=True)
+            rgb = grey + (rgb - grey) * s                # saturation around each pixel's grey
+        if c != 1.0:
+            rgb = rgb.mean() + (rgb - rgb.mean()) * c    # contrast around the image mean
         return {**sample, "rgb": rgb.clamp(0.0, 1.0), "normals": normals}
 
 
@@ -363,11 +369,11 @@ class RoadDataset(torch.utils.data.Dataset):
             return self._memory[i]
         nat = self.load_native(i)
         w, h = self.size
-        rgb = torch.from_numpy(nat["rgb"]).permute(2, 0, 1).float().div_(255.0)
-        normals = torch.from_numpy(nat["normals"]).permute(2, 0, 1).contiguous()
+        rgb = torch.tensor(nat["rgb"]).permute(2, 0, 1).float().div_(255.0)  # copies: PIL arrays are read-only
+        normals = torch.tensor(nat["normals"]).permute(2, 0, 1).contiguous()
         hh, ww = nat["rgb"].shape[:2]
-        road = torch.zeros(hh, ww, dtype=torch.bool) if nat["road"] is None else torch.from_numpy(nat["road"])
-        valid = torch.zeros(hh, ww, dtype=torch.bool) if nat["valid"] is None else torch.from_numpy(nat["valid"])
+        road = torch.zeros(hh, ww, dtype=torch.bool) if nat["road"] is None else torch.tensor(nat["road"])
+        valid = torch.zeros(hh, ww, dtype=torch.bool) if nat["valid"] is None else torch.tensor(nat["valid"])
         sample = {
             "rgb": resize_rgb(rgb, w, h),
             "normals": resize_normals(normals, w, h),

@@ -109,7 +109,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
         conf, nat = predict_frame(model, ds, i, dev)
         frame = nat["frame"]
         path = out / frame.gt_name
-        write_confidence(path, conf.astype(np.float32) / 255.0)
+        write_confidence(path, conf)
         written.append(path)
         if bev:
             bev_conf = to_bev(conf, Calibration.from_file(frame.calib))

@@ -186,9 +186,7 @@ def validate(model: torch.nn.Module, dataset: RoadDataset, device: torch.device,
         accs = accs or [Accumulator() for _ in probs]
         label, valid = batch["label"].numpy().astype(bool), batch["valid"].numpy()
         for acc, p in zip(accs, probs):
-            conf = to_confidence_u8(p)
-            for b in range(conf.shape[0]):
-                acc.add(conf[b], label[b], valid[b])
+            acc.add(to_confidence_u8(p), label, valid)  # the whole batch at once
     model.train(was_training)
     return [a.result() for a in accs]
 
@@ -311,6 +309,20 @@ def _train_loader(ds: RoadDataset, cfg: TrainConfig, epoch: int, world: int) -> 
 # --------------------------------------------------------------------------- training
 
 
+def _average_bn_statistics(model: torch.nn.Module, world: int) -> None:
+    """Average BN running statistics over the ranks.
+
+    DDP keeps the parameters identical, but each rank's last forward pass
+    updates its running mean/var with its own batch; averaging makes the
+    ranks' state dicts identical and uses every rank's data.
+    """
+    for mod in model.modules():
+        if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm) and mod.track_running_stats:
+            for buf in (mod.running_mean, mod.running_var):
+                dist.all_reduce(buf)
+                buf.div_(world)
+
+
 def _check_run_dir(out: Path, resume: bool) -> None:
     last = out / "last.pt"
     if resume and not last.is_file():
@@ -413,6 +425,8 @@ def train(cfg: TrainConfig) -> TrainResult:
         if world > 1:
             dist.all_reduce(stats)  # gloo and nccl both sum float64 on their devices
         losses = (stats[:-1] / stats[-1].clamp_min(1)).tolist()
+        if world > 1:
+            _average_bn_statistics(model, world)
 
         stop = torch.zeros(1)
         if rank == 0:

@@ -1,0 +1,20 @@
+"""The demo in --quick mode: every report file appears and the summary names every level."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from sneroadseg.cli import main
+
+
+def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "report"
+    assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2"]) == 0
+    for name in ("report.md", "normals.png", "overlays.png", "pr_curves.png", "levels.png",
+                 "run/best.pt", "run/last.pt", "run/log.csv", "run/curves.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    report = (out / "report.md").read_text()
+    rows = [line for line in report.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3", "4", "5"]
+    summary = capsys.readouterr().out
+    assert "level 3 validation MaxF" in summary and "report.md" in summary
+    assert len(list((out / "data/train/training/image_2").glob("*.png"))) == 4
