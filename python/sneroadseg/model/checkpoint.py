@@ -163,14 +163,15 @@ def model_from_checkpoint(path_or_ckpt: str | os.PathLike | dict, levels: int | 
     if backbone is not None and config["backbone"] != backbone:
         raise ValueError(f"{where}: checkpoint backbone is {config['backbone']!r}, expected {backbone!r}")
     try:
-        model = RoadSegPlus(**config)
+        with torch.device("meta"):  # shapes only: what the weights must look like
+            expected = RoadSegPlus(**config).state_dict()
     except ValueError as exc:
         raise ValueError(f"{where}: bad checkpoint config: {exc}") from None
-    problem = describe_mismatch(model.state_dict(), ckpt["state_dict"])
+    problem = describe_mismatch(expected, ckpt["state_dict"])
     if problem:
         raise ValueError(f"{where}: weights do not fit a {config['backbone']} RoadSeg+ with "
                          f"{config['levels']} levels and {config['normal_channels']} normal channels: {problem}")
-    model.load_state_dict(ckpt["state_dict"], strict=True)
+    model = RoadSegPlus.from_state_dict(config, ckpt["state_dict"])
     if levels is not None:
         check_levels(levels, config["levels"])
         if levels != config["levels"]:

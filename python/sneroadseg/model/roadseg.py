@@ -234,8 +234,22 @@ class RoadSegPlus(nn.Module):
             (3, False)
         """
         levels = check_levels(levels, self.levels)
-        small = RoadSegPlus(**{**self.config, "levels": levels})
         state = {k: v for k, v in self.state_dict().items() if level_of(k) <= levels}
-        small.load_state_dict(copy.deepcopy(state), strict=True)
-        small.to(next(self.parameters()).device)
-        return small.train(self.training)
+        small = RoadSegPlus.from_state_dict({**self.config, "levels": levels}, copy.deepcopy(state))
+        return small.to(self.rgb_mean.device).train(self.training)
+
+    @classmethod
+    def from_state_dict(cls, config: dict, state: dict) -> "RoadSegPlus":
+        """Build ``RoadSegPlus(**config)`` holding exactly ``state`` (strict), skipping random init.
+
+        The skeleton is made on the ``meta`` device and the tensors are
+        assigned, so no time goes into a Kaiming init that would be overwritten.
+        """
+        with torch.device("meta"):
+            model = cls(**config)
+        model.load_state_dict(state, strict=True, assign=True)
+        # the non-persistent normalisation constants are not in `state`
+        device = next(iter(state.values())).device if state else torch.device("cpu")
+        model.rgb_mean = torch.tensor(IMAGENET_MEAN, device=device).view(1, 3, 1, 1)
+        model.rgb_std = torch.tensor(IMAGENET_STD, device=device).view(1, 3, 1, 1)
+        return model

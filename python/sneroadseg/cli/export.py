@@ -1,0 +1,66 @@
+"""``sneroadseg export``: a (pruned) RoadSeg+ checkpoint to ONNX and/or TorchScript.
+
+    sneroadseg export --checkpoint runs/best.pt --levels 3 --onnx roadseg3.onnx
+    sneroadseg export --checkpoint runs/best.pt --levels 3 --torchscript roadseg3.pt --size 1248x384
+
+The graph takes (rgb, normals) and returns the L-level road probability; the
+example input size defaults to the checkpoint's training size (``extra.input_size``).
+"""
+from __future__ import annotations
+
+import argparse
+import re
+
+from . import CLIError
+
+DEFAULT_SIZE = (1248, 384)  # W x H, KITTI
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"1248x384"`` -> ``(1248, 384)`` (W, H)."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"size must be WxH, e.g. 1248x384, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help_, description=help_)
+    p.add_argument("--checkpoint", required=True, help="a checkpoint written by `sneroadseg train`")
+    p.add_argument("--levels", type=int, default=None,
+                   help="network level 1..5 to export (default: all levels of the checkpoint)")
+    p.add_argument("--onnx", metavar="FILE", help="write an ONNX model here")
+    p.add_argument("--torchscript", metavar="FILE", help="write a traced TorchScript module here")
+    p.add_argument("--size", type=parse_size, default=None, metavar="WxH",
+                   help="example input size, multiples of 32 (default: the checkpoint's training size, else 1248x384)")
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    p.add_argument("--no-check", action="store_true", help="skip the onnxruntime / reload comparison with PyTorch")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.onnx and not args.torchscript:
+        raise CLIError("nothing to do: give --onnx FILE and/or --torchscript FILE")
+    from ..model.checkpoint import load_checkpoint, model_from_checkpoint
+    from ..model.export import export_onnx, export_torchscript
+    from ..model.roadseg import check_input_shape
+
+    ckpt = load_checkpoint(args.checkpoint)
+    available = ckpt["config"]["levels"]
+    levels = available if args.levels is None else args.levels
+    if not 1 <= levels <= available:
+        raise CLIError(f"{args.checkpoint}: --levels must be in 1..{available} for this checkpoint, got {levels}")
+    size = args.size or tuple(ckpt["extra"].get("input_size", DEFAULT_SIZE))
+    w, h = int(size[0]), int(size[1])
+    check_input_shape(h, w)
+    model = model_from_checkpoint(ckpt, levels=levels)
+    check = not args.no_check
+    if args.onnx:
+        err = export_onnx(model, args.onnx, levels, (h, w), opset=args.opset, check=check)
+        note = "not checked" if err is None else f"max |onnxruntime - PyTorch| = {err:.2g}"
+        print(f"wrote {args.onnx}: {model.backbone} RoadSeg+ level {levels}, {w}x{h} example, {note}")
+    if args.torchscript:
+        err = export_torchscript(model, args.torchscript, levels, (h, w), check=check)
+        note = "not checked" if err is None else f"max |reloaded - PyTorch| = {err:.2g}"
+        print(f"wrote {args.torchscript}: {model.backbone} RoadSeg+ level {levels}, {w}x{h} example, {note}")
+    return 0

@@ -1,0 +1,151 @@
+"""Export a (pruned) RoadSeg+ to ONNX or TorchScript, and check it against PyTorch.
+
+The exported graph takes ``(rgb, normals)`` -- B x 3 x H x W in [0, 1] and
+B x C x H x W in [-1, 1] -- and returns ``prob``, the B x H x W road
+probability of the L-level network: the pruned model is exported, so the
+file holds nothing beyond level L. Input normalisation is inside the graph.
+
+ONNX uses the TorchScript-based exporter (``dynamo=False``): in torch 2.13 it
+is still shipped, needs no onnxscript, handles bilinear x2 upsampling with a
+dynamic batch/height/width, and takes about a second for ResNet-18. The
+dynamo exporter also works but is an order of magnitude slower and more
+fragile across torch versions; see docs/decisions.md.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+
+import numpy as np
+import torch
+from torch import nn
+
+from .roadseg import RoadSegPlus, check_input_shape, check_levels
+
+ONNX_OPSET = 17
+
+
+class ProbabilityModel(nn.Module):
+    """Wraps a RoadSegPlus as ``(rgb, normals) -> probability`` for export (no input checks)."""
+
+    def __init__(self, model: RoadSegPlus, levels: int | None = None) -> None:
+        super().__init__()
+        levels = model.levels if levels is None else check_levels(levels, model.levels)
+        # Always a copy (prune also copies at full depth): exporting must not
+        # flip the caller's model between train and eval mode.
+        self.net = model.prune(levels)
+        self.levels = levels
+        self.eval()
+
+    def forward(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        return self.net._probability(rgb, normals, self.levels)
+
+
+def _example_inputs(model: RoadSegPlus, size: tuple[int, int], seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random but reproducible (rgb, normals) at ``size = (H, W)``."""
+    h, w = check_input_shape(*size)
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.rand(1, 3, h, w, generator=g)
+    normals = torch.rand(1, model.normal_channels, h, w, generator=g) * 2 - 1
+    return rgb, normals
+
+
+def _atomic_target(path: str | os.PathLike) -> tuple[str, str]:
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
+    os.close(fd)
+    return path, tmp
+
+
+def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None = None,
+                size: tuple[int, int] = (384, 1248), *, opset: int = ONNX_OPSET, check: bool = True) -> float | None:
+    """Write the ``levels``-level network to ONNX at ``path`` (atomically).
+
+    ``size = (H, W)`` is the example input; batch, height and width stay
+    dynamic in the graph (any multiple of 32). With ``check`` and
+    onnxruntime installed, the file is run on the example input and the
+    maximum absolute difference to PyTorch is returned (None otherwise);
+    above 1e-4 raises RuntimeError.
+
+    Example:
+        >>> import tempfile, os
+        >>> f = os.path.join(tempfile.mkdtemp(), "m.onnx")
+        >>> err = export_onnx(RoadSegPlus("resnet18", levels=1), f, size=(64, 64))
+        >>> err is None or err <= 1e-4
+        True
+    """
+    wrapper = ProbabilityModel(model, levels)
+    rgb, normals = _example_inputs(model, size)
+    path, tmp = _atomic_target(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+            torch.onnx.export(
+                wrapper, (rgb, normals), tmp, dynamo=False, opset_version=opset,
+                input_names=["rgb", "normals"], output_names=["prob"],
+                dynamic_axes={"rgb": {0: "batch", 2: "height", 3: "width"},
+                              "normals": {0: "batch", 2: "height", 3: "width"},
+                              "prob": {0: "batch", 1: "height", 2: "width"}})
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    if not check:
+        return None
+    return check_onnx(wrapper, path, rgb, normals)
+
+
+def check_onnx(wrapper: nn.Module, path: str, rgb: torch.Tensor, normals: torch.Tensor,
+               tol: float = 1e-4) -> float | None:
+    """Max |onnxruntime - PyTorch| on one input, or None without onnxruntime."""
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        return None
+    sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    (got,) = sess.run(["prob"], {"rgb": rgb.numpy(), "normals": normals.numpy()})
+    with torch.no_grad():
+        want = wrapper.eval()(rgb, normals).numpy()
+    if got.shape != want.shape:
+        raise RuntimeError(f"{path}: ONNX output shape {got.shape} differs from PyTorch {want.shape}")
+    err = float(np.max(np.abs(got - want)))
+    if err > tol:
+        raise RuntimeError(f"{path}: ONNX output differs from PyTorch by {err:.3g} > {tol}")
+    return err
+
+
+def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int | None = None,
+                       size: tuple[int, int] = (384, 1248), *, check: bool = True) -> float | None:
+    """Write the ``levels``-level network as a traced TorchScript module (atomically).
+
+    Tracing records the fixed level structure (the loops over levels unroll);
+    the sizes stay symbolic, so other multiples of 32 work. With ``check``,
+    returns the maximum absolute difference to eager PyTorch on the example.
+
+    Example:
+        >>> import tempfile, os
+        >>> f = os.path.join(tempfile.mkdtemp(), "m.pt")
+        >>> export_torchscript(RoadSegPlus("resnet18", levels=1), f, size=(64, 64)) <= 1e-5
+        True
+    """
+    wrapper = ProbabilityModel(model, levels)
+    rgb, normals = _example_inputs(model, size)
+    path, tmp = _atomic_target(path)
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")  # torch.jit deprecation notices
+            traced = torch.jit.trace(wrapper, (rgb, normals), check_trace=False)
+            traced.save(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    if not check:
+        return None
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        loaded = torch.jit.load(path)
+        return float((loaded(rgb, normals) - wrapper.eval()(rgb, normals)).abs().max())

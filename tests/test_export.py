@@ -1,0 +1,89 @@
+"""ONNX / TorchScript export of a pruned RoadSeg+, checked against PyTorch; the export CLI."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from sneroadseg.cli import main  # noqa: E402
+from sneroadseg.model import RoadSegPlus  # noqa: E402
+from sneroadseg.model.checkpoint import save_checkpoint  # noqa: E402
+from sneroadseg.model.export import export_onnx, export_torchscript  # noqa: E402
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    m = RoadSegPlus("resnet18", levels=3, normalize="imagenet")
+    m.train()
+    with torch.no_grad():  # non-trivial BN statistics
+        m(torch.rand(2, 3, 64, 64), torch.rand(2, 3, 64, 64) * 2 - 1)
+    return m.eval()
+
+
+def _inputs(h, w, seed=3):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(2, 3, h, w, generator=g), torch.rand(2, 3, h, w, generator=g) * 2 - 1
+
+
+def test_onnx_matches_pytorch(model, tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    path = tmp_path / "m.onnx"
+    err = export_onnx(model, path, levels=2, size=(64, 64))
+    assert err is not None and err <= 1e-4
+    assert not model.training  # exporting leaves the caller's model as it was
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [i.name for i in sess.get_inputs()] == ["rgb", "normals"]
+    # dynamic batch and size: another multiple of 32, batch 2
+    rgb, nrm = _inputs(96, 128)
+    (got,) = sess.run(["prob"], {"rgb": rgb.numpy(), "normals": nrm.numpy()})
+    want = model.predict(rgb, nrm, levels=2).numpy()
+    assert got.shape == (2, 96, 128)
+    assert np.max(np.abs(got - want)) <= 1e-4
+    # the level-2 graph holds no level-3 weights
+    import onnx
+    n_weights = sum(int(np.prod(t.dims)) for t in onnx.load(str(path)).graph.initializer)
+    from sneroadseg.model import count_parameters
+    assert n_weights < count_parameters(model, levels=3)
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
+def test_torchscript_matches_pytorch(model, tmp_path):
+    path = tmp_path / "m.pt"
+    assert export_torchscript(model, path, levels=1, size=(64, 64)) <= 1e-6
+    loaded = torch.jit.load(str(path))
+    rgb, nrm = _inputs(32, 96)
+    torch.testing.assert_close(loaded(rgb, nrm), model.predict(rgb, nrm, levels=1))
+
+
+def test_export_cli(model, tmp_path, capsys):
+    ck = tmp_path / "best.pt"
+    save_checkpoint(ck, model, extra={"input_size": [64, 32]})
+    onnx_path, ts_path = tmp_path / "out" / "r.onnx", tmp_path / "out" / "r.pt"
+    rc = main(["export", "--checkpoint", str(ck), "--levels", "1", "--onnx", str(onnx_path),
+               "--torchscript", str(ts_path)])
+    assert rc == 0 and onnx_path.is_file() and ts_path.is_file()
+    out = capsys.readouterr().out
+    assert "level 1, 64x32 example" in out and "max |onnxruntime - PyTorch|" in out
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--levels", "4", "--onnx", "x.onnx"], "--levels must be in 1..3"),
+    (["--levels", "0", "--onnx", "x.onnx"], "--levels must be in 1..3"),
+    (["--levels", "2"], "nothing to do"),
+    (["--levels", "2", "--onnx", "x.onnx", "--size", "100x64"], "nearest valid size is 96 x 64"),
+])
+def test_export_cli_errors(model, tmp_path, capsys, args, match):
+    ck = tmp_path / "best.pt"
+    save_checkpoint(ck, model)
+    assert main(["export", "--checkpoint", str(ck), *args]) == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "x.onnx").exists()
+
+
+def test_export_cli_missing_checkpoint(tmp_path, capsys):
+    assert main(["export", "--checkpoint", str(tmp_path / "no.pt"), "--onnx", str(tmp_path / "x.onnx")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err

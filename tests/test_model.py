@@ -1,0 +1,200 @@
+"""RoadSeg+ architecture: shapes, exact pruning, what each level computes, gradients, bad input."""
+from __future__ import annotations
+
+import pytest
+
+torch = pytest.importorskip("torch")
+import torch.nn.functional as F  # noqa: E402
+
+from sneroadseg.model import (  # noqa: E402
+    RoadSegPlus, check_input_shape, count_macs, count_parameters, level_of,
+)
+
+torch.set_num_threads(2)
+H, W = 64, 96
+
+
+def _inputs(b=2, h=H, w=W, c=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(b, 3, h, w, generator=g), torch.rand(b, c, h, w, generator=g) * 2 - 1
+
+
+def _with_bn_stats(model, seed=1):
+    """One train-mode pass so BN running statistics are not the trivial 0/1."""
+    model.train()
+    with torch.no_grad():
+        model(*_inputs(seed=seed))
+    return model.eval()
+
+
+@pytest.fixture(scope="module")
+def r18():
+    torch.manual_seed(0)
+    return _with_bn_stats(RoadSegPlus("resnet18"))
+
+
+def _leaves(model):
+    containers = (torch.nn.ModuleDict, torch.nn.ModuleList)
+    return {n for n, m in model.named_modules()
+            if n and not list(m.children()) and not isinstance(m, containers)}
+
+
+def test_forward_gives_one_logit_map_per_head(r18):
+    rgb, nrm = _inputs()
+    with torch.no_grad():
+        ys = r18(rgb, nrm)
+    assert len(ys) == 5
+    assert all(tuple(y.shape) == (2, 2, H, W) for y in ys)
+    # five distinct heads, not one head repeated
+    assert all((ys[0] - y).abs().max() > 1e-6 for y in ys[1:])
+
+
+@pytest.mark.parametrize("backbone", ["resnet18", "resnet50"])
+def test_pruning_is_exact(backbone, r18):
+    torch.manual_seed(1)
+    model = r18 if backbone == "resnet18" else _with_bn_stats(RoadSegPlus(backbone))
+    rgb, nrm = _inputs()
+    with torch.no_grad():
+        heads = [torch.softmax(y, dim=1)[:, 1] for y in model(rgb, nrm)]
+    for L in range(1, 6):
+        want = torch.stack(heads[:L]).mean(0)
+        got = model.predict(rgb, nrm, levels=L)
+        torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
+        small = model.prune(L)
+        assert small.levels == L and small.config["backbone"] == backbone
+        assert sum(p.numel() for p in small.parameters()) == count_parameters(model, levels=L)
+        torch.testing.assert_close(small.predict(rgb, nrm), want, atol=1e-6, rtol=0)
+    assert count_parameters(model, 1) < count_parameters(model, 3) < count_parameters(model, 5)
+    assert count_parameters(model) == sum(p.numel() for p in model.parameters())
+
+
+def test_modules_beyond_level_are_never_called(r18):
+    fired: set[str] = set()
+    handles = [m.register_forward_hook(lambda mod, i, o, n=n: fired.add(n))
+               for n, m in r18.named_modules() if n]
+    try:
+        rgb, nrm = _inputs(b=1)
+        for L in range(1, 6):
+            fired.clear()
+            r18.predict(rgb, nrm, levels=L)
+            beyond = sorted(n for n in fired if level_of(n) > L)
+            assert not beyond, f"level {L} ran {beyond[:5]}"
+            # ... and everything within level L did run (the level map is not vacuous)
+            within = {n for n in _leaves(r18) if level_of(n) <= L}
+            assert within <= fired, sorted(within - fired)[:5]
+    finally:
+        for h in handles:
+            h.remove()
+
+
+def test_pruned_model_owns_only_its_levels(r18):
+    for L in range(1, 6):
+        small = r18.prune(L)
+        assert _leaves(small) == {n for n in _leaves(r18) if level_of(n) <= L}
+    assert sorted(r18.prune(3).decoder.nodes) == ["0_1", "0_2", "1_1"]
+    assert not hasattr(r18.prune(2).rgb_encoder, "layer2")
+
+
+def test_every_head_gets_gradients():
+    torch.manual_seed(2)
+    model = RoadSegPlus("resnet18", levels=5).train()
+    rgb, nrm = _inputs(h=32, w=64)
+    label = (torch.rand(2, 32, 64) > 0.5).long()
+    loss = sum(F.cross_entropy(y, label) for y in model(rgb, nrm))
+    loss.backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None, name
+    for j, head in enumerate(model.heads):
+        assert head.conv.weight.grad.abs().sum() > 0, f"head {j + 1}"
+    # the encoders learn through every level's head, including the deepest stage
+    assert model.rgb_encoder.layer4[0].conv1.weight.grad.abs().sum() > 0
+    assert model.normal_encoder.layer4[0].conv1.weight.grad.abs().sum() > 0
+
+
+def test_imagenet_normalisation_happens_inside_the_model(r18):
+    plain = r18
+    imnet = RoadSegPlus("resnet18", normalize="imagenet").eval()
+    imnet.load_state_dict(plain.state_dict())
+    rgb, nrm = _inputs(b=1)
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+    torch.testing.assert_close(imnet.predict(rgb, nrm, 2), plain.predict((rgb - mean) / std, nrm, 2))
+    assert imnet.config["normalize"] == "imagenet"
+
+
+def test_one_channel_normal_stream():
+    model = RoadSegPlus("resnet18", levels=2, normal_channels=1).eval()
+    rgb, depth = _inputs(b=1, c=1)
+    assert tuple(model.predict(rgb, depth).shape) == (1, H, W)
+    with pytest.raises(ValueError, match="normals must have 1 channels"):
+        model.predict(*_inputs(b=1, c=3))
+
+
+def test_macs_match_the_analytic_count_at_level_1(r18):
+    h, w = 64, 96
+    stem = (h // 2) * (w // 2) * 64 * 3 * 7 * 7  # each stream's 7x7 stride-2 conv1
+    head = h * w * 2 * 64 * 3 * 3                # conv3x3 64 -> 2 at full size
+    assert count_macs(r18, 1, (h, w)) == 2 * stem + head
+    macs = [count_macs(r18, L, (h, w)) for L in range(1, 6)]
+    assert macs == sorted(macs) and len(set(macs)) == 5
+    # convolutions scale with the pixel count
+    assert count_macs(r18, 3, (2 * h, 2 * w)) == 4 * macs[2]
+
+
+def test_predict_pads_when_asked(r18):
+    rgb, nrm = _inputs(b=1, h=60, w=70)
+    prob = r18.predict(rgb, nrm, 2, pad=True)
+    assert tuple(prob.shape) == (1, 60, 70)
+    big = F.pad(rgb, (0, 26, 0, 4), mode="replicate"), F.pad(nrm, (0, 26, 0, 4), mode="replicate")
+    torch.testing.assert_close(prob, r18.predict(*big, 2)[:, :60, :70])
+    assert float(prob.min()) >= 0 and float(prob.max()) <= 1
+
+
+def test_check_input_shape_names_the_nearest_valid_size():
+    assert check_input_shape(384, 1248) == (384, 1248)
+    with pytest.raises(ValueError, match="nearest valid size is 1248 x 384"):
+        check_input_shape(375, 1242)
+    with pytest.raises(ValueError, match="height must be a positive integer"):
+        check_input_shape(0, 64)
+
+
+@pytest.mark.parametrize("rgb_shape,nrm_shape,match", [
+    ((1, 4, 64, 64), (1, 3, 64, 64), "rgb must have 3 channels"),
+    ((1, 3, 64, 64), (1, 2, 64, 64), "normals must have 3 channels"),
+    ((3, 64, 64), (1, 3, 64, 64), "rgb must be B x 3 x H x W"),
+    ((1, 3, 64, 64), (1, 3, 64, 96), "rgb and normals differ"),
+    ((2, 3, 64, 64), (1, 3, 64, 64), "rgb and normals differ"),
+    ((1, 3, 50, 64), (1, 3, 50, 64), "nearest valid size is 64 x 64"),
+    ((1, 3, 0, 64), (1, 3, 0, 64), "empty"),
+])
+def test_bad_inputs_raise_clear_errors(r18, rgb_shape, nrm_shape, match):
+    with pytest.raises(ValueError, match=match):
+        r18.predict(torch.rand(rgb_shape), torch.rand(nrm_shape))
+    with pytest.raises(ValueError, match=match):
+        r18(torch.rand(rgb_shape), torch.rand(nrm_shape))
+
+
+def test_bad_values_and_levels(r18):
+    rgb, nrm = _inputs(b=1)
+    with pytest.raises(ValueError, match="floating-point"):
+        r18.predict((rgb * 255).to(torch.uint8), nrm)
+    bad = rgb.clone()
+    bad[0, 0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="finite"):
+        r18.predict(bad, nrm)
+    for L in (0, 6, -1, 2.5, True, "3"):
+        with pytest.raises(ValueError, match="levels must be an integer in 1..5"):
+            r18.predict(rgb, nrm, levels=L)
+        with pytest.raises(ValueError, match="levels"):
+            r18.prune(L)
+    with pytest.raises(ValueError, match="levels"):
+        RoadSegPlus("resnet18", levels=6)
+    small = r18.prune(2)
+    with pytest.raises(ValueError, match="in 1..2"):
+        small.predict(rgb, nrm, levels=3)
+    with pytest.raises(ValueError, match="backbone must be one of"):
+        RoadSegPlus("resnet19")
+    with pytest.raises(ValueError, match="normalize"):
+        RoadSegPlus("resnet18", normalize="zscore")
+    with pytest.raises(ValueError, match="size"):
+        count_macs(r18, 2, (64, 65))
