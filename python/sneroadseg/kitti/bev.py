@@ -45,14 +45,15 @@ class BevLookup:
 
 
 @lru_cache(maxsize=64)
-def _cached_lookup(tr33_bytes: bytes, width: int, height: int) -> BevLookup:
+def _cached_lookup(tr33_bytes: bytes, width: int, height: int, num_threads: int) -> BevLookup:
     tr33 = np.frombuffer(tr33_bytes, dtype=np.float64).reshape(3, 3)
-    index = _core.kitti_bev_lookup(tr33, width, height)
+    index = _core.kitti_bev_lookup(tr33, width, height, num_threads)
     index.setflags(write=False)  # shared by every caller of the cache
     return BevLookup(index, (width, height))
 
 
-def bev_lookup(calib: Calibration | np.ndarray, image_size: tuple[int, int]) -> BevLookup:
+def bev_lookup(calib: Calibration | np.ndarray, image_size: tuple[int, int],
+               *, num_threads: int = 0) -> BevLookup:
     """The BEV lookup of a calibration (or a 3x3 ``road_to_image``) for images of ``(W, H)``.
 
     >>> import numpy as np
@@ -70,7 +71,9 @@ def bev_lookup(calib: Calibration | np.ndarray, image_size: tuple[int, int]) -> 
     width, height = (int(s) for s in image_size)
     if width < 1 or height < 1:
         raise ValueError(f"image_size must be positive, got {image_size!r}")
-    return _cached_lookup(np.ascontiguousarray(tr33, np.float64).tobytes(), width, height)
+    # num_threads is part of the key only for simplicity: the result does not depend on it.
+    return _cached_lookup(np.ascontiguousarray(tr33, np.float64).tobytes(), width, height,
+                          int(num_threads))
 
 
 def to_bev(image: np.ndarray, calib_or_lookup: Calibration | BevLookup | np.ndarray,
@@ -90,5 +93,5 @@ def to_bev(image: np.ndarray, calib_or_lookup: Calibration | BevLookup | np.ndar
             raise ValueError(f"lookup was made for images of {lookup.image_size[0]} x "
                              f"{lookup.image_size[1]}, image is {size[0]} x {size[1]}")
     else:
-        lookup = bev_lookup(calib_or_lookup, size)
+        lookup = bev_lookup(calib_or_lookup, size, num_threads=num_threads)
     return _core.kitti_bev_gather(img, lookup.index, num_threads)

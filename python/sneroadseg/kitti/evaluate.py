@@ -51,6 +51,9 @@ def frame_counts(frame: Frame, pred: PathLike | np.ndarray, space: str = "bev",
                  *, num_threads: int = 1) -> tuple[np.ndarray, np.ndarray, int, int]:
     """``(fn, fp, pos, neg)`` of one frame; ``pred`` is a PNG path or a uint8/float array.
 
+    ``num_threads`` defaults to 1: :func:`evaluate_frames` already runs one
+    frame per worker thread, and nested OpenMP teams only add waiting.
+
     In BEV a prediction may be given in perspective (the ground truth's size)
     or already in BEV (800 x 400); any other size is an error naming both.
     """
@@ -69,11 +72,11 @@ def frame_counts(frame: Frame, pred: PathLike | np.ndarray, space: str = "bev",
     if space == "bev":
         if frame.calib is None:
             raise FileNotFoundError(f"frame {frame.name} has no calib file; BEV needs it")
-        lookup = bev_lookup(Calibration.from_file(frame.calib), (w, h))
+        lookup = bev_lookup(Calibration.from_file(frame.calib), (w, h), num_threads=num_threads)
         rgb = to_bev(rgb, lookup, num_threads=num_threads)
         if not in_bev:
             conf = to_bev(conf, lookup, num_threads=num_threads)
-    road, valid = decode_gt(rgb, name=str(frame.gt))
+    road, valid = decode_gt(rgb, name=str(frame.gt), num_threads=num_threads)
     try:
         return _core.kitti_frame_counts(conf, road, valid, num_threads)
     except ValueError as exc:

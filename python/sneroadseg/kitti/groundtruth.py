@@ -42,7 +42,8 @@ def _check_rgb(rgb: np.ndarray, name: str = "rgb") -> np.ndarray:
     return a
 
 
-def decode_gt(rgb: np.ndarray, *, name: str = "rgb") -> tuple[np.ndarray, np.ndarray]:
+def decode_gt(rgb: np.ndarray, *, name: str = "rgb", num_threads: int = 0
+              ) -> tuple[np.ndarray, np.ndarray]:
     """``(road, valid)`` boolean masks of a ground-truth image (``H x W x 3`` uint8).
 
     ``valid`` is R > 0 (magenta or red), ``road`` is B > 0 (magenta or blue;
@@ -52,7 +53,7 @@ def decode_gt(rgb: np.ndarray, *, name: str = "rgb") -> tuple[np.ndarray, np.nda
     a = _check_rgb(rgb, name)
     from .._core import kitti_decode_gt
 
-    road, valid, bad = kitti_decode_gt(a)
+    road, valid, bad = kitti_decode_gt(a, num_threads)
     if bad >= 0:
         y, x = divmod(int(bad), a.shape[1])
         raise ValueError(

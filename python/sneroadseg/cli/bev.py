@@ -1,0 +1,71 @@
+"""``sneroadseg bev``: perspective confidence maps to the 400 x 800 BEV PNGs of a submission.
+
+    sneroadseg bev --kitti data/kitti_road --split testing --pred results/ --out submission/
+    sneroadseg bev --calib um_000000.txt --pred um_road_000000.png --out bev/um_road_000000.png
+
+Folder form: every frame of the split needs a prediction (named like the
+ground truth or like the image) and a calib file; outputs are named like the
+ground truth. All maps are transformed in memory before the first file is
+written, so a bad input leaves nothing behind.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import CLIError
+
+
+def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help_, description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--pred", required=True, help="folder of confidence PNGs, or one PNG with --calib")
+    p.add_argument("--out", required=True, help="output folder, or output PNG with --calib")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--kitti", help="KITTI road root (folder form)")
+    src.add_argument("--calib", help="calib file of a single prediction (single-file form)")
+    p.add_argument("--split", default="training", help="split with the calib files (default: training)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _transform(pred_path: Path, calib_path: Path):
+    from ..kitti import Calibration, read_confidence, to_bev
+
+    conf = read_confidence(pred_path)
+    calib = Calibration.from_file(calib_path)
+    return to_bev(conf, calib)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ..io import write_png
+
+    if args.calib:
+        pred, out = Path(args.pred), Path(args.out)
+        if pred.is_dir():
+            raise CLIError(f"--pred {pred}: with --calib give one PNG, not a folder")
+        if out.suffix.lower() != ".png":
+            raise CLIError(f"--out {out}: with --calib give the output PNG file")
+        write_png(out, _transform(pred, Path(args.calib)))
+        print(f"wrote {out}")
+        return 0
+
+    from ..kitti import KittiRoad
+    from ..kitti.evaluate import find_predictions
+
+    ds = KittiRoad(args.kitti, args.split)
+    frames = ds.require("calib")
+    preds = find_predictions(args.pred, frames)
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CLIError(f"--out {out_dir}: exists and is not a folder")
+    progress = not args.quiet and sys.stderr.isatty()
+    bevs = {f.gt_name: _transform(preds[f.name], f.calib)
+            for f in tqdm(frames, desc="bev", unit="frame", disable=not progress, leave=False)}
+    for name, bev in bevs.items():
+        write_png(out_dir / f"{name}.png", bev)
+    print(f"wrote {len(bevs)} BEV maps (400 x 800) to {out_dir}")
+    return 0

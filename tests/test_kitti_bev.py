@@ -1,0 +1,148 @@
+"""Bird's-eye view: the lookup and gathers (C++ vs NumPy), hand-checked cells, real ground truth."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sneroadseg import _core
+from sneroadseg.io import read_rgb
+from sneroadseg.kitti import BevLookup, Calibration, KittiRoad, bev_lookup, decode_gt, to_bev
+from sneroadseg.kitti import reference as ref
+
+
+def _hand_tr33(calib_path):
+    """Tr33 straight from the calib text, without the library's parser."""
+    rows = {}
+    for line in open(calib_path):
+        key, _, vals = line.partition(":")
+        if vals.strip():
+            rows[key.strip()] = np.array([float(v) for v in vals.split()])
+    p2 = rows["P2"].reshape(3, 4)
+    r0 = np.eye(4)
+    r0[:3, :3] = rows["R0_rect"].reshape(3, 3)
+    road = np.eye(4)
+    road[:3, :] = rows["Tr_cam_to_road"].reshape(3, 4)
+    tr = p2 @ r0 @ np.linalg.inv(road)
+    return tr[:, [0, 2, 3]]
+
+
+@pytest.fixture(scope="module")
+def frames(kitti_root):
+    return KittiRoad(kitti_root).frames
+
+
+def test_grid_centres():
+    x, z = ref.bev_centres()
+    assert x.dtype == np.float32 and x.shape == (400,) and z.shape == (800,)
+    assert x[0] == np.float32(-9.975) and x[-1] == np.float32(9.975)
+    assert z[0] == np.float32(45.975) and z[-1] == np.float32(6.025)
+    # the same float32 values as numpy.arange, which the benchmark's own code uses
+    np.testing.assert_array_equal(x, np.arange(-10 + 0.025, 10, 0.05).astype(np.float32))
+    np.testing.assert_array_equal(z, np.arange(46 - 0.025, 6, -0.05).astype(np.float32))
+
+
+def test_cells_by_hand(kitti_root):
+    calib_path = kitti_root / "training/calib/um_000000.txt"
+    w, h = 1242, 375
+    tr = _hand_tr33(calib_path)
+    np.testing.assert_allclose(Calibration.from_file(calib_path).road_to_image, tr, rtol=1e-12)
+    image = np.arange(w * h, dtype=np.float32).reshape(h, w)   # each pixel holds its own index
+    bev = to_bev(image, Calibration.from_file(calib_path))
+    lookup = bev_lookup(Calibration.from_file(calib_path), (w, h))
+    checked_inside = checked_outside = 0
+    for row, col in [(0, 0), (0, 399), (100, 200), (400, 100), (650, 320), (700, 200),
+                     (799, 0), (799, 399), (760, 5)]:
+        x = float(np.float32(-10 + 0.025 + 0.05 * col))
+        z = float(np.float32(46 - 0.025 - 0.05 * row))
+        a, b, c = tr @ np.array([x, z, 1.0])
+        u, v = a / c, b / c
+        if 1 <= u <= w and 1 <= v <= h:
+            expect = (int(np.floor(v)) - 1) * w + int(np.floor(u)) - 1
+            assert bev[row, col] == expect, (row, col, u, v)
+            assert lookup.index[row, col] == expect
+            checked_inside += 1
+        else:
+            assert bev[row, col] == 0 and lookup.index[row, col] == -1, (row, col, u, v)
+            checked_outside += 1
+    assert checked_inside >= 4 and checked_outside >= 2
+
+
+def test_lookup_parity_on_real_calibs(frames):
+    for f in frames[::4]:   # a quarter of the calibs keeps the test fast; all three image sizes occur
+        calib = Calibration.from_file(f.calib)
+        with Image.open(f.gt) as im:   # header only: the size
+            w, h = im.size
+        got = _core.kitti_bev_lookup(calib.road_to_image, w, h, 2)
+        want = ref.bev_lookup(calib.road_to_image, w, h)
+        np.testing.assert_array_equal(got, want, err_msg=f.name)
+        np.testing.assert_array_equal(_core.kitti_bev_lookup(calib.road_to_image, w, h, 1), got)
+
+
+@pytest.mark.parametrize("shape,dtype", [((37, 53), np.uint8), ((37, 53, 3), np.uint8),
+                                         ((37, 53), np.float32), ((37, 53, 2), np.float32),
+                                         ((37, 53), np.bool_)])
+def test_gather_parity(shape, dtype):
+    rng = np.random.default_rng(0)
+    img = (rng.random(shape) * 255).astype(dtype)
+    tr = np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]])   # a small synthetic camera
+    lk = _core.kitti_bev_lookup(tr, shape[1], shape[0], 0)
+    assert (lk >= 0).any() and (lk < 0).any()
+    got = _core.kitti_bev_gather(img, lk, 0)
+    assert got.dtype == img.dtype and got.shape == (800, 400) + shape[2:]
+    np.testing.assert_array_equal(got, ref.bev_gather(img, lk))
+    np.testing.assert_array_equal(_core.kitti_bev_gather(img, lk, 1), got)
+    # non-contiguous input gives the same result
+    np.testing.assert_array_equal(_core.kitti_bev_gather(np.asfortranarray(img), lk, 0), got)
+
+
+def test_ground_truth_in_bev(frames):
+    centre_road = 0
+    for i, f in enumerate(frames):
+        rgb = read_rgb(f.gt)
+        lk = bev_lookup(Calibration.from_file(f.calib), (rgb.shape[1], rgb.shape[0]), num_threads=1)
+        bev = to_bev(rgb, lk, num_threads=1)
+        road, valid = decode_gt(bev, num_threads=1)
+        # cells without an image pixel are 0: invalid, not road
+        assert not valid[~lk.valid].any() and not road[~lk.valid].any()
+        if i % 8 == 0:  # every valid BEV cell carries its source pixel's class
+            img_road, img_valid = decode_gt(rgb, num_threads=1)
+            src = lk.index[lk.valid]
+            np.testing.assert_array_equal(road[lk.valid], img_road.ravel()[src])
+            np.testing.assert_array_equal(valid[lk.valid], img_valid.ravel()[src])
+        assert (road & valid).sum() > 10000, f.name       # road stays in the grid
+        centre_road += bool((road & valid)[690:710, 195:205].all())   # ~11 m straight ahead
+        # the near rows fall below the image bottom for most frames; the far corners are seen
+        assert lk.valid[0, 0] and lk.valid[0, 399]
+    assert centre_road >= 0.9 * len(frames)
+
+
+def test_bad_inputs():
+    tr = np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]])
+    lk = bev_lookup(tr, (53, 37))
+    with pytest.raises(ValueError, match="lookup was made for images of 53 x 37"):
+        to_bev(np.zeros((40, 53), np.uint8), lk)
+    with pytest.raises(ValueError, match="outside an image"):
+        _core.kitti_bev_gather(np.zeros((3, 3), np.uint8), lk.index, 0)
+    with pytest.raises(ValueError, match="image must be uint8, bool or float32"):
+        to_bev(np.zeros((37, 53), np.float64), lk)
+    with pytest.raises(ValueError, match="image must be H x W"):
+        to_bev(np.zeros(5, np.uint8), lk)
+    with pytest.raises(ValueError, match="tr33 must be finite"):
+        _core.kitti_bev_lookup(np.full((3, 3), np.nan), 10, 10, 0)
+    with pytest.raises(ValueError, match="width and height"):
+        _core.kitti_bev_lookup(tr, 0, 10, 0)
+    with pytest.raises(ValueError, match="lookup must have shape"):
+        _core.kitti_bev_gather(np.zeros((3, 3), np.uint8), np.zeros((4, 4), np.int64), 0)
+    with pytest.raises(ValueError, match="lookup must be an int64"):
+        _core.kitti_bev_gather(np.zeros((3, 3), np.uint8), np.zeros((800, 400)), 0)
+    with pytest.raises(ValueError, match="no Tr_cam_to_road"):
+        to_bev(np.zeros((4, 4), np.uint8), Calibration(P2=np.eye(3, 4)))
+    assert isinstance(lk, BevLookup) and not lk.index.flags.writeable
+
+
+def test_points_behind_the_camera_are_invalid():
+    # a camera looking backwards: the whole grid is behind it
+    tr = np.array([[20.0, -26, 0], [0, -15, 20], [0, -1, 0]])
+    assert (_core.kitti_bev_lookup(tr, 53, 37, 0) == -1).all()
+    assert (ref.bev_lookup(tr, 53, 37) == -1).all()
