@@ -1,0 +1,40 @@
+// Surface normals from a depth image: SNE+ and its baselines (SNE, 3F2N
+// mean/median, PlanePCA). Plain C++ (Eigen + OpenMP), no Python here; the
+// contract is ../shared/spec/surface_normals.md and docs/normals.md.
+#pragma once
+#include <cstdint>
+#include <string>
+
+namespace sneroadseg {
+namespace normals {
+
+enum class Method { SnePlus, Sne, ThreeF2NMean, ThreeF2NMedian, PlanePca };
+enum class Kernel { Central, Sobel, Scharr };
+
+// Largest supported window radius: the 3F2N median keeps every candidate of
+// a window on the stack, (2 * kMaxRadius + 1)^2 of them.
+constexpr int kMaxRadius = 10;
+
+struct Intrinsics {
+  double fx, fy, u0, v0;  // pixels; u0, v0 zero-based
+};
+
+// Parses a method / kernel name; returns false for an unknown one.
+bool parse_method(const std::string& name, Method* out);
+bool parse_kernel(const std::string& name, Kernel* out);
+
+// depth: rows x cols float32 or float64, row-major, metres (z along the optical axis).
+// Depth <= 0, NaN or +-inf means "no measurement".
+// out: rows x cols x 3 float32, unit normals facing the camera, (0, 0, 0)
+// where invalid. Preconditions (checked by the binding): rows, cols >= 1,
+// fx, fy > 0 and finite, u0, v0 finite, 1 <= radius <= kMaxRadius.
+// The result is bit-identical for every num_threads (0 = OpenMP default).
+// The arithmetic runs in the precision of `depth` (float32 is the fast path;
+// float64 keeps exact planes exact).
+void estimate(const float* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
+              Method method, Kernel kernel, int radius, int num_threads, float* out);
+void estimate(const double* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
+              Method method, Kernel kernel, int radius, int num_threads, float* out);
+
+}  // namespace normals
+}  // namespace sneroadseg

@@ -1,0 +1,63 @@
+// Internals shared by the normal estimators (normals.cpp, normals_baselines.cpp):
+// the zero-padded depth image and the inverse-depth gradient. Not public API.
+#pragma once
+#include <cstdint>
+#include <vector>
+
+#include "normals.hpp"
+
+namespace sneroadseg {
+namespace normals {
+namespace detail {
+
+// Depth copied into a frame of `pad` pixels on every side, with every invalid
+// value (<= 0, NaN, inf) and everything outside the image replaced by 0. After
+// this, "valid" is simply `z > 0` and no loop needs a bounds check.
+// T is float or double: the estimators compute in the precision of the input.
+template <typename T>
+struct PaddedDepth {
+  std::int64_t rows = 0, cols = 0, pad = 0, stride = 0;
+  std::vector<T> z;
+  // Pointer to pixel (v, u) of the image; v and u may reach `pad` outside it.
+  const T* at(std::int64_t v, std::int64_t u) const {
+    return z.data() + (v + pad) * stride + (u + pad);
+  }
+};
+
+template <typename T>
+PaddedDepth<T> pad_depth(const T* depth, std::int64_t rows, std::int64_t cols, std::int64_t pad,
+                      int threads);
+
+// The inverse-depth gradient of one image row: gu[u] = d(1/z)/du and
+// gv[u] = d(1/z)/dv in units of 1/(metre pixel), and ok[u] = 1 where the centre
+// depth is valid and both derivatives are defined. Validity comes from
+// comparisons of depths with 0 only, so it never depends on rounding.
+template <typename T>
+void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, T* gu, T* gv,
+                  std::uint8_t* ok);
+
+// The normal facing the camera: n . q <= 0, ties (n . q == 0) take nz <= 0.
+// rx = (u - u0) / fx and ry = (v - v0) / fy are the pixel's ray slopes.
+template <typename T>
+inline void orient(T& nx, T& ny, T& nz, T rx, T ry) {
+  const T s = nx * rx + ny * ry + nz;
+  if (s > 0 || (s == 0 && nz > 0)) {
+    nx = -nx;
+    ny = -ny;
+    nz = -nz;
+  }
+}
+
+// Per-row estimators of the baselines (normals_baselines.cpp). They write
+// rows x 3 floats of the row `v` into `out_row`; gu, gv, ok as above.
+template <typename T>
+void row_signed_arc(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, Method method,
+                    int radius, const T* gu, const T* gv, const std::uint8_t* ok,
+                    float* out_row);
+template <typename T>
+void row_plane_pca(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, int radius,
+                   float* out_row);
+
+}  // namespace detail
+}  // namespace normals
+}  // namespace sneroadseg

@@ -1,0 +1,83 @@
+"""``sneroadseg normals``: surface normals of one depth image.
+
+    sneroadseg normals DEPTH.png --calib CALIB.txt [--method sne_plus] -o normals.png [--npy n.npy]
+
+DEPTH.png is a 16-bit depth PNG (KITTI ``depth_u16``: millimetres, 0 = no
+depth; ``--depth-scale`` for other units) or a ``.npy`` float array in metres.
+The PNG shows RGB = 255 (1 + n) / 2, black where invalid.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..calib import intrinsics_from_calib
+from ..io import DEPTH_U16_SCALE, read_u16, write_png
+from ..normals import KERNELS, METHODS, estimate_normals, normals_to_rgb
+from . import CLIError
+
+
+def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help, description=__doc__.split("\n\n")[0])
+    p.add_argument("depth", help="16-bit depth PNG (KITTI depth_u16) or .npy float depth in metres")
+    p.add_argument("--calib", required=True, help="KITTI calib file (intrinsics from P2)")
+    p.add_argument("--method", default="sne_plus", choices=METHODS)
+    p.add_argument("--kernel", default="central", choices=KERNELS)
+    p.add_argument("--radius", type=int, default=1, help="neighbour window radius (default 1: 8 neighbours)")
+    p.add_argument("--depth-scale", type=float, default=DEPTH_U16_SCALE,
+                   help="PNG value per metre (default 1000: millimetres)")
+    p.add_argument("--threads", type=int, default=0, help="OpenMP threads (0 = default)")
+    p.add_argument("-o", "--output", required=True, help="colour picture of the normals (PNG)")
+    p.add_argument("--npy", help="also write the raw H x W x 3 float32 normals here")
+    return p
+
+
+def _read_depth(path: str, scale: float):
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such depth file")
+    if path.lower().endswith(".npy"):
+        try:
+            z = np.load(path, allow_pickle=False)
+        except Exception as exc:  # numpy raises several types for broken files
+            raise CLIError(f"{path}: not a readable .npy file ({exc})") from None
+        if z.ndim != 2 or z.dtype.kind != "f":
+            raise CLIError(f"{path}: expected an H x W float array, got {z.dtype} {z.shape}")
+        return z, None
+    return read_u16(path), scale
+
+
+def _save_npy(path: str, array: np.ndarray) -> None:
+    """np.save through a temporary file and a rename (atomic)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".npy", dir=target.parent)
+    os.close(fd)
+    try:
+        np.save(tmp, array)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run(args: argparse.Namespace) -> int:
+    depth, scale = _read_depth(args.depth, args.depth_scale)
+    try:
+        K = intrinsics_from_calib(args.calib)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    try:
+        n = estimate_normals(depth, K, method=args.method, kernel=args.kernel, radius=args.radius,
+                             depth_scale=scale, threads=args.threads)
+    except ValueError as exc:
+        raise CLIError(f"{args.depth}: {exc}") from None
+    write_png(args.output, normals_to_rgb(n))
+    if args.npy:
+        _save_npy(args.npy, n)
+    valid = np.any(n != 0, axis=2).mean()
+    print(f"{args.output}: {n.shape[1]}x{n.shape[0]} {args.method} normals, {100 * valid:.1f}% valid")
+    return 0
