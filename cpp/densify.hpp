@@ -1,0 +1,64 @@
+// Dense depth from scattered image points (projected LiDAR returns).
+//
+// Points (u, v, z) in 0-based pixel coordinates (pixel (r, c) has its centre
+// at u = c, v = r and covers [c - 0.5, c + 0.5) x [r - 0.5, r + 0.5)) are
+// reduced to one per pixel (the nearest, i.e. smallest z), triangulated
+// (Delaunay) and rasterised at every pixel centre:
+//
+//   linear   barycentric interpolation inside the triangle that holds the
+//            pixel centre, as scipy.interpolate.griddata(method="linear");
+//   nearest  the depth of the nearest point (Euclidean, in pixels).
+//
+// Both are invalid (0) outside the triangulation (the points' convex hull),
+// inside dropped triangles (longest edge > max_edge pixels) and, with
+// top_window >= 0, above the topmost point of the columns around a pixel
+// (so hull chords never invent depth above the top beam).
+//
+// The Delaunay triangulation is a sweep-hull construction with Lawson flips
+// on coordinates snapped to 1/1024 pixel, with exact integer predicates: it
+// cannot loop or produce overlapping triangles, whatever the input.
+#pragma once
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+namespace sneroadseg {
+namespace depth {
+
+enum class DensifyMethod { Linear = 0, Nearest = 1 };
+
+struct DensifyOptions {
+  DensifyMethod method = DensifyMethod::Linear;
+  double max_edge = 0.0;   // pixels; <= 0 or inf keeps every triangle
+  int top_window = -1;     // half-width in columns of the top clip; < 0 = off
+  int num_threads = 0;     // 0 = OpenMP default
+};
+
+struct DensifyStats {
+  std::int64_t points_in = 0;      // points given
+  std::int64_t points_invalid = 0; // non-finite u, v or z, or z outside (1e-6, 1e6)
+  std::int64_t points_outside = 0; // finite but outside the image
+  std::int64_t points_unique = 0;  // after keeping the nearest point per pixel
+  std::int64_t points_skipped = 0; // not triangulated (collinear seed set / duplicates)
+  std::int64_t triangles = 0;      // Delaunay triangles
+  std::int64_t triangles_kept = 0; // after the max_edge filter
+};
+
+// Triangulation of n points with integer coordinates: 3 vertex ids per
+// triangle, counter-clockwise (orient > 0 in (x, y)). Points that could not be
+// inserted (exact duplicates, or all points collinear) are counted in skipped.
+struct Triangulation {
+  std::vector<std::int32_t> tri;   // 3 * ntri vertex ids
+  std::vector<std::int32_t> opp;   // twin half-edge of each half-edge, -1 on the hull
+  std::int64_t skipped = 0;
+};
+
+// Delaunay triangulation of the points (x[i], y[i]); |x|, |y| < 2^26.
+Triangulation delaunay(const std::vector<std::int64_t>& x, const std::vector<std::int64_t>& y);
+
+// Dense depth (H x W floats, row-major, 0 = invalid) from n points.
+DensifyStats densify(const double* u, const double* v, const double* z, std::size_t n,
+                     int height, int width, const DensifyOptions& opt, float* out);
+
+}  // namespace depth
+}  // namespace sneroadseg
