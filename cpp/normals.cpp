@@ -94,32 +94,32 @@ inline T line_derivative(T before, T mid, T after, bool* defined) {
 
 }  // namespace
 
-template <typename T>
-void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, T* gu, T* gv,
+template <typename T, typename G>
+void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* gu, G* gv,
                   std::uint8_t* ok) {
   const LineWeights lw = line_weights(kernel);
   const T* rows3[3] = {Z.at(v - 1, 0), Z.at(v, 0), Z.at(v + 1, 0)};
   for (std::int64_t u = 0; u < Z.cols; ++u) {
-    T acc_u = 0, wsum_u = 0, acc_v = 0, wsum_v = 0;
+    G acc_u = 0, wsum_u = 0, acc_v = 0, wsum_v = 0;
     for (int l = 0; l < 3; ++l) {
       if (lw.w[l] == 0.0f) continue;
       bool def = false;
       // u-derivative along row v + l - 1.
-      const T w = lw.w[l];
+      const G w = lw.w[l];
       const T* r = rows3[l] + u;
-      const T du = line_derivative(r[-1], r[0], r[1], &def);
-      acc_u += def ? w * du : T(0);
-      wsum_u += def ? w : T(0);
+      const G du = line_derivative<G>(r[-1], r[0], r[1], &def);
+      acc_u += def ? w * du : G(0);
+      wsum_u += def ? w : G(0);
       // v-derivative along column u + l - 1.
       const std::int64_t c = u + l - 1;
-      const T dv = line_derivative(rows3[0][c], rows3[1][c], rows3[2][c], &def);
-      acc_v += def ? w * dv : T(0);
-      wsum_v += def ? w : T(0);
+      const G dv = line_derivative<G>(rows3[0][c], rows3[1][c], rows3[2][c], &def);
+      acc_v += def ? w * dv : G(0);
+      wsum_v += def ? w : G(0);
     }
-    const bool good = rows3[1][u] > T(0) && wsum_u > T(0) && wsum_v > T(0);
+    const bool good = rows3[1][u] > T(0) && wsum_u > G(0) && wsum_v > G(0);
     ok[u] = good ? 1 : 0;
-    gu[u] = good ? acc_u / wsum_u : T(0);
-    gv[u] = good ? acc_v / wsum_v : T(0);
+    gu[u] = good ? acc_u / wsum_u : G(0);
+    gv[u] = good ? acc_v / wsum_v : G(0);
   }
 }
 
@@ -127,6 +127,8 @@ template PaddedDepth<float> pad_depth(const float*, std::int64_t, std::int64_t, 
 template PaddedDepth<double> pad_depth(const double*, std::int64_t, std::int64_t, std::int64_t,
                                        int);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, float*, float*,
+                           std::uint8_t*);
+template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, double*, double*,
                            std::uint8_t*);
 template void row_gradient(const PaddedDepth<double>&, std::int64_t, Kernel, double*, double*,
                            std::uint8_t*);
@@ -141,8 +143,10 @@ using detail::PaddedDepth;
 template <typename T>
 struct RowScratch {
   std::vector<T> gu, gv, g, p, c, s;
+  std::vector<double> gu_d, gv_d;  // the baselines' gradient, always double
   std::vector<std::uint8_t> ok;
-  explicit RowScratch(std::int64_t n) : gu(n), gv(n), g(n), p(n), c(n), s(n), ok(n) {}
+  explicit RowScratch(std::int64_t n)
+      : gu(n), gv(n), g(n), p(n), c(n), s(n), gu_d(n), gv_d(n), ok(n) {}
 };
 
 // SNE+ for one row. For neighbour i of pixel q, with d_i = p_i - q,
@@ -259,12 +263,13 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
         detail::row_plane_pca(Z, v, K, radius, out_row);
         continue;
       }
-      detail::row_gradient(Z, v, kernel, w.gu.data(), w.gv.data(), w.ok.data());
       if (method == Method::SnePlus) {
+        detail::row_gradient(Z, v, kernel, w.gu.data(), w.gv.data(), w.ok.data());
         row_sne_plus(Z, v, K, radius, cu.data(), rx.data(), w, out_row);
       } else {
-        detail::row_signed_arc(Z, v, K, method, radius, w.gu.data(), w.gv.data(), w.ok.data(),
-                               out_row);
+        detail::row_gradient(Z, v, kernel, w.gu_d.data(), w.gv_d.data(), w.ok.data());
+        detail::row_signed_arc(Z, v, K, method, radius, w.gu_d.data(), w.gv_d.data(),
+                               w.ok.data(), out_row);
       }
     }
   }

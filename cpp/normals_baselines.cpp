@@ -31,7 +31,7 @@ double median(double* x, int n) {
 
 template <typename T>
 void row_signed_arc(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, Method method,
-                    int radius, const T* gu, const T* gv, const std::uint8_t* ok,
+                    int radius, const double* gu, const double* gv, const std::uint8_t* ok,
                     float* out_row) {
   double nzs[(2 * kMaxRadius + 1) * (2 * kMaxRadius + 1)];
   const double ry = (static_cast<double>(v) - K.v0) / K.fy;
@@ -154,7 +154,7 @@ void row_plane_pca(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K,
 }
 
 template void row_signed_arc(const PaddedDepth<float>&, std::int64_t, const Intrinsics&, Method,
-                             int, const float*, const float*, const std::uint8_t*, float*);
+                             int, const double*, const double*, const std::uint8_t*, float*);
 template void row_signed_arc(const PaddedDepth<double>&, std::int64_t, const Intrinsics&, Method,
                              int, const double*, const double*, const std::uint8_t*, float*);
 template void row_plane_pca(const PaddedDepth<float>&, std::int64_t, const Intrinsics&, int,
