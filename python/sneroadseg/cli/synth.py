@@ -1,0 +1,64 @@
+"""``sneroadseg synth``: render a synthetic RGB-D road scene set in the KITTI road layout.
+
+    sneroadseg synth --out DIR --count N --seed S [--size WxH] [--depth-noise stereo] [--workers K] [--lidar]
+
+Writes DIR/<split>/{image_2, depth_u16, gt_image_2, calib, normal_gt, meta}
+and DIR/<split>/scenes.json; the same seed gives the same files.
+"""
+from __future__ import annotations
+
+import argparse
+import re
+
+from . import CLIError
+
+
+def _size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"size must look like 1242x375, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
+    from ..synth.scene import DEPTH_NOISE_MODELS
+
+    p = subparsers.add_parser(name, help=help, description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, help="output root (the split folder goes inside)")
+    p.add_argument("--count", type=int, required=True, help="number of frames")
+    p.add_argument("--seed", type=int, default=0, help="seed of the set (default 0)")
+    p.add_argument("--size", type=_size, default=(1242, 375),
+                   help="W x H (default 1242x375; KITTI intrinsics are scaled to it)")
+    p.add_argument("--depth-noise", default="none", choices=DEPTH_NOISE_MODELS,
+                   help="measured-depth model written to depth_u16 (default none: exact, 1 mm steps)")
+    p.add_argument("--noise-coeff", type=float, default=0.0026, help="c in sigma = c z^2 (stereo)")
+    p.add_argument("--hole-fraction", type=float, default=0.03, help="fraction of holes (dropout)")
+    p.add_argument("--max-range", type=float, default=60.0, help="no depth beyond this (dropout), m")
+    p.add_argument("--split", default="training", help="split folder name (default training)")
+    p.add_argument("--workers", type=int, default=1, help="render in this many processes")
+    p.add_argument("--lidar", action="store_true", help="also simulate a LiDAR scan per frame (velodyne/)")
+    p.add_argument("--no-obstacles", action="store_true", help="no vehicles, pedestrians, poles or trees")
+    p.add_argument("--clear", action="store_true", help="no haze or fog")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..synth import SceneConfig, write_dataset
+
+    if args.count < 1:
+        raise CLIError(f"--count must be at least 1, got {args.count}")
+    if args.seed < 0:
+        raise CLIError(f"--seed must be >= 0, got {args.seed}")
+    if args.workers < 1:
+        raise CLIError(f"--workers must be at least 1, got {args.workers}")
+    try:
+        config = SceneConfig(size=args.size, depth_noise=args.depth_noise, noise_coeff=args.noise_coeff,
+                             hole_fraction=args.hole_fraction, max_range=args.max_range,
+                             obstacles=not args.no_obstacles, weather=not args.clear)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    names = write_dataset(args.out, args.count, args.seed, config, split=args.split, lidar=args.lidar,
+                          progress=not args.quiet, workers=args.workers)
+    print(f"wrote {len(names)} frames to {args.out}/{args.split}")
+    return 0

@@ -1,0 +1,150 @@
+"""Write a rendered scene set in the KITTI road layout.
+
+    <out>/<split>/image_2/<cat>_<id>.png          8-bit RGB
+    <out>/<split>/depth_u16/<cat>_<id>.png        measured depth, mm (0 = none)
+    <out>/<split>/gt_image_2/<cat>_road_<id>.png  magenta road, red everything else
+    <out>/<split>/calib/<cat>_<id>.txt            P2, R0_rect, Tr_cam_to_road (+ Tr_velo_to_cam)
+    <out>/<split>/normal_gt/<cat>_<id>.npy        exact normals, H x W x 3 float32
+    <out>/<split>/meta/<cat>_<id>.json            the scene's description
+    <out>/<split>/velodyne/<cat>_<id>.bin         with lidar=True: N x 4 float32 scan
+    <out>/<split>/scenes.json                     config and every frame's meta
+
+``cat`` follows KITTI's meaning: ``um`` marked two-lane roads, ``umm`` marked
+multi-lane roads, ``uu`` unmarked roads; ``id`` is the frame's index in the
+set (unique over all categories). Frame ``i`` is rendered from the seed
+``(seed, i)`` and its noise from ``(seed, i, 1)``, so its files depend only
+on (seed, i, config), whatever the number of workers.
+
+>>> import tempfile
+>>> out = tempfile.mkdtemp()
+>>> names = write_dataset(out, 2, seed=0, config=SceneConfig(size=(104, 32)), progress=False)
+>>> len(names)
+2
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..calib import write_calib
+from ..io import DEPTH_U16_SCALE, write_depth_u16, write_png
+from .noise import apply_depth_noise
+from .render import render
+from .scene import SceneConfig, sample_scene
+
+#: depth_u16 cannot hold more than 65.535 m; farther surfaces are written as "no depth".
+U16_MAX_DEPTH = 65535 / DEPTH_U16_SCALE
+
+SUBDIRS = ("image_2", "depth_u16", "gt_image_2", "calib", "normal_gt", "meta")
+
+
+def _json(obj) -> str:
+    def plain(o):
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    return json.dumps(obj, sort_keys=True, indent=1, default=plain) + "\n"
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _write_npy(path: Path, array: np.ndarray) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        np.save(fh, array)
+    os.replace(tmp, path)
+
+
+def encode_gt(road: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    from ..kitti.groundtruth import encode_gt as kitti_encode
+    return kitti_encode(road, valid)
+
+
+def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lidar: bool = False) -> dict:
+    """Render and write frame ``index`` of the set; returns its meta (with ``name``)."""
+    scene = sample_scene((seed, index), config)
+    frame = render(scene)
+    name = f"{scene.category}_{index:06d}"
+    noise_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 1)))
+    measured = apply_depth_noise(frame.depth, config.depth_noise, noise_rng, coeff=config.noise_coeff,
+                                 hole_fraction=config.hole_fraction, max_range=config.max_range)
+    measured[measured > U16_MAX_DEPTH] = 0.0
+    write_png(split_dir / "image_2" / f"{name}.png", frame.rgb)
+    write_depth_u16(split_dir / "depth_u16" / f"{name}.png", measured)
+    # Every pixel is evaluated: freespace is road, the rest (sky included) is not.
+    gt = encode_gt(frame.freespace, np.ones_like(frame.freespace))
+    write_png(split_dir / "gt_image_2" / f"{scene.category}_road_{index:06d}.png", gt)
+    calib = dict(frame.calib)
+    if lidar:
+        from .lidar import simulate_scan  # the dense-depth area's module; optional
+
+        lidar_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 2)))
+        points, tr_velo_to_cam = simulate_scan(scene, lidar_rng)
+        (split_dir / "velodyne").mkdir(exist_ok=True)
+        tmp = split_dir / "velodyne" / f".{name}.bin.tmp"
+        np.asarray(points, "<f4").tofile(tmp)
+        os.replace(tmp, split_dir / "velodyne" / f"{name}.bin")
+        calib["Tr_velo_to_cam"] = np.asarray(tr_velo_to_cam, np.float64)
+    write_calib(split_dir / "calib" / f"{name}.txt", calib)
+    _write_npy(split_dir / "normal_gt" / f"{name}.npy", frame.normals)
+    meta = dict(frame.meta, name=name, index=index, seed=[seed, index])
+    _write_text(split_dir / "meta" / f"{name}.json", _json(meta))
+    return meta
+
+
+def _work(args):
+    return write_frame(*args)
+
+
+def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: SceneConfig | None = None, *,
+                  split: str = "training", lidar: bool = False, progress: bool = True,
+                  workers: int = 1) -> list[str]:
+    """Render ``count`` scenes into ``out_dir/split`` (see the module docstring); returns the frame names.
+
+    ``workers > 1`` renders in that many processes; the files are the same.
+    """
+    config = config or SceneConfig()
+    if not isinstance(config, SceneConfig):
+        raise ValueError(f"config must be a SceneConfig, got {type(config).__name__}")
+    if int(count) != count or count < 0:
+        raise ValueError(f"count must be a non-negative integer, got {count!r}")
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if not split or "/" in split or split in (".", ".."):
+        raise ValueError(f"split must be a plain folder name, got {split!r}")
+    split_dir = Path(out_dir) / split
+    for sub in SUBDIRS:
+        (split_dir / sub).mkdir(parents=True, exist_ok=True)
+    jobs = [(split_dir, i, int(seed), config, lidar) for i in range(int(count))]
+    bar = tqdm(total=len(jobs), desc="synth", unit="frame",
+               disable=not progress or not sys.stderr.isatty())
+    metas = []
+    if workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            metas.append(_work(job))
+            bar.update()
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(int(workers)) as pool:
+            for meta in pool.imap(_work, jobs):
+                metas.append(meta)
+                bar.update()
+    bar.close()
+    summary = {"config": asdict(config), "seed": int(seed), "count": int(count), "frames": metas}
+    _write_text(split_dir / "scenes.json", _json(summary))
+    return [m["name"] for m in metas]
