@@ -180,6 +180,74 @@ py::tuple counts_binding(const py::object& conf_obj, const py::object& road_obj,
   return py::make_tuple(fn, fp, c.pos, c.neg);
 }
 
+template <class T>
+int64_t gt_hist_typed(const py::array& conf, const uint8_t* rgb, int64_t npix, const int64_t* lk,
+                      bool per_cell, Histogram& hist, int64_t* bad_colour, int num_threads) {
+  auto c = py::array_t<T, py::array::c_style>::ensure(conf);
+  const T* cp = c.data();
+  py::gil_scoped_release release;
+  return histogram_gt<T>(cp, rgb, npix, lk, kBevHeight * kBevWidth, per_cell, hist, bad_colour,
+                         num_threads);
+}
+
+py::tuple gt_counts_binding(const py::object& conf_obj, const py::object& rgb_obj,
+                            const py::object& lookup_obj, int num_threads) {
+  py::array conf = as_array(conf_obj, "confidence");
+  py::array rgb_in = as_array(rgb_obj, "gt_rgb");
+  if (!rgb_in.dtype().is(py::dtype::of<uint8_t>()) || rgb_in.ndim() != 3 || rgb_in.shape(2) != 3)
+    fail("gt_rgb must be an H x W x 3 uint8 image, got " + std::string(py::str(rgb_in.dtype())) +
+         " of shape " + shape_str(rgb_in));
+  auto rgb = py::array_t<uint8_t, py::array::c_style>::ensure(rgb_in);
+  const int64_t h = rgb.shape(0), w = rgb.shape(1);
+  if (conf.ndim() != 2) fail("confidence must be H x W, got shape " + shape_str(conf));
+  const bool same = conf.shape(0) == h && conf.shape(1) == w;
+  py::array_t<int64_t, py::array::c_style> lookup;
+  const int64_t* lk = nullptr;
+  bool per_cell = false;
+  if (lookup_obj.is_none()) {
+    if (!same)
+      fail("confidence is " + std::to_string(conf.shape(1)) + " x " + std::to_string(conf.shape(0)) +
+           ", ground truth is " + std::to_string(w) + " x " + std::to_string(h));
+  } else {
+    lookup = py::array_t<int64_t, py::array::c_style>::ensure(lookup_obj);
+    if (!lookup || py::array(lookup_obj).dtype().kind() != 'i' || lookup.ndim() != 2 ||
+        lookup.shape(0) != kBevHeight || lookup.shape(1) != kBevWidth)
+      fail("lookup must be the (800, 400) int64 array of bev_lookup");
+    per_cell = !same && conf.shape(0) == kBevHeight && conf.shape(1) == kBevWidth;
+    if (!same && !per_cell)
+      fail("confidence is " + std::to_string(conf.shape(1)) + " x " + std::to_string(conf.shape(0)) +
+           ", ground truth is " + std::to_string(w) + " x " + std::to_string(h) +
+           " (or 400 x 800 in BEV)");
+    lk = lookup.data();
+    int64_t bad;
+    {
+      py::gil_scoped_release release;
+      bad = bev_check_lookup(lk, kBevHeight * kBevWidth, h * w);
+    }
+    if (bad >= 0) fail("lookup does not fit a ground truth of " + std::to_string(w) + " x " +
+                       std::to_string(h) + " (made for another image size?)");
+  }
+  Histogram hist;
+  int64_t bad_colour = -1, bad = -1;
+  const auto dt = conf.dtype();
+  const uint8_t* rp = rgb.data();
+  if (dt.is(py::dtype::of<uint8_t>()))
+    bad = gt_hist_typed<uint8_t>(conf, rp, h * w, lk, per_cell, hist, &bad_colour, num_threads);
+  else if (dt.is(py::dtype::of<float>()))
+    bad = gt_hist_typed<float>(conf, rp, h * w, lk, per_cell, hist, &bad_colour, num_threads);
+  else if (dt.is(py::dtype::of<double>()))
+    bad = gt_hist_typed<double>(conf, rp, h * w, lk, per_cell, hist, &bad_colour, num_threads);
+  else
+    fail("confidence must be uint8, float32 or float64, got " + std::string(py::str(dt)));
+  if (bad >= 0)
+    fail("confidence must be finite and in [0, 1]; element " + std::to_string(bad) + " is not");
+  const Counts c = counts_from_histogram(hist);
+  py::array_t<int64_t> fn(kThresholds), fp(kThresholds);
+  std::copy(c.fn.begin(), c.fn.end(), fn.mutable_data());
+  std::copy(c.fp.begin(), c.fp.end(), fp.mutable_data());
+  return py::make_tuple(fn, fp, c.pos, c.neg, bad_colour);
+}
+
 py::tuple reduce_binding(const py::object& fn_obj, const py::object& fp_obj,
                          const py::object& pos_obj, const py::object& neg_obj) {
   using I64 = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
@@ -267,6 +335,11 @@ void bind_kitti(py::module_& m) {
   m.def("kitti_frame_counts", &counts_binding, py::arg("confidence"), py::arg("road"),
         py::arg("valid") = py::none(), py::arg("num_threads") = 0,
         "(fn[256], fp[256], pos, neg) over valid pixels, thresholds k/255.");
+  m.def("kitti_gt_counts", &gt_counts_binding, py::arg("confidence"), py::arg("gt_rgb"),
+        py::arg("lookup") = py::none(), py::arg("num_threads") = 0,
+        "(fn, fp, pos, neg, first_bad_colour) straight from a KITTI ground-truth RGB image; "
+        "with a BEV lookup the samples are its cells (confidence per source pixel, or per cell "
+        "when it is 800 x 400).");
   m.def("kitti_reduce_counts", &reduce_binding, py::arg("fn"), py::arg("fp"), py::arg("pos"),
         py::arg("neg"), "Sum F x 256 per-frame counts over frames.");
   m.def("kitti_metrics", &metrics_binding, py::arg("fn"), py::arg("fp"), py::arg("pos"),

@@ -21,22 +21,27 @@ std::vector<int64_t> bev_lookup(const Eigen::Matrix3d& t, int64_t width, int64_t
 #pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static)
   for (int64_t r = 0; r < kBevHeight; ++r) {
     const double z = zs[r];
+    // Row constants first, then a branch-free loop the compiler vectorises.
+    // The association matches the NumPy reference: (t0 * x + t1 * z) + t2.
+    double us[kBevWidth], vs[kBevWidth], ds[kBevWidth];
     for (int64_t c = 0; c < kBevWidth; ++c) {
       const double x = xs[c];
-      // Same association as the NumPy reference: (t0 * x + t1 * z) + t2.
       const double a = t(0, 0) * x + t(0, 1) * z + t(0, 2);
       const double b = t(1, 0) * x + t(1, 1) * z + t(1, 2);
       const double d = t(2, 0) * x + t(2, 1) * z + t(2, 2);
-      int64_t idx = -1;
-      if (d > 0) {
-        const double u = a / d, v = b / d;
-        if (u >= 1 && u <= w && v >= 1 && v <= h) {
-          const int64_t col = static_cast<int64_t>(std::floor(u)) - 1;
-          const int64_t row = static_cast<int64_t>(std::floor(v)) - 1;
-          idx = row * width + col;
-        }
-      }
-      out[r * kBevWidth + c] = idx;
+      ds[c] = d;
+      us[c] = a / d;
+      vs[c] = b / d;
+    }
+    int64_t* row_out = out.data() + r * kBevWidth;
+    for (int64_t c = 0; c < kBevWidth; ++c) {
+      const double u = us[c], v = vs[c];
+      // NaN or infinite u, v (d == 0) fail these comparisons: invalid.
+      const bool ok = ds[c] > 0 && u >= 1 && u <= w && v >= 1 && v <= h;
+      // u, v >= 1 when ok, so truncation is floor (and avoids a libm call).
+      const int64_t col = ok ? static_cast<int64_t>(u) - 1 : 0;
+      const int64_t row = ok ? static_cast<int64_t>(v) - 1 : 0;
+      row_out[c] = ok ? row * width + col : -1;
     }
   }
   return out;

@@ -2,10 +2,18 @@
 
 #include <cmath>
 #include <limits>
+#include <type_traits>
 
 #include "parallel.hpp"
 
 namespace sneroadseg::kitti {
+
+namespace {
+// Magenta, red, black or blue: the only colours of a KITTI road ground truth.
+inline bool kitti_colour(const uint8_t* px) {
+  return px[1] == 0 && (px[0] == 0 || px[0] == 255) && (px[2] == 0 || px[2] == 255);
+}
+}  // namespace
 
 int64_t decode_gt(const uint8_t* rgb, int64_t npix, uint8_t* road, uint8_t* valid,
                   int num_threads) {
@@ -13,86 +21,199 @@ int64_t decode_gt(const uint8_t* rgb, int64_t npix, uint8_t* road, uint8_t* vali
 #pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
     reduction(min : first_bad)
   for (int64_t i = 0; i < npix; ++i) {
-    const uint8_t r = rgb[3 * i], g = rgb[3 * i + 1], b = rgb[3 * i + 2];
-    road[i] = b > 0;
-    valid[i] = r > 0;
-    const bool known = g == 0 && (r == 0 || r == 255) && (b == 0 || b == 255);
-    if (!known && i < first_bad) first_bad = i;
+    road[i] = rgb[3 * i + 2] > 0;
+    valid[i] = rgb[3 * i] > 0;
+    if (!kitti_colour(rgb + 3 * i) && i < first_bad) first_bad = i;
   }
   return first_bad == std::numeric_limits<int64_t>::max() ? -1 : first_bad;
 }
 
+namespace {
+// t_k = k / 255 in float64, exactly the benchmark's thresholds; a table keeps
+// divisions out of the per-pixel loop.
+struct ThresholdTable {
+  double t[kThresholds + 1];
+  ThresholdTable() {
+    for (int k = 0; k < kThresholds; ++k) t[k] = k / 255.0;
+    t[kThresholds] = 2.0;  // sentinel above any valid p
+  }
+};
+const ThresholdTable kTable;
+}  // namespace
+
 int confidence_bin(double p) {
   // p * 255 is within one ulp of the exact product, so floor() is off by at
-  // most one; the two checks against k / 255 make the bin exact.
-  int k = static_cast<int>(std::floor(p * 255.0));
-  if (k < 0) k = 0;
+  // most one; the two checks against t_k make the bin exact.
+  int k = static_cast<int>(p * 255.0);  // p >= 0: truncation is floor
   if (k > kThresholds - 1) k = kThresholds - 1;
-  if (k < kThresholds - 1 && p >= (k + 1) / 255.0) ++k;
-  if (k > 0 && p < k / 255.0) --k;
+  if (p >= kTable.t[k + 1]) ++k;
+  if (p < kTable.t[k]) --k;
   return k;
 }
 
 namespace {
-// Each thread fills its own histogram; integer sums make the merge order irrelevant.
-template <class BinOf>
-int64_t histogram_impl(BinOf bin_of, const uint8_t* road, const uint8_t* valid, int64_t n,
-                       Histogram& hist, int num_threads) {
+
+// Bin of element i of a confidence array, or -1 when it is not in [0, 1].
+struct BinU8 {
+  const uint8_t* c;
+  int operator()(int64_t i) const { return c[i]; }
+};
+template <class T>
+struct BinFloat {
+  const T* c;
+  int operator()(int64_t i) const {
+    const double p = static_cast<double>(c[i]);
+    if (!(p >= 0.0 && p <= 1.0)) return -1;  // NaN fails both comparisons, so it is rejected too
+    return confidence_bin(p);
+  }
+};
+
+constexpr int64_t kNone = std::numeric_limits<int64_t>::max();
+
+// The shared loop: for sample i, sample_of(i) gives (bin, is_road, is_valid) or
+// bin < 0 for a bad confidence. Each thread fills its own histogram; integer
+// sums make the merge order irrelevant, so any thread count gives the same counts.
+template <class Sample>
+int64_t histogram_loop(Sample sample_of, int64_t n, Histogram& hist, int num_threads) {
   hist = Histogram{};
-  int64_t first_bad = std::numeric_limits<int64_t>::max();
+  int64_t first_bad = kNone;
 #pragma omp parallel num_threads(resolve_threads(num_threads))
   {
-    Histogram local;
-    int64_t bad = std::numeric_limits<int64_t>::max();
+    int64_t local[2 * kThresholds] = {};  // [other | road]
+    int64_t bad = kNone;
 #pragma omp for schedule(static) nowait
     for (int64_t i = 0; i < n; ++i) {
-      const int k = bin_of(i);
+      int road = 0, valid = 0;
+      const int k = sample_of(i, road, valid);
       if (k < 0) {
         if (i < bad) bad = i;
         continue;
       }
-      if (valid && !valid[i]) continue;
-      if (road[i])
-        ++local.road[k];
-      else
-        ++local.other[k];
+      // Branch-free: road samples go to the upper half, invalid ones add 0.
+      local[k + road * kThresholds] += valid;
     }
 #pragma omp critical(sneroadseg_kitti_hist)
     {
       for (int k = 0; k < kThresholds; ++k) {
-        hist.road[k] += local.road[k];
-        hist.other[k] += local.other[k];
+        hist.other[k] += local[k];
+        hist.road[k] += local[kThresholds + k];
       }
       if (bad < first_bad) first_bad = bad;
     }
   }
-  return first_bad == std::numeric_limits<int64_t>::max() ? -1 : first_bad;
+  return first_bad == kNone ? -1 : first_bad;
 }
+
+template <class BinOf>
+int64_t histogram_masks(BinOf bin_of, const uint8_t* road, const uint8_t* valid, int64_t n,
+                        Histogram& hist, int num_threads) {
+  return histogram_loop(
+      [&](int64_t i, int& r, int& v) {
+        r = road[i] != 0;
+        v = valid ? valid[i] != 0 : 1;
+        return bin_of(i);
+      },
+      n, hist, num_threads);
+}
+
+// Blocks of 16 pixels are checked byte-wise without branches (each byte must
+// be 0 or 255, and G must be 0), which vectorises; only a block that fails is
+// searched pixel by pixel for the first bad one.
+int64_t first_bad_colour(const uint8_t* rgb, int64_t npix, int num_threads) {
+  constexpr int64_t kBlock = 16;
+  const int64_t nblocks = npix / kBlock;
+  int64_t first = kNone;
+#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
+    reduction(min : first)
+  for (int64_t blk = 0; blk < nblocks; ++blk) {
+    const uint8_t* p = rgb + 3 * kBlock * blk;
+    unsigned bad = 0;
+    for (int j = 0; j < 3 * kBlock; ++j) {
+      const unsigned x = p[j];
+      const unsigned is_g = (j % 3) == 1;
+      bad |= (x != 0) & ((x != 255) | is_g);
+    }
+    if (bad) {
+      for (int64_t i = blk * kBlock; i < (blk + 1) * kBlock; ++i)
+        if (!kitti_colour(rgb + 3 * i)) {
+          if (i < first) first = i;
+          break;
+        }
+    }
+  }
+  if (first == kNone)
+    for (int64_t i = nblocks * kBlock; i < npix; ++i)
+      if (!kitti_colour(rgb + 3 * i)) {
+        first = i;
+        break;
+      }
+  return first == kNone ? -1 : first;
+}
+
+template <class BinOf>
+int64_t histogram_gt_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix, const int64_t* lookup,
+                          int64_t ncells, bool conf_per_cell, Histogram& hist,
+                          int64_t* bad_colour, int num_threads) {
+  // valid = R > 0, road = B > 0, as the benchmark reads its ground truth.
+  *bad_colour = first_bad_colour(rgb, npix, num_threads);
+  if (!lookup) {
+    return histogram_loop(
+        [&](int64_t i, int& r, int& v) {
+          const uint8_t* px = rgb + 3 * i;
+          r = px[2] > 0;
+          v = px[0] > 0;
+          return bin_of(i);
+        },
+        npix, hist, num_threads);
+  }
+  return histogram_loop(
+      [&](int64_t i, int& r, int& v) {
+        const int64_t s = lookup[i];
+        if (s < 0) return 0;  // no image pixel: r = v = 0, counts nothing
+        const uint8_t* px = rgb + 3 * s;
+        r = px[2] > 0;
+        v = px[0] > 0;
+        return bin_of(conf_per_cell ? i : s);
+      },
+      ncells, hist, num_threads);
+}
+
 }  // namespace
 
 int64_t histogram_u8(const uint8_t* conf, const uint8_t* road, const uint8_t* valid, int64_t n,
                      Histogram& hist, int num_threads) {
-  return histogram_impl([conf](int64_t i) { return static_cast<int>(conf[i]); }, road, valid, n,
-                        hist, num_threads);
+  return histogram_masks(BinU8{conf}, road, valid, n, hist, num_threads);
 }
 
 template <class T>
 int64_t histogram_float(const T* conf, const uint8_t* road, const uint8_t* valid, int64_t n,
                         Histogram& hist, int num_threads) {
-  return histogram_impl(
-      [conf](int64_t i) {
-        const double p = static_cast<double>(conf[i]);
-        // NaN fails both comparisons, so it is rejected too.
-        if (!(p >= 0.0 && p <= 1.0)) return -1;
-        return confidence_bin(p);
-      },
-      road, valid, n, hist, num_threads);
+  return histogram_masks(BinFloat<T>{conf}, road, valid, n, hist, num_threads);
 }
 
 template int64_t histogram_float<float>(const float*, const uint8_t*, const uint8_t*, int64_t,
                                         Histogram&, int);
 template int64_t histogram_float<double>(const double*, const uint8_t*, const uint8_t*, int64_t,
                                          Histogram&, int);
+
+template <class T>
+int64_t histogram_gt(const T* conf, const uint8_t* rgb, int64_t npix, const int64_t* lookup,
+                     int64_t ncells, bool conf_per_cell, Histogram& hist,
+                     int64_t* bad_colour, int num_threads) {
+  if constexpr (std::is_same_v<T, uint8_t>)
+    return histogram_gt_impl(BinU8{conf}, rgb, npix, lookup, ncells, conf_per_cell, hist,
+                             bad_colour, num_threads);
+  else
+    return histogram_gt_impl(BinFloat<T>{conf}, rgb, npix, lookup, ncells, conf_per_cell, hist,
+                             bad_colour, num_threads);
+}
+
+template int64_t histogram_gt<uint8_t>(const uint8_t*, const uint8_t*, int64_t, const int64_t*,
+                                       int64_t, bool, Histogram&, int64_t*, int);
+template int64_t histogram_gt<float>(const float*, const uint8_t*, int64_t, const int64_t*,
+                                     int64_t, bool, Histogram&, int64_t*, int);
+template int64_t histogram_gt<double>(const double*, const uint8_t*, int64_t, const int64_t*,
+                                      int64_t, bool, Histogram&, int64_t*, int);
 
 Counts counts_from_histogram(const Histogram& hist) {
   Counts c;

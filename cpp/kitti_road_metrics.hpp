@@ -32,6 +32,18 @@ template <class T>
 int64_t histogram_float(const T* conf, const uint8_t* road, const uint8_t* valid, int64_t n,
                         Histogram& hist, int num_threads);
 
+// Counts straight from a ground-truth RGB image, without intermediate masks:
+// the fused path of an evaluation. With lookup == nullptr every pixel is a
+// sample (perspective); otherwise each of the ncells lookup entries >= 0 is
+// (BEV), and the confidence is indexed by the source pixel, or by the cell
+// when conf_per_cell (a prediction already in BEV). Returns the first bad
+// confidence index (as histogram_float) and sets *first_bad_colour to the first
+// pixel of the whole image that is not a KITTI colour (-1 if none).
+template <class T>
+int64_t histogram_gt(const T* conf, const uint8_t* rgb, int64_t npix, const int64_t* lookup,
+                     int64_t ncells, bool conf_per_cell, Histogram& hist,
+                     int64_t* first_bad_colour, int num_threads);
+
 struct Counts {
   std::array<int64_t, kThresholds> fn{};  // road with p < t_k
   std::array<int64_t, kThresholds> fp{};  // non-road with p >= t_k

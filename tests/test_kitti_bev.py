@@ -146,3 +146,65 @@ def test_points_behind_the_camera_are_invalid():
     tr = np.array([[20.0, -26, 0], [0, -15, 20], [0, -1, 0]])
     assert (_core.kitti_bev_lookup(tr, 53, 37, 0) == -1).all()
     assert (ref.bev_lookup(tr, 53, 37) == -1).all()
+
+
+def _ref_counts(conf, rgb, lookup):
+    """The reference path: gather (if BEV), decode the colours, count."""
+    if lookup is not None:
+        rgb = ref.bev_gather(rgb, lookup)
+        if conf.shape != (800, 400):
+            conf = ref.bev_gather(conf, lookup)
+    road, valid, _ = ref.decode_gt(rgb)
+    return ref.frame_counts(conf, road, valid)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32, np.float64])
+def test_fused_counts_match_the_reference_path(frames, dtype):
+    rng = np.random.default_rng(7)
+    for f in frames[::40]:
+        rgb = read_rgb(f.gt)
+        h, w = rgb.shape[:2]
+        conf = rng.random((h, w))
+        conf = (conf * 255).astype(np.uint8) if dtype == np.uint8 else conf.astype(dtype)
+        lk = bev_lookup(Calibration.from_file(f.calib), (w, h)).index
+        for lookup, c in ((None, conf), (lk, conf), (lk, ref.bev_gather(conf, lk))):
+            got = _core.kitti_gt_counts(c, rgb, lookup, 0)
+            want = _ref_counts(c, rgb, lookup)
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+            assert got[2:4] == want[2:4] and got[4] == -1
+            one = _core.kitti_gt_counts(c, rgb, lookup, 1)
+            np.testing.assert_array_equal(one[0], got[0])
+
+
+def test_fused_counts_find_the_first_bad_colour():
+    rng = np.random.default_rng(2)
+    colours = np.array([(255, 0, 255), (255, 0, 0), (0, 0, 0), (0, 0, 255)], np.uint8)
+    tr = np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]])
+    for trial in range(60):
+        h, w = rng.integers(1, 40, 2)
+        rgb = colours[rng.integers(0, 4, (h, w))]
+        for _ in range(rng.integers(0, 3)):       # a few off-colour pixels, or none
+            rgb[rng.integers(0, h), rng.integers(0, w)] = rng.integers(0, 256, 3)
+        _, _, first = ref.decode_gt(rgb)
+        conf = np.zeros((h, w), np.uint8)
+        threads = 1 + trial % 2
+        assert _core.kitti_gt_counts(conf, rgb, None, threads)[4] == first
+        assert _core.kitti_decode_gt(rgb, threads)[2] == first
+        lk = _core.kitti_bev_lookup(tr, w, h, 1)
+        assert _core.kitti_gt_counts(conf, rgb, lk, threads)[4] == first
+
+
+def test_fused_counts_bad_inputs():
+    rgb = np.zeros((37, 53, 3), np.uint8)
+    lk = _core.kitti_bev_lookup(np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]]), 53, 37, 0)
+    with pytest.raises(ValueError, match="confidence is 52 x 37, ground truth is 53 x 37"):
+        _core.kitti_gt_counts(np.zeros((37, 52), np.uint8), rgb, None, 0)
+    with pytest.raises(ValueError, match="or 400 x 800 in BEV"):
+        _core.kitti_gt_counts(np.zeros((37, 52), np.uint8), rgb, lk, 0)
+    with pytest.raises(ValueError, match="lookup does not fit"):
+        _core.kitti_gt_counts(np.zeros((10, 10), np.uint8), rgb[:10, :10], lk, 0)
+    with pytest.raises(ValueError, match="gt_rgb must be an H x W x 3 uint8"):
+        _core.kitti_gt_counts(np.zeros((37, 53), np.uint8), rgb[..., 0], None, 0)
+    with pytest.raises(ValueError, match="finite and in"):
+        _core.kitti_gt_counts(np.full((37, 53), np.nan, np.float32), rgb, None, 0)

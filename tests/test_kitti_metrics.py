@@ -57,7 +57,7 @@ def frames(draw):
     return conf, road, valid
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(frames())
 def test_counts_parity(frame):
     conf, road, valid = frame

@@ -27,10 +27,10 @@ import numpy as np
 
 from .. import _core
 from ..io import read_rgb
-from .bev import BEV_HEIGHT, BEV_WIDTH, bev_lookup, to_bev
+from .bev import BEV_HEIGHT, BEV_WIDTH, bev_lookup
 from .calibration import Calibration
 from .dataset import Frame, KittiRoad
-from .groundtruth import decode_gt, read_confidence
+from .groundtruth import colour_error, read_confidence
 from .metrics import Accumulator, Metrics
 
 PathLike = str | os.PathLike
@@ -69,18 +69,19 @@ def frame_counts(frame: Frame, pred: PathLike | np.ndarray, space: str = "bev",
         expected = f"{w} x {h}" + (f" (or {BEV_WIDTH} x {BEV_HEIGHT} in BEV)" if space == "bev" else "")
         raise ValueError(f"{pred_name}: prediction is {conf.shape[1]} x {conf.shape[0]}, "
                          f"ground truth {frame.gt} is {expected}")
+    lookup = None
     if space == "bev":
         if frame.calib is None:
             raise FileNotFoundError(f"frame {frame.name} has no calib file; BEV needs it")
-        lookup = bev_lookup(Calibration.from_file(frame.calib), (w, h), num_threads=num_threads)
-        rgb = to_bev(rgb, lookup, num_threads=num_threads)
-        if not in_bev:
-            conf = to_bev(conf, lookup, num_threads=num_threads)
-    road, valid = decode_gt(rgb, name=str(frame.gt), num_threads=num_threads)
+        lookup = bev_lookup(Calibration.from_file(frame.calib), (w, h), num_threads=num_threads).index
+    # One fused C++ pass: colours checked, the BEV cells sampled, the histogram filled.
     try:
-        return _core.kitti_frame_counts(conf, road, valid, num_threads)
+        fn, fp, pos, neg, bad = _core.kitti_gt_counts(conf, rgb, lookup, num_threads)
     except ValueError as exc:
         raise ValueError(f"{pred_name}: {exc}") from None
+    if bad >= 0:
+        raise colour_error(str(frame.gt), rgb, bad)
+    return fn, fp, pos, neg
 
 
 def evaluate_frames(frames: Sequence[Frame], predictions: Mapping[str, PathLike | np.ndarray],

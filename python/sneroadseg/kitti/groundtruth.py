@@ -55,11 +55,16 @@ def decode_gt(rgb: np.ndarray, *, name: str = "rgb", num_threads: int = 0
 
     road, valid, bad = kitti_decode_gt(a, num_threads)
     if bad >= 0:
-        y, x = divmod(int(bad), a.shape[1])
-        raise ValueError(
-            f"{name}: pixel (row {y}, col {x}) has colour {tuple(int(c) for c in a[y, x])}, "
-            "not one of the KITTI ground-truth colours (magenta, red, black, blue)")
+        raise colour_error(name, a, bad)
     return road, valid
+
+
+def colour_error(name: str, rgb: np.ndarray, flat_index: int) -> ValueError:
+    """The error for a pixel (given by its flat index) that is not a KITTI colour."""
+    y, x = divmod(int(flat_index), rgb.shape[1])
+    return ValueError(
+        f"{name}: pixel (row {y}, col {x}) has colour {tuple(int(c) for c in rgb[y, x])}, "
+        "not one of the KITTI ground-truth colours (magenta, red, black, blue)")
 
 
 def encode_gt(road: np.ndarray, valid: np.ndarray, excluded: np.ndarray | None = None) -> np.ndarray:
