@@ -10,24 +10,24 @@ from sneroadseg.model.checkpoint import (  # noqa: E402
     load_checkpoint, load_weights, model_from_checkpoint, save_checkpoint,
 )
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # 2 spin-waiting threads cost more than they save on a shared machine
 
 
 def _inputs(seed=0):
     g = torch.Generator().manual_seed(seed)
-    return torch.rand(1, 3, 64, 64, generator=g), torch.rand(1, 3, 64, 64, generator=g) * 2 - 1
+    return torch.rand(2, 3, 32, 32, generator=g), torch.rand(2, 3, 32, 32, generator=g) * 2 - 1
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A 4-level model after two SGD steps, saved with optimizer and scheduler state."""
+    """A 4-level model after one SGD step, saved with optimizer and scheduler state."""
     torch.manual_seed(0)
     model = RoadSegPlus("resnet18", levels=4, normalize="imagenet")
     opt = torch.optim.SGD(model.parameters(), lr=1e-2, momentum=0.9, weight_decay=5e-4)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=25, gamma=0.9)
     rgb, nrm = _inputs()
     label = (rgb[:, 0] > 0.5).long()
-    for _ in range(2):
+    for _ in range(1):
         opt.zero_grad()
         sum(torch.nn.functional.cross_entropy(y, label) for y in model(rgb, nrm)).backward()
         opt.step()
@@ -61,13 +61,16 @@ def test_plain_weights_only_load_and_contents(trained):
     ckpt = load_checkpoint(path)
     assert set(ckpt) >= {"config", "state_dict", "extra", "optimizer", "scheduler", "epoch"}
     # optimizer state resumes: momentum buffers equal
-    fresh = RoadSegPlus("resnet18", levels=4, normalize="imagenet")
+    with torch.device("meta"):  # skeleton only: load_weights must fill it
+        fresh = RoadSegPlus("resnet18", levels=4, normalize="imagenet")
+    fresh = fresh.to_empty(device="cpu")
     load_weights(fresh, ckpt)
+    assert torch.equal(fresh.heads[0].conv.weight, model.heads[0].conv.weight)
     opt2 = torch.optim.SGD(fresh.parameters(), lr=1e-2, momentum=0.9, weight_decay=5e-4)
     opt2.load_state_dict(ckpt["optimizer"])
     b1 = opt.state_dict()["state"][0]["momentum_buffer"]
     assert torch.equal(opt2.state_dict()["state"][0]["momentum_buffer"], b1)
-    assert ckpt["scheduler"]["last_epoch"] == 2
+    assert ckpt["scheduler"]["last_epoch"] == 1
 
 
 def test_wrong_architecture_says_what_differs(trained, tmp_path):
@@ -93,7 +96,7 @@ def test_wrong_architecture_says_what_differs(trained, tmp_path):
     with pytest.raises(ValueError, match="levels must be an integer in 1..4"):
         model_from_checkpoint(path, levels=5)
     with pytest.raises(ValueError, match="levels: checkpoint 4 vs model 5"):
-        load_weights(RoadSegPlus("resnet18", normalize="imagenet"), path)
+        load_weights(RoadSegPlus("resnet18", levels=5, normalize="imagenet"), path)
 
 
 def test_not_a_checkpoint(tmp_path):

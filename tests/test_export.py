@@ -11,7 +11,7 @@ from sneroadseg.model import RoadSegPlus  # noqa: E402
 from sneroadseg.model.checkpoint import save_checkpoint  # noqa: E402
 from sneroadseg.model.export import export_onnx, export_torchscript  # noqa: E402
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # 2 spin-waiting threads cost more than they save on a shared machine
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def model():
     m = RoadSegPlus("resnet18", levels=3, normalize="imagenet")
     m.train()
     with torch.no_grad():  # non-trivial BN statistics
-        m(torch.rand(2, 3, 64, 64), torch.rand(2, 3, 64, 64) * 2 - 1)
+        m(torch.rand(2, 3, 32, 32), torch.rand(2, 3, 32, 32) * 2 - 1)
     return m.eval()
 
 
@@ -32,16 +32,16 @@ def _inputs(h, w, seed=3):
 def test_onnx_matches_pytorch(model, tmp_path):
     ort = pytest.importorskip("onnxruntime")
     path = tmp_path / "m.onnx"
-    err = export_onnx(model, path, levels=2, size=(64, 64))
+    err = export_onnx(model, path, levels=2, size=(32, 32))
     assert err is not None and err <= 1e-4
     assert not model.training  # exporting leaves the caller's model as it was
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     assert [i.name for i in sess.get_inputs()] == ["rgb", "normals"]
     # dynamic batch and size: another multiple of 32, batch 2
-    rgb, nrm = _inputs(96, 128)
+    rgb, nrm = _inputs(64, 96)
     (got,) = sess.run(["prob"], {"rgb": rgb.numpy(), "normals": nrm.numpy()})
     want = model.predict(rgb, nrm, levels=2).numpy()
-    assert got.shape == (2, 96, 128)
+    assert got.shape == (2, 64, 96)
     assert np.max(np.abs(got - want)) <= 1e-4
     # the level-2 graph holds no level-3 weights
     import onnx
@@ -53,7 +53,7 @@ def test_onnx_matches_pytorch(model, tmp_path):
 @pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
 def test_torchscript_matches_pytorch(model, tmp_path):
     path = tmp_path / "m.pt"
-    assert export_torchscript(model, path, levels=1, size=(64, 64)) <= 1e-6
+    assert export_torchscript(model, path, levels=1, size=(32, 32)) <= 1e-6
     loaded = torch.jit.load(str(path))
     rgb, nrm = _inputs(32, 96)
     torch.testing.assert_close(loaded(rgb, nrm), model.predict(rgb, nrm, levels=1))
@@ -61,7 +61,7 @@ def test_torchscript_matches_pytorch(model, tmp_path):
 
 def test_export_cli(model, tmp_path, capsys):
     ck = tmp_path / "best.pt"
-    save_checkpoint(ck, model, extra={"input_size": [64, 32]})
+    save_checkpoint(ck, model, extra={"input_size": [64, 32]})  # W x H
     onnx_path, ts_path = tmp_path / "out" / "r.onnx", tmp_path / "out" / "r.pt"
     rc = main(["export", "--checkpoint", str(ck), "--levels", "1", "--onnx", str(onnx_path),
                "--torchscript", str(ts_path)])

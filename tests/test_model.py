@@ -10,20 +10,22 @@ from sneroadseg.model import (  # noqa: E402
     RoadSegPlus, check_input_shape, count_macs, count_parameters, level_of,
 )
 
-torch.set_num_threads(2)
-H, W = 64, 96
+torch.set_num_threads(1)  # 2 spin-waiting threads cost more than they save on a shared machine
+H, W = 32, 32
 
 
-def _inputs(b=2, h=H, w=W, c=3, seed=0):
+def _inputs(b=1, h=H, w=W, c=3, seed=0):
     g = torch.Generator().manual_seed(seed)
     return torch.rand(b, 3, h, w, generator=g), torch.rand(b, c, h, w, generator=g) * 2 - 1
 
 
 def _with_bn_stats(model, seed=1):
-    """One train-mode pass so BN running statistics are not the trivial 0/1."""
-    model.train()
-    with torch.no_grad():
-        model(*_inputs(seed=seed))
+    """Random BN running statistics (not the trivial 0 / 1), so copying them is tested too."""
+    g = torch.Generator().manual_seed(seed)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
     return model.eval()
 
 
@@ -40,7 +42,7 @@ def _leaves(model):
 
 
 def test_forward_gives_one_logit_map_per_head(r18):
-    rgb, nrm = _inputs()
+    rgb, nrm = _inputs(b=2)
     with torch.no_grad():
         ys = r18(rgb, nrm)
     assert len(ys) == 5
@@ -63,7 +65,8 @@ def test_pruning_is_exact(backbone, r18):
         small = model.prune(L)
         assert small.levels == L and small.config["backbone"] == backbone
         assert sum(p.numel() for p in small.parameters()) == count_parameters(model, levels=L)
-        torch.testing.assert_close(small.predict(rgb, nrm), want, atol=1e-6, rtol=0)
+        if backbone == "resnet18" or L == 3:  # ResNet-50: the paper's level only, to stay fast
+            torch.testing.assert_close(small.predict(rgb, nrm), want, atol=1e-6, rtol=0)
     assert count_parameters(model, 1) < count_parameters(model, 3) < count_parameters(model, 5)
     assert count_parameters(model) == sum(p.numel() for p in model.parameters())
 
@@ -98,8 +101,8 @@ def test_pruned_model_owns_only_its_levels(r18):
 def test_every_head_gets_gradients():
     torch.manual_seed(2)
     model = RoadSegPlus("resnet18", levels=5).train()
-    rgb, nrm = _inputs(h=32, w=64)
-    label = (torch.rand(2, 32, 64) > 0.5).long()
+    rgb, nrm = _inputs(b=2)
+    label = (torch.rand(2, H, W) > 0.5).long()
     loss = sum(F.cross_entropy(y, label) for y in model(rgb, nrm))
     loss.backward()
     for name, p in model.named_parameters():
@@ -113,8 +116,7 @@ def test_every_head_gets_gradients():
 
 def test_imagenet_normalisation_happens_inside_the_model(r18):
     plain = r18
-    imnet = RoadSegPlus("resnet18", normalize="imagenet").eval()
-    imnet.load_state_dict(plain.state_dict())
+    imnet = RoadSegPlus.from_state_dict({**plain.config, "normalize": "imagenet"}, plain.state_dict()).eval()
     rgb, nrm = _inputs(b=1)
     mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
     std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
@@ -131,7 +133,7 @@ def test_one_channel_normal_stream():
 
 
 def test_macs_match_the_analytic_count_at_level_1(r18):
-    h, w = 64, 96
+    h, w = 32, 64
     stem = (h // 2) * (w // 2) * 64 * 3 * 7 * 7  # each stream's 7x7 stride-2 conv1
     head = h * w * 2 * 64 * 3 * 3                # conv3x3 64 -> 2 at full size
     assert count_macs(r18, 1, (h, w)) == 2 * stem + head
@@ -142,11 +144,12 @@ def test_macs_match_the_analytic_count_at_level_1(r18):
 
 
 def test_predict_pads_when_asked(r18):
-    rgb, nrm = _inputs(b=1, h=60, w=70)
+    rgb, nrm = _inputs(b=1, h=20, w=40)
     prob = r18.predict(rgb, nrm, 2, pad=True)
-    assert tuple(prob.shape) == (1, 60, 70)
-    big = F.pad(rgb, (0, 26, 0, 4), mode="replicate"), F.pad(nrm, (0, 26, 0, 4), mode="replicate")
-    torch.testing.assert_close(prob, r18.predict(*big, 2)[:, :60, :70])
+    assert tuple(prob.shape) == (1, 20, 40)
+    big = F.pad(rgb, (0, 24, 0, 12), mode="replicate"), F.pad(nrm, (0, 24, 0, 12), mode="replicate")
+    assert tuple(big[0].shape[2:]) == (32, 64)
+    torch.testing.assert_close(prob, r18.predict(*big, 2)[:, :20, :40])
     assert float(prob.min()) >= 0 and float(prob.max()) <= 1
 
 

@@ -7,34 +7,39 @@ torch = pytest.importorskip("torch")
 
 from sneroadseg.model import ENCODERS, build_encoder, load_pretrained  # noqa: E402
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # 2 spin-waiting threads cost more than they save on a shared machine
 
 
-def _torchvision_format(enc, seed):
-    """A state dict shaped like torchvision's resnetXX().state_dict(), with the fc classifier."""
-    torch.manual_seed(seed)
-    state = {k: torch.randn_like(v.float()).to(v.dtype) if v.is_floating_point() else v.clone()
-             for k, v in enc.state_dict().items()}
-    state["fc.weight"] = torch.randn(1000, ENCODERS_WIDTH[enc_name(enc)])
-    state["fc.bias"] = torch.randn(1000)
+def _skeleton(name, **kw):
+    """An encoder with uninitialised storage: building deep ones without paying for random init."""
+    with torch.device("meta"):
+        enc = build_encoder(name, **kw)
+    return enc.to_empty(device="cpu")
+
+
+def _torchvision_format(name):
+    """A state dict shaped like torchvision's resnetXX().state_dict(), with the fc classifier.
+
+    Every tensor gets its own constant (its index), so a key loaded into the
+    wrong place, or not loaded, shows up in the comparison.
+    """
+    state = _skeleton(name).state_dict()
+    for i, v in enumerate(state.values()):
+        v.fill_(i + 1)
+    state["fc.weight"] = torch.ones(1000, ENCODERS[name].widths[4])
+    state["fc.bias"] = torch.zeros(1000)
     return state
-
-
-ENCODERS_WIDTH = {name: spec.widths[4] for name, spec in ENCODERS.items()}
-
-
-def enc_name(enc):
-    return enc._test_name
 
 
 @pytest.mark.parametrize("name", ["resnet18", "resnet34", "resnet50", "resnet101", "resnet152"])
 def test_torchvision_state_dict_loads_into_each_encoder(tmp_path, name):
-    source = build_encoder(name)
-    source._test_name = name
-    state = _torchvision_format(source, seed=len(name))
+    state = _torchvision_format(name)
     path = tmp_path / f"{name}.pth"
     torch.save(state, path)
-    target = load_pretrained(build_encoder(name), path)
+    target = _skeleton(name)
+    for v in target.state_dict().values():
+        v.zero_()  # loading must overwrite every tensor
+    target = load_pretrained(target, path)
     got = target.state_dict()
     assert set(got) == set(state) - {"fc.weight", "fc.bias"}
     for k, v in got.items():
@@ -43,8 +48,9 @@ def test_torchvision_state_dict_loads_into_each_encoder(tmp_path, name):
 
 def test_key_names_and_counts_are_torchvision_s():
     # Facts about torchvision's ResNets: 122 / 320 state-dict entries including fc.weight, fc.bias.
-    r18 = build_encoder("resnet18").state_dict()
-    r50 = build_encoder("resnet50").state_dict()
+    with torch.device("meta"):  # names and shapes only
+        r18 = build_encoder("resnet18").state_dict()
+        r50 = build_encoder("resnet50").state_dict()
     assert len(r18) + 2 == 122 and len(r50) + 2 == 320
     assert tuple(r18["conv1.weight"].shape) == (64, 3, 7, 7)
     assert tuple(r18["layer1.0.conv1.weight"].shape) == (64, 64, 3, 3)
@@ -55,17 +61,15 @@ def test_key_names_and_counts_are_torchvision_s():
     assert tuple(r50["layer1.0.downsample.0.weight"].shape) == (256, 64, 1, 1)
     assert tuple(r50["layer2.0.conv2.weight"].shape) == (128, 128, 3, 3)  # stride on the 3x3 (v1.5)
     assert tuple(r50["layer4.2.conv3.weight"].shape) == (2048, 512, 1, 1)
-    assert build_encoder("resnet50").layer2[0].conv2.stride == (2, 2)
+    assert _skeleton("resnet50").layer2[0].conv2.stride == (2, 2)
 
 
 def test_feature_widths_and_strides():
-    x = torch.zeros(1, 3, 64, 64)
     for name, spec in ENCODERS.items():
-        if name in ("resnet101", "resnet152"):
-            continue  # same stages as resnet50, only deeper
-        feats = build_encoder(name).eval().levels(x)
+        with torch.device("meta"):  # shape propagation only
+            feats = build_encoder(name).eval().levels(torch.zeros(1, 3, 32, 32))
         assert [f.shape[1] for f in feats] == list(spec.widths)
-        assert [f.shape[2] for f in feats] == [32, 16, 8, 4, 2]
+        assert [f.shape[2] for f in feats] == [16, 8, 4, 2, 1]
 
 
 def test_three_channel_weights_into_a_one_channel_stem(tmp_path):
@@ -75,7 +79,7 @@ def test_three_channel_weights_into_a_one_channel_stem(tmp_path):
     depth = load_pretrained(build_encoder("resnet18", in_channels=1, num_levels=2), path)
     torch.testing.assert_close(depth.conv1.weight, rgb.conv1.weight.sum(dim=1, keepdim=True))
     # a grey image gives the same response as the RGB stem on R = G = B
-    grey = torch.rand(1, 1, 64, 64)
+    grey = torch.rand(1, 1, 32, 32)
     rgb.eval(), depth.eval()
     torch.testing.assert_close(depth.level(0, grey), rgb.level(0, grey.repeat(1, 3, 1, 1)), atol=1e-5, rtol=1e-5)
 

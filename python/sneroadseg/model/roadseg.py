@@ -132,9 +132,6 @@ class RoadSegPlus(nn.Module):
         self.normal_encoder = build_encoder(backbone, normal_channels, levels)
         self.decoder = NestedDecoder(spec.widths, levels)
         self.heads = nn.ModuleList(Head(spec.widths[0]) for _ in range(levels))
-        # Not persistent: derived from `normalize`, which the checkpoint's config carries.
-        self.register_buffer("rgb_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("rgb_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     @property
     def config(self) -> dict:
@@ -171,7 +168,11 @@ class RoadSegPlus(nn.Module):
     def _encode(self, rgb: torch.Tensor, normals: torch.Tensor, levels: int) -> list[torch.Tensor]:
         """Fused features F^{0..levels-1,0}: the RGB stream continues with rgb + normal."""
         if self.normalize == "imagenet":
-            rgb = (rgb - self.rgb_mean.to(rgb.dtype)) / self.rgb_std.to(rgb.dtype)
+            # Constants made per call rather than buffers: no state to go stale
+            # (e.g. after `to_empty`), and they export as graph constants.
+            mean = torch.tensor(IMAGENET_MEAN, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
+            std = torch.tensor(IMAGENET_STD, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
+            rgb = (rgb - mean) / std
         x, n = rgb, normals
         fused = []
         for i in range(levels):
@@ -236,7 +237,7 @@ class RoadSegPlus(nn.Module):
         levels = check_levels(levels, self.levels)
         state = {k: v for k, v in self.state_dict().items() if level_of(k) <= levels}
         small = RoadSegPlus.from_state_dict({**self.config, "levels": levels}, copy.deepcopy(state))
-        return small.to(self.rgb_mean.device).train(self.training)
+        return small.train(self.training)
 
     @classmethod
     def from_state_dict(cls, config: dict, state: dict) -> "RoadSegPlus":
@@ -248,8 +249,4 @@ class RoadSegPlus(nn.Module):
         with torch.device("meta"):
             model = cls(**config)
         model.load_state_dict(state, strict=True, assign=True)
-        # the non-persistent normalisation constants are not in `state`
-        device = next(iter(state.values())).device if state else torch.device("cpu")
-        model.rgb_mean = torch.tensor(IMAGENET_MEAN, device=device).view(1, 3, 1, 1)
-        model.rgb_std = torch.tensor(IMAGENET_STD, device=device).view(1, 3, 1, 1)
         return model
