@@ -142,7 +142,11 @@ def cast_primitives(primitives, o: np.ndarray, d: np.ndarray, t_min: float = 1e-
     prim = np.full(n, -1, np.int32)
     part = np.zeros(n, np.int8)
     blocks = None
-    for k, p in enumerate(primitives):
+    order = range(len(primitives))
+    if any_hit:  # small, culled objects first: the big road surface then sees fewer open rays
+        order = sorted(order, key=lambda k: primitives[k].bound is None)
+    for k in order:
+        p = primitives[k]
         bound = p.bound
         idx = None
         if bound is not None:

@@ -31,6 +31,10 @@ KITTI_FX, KITTI_FY, KITTI_U0, KITTI_V0 = 721.5377, 721.5377, 609.5593, 172.854
 
 DEPTH_NOISE_MODELS = ("none", "stereo", "dropout", "stereo+dropout")
 
+#: Rays are cast in chunks of this many: every temporary array then stays in
+#: the CPU cache, which makes NumPy's passes over them about twice as fast.
+CHUNK = 32768
+
 
 @dataclass(frozen=True)
 class SceneConfig:
@@ -125,6 +129,13 @@ class Scene:
             raise ValueError(f"origins must be one point or one per ray, got {o.shape[0]} for {d.shape[0]} rays")
         if not (np.all(np.isfinite(o)) and np.all(np.isfinite(d))):
             raise ValueError("origins and directions must be finite")
+        parts = [self._cast_chunk(o if o.shape[0] == 1 else o[a:a + CHUNK], d[a:a + CHUNK], t_min)
+                 for a in range(0, max(len(d), 1), CHUNK)]
+        if len(parts) == 1:
+            return parts[0]
+        return Hits(**{f: np.concatenate([getattr(h, f) for h in parts]) for f in Hits.__dataclass_fields__})
+
+    def _cast_chunk(self, o: np.ndarray, d: np.ndarray, t_min: float) -> Hits:
         hits = cast_primitives(self.primitives, g.matmul(o, self.R.T) + self.T, g.matmul(d, self.R.T), t_min)
         hit = np.nonzero(hits.hit)[0]
         point = np.zeros_like(hits.point)
@@ -146,9 +157,14 @@ class Scene:
         The shadow-ray query: any hit will do, so a ray leaves the loop over
         primitives at its first hit.
         """
-        o = np.atleast_2d(np.asarray(origins, np.float64))
-        d = np.broadcast_to(np.asarray(direction, np.float64) @ self.R.T, o.shape)
-        return cast_primitives(self.primitives, g.matmul(o, self.R.T) + self.T, d, t_min, any_hit=True).hit
+        o = g.matmul(np.atleast_2d(np.asarray(origins, np.float64)), self.R.T) + self.T
+        d = np.asarray(direction, np.float64) @ self.R.T
+        out = np.zeros(len(o), bool)
+        for a in range(0, len(o), CHUNK):
+            chunk = o[a:a + CHUNK]
+            out[a:a + CHUNK] = cast_primitives(self.primitives, chunk, np.broadcast_to(d, chunk.shape),
+                                               t_min, any_hit=True).hit
+        return out
 
     def to_road(self, p_cam: np.ndarray) -> np.ndarray:
         return g.matmul(np.atleast_2d(p_cam), self.R.T) + self.T
