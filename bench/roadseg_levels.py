@@ -10,7 +10,7 @@ given a trained checkpoint and a data root, validation MaxF per level.
 
 Timings are interleaved (one run of every level per round, rounds repeated)
 so machine load hits all levels alike; the "x L5" column is the ratio to the
-full network measured in the same rounds.
+deepest level measured in the same rounds.
 """
 from __future__ import annotations
 
@@ -138,13 +138,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"validation: {n} frames of {args.data} at {size}")
 
     head = f"| L | params (M) | GMACs {sizes[0][0]}x{sizes[0][1]} |"
-    head += "".join(f" ms {w}x{h} | x L5 |" for w, h in sizes) + (" val MaxF (%) |" if maxf else "")
+    head += "".join(f" ms {w}x{h} | x L{levels[-1]} |" for w, h in sizes) + (" val MaxF (%) |" if maxf else "")
     print()
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     full = {s: t[-1] for s, t in times.items()}
     for i, L in enumerate(levels):
-        row = f"| {L} | {count_parameters(model, L) / 1e6:.2f} | {count_macs(model, L, (sizes[0][1], sizes[0][0])) / 1e9:.1f} |"
+        row = f"| {L} | {count_parameters(model, L) / 1e6:.2f} | {count_macs(model, L, (sizes[0][1], sizes[0][0])) / 1e9:.2f} |"
         row += "".join(f" {1000 * t[i]:.0f} | {t[i] / full[s]:.2f} |" for s, t in times.items())
         if maxf:
             row += f" {100 * maxf[i]:.2f} |"
