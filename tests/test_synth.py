@@ -219,6 +219,13 @@ def test_bad_arguments_raise_value_error():
         scene.cast(np.zeros((2, 3)), np.ones((5, 3)))
     with pytest.raises(ValueError, match="finite"):
         scene.cast(np.zeros(3), np.full((1, 3), np.nan))
+    with pytest.raises(ValueError, match="non-zero"):
+        scene.cast(np.zeros(3), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="direction"):
+        scene.occluded(np.zeros((2, 3)), np.zeros(3))
+    empty = scene.cast(np.zeros(3), np.zeros((0, 3)))
+    assert empty.t.shape == (0,) and empty.point.shape == (0, 3)
+    assert scene.occluded(np.zeros((0, 3)), np.array([0.0, -1.0, 0.0])).shape == (0,)
     with pytest.raises(ValueError, match="depth"):
         apply_depth_noise(np.zeros(5), "none")
     with pytest.raises(ValueError, match="model"):

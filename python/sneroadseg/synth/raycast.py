@@ -141,6 +141,9 @@ def cast_primitives(primitives, o: np.ndarray, d: np.ndarray, t_min: float = 1e-
     t = np.full(n, np.inf)
     prim = np.full(n, -1, np.int32)
     part = np.zeros(n, np.int8)
+    if n == 0:
+        return Hits(t=t, point=np.zeros((0, 3)), normal=np.zeros((0, 3)), material=np.zeros(0, np.int8),
+                    freespace=np.zeros(0, bool), prim=prim, part=part, tint=np.zeros(0, np.int64))
     blocks = None
     order = range(len(primitives))
     if any_hit:  # small, culled objects first: the big road surface then sees fewer open rays

@@ -99,39 +99,57 @@ class RoadSurface(g.Primitive):
     # -------------------------------------------------------------- intersection
 
     def intersect(self, o, d, t_min):
-        L = self.layout
-        half = L.width / 2
-        oy, oz, dy, dz = o[:, 1], o[:, 2], d[:, 1], d[:, 2]
-        A, B, C = self._s_coeffs(o, d)
         n = len(d)
         best = np.full(n, _INF)
         part = np.zeros(n, np.int8)
 
-        def offer(t, ok, k):
+        def offer(t, ok, k, idx=None):
             tk = np.where(ok & (t > t_min), t, _INF)
-            closer = tk < best
-            best[closer] = tk[closer]
-            part[closer] = k if np.isscalar(k) else k[closer]
+            if idx is None:
+                closer = tk < best
+                best[closer] = tk[closer]
+                part[closer] = k if np.isscalar(k) else k[closer]
+            else:
+                closer = tk < best[idx]
+                best[idx[closer]] = tk[closer]
+                part[idx[closer]] = k if np.isscalar(k) else k[closer]
 
+        A, B, C = self._s_coeffs(o, d)
         with np.errstate(invalid="ignore", divide="ignore"):
-            t0 = -oy / dy
-            s0 = (A * t0 + B) * t0 + C
-            ok = np.isfinite(t0) & self._in_z(oz + t0 * dz) & (np.abs(s0) < L.s_far) & ~self._raised_at(s0)
-            offer(t0, ok, 0)
-            for j, side in enumerate(self.sides):
-                if not side.raised:
-                    continue
-                sg = side.sign
-                th = (-side.curb - oy) / dy
-                sh = (A * th + B) * th + C
-                ok = np.isfinite(th) & self._in_z(oz + th * dz) & (sg * sh >= half) & (sg * sh < L.s_far)
-                offer(th, ok, 1 + j)
-                offer(self._curb(o, d, A, B, C, t0, th, side, t_min), True, 3 + j)
+            # Ground, sidewalks and curbs live in the layer Y in [y_lo, 0]: a ray from above
+            # that does not go down never reaches it (the sky half of an image, shadow rays).
+            y_lo = min([-s.curb for s in self.sides if s.raised] + [0.0])
+            reach = ((d[:, 1] > 0) & (o[:, 1] < 0)) | (o[:, 1] >= y_lo)
+            idx = np.nonzero(reach)[0]
+            if idx.size:
+                oi = o if o.shape[0] == 1 else o[idx]
+                for t, ok, k in self._layer(oi, d[idx], A[idx], B[idx], C[idx], t_min):
+                    offer(t, ok, k, idx)
             for side in self.sides:
                 if side.wall is not None and side.segments:
                     t, k = self._wall(o, d, A, B, C, side, t_min)
                     offer(t, np.isfinite(t), k)
         return best, part
+
+    def _layer(self, o, d, A, B, C, t_min):
+        """Candidate hits ``(t, ok, part)`` with the ground, the raised sidewalks and the curbs."""
+        L = self.layout
+        half = L.width / 2
+        oy, oz, dy, dz = o[:, 1], o[:, 2], d[:, 1], d[:, 2]
+        t0 = -oy / dy
+        s0 = (A * t0 + B) * t0 + C
+        ok = np.isfinite(t0) & self._in_z(oz + t0 * dz) & (np.abs(s0) < L.s_far) & ~self._raised_at(s0)
+        out = [(t0, ok, 0)]
+        for j, side in enumerate(self.sides):
+            if not side.raised:
+                continue
+            sg = side.sign
+            th = (-side.curb - oy) / dy
+            sh = (A * th + B) * th + C
+            ok = np.isfinite(th) & self._in_z(oz + th * dz) & (sg * sh >= half) & (sg * sh < L.s_far)
+            out.append((th, ok, 1 + j))
+            out.append((self._curb(o, d, A, B, C, t0, th, side, t_min), True, 3 + j))
+        return out
 
     def _curb(self, o, d, A, B, C, t0, th, side, t_min):
         """Nearest crossing of ``s = sign * w/2`` while the ray is inside the curb's height band."""

@@ -129,6 +129,8 @@ class Scene:
             raise ValueError(f"origins must be one point or one per ray, got {o.shape[0]} for {d.shape[0]} rays")
         if not (np.all(np.isfinite(o)) and np.all(np.isfinite(d))):
             raise ValueError("origins and directions must be finite")
+        if np.any(np.all(d == 0, axis=1)):
+            raise ValueError("directions must be non-zero")
         parts = [self._cast_chunk(o if o.shape[0] == 1 else o[a:a + CHUNK], d[a:a + CHUNK], t_min)
                  for a in range(0, max(len(d), 1), CHUNK)]
         if len(parts) == 1:
@@ -157,8 +159,14 @@ class Scene:
         The shadow-ray query: any hit will do, so a ray leaves the loop over
         primitives at its first hit.
         """
-        o = g.matmul(np.atleast_2d(np.asarray(origins, np.float64)), self.R.T) + self.T
-        d = np.asarray(direction, np.float64) @ self.R.T
+        o = np.atleast_2d(np.asarray(origins, np.float64))
+        d = np.asarray(direction, np.float64)
+        if o.ndim != 2 or o.shape[1] != 3 or d.shape != (3,):
+            raise ValueError(f"origins must be (n, 3) and direction (3,), got {o.shape} and {d.shape}")
+        if not (np.all(np.isfinite(o)) and np.all(np.isfinite(d)) and np.any(d != 0)):
+            raise ValueError("origins and direction must be finite, direction non-zero")
+        o = g.matmul(o, self.R.T) + self.T
+        d = d @ self.R.T
         out = np.zeros(len(o), bool)
         for a in range(0, len(o), CHUNK):
             chunk = o[a:a + CHUNK]
