@@ -39,8 +39,8 @@ from sneroadseg.kitti import reference as ref  # noqa: E402
 
 def cpp_frame(rgb, conf, calib, space, acc):
     """What sneroadseg.kitti.evaluate does per frame: lookup, then one fused pass."""
-    lk = bev_lookup(calib, (rgb.shape[1], rgb.shape[0]), num_threads=1).index if space == "bev" else None
-    fn, fp, pos, neg, bad = _core.kitti_gt_counts(conf, rgb, lk, 1)
+    tr33 = calib.road_to_image if space == "bev" else None
+    fn, fp, pos, neg, bad = _core.kitti_gt_counts(conf, rgb, tr33=tr33, num_threads=1)
     assert bad < 0
     acc.add_counts(fn, fp, pos, neg)
 

@@ -5,6 +5,7 @@
 #include <pybind11/stl.h>
 
 #include <cmath>
+#include <memory>
 #include <string>
 
 #include "bindings.hpp"
@@ -49,9 +50,8 @@ py::array_t<uint8_t> as_mask(const py::object& obj, const char* name, const py::
                               c);
 }
 
-py::array_t<int64_t> lookup_binding(const py::object& tr33_obj, int64_t width, int64_t height,
-                                    int num_threads) {
-  auto tr = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(tr33_obj);
+Eigen::Matrix3d as_tr33(const py::object& obj) {
+  auto tr = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(obj);
   if (!tr || tr.ndim() != 2 || tr.shape(0) != 3 || tr.shape(1) != 3)
     fail("tr33 must be a 3x3 float array");
   Eigen::Matrix3d t;
@@ -60,16 +60,21 @@ py::array_t<int64_t> lookup_binding(const py::object& tr33_obj, int64_t width, i
       t(i, j) = tr.at(i, j);
       if (!std::isfinite(t(i, j))) fail("tr33 must be finite");
     }
+  return t;
+}
+
+py::array_t<int64_t> lookup_binding(const py::object& tr33_obj, int64_t width, int64_t height,
+                                    int num_threads) {
+  const Eigen::Matrix3d t = as_tr33(tr33_obj);
   if (width < 1 || height < 1 || width > (1 << 20) || height > (1 << 20))
     fail("width and height must be in [1, 2^20], got " + std::to_string(width) + " x " +
          std::to_string(height));
-  std::vector<int64_t> out;
+  py::array_t<int64_t> res({kBevHeight, kBevWidth});
+  int64_t* out = res.mutable_data();
   {
     py::gil_scoped_release release;
-    out = bev_lookup(t, width, height, num_threads);
+    bev_lookup(t, width, height, out, num_threads);
   }
-  py::array_t<int64_t> res({kBevHeight, kBevWidth});
-  std::copy(out.begin(), out.end(), res.mutable_data());
   return res;
 }
 
@@ -180,18 +185,31 @@ py::tuple counts_binding(const py::object& conf_obj, const py::object& road_obj,
   return py::make_tuple(fn, fp, c.pos, c.neg);
 }
 
+// The fused counting paths: by pixel (no BEV), through a stored lookup, or
+// projecting the grid on the fly from tr33.
+struct GtSampling {
+  const int64_t* lookup = nullptr;
+  const BevProjector* proj = nullptr;
+  bool per_cell = false;
+};
+
 template <class T>
-int64_t gt_hist_typed(const py::array& conf, const uint8_t* rgb, int64_t npix, const int64_t* lk,
-                      bool per_cell, Histogram& hist, int64_t* bad_colour, int num_threads) {
+int64_t gt_hist_typed(const py::array& conf, const uint8_t* rgb, int64_t npix,
+                      const GtSampling& how, Histogram& hist, int64_t* bad_colour,
+                      int num_threads) {
   auto c = py::array_t<T, py::array::c_style>::ensure(conf);
   const T* cp = c.data();
   py::gil_scoped_release release;
-  return histogram_gt<T>(cp, rgb, npix, lk, kBevHeight * kBevWidth, per_cell, hist, bad_colour,
-                         num_threads);
+  if (how.proj)
+    return histogram_gt_bev<T>(cp, rgb, npix, *how.proj, how.per_cell, hist, bad_colour,
+                               num_threads);
+  return histogram_gt<T>(cp, rgb, npix, how.lookup, kBevHeight * kBevWidth, how.per_cell, hist,
+                         bad_colour, num_threads);
 }
 
 py::tuple gt_counts_binding(const py::object& conf_obj, const py::object& rgb_obj,
-                            const py::object& lookup_obj, int num_threads) {
+                            const py::object& lookup_obj, const py::object& tr33_obj,
+                            int num_threads) {
   py::array conf = as_array(conf_obj, "confidence");
   py::array rgb_in = as_array(rgb_obj, "gt_rgb");
   if (!rgb_in.dtype().is(py::dtype::of<uint8_t>()) || rgb_in.ndim() != 3 || rgb_in.shape(2) != 3)
@@ -200,43 +218,45 @@ py::tuple gt_counts_binding(const py::object& conf_obj, const py::object& rgb_ob
   auto rgb = py::array_t<uint8_t, py::array::c_style>::ensure(rgb_in);
   const int64_t h = rgb.shape(0), w = rgb.shape(1);
   if (conf.ndim() != 2) fail("confidence must be H x W, got shape " + shape_str(conf));
+  if (!lookup_obj.is_none() && !tr33_obj.is_none()) fail("give lookup or tr33, not both");
+  const bool bev = !lookup_obj.is_none() || !tr33_obj.is_none();
   const bool same = conf.shape(0) == h && conf.shape(1) == w;
+  GtSampling how;
+  how.per_cell = bev && !same && conf.shape(0) == kBevHeight && conf.shape(1) == kBevWidth;
+  if (!same && !how.per_cell)
+    fail("confidence is " + std::to_string(conf.shape(1)) + " x " + std::to_string(conf.shape(0)) +
+         ", ground truth is " + std::to_string(w) + " x " + std::to_string(h) +
+         (bev ? " (or 400 x 800 in BEV)" : ""));
   py::array_t<int64_t, py::array::c_style> lookup;
-  const int64_t* lk = nullptr;
-  bool per_cell = false;
-  if (lookup_obj.is_none()) {
-    if (!same)
-      fail("confidence is " + std::to_string(conf.shape(1)) + " x " + std::to_string(conf.shape(0)) +
-           ", ground truth is " + std::to_string(w) + " x " + std::to_string(h));
-  } else {
+  std::unique_ptr<BevProjector> proj;
+  if (!lookup_obj.is_none()) {
     lookup = py::array_t<int64_t, py::array::c_style>::ensure(lookup_obj);
     if (!lookup || py::array(lookup_obj).dtype().kind() != 'i' || lookup.ndim() != 2 ||
         lookup.shape(0) != kBevHeight || lookup.shape(1) != kBevWidth)
       fail("lookup must be the (800, 400) int64 array of bev_lookup");
-    per_cell = !same && conf.shape(0) == kBevHeight && conf.shape(1) == kBevWidth;
-    if (!same && !per_cell)
-      fail("confidence is " + std::to_string(conf.shape(1)) + " x " + std::to_string(conf.shape(0)) +
-           ", ground truth is " + std::to_string(w) + " x " + std::to_string(h) +
-           " (or 400 x 800 in BEV)");
-    lk = lookup.data();
+    how.lookup = lookup.data();
     int64_t bad;
     {
       py::gil_scoped_release release;
-      bad = bev_check_lookup(lk, kBevHeight * kBevWidth, h * w);
+      bad = bev_check_lookup(how.lookup, kBevHeight * kBevWidth, h * w);
     }
     if (bad >= 0) fail("lookup does not fit a ground truth of " + std::to_string(w) + " x " +
                        std::to_string(h) + " (made for another image size?)");
+  } else if (!tr33_obj.is_none()) {
+    if (w > (1 << 20) || h > (1 << 20)) fail("ground truth larger than 2^20 pixels a side");
+    proj = std::make_unique<BevProjector>(as_tr33(tr33_obj), w, h);
+    how.proj = proj.get();
   }
   Histogram hist;
   int64_t bad_colour = -1, bad = -1;
   const auto dt = conf.dtype();
   const uint8_t* rp = rgb.data();
   if (dt.is(py::dtype::of<uint8_t>()))
-    bad = gt_hist_typed<uint8_t>(conf, rp, h * w, lk, per_cell, hist, &bad_colour, num_threads);
+    bad = gt_hist_typed<uint8_t>(conf, rp, h * w, how, hist, &bad_colour, num_threads);
   else if (dt.is(py::dtype::of<float>()))
-    bad = gt_hist_typed<float>(conf, rp, h * w, lk, per_cell, hist, &bad_colour, num_threads);
+    bad = gt_hist_typed<float>(conf, rp, h * w, how, hist, &bad_colour, num_threads);
   else if (dt.is(py::dtype::of<double>()))
-    bad = gt_hist_typed<double>(conf, rp, h * w, lk, per_cell, hist, &bad_colour, num_threads);
+    bad = gt_hist_typed<double>(conf, rp, h * w, how, hist, &bad_colour, num_threads);
   else
     fail("confidence must be uint8, float32 or float64, got " + std::string(py::str(dt)));
   if (bad >= 0)
@@ -336,10 +356,10 @@ void bind_kitti(py::module_& m) {
         py::arg("valid") = py::none(), py::arg("num_threads") = 0,
         "(fn[256], fp[256], pos, neg) over valid pixels, thresholds k/255.");
   m.def("kitti_gt_counts", &gt_counts_binding, py::arg("confidence"), py::arg("gt_rgb"),
-        py::arg("lookup") = py::none(), py::arg("num_threads") = 0,
+        py::arg("lookup") = py::none(), py::arg("tr33") = py::none(), py::arg("num_threads") = 0,
         "(fn, fp, pos, neg, first_bad_colour) straight from a KITTI ground-truth RGB image; "
-        "with a BEV lookup the samples are its cells (confidence per source pixel, or per cell "
-        "when it is 800 x 400).");
+        "with a BEV lookup (or tr33, projected on the fly) the samples are the BEV cells "
+        "(confidence per source pixel, or per cell when it is 800 x 400).");
   m.def("kitti_reduce_counts", &reduce_binding, py::arg("fn"), py::arg("fp"), py::arg("pos"),
         py::arg("neg"), "Sum F x 256 per-frame counts over frames.");
   m.def("kitti_metrics", &metrics_binding, py::arg("fn"), py::arg("fp"), py::arg("pos"),

@@ -6,45 +6,63 @@
 
 namespace sneroadseg::kitti {
 
-std::vector<int64_t> bev_lookup(const Eigen::Matrix3d& t, int64_t width, int64_t height,
-                                int num_threads) {
+BevProjector::BevProjector(const Eigen::Matrix3d& tr33, int64_t width, int64_t height)
+    : t_(tr33), width_(width), height_(height) {
   // Centres in float64 (start + i * step), then rounded to float32: the
   // benchmark's grid is float32, and that rounding decides a few cells.
-  std::vector<double> xs(kBevWidth), zs(kBevHeight);
   for (int64_t c = 0; c < kBevWidth; ++c)
-    xs[c] = static_cast<double>(static_cast<float>((-10.0 + kBevRes / 2) + c * kBevRes));
+    xs_[c] = static_cast<double>(static_cast<float>((-10.0 + kBevRes / 2) + c * kBevRes));
   for (int64_t r = 0; r < kBevHeight; ++r)
-    zs[r] = static_cast<double>(static_cast<float>((46.0 - kBevRes / 2) + r * -kBevRes));
+    zs_[r] = static_cast<double>(static_cast<float>((46.0 - kBevRes / 2) + r * -kBevRes));
+}
 
-  std::vector<int64_t> out(kBevWidth * kBevHeight);
+namespace {
+
+// The projection is the hot loop of a BEV evaluation (every frame has its own
+// calibration). On x86-64 GCC also builds an AVX2 copy, chosen at load time;
+// AVX2 brings no FMA, so both copies round exactly alike (no contraction).
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define SNEROADSEG_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define SNEROADSEG_CLONES
+#endif
+
+SNEROADSEG_CLONES
+void project_row(const double* t, const double* xs, double z, int64_t width, int64_t height,
+                 int64_t* out) {
   const double w = static_cast<double>(width), h = static_cast<double>(height);
-#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static)
-  for (int64_t r = 0; r < kBevHeight; ++r) {
-    const double z = zs[r];
-    // Row constants first, then a branch-free loop the compiler vectorises.
-    // The association matches the NumPy reference: (t0 * x + t1 * z) + t2.
-    double us[kBevWidth], vs[kBevWidth], ds[kBevWidth];
-    for (int64_t c = 0; c < kBevWidth; ++c) {
-      const double x = xs[c];
-      const double a = t(0, 0) * x + t(0, 1) * z + t(0, 2);
-      const double b = t(1, 0) * x + t(1, 1) * z + t(1, 2);
-      const double d = t(2, 0) * x + t(2, 1) * z + t(2, 2);
-      ds[c] = d;
-      us[c] = a / d;
-      vs[c] = b / d;
-    }
-    int64_t* row_out = out.data() + r * kBevWidth;
-    for (int64_t c = 0; c < kBevWidth; ++c) {
-      const double u = us[c], v = vs[c];
-      // NaN or infinite u, v (d == 0) fail these comparisons: invalid.
-      const bool ok = ds[c] > 0 && u >= 1 && u <= w && v >= 1 && v <= h;
-      // u, v >= 1 when ok, so truncation is floor (and avoids a libm call).
-      const int64_t col = ok ? static_cast<int64_t>(u) - 1 : 0;
-      const int64_t row = ok ? static_cast<int64_t>(v) - 1 : 0;
-      row_out[c] = ok ? row * width + col : -1;
-    }
+  // Branch-free so that it vectorises. The association matches the NumPy
+  // reference: (t0 * x + t1 * z) + t2.
+  for (int64_t c = 0; c < kBevWidth; ++c) {
+    const double x = xs[c];
+    const double a = t[0] * x + t[1] * z + t[2];
+    const double b = t[3] * x + t[4] * z + t[5];
+    const double d = t[6] * x + t[7] * z + t[8];
+    const double u = a / d, v = b / d;
+    // NaN or infinite u, v (d == 0) fail these comparisons: invalid. Cells
+    // behind the camera (d <= 0) are invalid too.
+    const bool ok = (d > 0) & (u >= 1) & (u <= w) & (v >= 1) & (v <= h);
+    // When ok, 1 <= u <= width < 2^21, so truncation is floor and fits int32.
+    const int32_t col = static_cast<int32_t>(ok ? u : 1.0) - 1;
+    const int32_t row = static_cast<int32_t>(ok ? v : 1.0) - 1;
+    out[c] = ok ? static_cast<int64_t>(row) * width + col : -1;
   }
-  return out;
+}
+
+}  // namespace
+
+void BevProjector::row(int64_t r, int64_t* out) const {
+  // Row-major copy of the homography for the plain-pointer kernel.
+  const double t[9] = {t_(0, 0), t_(0, 1), t_(0, 2), t_(1, 0), t_(1, 1),
+                       t_(1, 2), t_(2, 0), t_(2, 1), t_(2, 2)};
+  project_row(t, xs_, zs_[r], width_, height_, out);
+}
+
+void bev_lookup(const Eigen::Matrix3d& t, int64_t width, int64_t height, int64_t* out,
+                int num_threads) {
+  const BevProjector proj(t, width, height);
+#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static)
+  for (int64_t r = 0; r < kBevHeight; ++r) proj.row(r, out + r * kBevWidth);
 }
 
 int64_t bev_check_lookup(const int64_t* lookup, int64_t ncells, int64_t npix) {

@@ -12,10 +12,26 @@ constexpr int64_t kBevWidth = 400;   // columns: X in [-10, 10) m
 constexpr int64_t kBevHeight = 800;  // rows: Z in [46, 6) m, row 0 far
 constexpr double kBevRes = 0.05;
 
+// Projects the BEV grid through a road-to-image homography, one row at a time,
+// so callers can either store the lookup or consume rows on the fly.
+class BevProjector {
+ public:
+  BevProjector(const Eigen::Matrix3d& tr33, int64_t width, int64_t height);
+  // Flat source index (row * width + col) of each of the kBevWidth cells of
+  // BEV row r, or -1 where the cell centre does not project into the image.
+  void row(int64_t r, int64_t* out) const;
+
+ private:
+  Eigen::Matrix3d t_;
+  int64_t width_, height_;
+  double xs_[kBevWidth], zs_[kBevHeight];
+};
+
 // Flat source index (row * width + col) for each of the kBevHeight x kBevWidth
 // cells, row-major, or -1 where the cell centre does not project into the image.
-std::vector<int64_t> bev_lookup(const Eigen::Matrix3d& tr33, int64_t width, int64_t height,
-                                int num_threads);
+// out must hold kBevHeight * kBevWidth entries.
+void bev_lookup(const Eigen::Matrix3d& tr33, int64_t width, int64_t height, int64_t* out,
+                int num_threads);
 
 // Index of the first lookup entry outside [-1, npix), or -1 when all are fine.
 int64_t bev_check_lookup(const int64_t* lookup, int64_t ncells, int64_t npix);

@@ -150,6 +150,26 @@ int64_t first_bad_colour(const uint8_t* rgb, int64_t npix, int num_threads) {
   return first == kNone ? -1 : first;
 }
 
+// First element of a floating confidence map outside [0, 1] (or NaN), -1 if none.
+// The fused BEV paths only sample some pixels; this keeps a broken map from
+// passing unnoticed.
+template <class T>
+int64_t first_bad_confidence(const T* conf, int64_t n, int num_threads) {
+  if constexpr (std::is_same_v<T, uint8_t>) {
+    (void)conf, (void)n, (void)num_threads;
+    return -1;
+  } else {
+    int64_t first = kNone;
+#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
+    reduction(min : first)
+    for (int64_t i = 0; i < n; ++i) {
+      const double p = static_cast<double>(conf[i]);
+      if (!(p >= 0.0 && p <= 1.0) && i < first) first = i;
+    }
+    return first == kNone ? -1 : first;
+  }
+}
+
 template <class BinOf>
 int64_t histogram_gt_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix, const int64_t* lookup,
                           int64_t ncells, bool conf_per_cell, Histogram& hist,
@@ -178,7 +198,69 @@ int64_t histogram_gt_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix, const 
       ncells, hist, num_threads);
 }
 
+template <class BinOf>
+int64_t histogram_gt_bev_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix,
+                              const BevProjector& proj, bool conf_per_cell, Histogram& hist,
+                              int64_t* bad_colour, int num_threads) {
+  *bad_colour = first_bad_colour(rgb, npix, num_threads);
+  hist = Histogram{};
+  int64_t first_bad = kNone;
+#pragma omp parallel num_threads(resolve_threads(num_threads))
+  {
+    int64_t local[2 * kThresholds] = {};  // [other | road]
+    int64_t bad = kNone;
+    int64_t src[kBevWidth];
+#pragma omp for schedule(static) nowait
+    for (int64_t r = 0; r < kBevHeight; ++r) {
+      proj.row(r, src);
+      for (int64_t c = 0; c < kBevWidth; ++c) {
+        const int64_t s = src[c];
+        if (s < 0) continue;  // no image pixel: not valid, counts nothing
+        const int64_t cell = r * kBevWidth + c;
+        const int k = bin_of(conf_per_cell ? cell : s);
+        if (k < 0) {
+          if (cell < bad) bad = cell;
+          continue;
+        }
+        const uint8_t* px = rgb + 3 * s;
+        local[k + (px[2] > 0) * kThresholds] += (px[0] > 0);
+      }
+    }
+#pragma omp critical(sneroadseg_kitti_hist)
+    {
+      for (int k = 0; k < kThresholds; ++k) {
+        hist.other[k] += local[k];
+        hist.road[k] += local[kThresholds + k];
+      }
+      if (bad < first_bad) first_bad = bad;
+    }
+  }
+  return first_bad == kNone ? -1 : first_bad;
+}
+
 }  // namespace
+
+template <class T>
+int64_t histogram_gt_bev(const T* conf, const uint8_t* rgb, int64_t npix, const BevProjector& proj,
+                         bool conf_per_cell, Histogram& hist, int64_t* bad_colour,
+                         int num_threads) {
+  const int64_t bad =
+      first_bad_confidence(conf, conf_per_cell ? kBevHeight * kBevWidth : npix, num_threads);
+  if (bad >= 0) return bad;
+  if constexpr (std::is_same_v<T, uint8_t>)
+    return histogram_gt_bev_impl(BinU8{conf}, rgb, npix, proj, conf_per_cell, hist, bad_colour,
+                                 num_threads);
+  else
+    return histogram_gt_bev_impl(BinFloat<T>{conf}, rgb, npix, proj, conf_per_cell, hist,
+                                 bad_colour, num_threads);
+}
+
+template int64_t histogram_gt_bev<uint8_t>(const uint8_t*, const uint8_t*, int64_t,
+                                           const BevProjector&, bool, Histogram&, int64_t*, int);
+template int64_t histogram_gt_bev<float>(const float*, const uint8_t*, int64_t,
+                                         const BevProjector&, bool, Histogram&, int64_t*, int);
+template int64_t histogram_gt_bev<double>(const double*, const uint8_t*, int64_t,
+                                          const BevProjector&, bool, Histogram&, int64_t*, int);
 
 int64_t histogram_u8(const uint8_t* conf, const uint8_t* road, const uint8_t* valid, int64_t n,
                      Histogram& hist, int num_threads) {
@@ -200,6 +282,8 @@ template <class T>
 int64_t histogram_gt(const T* conf, const uint8_t* rgb, int64_t npix, const int64_t* lookup,
                      int64_t ncells, bool conf_per_cell, Histogram& hist,
                      int64_t* bad_colour, int num_threads) {
+  const int64_t bad = first_bad_confidence(conf, conf_per_cell ? ncells : npix, num_threads);
+  if (bad >= 0) return bad;
   if constexpr (std::is_same_v<T, uint8_t>)
     return histogram_gt_impl(BinU8{conf}, rgb, npix, lookup, ncells, conf_per_cell, hist,
                              bad_colour, num_threads);

@@ -6,6 +6,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "kitti_bev.hpp"
+
 namespace sneroadseg::kitti {
 
 constexpr int kThresholds = 256;
@@ -37,12 +39,21 @@ int64_t histogram_float(const T* conf, const uint8_t* road, const uint8_t* valid
 // sample (perspective); otherwise each of the ncells lookup entries >= 0 is
 // (BEV), and the confidence is indexed by the source pixel, or by the cell
 // when conf_per_cell (a prediction already in BEV). Returns the first bad
-// confidence index (as histogram_float) and sets *first_bad_colour to the first
+// confidence index (the whole map is checked, sampled or not; *first_bad_colour
+// is then not computed), else -1, and sets *first_bad_colour to the first
 // pixel of the whole image that is not a KITTI colour (-1 if none).
 template <class T>
 int64_t histogram_gt(const T* conf, const uint8_t* rgb, int64_t npix, const int64_t* lookup,
                      int64_t ncells, bool conf_per_cell, Histogram& hist,
                      int64_t* first_bad_colour, int num_threads);
+
+// As histogram_gt with a lookup, but projecting the BEV rows on the fly (no
+// lookup array is stored): the path of an evaluation, where every frame has
+// its own calibration.
+template <class T>
+int64_t histogram_gt_bev(const T* conf, const uint8_t* rgb, int64_t npix, const BevProjector& proj,
+                         bool conf_per_cell, Histogram& hist, int64_t* first_bad_colour,
+                         int num_threads);
 
 struct Counts {
   std::array<int64_t, kThresholds> fn{};  // road with p < t_k

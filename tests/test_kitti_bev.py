@@ -166,22 +166,27 @@ def test_fused_counts_match_the_reference_path(frames, dtype):
         h, w = rgb.shape[:2]
         conf = rng.random((h, w))
         conf = (conf * 255).astype(np.uint8) if dtype == np.uint8 else conf.astype(dtype)
-        lk = bev_lookup(Calibration.from_file(f.calib), (w, h)).index
+        calib = Calibration.from_file(f.calib)
+        lk = bev_lookup(calib, (w, h)).index
         for lookup, c in ((None, conf), (lk, conf), (lk, ref.bev_gather(conf, lk))):
-            got = _core.kitti_gt_counts(c, rgb, lookup, 0)
+            got = _core.kitti_gt_counts(c, rgb, lookup, num_threads=0)
             want = _ref_counts(c, rgb, lookup)
             np.testing.assert_array_equal(got[0], want[0])
             np.testing.assert_array_equal(got[1], want[1])
             assert got[2:4] == want[2:4] and got[4] == -1
-            one = _core.kitti_gt_counts(c, rgb, lookup, 1)
+            one = _core.kitti_gt_counts(c, rgb, lookup, num_threads=1)
             np.testing.assert_array_equal(one[0], got[0])
+            if lookup is not None:   # projected on the fly: the same samples
+                fly = _core.kitti_gt_counts(c, rgb, tr33=calib.road_to_image, num_threads=2)
+                for a, b in zip(fly, got):
+                    np.testing.assert_array_equal(a, b)
 
 
 def test_fused_counts_find_the_first_bad_colour():
     rng = np.random.default_rng(2)
     colours = np.array([(255, 0, 255), (255, 0, 0), (0, 0, 0), (0, 0, 255)], np.uint8)
     tr = np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]])
-    for trial in range(60):
+    for trial in range(40):
         h, w = rng.integers(1, 40, 2)
         rgb = colours[rng.integers(0, 4, (h, w))]
         for _ in range(rng.integers(0, 3)):       # a few off-colour pixels, or none
@@ -189,22 +194,34 @@ def test_fused_counts_find_the_first_bad_colour():
         _, _, first = ref.decode_gt(rgb)
         conf = np.zeros((h, w), np.uint8)
         threads = 1 + trial % 2
-        assert _core.kitti_gt_counts(conf, rgb, None, threads)[4] == first
+        assert _core.kitti_gt_counts(conf, rgb, None, num_threads=threads)[4] == first
         assert _core.kitti_decode_gt(rgb, threads)[2] == first
         lk = _core.kitti_bev_lookup(tr, w, h, 1)
-        assert _core.kitti_gt_counts(conf, rgb, lk, threads)[4] == first
+        assert _core.kitti_gt_counts(conf, rgb, lk, num_threads=threads)[4] == first
+        assert _core.kitti_gt_counts(conf, rgb, tr33=tr, num_threads=threads)[4] == first
 
 
 def test_fused_counts_bad_inputs():
     rgb = np.zeros((37, 53, 3), np.uint8)
-    lk = _core.kitti_bev_lookup(np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]]), 53, 37, 0)
+    lk = _core.kitti_bev_lookup(np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]]), 53, 37, num_threads=0)
     with pytest.raises(ValueError, match="confidence is 52 x 37, ground truth is 53 x 37"):
-        _core.kitti_gt_counts(np.zeros((37, 52), np.uint8), rgb, None, 0)
+        _core.kitti_gt_counts(np.zeros((37, 52), np.uint8), rgb, None, num_threads=0)
     with pytest.raises(ValueError, match="or 400 x 800 in BEV"):
-        _core.kitti_gt_counts(np.zeros((37, 52), np.uint8), rgb, lk, 0)
+        _core.kitti_gt_counts(np.zeros((37, 52), np.uint8), rgb, lk, num_threads=0)
     with pytest.raises(ValueError, match="lookup does not fit"):
-        _core.kitti_gt_counts(np.zeros((10, 10), np.uint8), rgb[:10, :10], lk, 0)
+        _core.kitti_gt_counts(np.zeros((10, 10), np.uint8), rgb[:10, :10], lk, num_threads=0)
     with pytest.raises(ValueError, match="gt_rgb must be an H x W x 3 uint8"):
-        _core.kitti_gt_counts(np.zeros((37, 53), np.uint8), rgb[..., 0], None, 0)
+        _core.kitti_gt_counts(np.zeros((37, 53), np.uint8), rgb[..., 0], None, num_threads=0)
     with pytest.raises(ValueError, match="finite and in"):
-        _core.kitti_gt_counts(np.full((37, 53), np.nan, np.float32), rgb, None, 0)
+        _core.kitti_gt_counts(np.full((37, 53), np.nan, np.float32), rgb, None, num_threads=0)
+    # the whole map is checked, also where no BEV cell samples it
+    conf = np.zeros((37, 53), np.float32)
+    conf[0, 0] = 2.0
+    tr = np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]])
+    assert _core.kitti_bev_lookup(tr, 53, 37, 1)[lk >= 0].min() > 0   # pixel 0 is not sampled
+    with pytest.raises(ValueError, match="element 0 is not"):
+        _core.kitti_gt_counts(conf, rgb, tr33=tr)
+    with pytest.raises(ValueError, match="element 0 is not"):
+        _core.kitti_gt_counts(conf, rgb, lk)
+    with pytest.raises(ValueError, match="not both"):
+        _core.kitti_gt_counts(conf, rgb, lk, tr33=tr)

@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import _core
 from ..io import read_rgb
-from .bev import BEV_HEIGHT, BEV_WIDTH, bev_lookup
+from .bev import BEV_HEIGHT, BEV_WIDTH
 from .calibration import Calibration
 from .dataset import Frame, KittiRoad
 from .groundtruth import colour_error, read_confidence
@@ -69,14 +69,16 @@ def frame_counts(frame: Frame, pred: PathLike | np.ndarray, space: str = "bev",
         expected = f"{w} x {h}" + (f" (or {BEV_WIDTH} x {BEV_HEIGHT} in BEV)" if space == "bev" else "")
         raise ValueError(f"{pred_name}: prediction is {conf.shape[1]} x {conf.shape[0]}, "
                          f"ground truth {frame.gt} is {expected}")
-    lookup = None
+    tr33 = None
     if space == "bev":
         if frame.calib is None:
             raise FileNotFoundError(f"frame {frame.name} has no calib file; BEV needs it")
-        lookup = bev_lookup(Calibration.from_file(frame.calib), (w, h), num_threads=num_threads).index
-    # One fused C++ pass: colours checked, the BEV cells sampled, the histogram filled.
+        tr33 = Calibration.from_file(frame.calib).road_to_image
+    # One fused C++ pass: colours checked, the BEV grid projected row by row and
+    # sampled, the histogram filled (each frame has its own calibration, so a
+    # stored lookup would be used once).
     try:
-        fn, fp, pos, neg, bad = _core.kitti_gt_counts(conf, rgb, lookup, num_threads)
+        fn, fp, pos, neg, bad = _core.kitti_gt_counts(conf, rgb, tr33=tr33, num_threads=num_threads)
     except ValueError as exc:
         raise ValueError(f"{pred_name}: {exc}") from None
     if bad >= 0:
