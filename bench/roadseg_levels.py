@@ -9,8 +9,9 @@ given a trained checkpoint and a data root, validation MaxF per level.
         --data demo_report/data/validation
 
 Timings are interleaved (one run of every level per round, rounds repeated)
-so machine load hits all levels alike; the "x L5" column is the ratio to the
-deepest level measured in the same rounds.
+so machine load hits all levels alike; "x L5" is the (BN-folded) time relative
+to the deepest level, and "ms folded" the same network with BatchNorm folded
+into its convolutions (``model.fold_batchnorm()``), timed in the same rounds.
 """
 from __future__ import annotations
 
@@ -31,21 +32,27 @@ from sneroadseg.model import RoadSegPlus, count_macs, count_parameters  # noqa: 
 SIZES = ((1248, 384), (624, 192))  # W x H
 
 
-def time_levels(model: RoadSegPlus, size: tuple[int, int], warmup: int, repeats: int) -> list[float]:
-    """Median seconds per forward for each level 1..model.levels, rounds interleaved."""
+def time_levels(model: RoadSegPlus, size: tuple[int, int], warmup: int, repeats: int) -> dict[str, list[float]]:
+    """Median seconds per forward for each level, plain and BN-folded, rounds interleaved.
+
+    ``predict(pad=True)``: a size that is not a multiple of 32 (624 x 192) is
+    padded to the next one (640 x 192), as a user's call would be.
+    """
     w, h = size
     g = torch.Generator().manual_seed(0)
     rgb = torch.rand(1, 3, h, w, generator=g)
     normals = torch.rand(1, model.normal_channels, h, w, generator=g) * 2 - 1
-    nets = [model.prune(L).eval() for L in range(1, model.levels + 1)]
-    times: list[list[float]] = [[] for _ in nets]
+    plain = [model.prune(L).eval() for L in range(1, model.levels + 1)]
+    nets = {"plain": plain, "folded": [net.fold_batchnorm() for net in plain]}
+    times = {k: [[] for _ in v] for k, v in nets.items()}
     for rnd in range(warmup + repeats):
-        for i, net in enumerate(nets):
-            t0 = time.perf_counter()
-            net.predict(rgb, normals)
-            if rnd >= warmup:
-                times[i].append(time.perf_counter() - t0)
-    return [statistics.median(t) for t in times]
+        for i in range(len(plain)):
+            for kind, variants in nets.items():
+                t0 = time.perf_counter()
+                variants[i].predict(rgb, normals, pad=True)
+                if rnd >= warmup:
+                    times[kind][i].append(time.perf_counter() - t0)
+    return {k: [statistics.median(t) for t in v] for k, v in times.items()}
 
 
 @torch.no_grad()
@@ -82,7 +89,7 @@ def plot(path: Path, levels: list[int], times: dict, maxf: list[float] | None) -
         return
     fig, ax = plt.subplots(figsize=(6, 4))
     for (w, h), t in times.items():
-        ax.plot(levels, [1000 * x for x in t], "o-", label=f"time {w}x{h}")
+        ax.plot(levels, [1000 * x for x in t["folded"]], "o-", label=f"time {w}x{h} (BN folded)")
     ax.set_xlabel("network level L")
     ax.set_ylabel("median forward time (ms, CPU)")
     ax.set_xticks(levels)
@@ -137,18 +144,24 @@ def main(argv: list[str] | None = None) -> int:
         maxf, n = maxf_per_level(model, args.data, size, args.val_fraction, int(extra.get("seed", 0)))
         print(f"validation: {n} frames of {args.data} at {size}")
 
+    deepest = levels[-1]
     head = f"| L | params (M) | GMACs {sizes[0][0]}x{sizes[0][1]} |"
-    head += "".join(f" ms {w}x{h} | x L{levels[-1]} |" for w, h in sizes) + (" val MaxF (%) |" if maxf else "")
+    head += "".join(f" ms {w}x{h} | ms folded | x L{deepest} |" for w, h in sizes)
+    head += " val MaxF (%) |" if maxf else ""
     print()
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
-    full = {s: t[-1] for s, t in times.items()}
     for i, L in enumerate(levels):
-        row = f"| {L} | {count_parameters(model, L) / 1e6:.2f} | {count_macs(model, L, (sizes[0][1], sizes[0][0])) / 1e9:.2f} |"
-        row += "".join(f" {1000 * t[i]:.0f} | {t[i] / full[s]:.2f} |" for s, t in times.items())
+        macs = count_macs(model, L, (sizes[0][1], sizes[0][0]))
+        row = f"| {L} | {count_parameters(model, L) / 1e6:.2f} | {macs / 1e9:.2f} |"
+        for t in times.values():
+            row += f" {1000 * t['plain'][i]:.0f} | {1000 * t['folded'][i]:.0f} | {t['folded'][i] / t['folded'][-1]:.2f} |"
         if maxf:
             row += f" {100 * maxf[i]:.2f} |"
         print(row)
+    for (w, h), t in times.items():
+        gain = statistics.median(p / f for p, f in zip(t["plain"], t["folded"]))
+        print(f"BN folding at {w}x{h}: median speed-up over levels x{gain:.2f}")
     print(f"\n{model.backbone}, torch {torch.__version__}, {args.threads} threads, {os.cpu_count()} CPUs; "
           f"MACs = convolutions only, batch 1")
     plot(Path(args.plot), levels, times, maxf)

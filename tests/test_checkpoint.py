@@ -143,3 +143,10 @@ def test_save_is_atomic_and_validates_extra(trained, tmp_path, monkeypatch):
     # a wrapped model (DataParallel / DDP keep it in .module) saves the inner model
     save_checkpoint(path, torch.nn.DataParallel(model))
     assert load_checkpoint(path)["config"] == model.config
+
+
+def test_a_folded_model_is_not_saved(trained, tmp_path):
+    model, _, _ = trained
+    with pytest.raises(ValueError, match="BatchNorm folded"):
+        save_checkpoint(tmp_path / "f.pt", model.fold_batchnorm())
+    assert not (tmp_path / "f.pt").exists()

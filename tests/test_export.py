@@ -53,7 +53,7 @@ def test_onnx_matches_pytorch(model, tmp_path):
 @pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
 def test_torchscript_matches_pytorch(model, tmp_path):
     path = tmp_path / "m.pt"
-    assert export_torchscript(model, path, levels=1, size=(32, 32)) <= 1e-6
+    assert export_torchscript(model, path, levels=1, size=(32, 32)) <= 1e-5
     loaded = torch.jit.load(str(path))
     rgb, nrm = _inputs(32, 96)
     torch.testing.assert_close(loaded(rgb, nrm), model.predict(rgb, nrm, levels=1))

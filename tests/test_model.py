@@ -201,3 +201,17 @@ def test_bad_values_and_levels(r18):
         RoadSegPlus("resnet18", normalize="zscore")
     with pytest.raises(ValueError, match="size"):
         count_macs(r18, 2, (64, 65))
+
+
+def test_folding_batchnorm_keeps_the_outputs(r18):
+    rgb, nrm = _inputs(b=2)
+    for L in (1, 3, 5):
+        small = r18.prune(L)
+        fast = small.fold_batchnorm()
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+        assert any(isinstance(m, torch.nn.BatchNorm2d) for m in small.modules())  # copy, not in place
+        torch.testing.assert_close(fast.predict(rgb, nrm), small.predict(rgb, nrm), atol=1e-5, rtol=0)
+    with pytest.raises(RuntimeError, match="inference only"):
+        fast.train()
+    with pytest.raises(RuntimeError, match="prune the unfolded model"):
+        fast.prune(2)

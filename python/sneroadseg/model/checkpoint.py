@@ -66,6 +66,8 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module, *, extra: dict | 
     model = _unwrap(model)
     if not isinstance(model, RoadSegPlus):
         raise ValueError(f"model must be a RoadSegPlus, got {type(model).__name__}")
+    if model.folded:
+        raise ValueError("model has BatchNorm folded in (inference only); save the unfolded model")
     extra = {} if extra is None else extra
     if not isinstance(extra, Mapping):
         raise ValueError(f"extra must be a dict, got {type(extra).__name__}")

@@ -27,14 +27,20 @@ ONNX_OPSET = 17
 
 
 class ProbabilityModel(nn.Module):
-    """Wraps a RoadSegPlus as ``(rgb, normals) -> probability`` for export (no input checks)."""
+    """Wraps a RoadSegPlus as ``(rgb, normals) -> probability`` for export (no input checks).
 
-    def __init__(self, model: RoadSegPlus, levels: int | None = None) -> None:
+    With ``fold`` (the default) BatchNorm is folded into the convolutions
+    (:mod:`sneroadseg.model.fuse`), which the exported TorchScript then runs
+    faster; the ONNX exporter would fold it anyway.
+    """
+
+    def __init__(self, model: RoadSegPlus, levels: int | None = None, fold: bool = True) -> None:
         super().__init__()
         levels = model.levels if levels is None else check_levels(levels, model.levels)
         # Always a copy (prune also copies at full depth): exporting must not
         # flip the caller's model between train and eval mode.
-        self.net = model.prune(levels)
+        net = model.prune(levels).eval()
+        self.net = net.fold_batchnorm() if fold else net
         self.levels = levels
         self.eval()
 
@@ -95,12 +101,12 @@ def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None 
             os.unlink(tmp)
     if not check:
         return None
-    return check_onnx(wrapper, path, rgb, normals)
+    return check_onnx(ProbabilityModel(model, levels, fold=False), path, rgb, normals)
 
 
-def check_onnx(wrapper: nn.Module, path: str, rgb: torch.Tensor, normals: torch.Tensor,
+def check_onnx(reference: nn.Module, path: str, rgb: torch.Tensor, normals: torch.Tensor,
                tol: float = 1e-4) -> float | None:
-    """Max |onnxruntime - PyTorch| on one input, or None without onnxruntime."""
+    """Max |onnxruntime - PyTorch reference| on one input, or None without onnxruntime."""
     try:
         import onnxruntime as ort
     except ImportError:
@@ -108,7 +114,7 @@ def check_onnx(wrapper: nn.Module, path: str, rgb: torch.Tensor, normals: torch.
     sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
     (got,) = sess.run(["prob"], {"rgb": rgb.numpy(), "normals": normals.numpy()})
     with torch.no_grad():
-        want = wrapper.eval()(rgb, normals).numpy()
+        want = reference.eval()(rgb, normals).numpy()
     if got.shape != want.shape:
         raise RuntimeError(f"{path}: ONNX output shape {got.shape} differs from PyTorch {want.shape}")
     err = float(np.max(np.abs(got - want)))
@@ -122,13 +128,14 @@ def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int 
     """Write the ``levels``-level network as a traced TorchScript module (atomically).
 
     Tracing records the fixed level structure (the loops over levels unroll);
-    the sizes stay symbolic, so other multiples of 32 work. With ``check``,
-    returns the maximum absolute difference to eager PyTorch on the example.
+    the sizes stay symbolic, so other multiples of 32 work. BatchNorm is
+    folded into the convolutions first. With ``check``, returns the maximum
+    absolute difference to the eager, unfolded PyTorch model on the example.
 
     Example:
         >>> import tempfile, os
         >>> f = os.path.join(tempfile.mkdtemp(), "m.pt")
-        >>> export_torchscript(RoadSegPlus("resnet18", levels=1), f, size=(64, 64)) <= 1e-5
+        >>> export_torchscript(RoadSegPlus("resnet18", levels=1), f, size=(64, 64)) <= 1e-4
         True
     """
     wrapper = ProbabilityModel(model, levels)
@@ -148,4 +155,5 @@ def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int 
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         loaded = torch.jit.load(path)
-        return float((loaded(rgb, normals) - wrapper.eval()(rgb, normals)).abs().max())
+        reference = ProbabilityModel(model, levels, fold=False)
+        return float((loaded(rgb, normals) - reference(rgb, normals)).abs().max())

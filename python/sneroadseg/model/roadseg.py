@@ -132,6 +132,7 @@ class RoadSegPlus(nn.Module):
         self.normal_encoder = build_encoder(backbone, normal_channels, levels)
         self.decoder = NestedDecoder(spec.widths, levels)
         self.heads = nn.ModuleList(Head(spec.widths[0]) for _ in range(levels))
+        self.folded = False  # True on the inference-only copies fold_batchnorm() makes
 
     @property
     def config(self) -> dict:
@@ -221,6 +222,22 @@ class RoadSegPlus(nn.Module):
             normals = torch.nn.functional.pad(normals, pad_, mode="replicate")
         return self._probability(rgb, normals, levels)[:, :h, :w]
 
+    def train(self, mode: bool = True) -> "RoadSegPlus":
+        if mode and getattr(self, "folded", False):
+            raise RuntimeError("this model has BatchNorm folded into its convolutions (fold_batchnorm): "
+                               "it is for inference only; train the unfolded model")
+        return super().train(mode)
+
+    def fold_batchnorm(self) -> "RoadSegPlus":
+        """An inference-only copy with BN folded into the convolutions (faster, same outputs).
+
+        See :mod:`sneroadseg.model.fuse`. Prune first, then fold:
+        ``model.prune(3).fold_batchnorm()``.
+        """
+        from .fuse import fold_batchnorm
+
+        return fold_batchnorm(self)
+
     # ---------------------------------------------------------------- pruning
     def prune(self, levels: int) -> "RoadSegPlus":
         """An independent ``levels``-level copy holding only the modules it needs.
@@ -235,6 +252,8 @@ class RoadSegPlus(nn.Module):
             (3, False)
         """
         levels = check_levels(levels, self.levels)
+        if self.folded:
+            raise RuntimeError("prune the unfolded model, then fold: model.prune(L).fold_batchnorm()")
         state = {k: v for k, v in self.state_dict().items() if level_of(k) <= levels}
         small = RoadSegPlus.from_state_dict({**self.config, "levels": levels}, copy.deepcopy(state))
         return small.train(self.training)
