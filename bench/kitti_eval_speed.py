@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -63,6 +64,21 @@ def run_cpp(items, space, decode):
     return acc.result()
 
 
+def run_cpp_pool(items, space, decode, workers):
+    """As sneroadseg.kitti.evaluate_frames runs it: one frame per worker thread."""
+    def one(item):
+        gt, pred, calib = item
+        rgb, conf = (read_rgb(gt), read_gray8(pred)) if decode else (gt, pred)
+        tr33 = calib.road_to_image if space == "bev" else None
+        return _core.kitti_gt_counts(conf, rgb, tr33=tr33, num_threads=1)[:4]
+
+    acc = Accumulator()
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for counts in pool.map(one, items):
+            acc.add_counts(*counts)
+    return acc.result()
+
+
 def run_numpy(items, space, decode):
     counts = []
     for gt, pred, calib in items:
@@ -101,15 +117,18 @@ def main() -> int:
         mem.append((rgb, read_gray8(path), calib))
         files.append((f.gt, path, calib))
 
+    workers = os.cpu_count() or 1
     rows = []
     for space in ("bev", "perspective"):
         for decode, items in ((False, mem), (True, files)):
             t_cpp, m_cpp = timed(lambda: run_cpp(items, space, decode), args.repeats)
+            t_pool, m_pool = timed(lambda: run_cpp_pool(items, space, decode, workers), args.repeats)
             t_np, m_np = timed(lambda: run_numpy(items, space, decode), 1)
             for key in ("maxf", "ap", "precision", "recall", "fpr", "fnr"):
                 assert abs(getattr(m_cpp, key) - m_np[key]) <= 1e-12, key
+                assert getattr(m_pool, key) == getattr(m_cpp, key), key
             rows.append((space, "with PNG decoding" if decode else "in memory",
-                         1e3 * t_cpp / n, 1e3 * t_np / n, t_np / t_cpp, m_cpp.maxf))
+                         1e3 * t_cpp / n, 1e3 * t_pool / n, 1e3 * t_np / n, m_cpp.maxf))
 
     # The whole command: fresh interpreter, thread pool, PNG decoding, table.
     cli = []
@@ -128,12 +147,13 @@ def main() -> int:
 
     print(f"KITTI road evaluation, {n} frames (urban_road MaxF of the blurred GT: "
           f"BEV {100 * rows[0][5]:.2f}, perspective {100 * rows[2][5]:.2f}), "
-          f"{os.cpu_count()} CPU(s), C++ single-threaded per frame")
+          f"{os.cpu_count()} CPU(s)")
     print()
-    print("| space | input | C++ ms/frame | NumPy ms/frame | NumPy / C++ |")
-    print("| --- | --- | ---: | ---: | ---: |")
-    for space, inp, tc, tn, ratio, _ in rows:
-        print(f"| {space} | {inp} | {tc:.2f} | {tn:.2f} | {ratio:.1f}x |")
+    print(f"| space | input | C++ 1 thread ms/frame | C++ {workers} workers ms/frame | "
+          "NumPy ms/frame | NumPy / C++ 1 thread | NumPy / C++ workers |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    for space, inp, tc, tp, tn, _ in rows:
+        print(f"| {space} | {inp} | {tc:.2f} | {tp:.2f} | {tn:.2f} | {tn / tc:.1f}x | {tn / tp:.1f}x |")
     print()
     print("| command | wall time (s), median of", args.repeats, "|")
     print("| --- | ---: |")

@@ -1,5 +1,6 @@
 #include "kitti_road_metrics.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <type_traits>
@@ -70,6 +71,22 @@ struct BinFloat {
 
 constexpr int64_t kNone = std::numeric_limits<int64_t>::max();
 
+// A thread's histogram, split in four interleaved copies: runs of equal
+// confidence (0 and 255 dominate real maps) would otherwise chain every
+// increment on the previous store to the same counter.
+struct LocalHistogram {
+  int64_t h[4][2 * kThresholds] = {};  // per copy: [other | road]
+  // Branch-free: road samples go to the upper half, invalid ones add 0.
+  void add(int64_t i, int k, int road, int valid) { h[i & 3][k + road * kThresholds] += valid; }
+  void merge_into(Histogram& out) const {
+    for (int c = 0; c < 4; ++c)
+      for (int k = 0; k < kThresholds; ++k) {
+        out.other[k] += h[c][k];
+        out.road[k] += h[c][kThresholds + k];
+      }
+  }
+};
+
 // The shared loop: for sample i, sample_of(i) gives (bin, is_road, is_valid) or
 // bin < 0 for a bad confidence. Each thread fills its own histogram; integer
 // sums make the merge order irrelevant, so any thread count gives the same counts.
@@ -79,7 +96,7 @@ int64_t histogram_loop(Sample sample_of, int64_t n, Histogram& hist, int num_thr
   int64_t first_bad = kNone;
 #pragma omp parallel num_threads(resolve_threads(num_threads))
   {
-    int64_t local[2 * kThresholds] = {};  // [other | road]
+    LocalHistogram local;
     int64_t bad = kNone;
 #pragma omp for schedule(static) nowait
     for (int64_t i = 0; i < n; ++i) {
@@ -89,15 +106,11 @@ int64_t histogram_loop(Sample sample_of, int64_t n, Histogram& hist, int num_thr
         if (i < bad) bad = i;
         continue;
       }
-      // Branch-free: road samples go to the upper half, invalid ones add 0.
-      local[k + road * kThresholds] += valid;
+      local.add(i, k, road, valid);
     }
 #pragma omp critical(sneroadseg_kitti_hist)
     {
-      for (int k = 0; k < kThresholds; ++k) {
-        hist.other[k] += local[k];
-        hist.road[k] += local[kThresholds + k];
-      }
+      local.merge_into(hist);
       if (bad < first_bad) first_bad = bad;
     }
   }
@@ -116,30 +129,47 @@ int64_t histogram_masks(BinOf bin_of, const uint8_t* road, const uint8_t* valid,
       n, hist, num_threads);
 }
 
-// Blocks of 16 pixels are checked byte-wise without branches (each byte must
-// be 0 or 255, and G must be 0), which vectorises; only a block that fails is
-// searched pixel by pixel for the first bad one.
-int64_t first_bad_colour(const uint8_t* rgb, int64_t npix, int num_threads) {
-  constexpr int64_t kBlock = 16;
-  const int64_t nblocks = npix / kBlock;
-  int64_t first = kNone;
-#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
-    reduction(min : first)
-  for (int64_t blk = 0; blk < nblocks; ++blk) {
-    const uint8_t* p = rgb + 3 * kBlock * blk;
-    unsigned bad = 0;
-    for (int j = 0; j < 3 * kBlock; ++j) {
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define SNEROADSEG_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define SNEROADSEG_CLONES
+#endif
+
+// Whether any pixel of blocks [b0, b1) (16 pixels each) is off-colour,
+// checked byte-wise without branches (each byte must be 0 or 255, G must be
+// 0) so that it vectorises; an AVX2 copy is chosen at load time on x86-64.
+SNEROADSEG_CLONES
+bool blocks_have_bad_colour(const uint8_t* rgb, int64_t b0, int64_t b1) {
+  constexpr int kBytes = 48;
+  unsigned bad = 0;
+  for (int64_t blk = b0; blk < b1; ++blk) {
+    const uint8_t* p = rgb + kBytes * blk;
+    for (int j = 0; j < kBytes; ++j) {
       const unsigned x = p[j];
       const unsigned is_g = (j % 3) == 1;
       bad |= (x != 0) & ((x != 255) | is_g);
     }
-    if (bad) {
-      for (int64_t i = blk * kBlock; i < (blk + 1) * kBlock; ++i)
-        if (!kitti_colour(rgb + 3 * i)) {
-          if (i < first) first = i;
-          break;
-        }
-    }
+  }
+  return bad != 0;
+}
+
+// First off-colour pixel of the image, or -1. Chunks of 64 blocks are scanned
+// fast; only a chunk that fails is searched pixel by pixel.
+int64_t first_bad_colour(const uint8_t* rgb, int64_t npix, int num_threads) {
+  constexpr int64_t kBlock = 16, kChunk = 64;
+  const int64_t nblocks = npix / kBlock;
+  const int64_t nchunks = (nblocks + kChunk - 1) / kChunk;
+  int64_t first = kNone;
+#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
+    reduction(min : first)
+  for (int64_t ch = 0; ch < nchunks; ++ch) {
+    const int64_t b0 = ch * kChunk, b1 = std::min(nblocks, b0 + kChunk);
+    if (!blocks_have_bad_colour(rgb, b0, b1)) continue;
+    for (int64_t i = b0 * kBlock; i < b1 * kBlock; ++i)
+      if (!kitti_colour(rgb + 3 * i)) {
+        if (i < first) first = i;
+        break;
+      }
   }
   if (first == kNone)
     for (int64_t i = nblocks * kBlock; i < npix; ++i)
@@ -207,7 +237,7 @@ int64_t histogram_gt_bev_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix,
   int64_t first_bad = kNone;
 #pragma omp parallel num_threads(resolve_threads(num_threads))
   {
-    int64_t local[2 * kThresholds] = {};  // [other | road]
+    LocalHistogram local;
     int64_t bad = kNone;
     int64_t src[kBevWidth];
 #pragma omp for schedule(static) nowait
@@ -223,15 +253,12 @@ int64_t histogram_gt_bev_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix,
           continue;
         }
         const uint8_t* px = rgb + 3 * s;
-        local[k + (px[2] > 0) * kThresholds] += (px[0] > 0);
+        local.add(c, k, px[2] > 0, px[0] > 0);
       }
     }
 #pragma omp critical(sneroadseg_kitti_hist)
     {
-      for (int k = 0; k < kThresholds; ++k) {
-        hist.other[k] += local[k];
-        hist.road[k] += local[kThresholds + k];
-      }
+      local.merge_into(hist);
       if (bad < first_bad) first_bad = bad;
     }
   }
