@@ -20,6 +20,11 @@ def kitti_decode_gt(rgb: npt.NDArray[np.uint8], num_threads: int = 0) -> tuple[n
     """(road = B > 0, valid = R > 0, flat index of the first non-KITTI colour or -1)."""
 def kitti_frame_counts(confidence: npt.ArrayLike, road: npt.ArrayLike, valid: npt.ArrayLike | None = None, num_threads: int = 0) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], int, int]:
     """(FN[256], FP[256], pos, neg) over valid pixels; confidence uint8 or float in [0, 1], any shape."""
+def kitti_gt_counts(confidence: npt.ArrayLike, gt_rgb: npt.NDArray[np.uint8], lookup: npt.NDArray[np.int64] | None = None, tr33: npt.ArrayLike | None = None, num_threads: int = 0) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], int, int, int]:
+    """(FN[256], FP[256], pos, neg, first_bad_colour) straight from a KITTI GT RGB image.
+
+    No lookup/tr33: per pixel. With a lookup (or tr33, projected on the fly): per BEV
+    cell; the confidence is then H x W (sampled like the GT) or 800 x 400 (already BEV)."""
 def kitti_reduce_counts(fn: npt.ArrayLike, fp: npt.ArrayLike, pos: npt.ArrayLike, neg: npt.ArrayLike) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], int, int]:
     """Sum per-frame counts (F x 256, F) over frames."""
 def kitti_metrics(fn: npt.ArrayLike, fp: npt.ArrayLike, pos: int, neg: int) -> dict:
