@@ -30,7 +30,8 @@ Points as_points(const py::handle& obj, const char* name) {
 }
 
 py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const py::object& z_obj, long height,
-                         long width, const std::string& method, double max_edge, int top_window, int num_threads) {
+                         long width, const std::string& method, double max_edge, int top_window, int margin,
+                         int num_threads) {
   Points u = as_points(u_obj, "u"), v = as_points(v_obj, "v"), z = as_points(z_obj, "z");
   if (u.shape(0) != v.shape(0) || u.shape(0) != z.shape(0))
     throw py::value_error("u, v, z: lengths differ (" + std::to_string(u.shape(0)) + ", " +
@@ -45,9 +46,13 @@ py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const
   if (std::isnan(max_edge) || max_edge <= 0)
     throw py::value_error("max_edge: must be > 0 pixels (inf keeps every triangle)");
   if (top_window < -1) throw py::value_error("top_window: must be >= 0, or -1 for no top clip");
+  if (margin < 0 || margin > 1024) throw py::value_error("margin: must be in [0, 1024] pixels");
+  if (height + 2 * margin > 32768 || width + 2 * margin > 32768)
+    throw py::value_error("margin: the image plus its margin must stay within 32768 pixels");
   if (num_threads < 0) throw py::value_error("num_threads: must be >= 0 (0 = OpenMP default)");
   opt.max_edge = std::isinf(max_edge) ? 0.0 : max_edge;
   opt.top_window = top_window;
+  opt.margin = margin;
   opt.num_threads = num_threads;
 
   py::array_t<float> out({static_cast<py::ssize_t>(height), static_cast<py::ssize_t>(width)});
@@ -77,7 +82,7 @@ py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const
 void bind_depth(py::module_& m) {
   m.def("densify_points", &densify_points, py::arg("u"), py::arg("v"), py::arg("z"), py::arg("height"),
         py::arg("width"), py::arg("method") = "linear", py::arg("max_edge") = INFINITY, py::arg("top_window") = -1,
-        py::arg("num_threads") = 0,
+        py::arg("margin") = 0, py::arg("num_threads") = 0,
         R"doc(Dense depth (height x width float32, 0 = invalid) from image points (u, v, z).
 
 u, v: 0-based pixel coordinates (pixel centres at integers); z: depth in metres.
@@ -85,7 +90,8 @@ One point per pixel is kept (the smallest z); the rest are Delaunay-triangulated
 method 'linear' interpolates barycentrically (like scipy griddata linear), 'nearest'
 takes the nearest point; both are 0 outside the convex hull, in triangles with an
 edge longer than max_edge pixels, and (top_window >= 0) above the topmost point of
-the columns within +-top_window. Non-finite points and z outside (1e-6, 1e6) are
+the columns within +-top_window. Points up to margin pixels outside the image are
+triangulated too (they cover its border). Non-finite points and z outside (1e-6, 1e6) are
 dropped and counted. Returns (depth, stats dict).)doc");
 }
 

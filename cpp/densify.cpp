@@ -254,20 +254,23 @@ struct Snapped {
 };
 
 // One point per pixel (smallest z; ties: the first given), in row-major pixel order.
+// The grid is the image grown by `margin` pixels on every side: points just
+// outside the image still span triangles over its border pixels.
 Snapped reduce_points(const double* u, const double* v, const double* z, std::size_t n, int height,
-                      int width, DensifyStats& st) {
-  std::vector<std::int32_t> best(static_cast<std::size_t>(height) * width, -1);
+                      int width, int margin, DensifyStats& st) {
+  const int gw = width + 2 * margin, gh = height + 2 * margin;
+  std::vector<std::int32_t> best(static_cast<std::size_t>(gh) * gw, -1);
   for (std::size_t i = 0; i < n; ++i) {
     if (!std::isfinite(u[i]) || !std::isfinite(v[i]) || !std::isfinite(z[i]) || !(z[i] > 1e-6) || !(z[i] < 1e6)) {
       ++st.points_invalid;
       continue;
     }
-    const double tu = u[i] + 0.5, tv = v[i] + 0.5;
-    if (!(tu >= 0.0) || !(tv >= 0.0) || !(tu < width) || !(tv < height)) {
+    const double tu = u[i] + (0.5 + margin), tv = v[i] + (0.5 + margin);
+    if (!(tu >= 0.0) || !(tv >= 0.0) || !(tu < gw) || !(tv < gh)) {
       ++st.points_outside;
       continue;
     }
-    const std::size_t pix = static_cast<std::size_t>(std::floor(tv)) * width + static_cast<std::size_t>(std::floor(tu));
+    const std::size_t pix = static_cast<std::size_t>(std::floor(tv)) * gw + static_cast<std::size_t>(std::floor(tu));
     const std::int32_t cur = best[pix];
     if (cur < 0 || z[i] < z[cur]) best[pix] = static_cast<std::int32_t>(i);
   }
@@ -277,11 +280,11 @@ Snapped reduce_points(const double* u, const double* v, const double* z, std::si
     if (i < 0) continue;
     // floor of the same (u + 0.5) that chose the pixel: the snapped point
     // stays inside its pixel, so no two points coincide.
-    s.x.push_back(static_cast<i64>(std::floor((u[i] + 0.5) * kSub)));
-    s.y.push_back(static_cast<i64>(std::floor((v[i] + 0.5) * kSub)));
+    s.x.push_back(static_cast<i64>(std::floor((u[i] + (0.5 + margin)) * kSub)));
+    s.y.push_back(static_cast<i64>(std::floor((v[i] + (0.5 + margin)) * kSub)));
     s.z.push_back(z[i]);
-    s.row.push_back(static_cast<int>(pix / width));
-    s.col.push_back(static_cast<int>(pix % width));
+    s.row.push_back(static_cast<int>(pix / gw));   // grid rows/columns: image ones + margin
+    s.col.push_back(static_cast<int>(pix % gw));
   }
   st.points_unique = static_cast<i64>(s.z.size());
   return s;
@@ -316,7 +319,8 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   st.points_in = static_cast<i64>(n);
   const std::size_t npix = static_cast<std::size_t>(height) * width;
   std::fill(out, out + npix, 0.0f);
-  Snapped s = reduce_points(u, v, z, n, height, width, st);
+  const int M = opt.margin;
+  Snapped s = reduce_points(u, v, z, n, height, width, M, st);
   const int np = static_cast<int>(s.z.size());
   Triangulation tr = delaunay(s.x, s.y);
   st.points_skipped = tr.skipped;
@@ -363,11 +367,11 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
       const i64 area = orient(bb.x[0], bb.y[0], bb.x[1], bb.y[1], bb.x[2], bb.y[2]);
       if (area <= 0) continue;  // cannot happen for a Delaunay triangle; be safe
       bb.inv_area = 1.0 / static_cast<double>(area);
-      // Pixel r's centre is at r * kSub + kHalf: first and last centres inside the box.
-      bb.r0 = static_cast<int>(std::max<i64>(0, -floor_div(-(std::min({bb.y[0], bb.y[1], bb.y[2]}) - kHalf), kSub)));
-      bb.r1 = static_cast<int>(std::min<i64>(height - 1, floor_div(std::max({bb.y[0], bb.y[1], bb.y[2]}) - kHalf, kSub)));
-      bb.c0 = static_cast<int>(std::max<i64>(0, -floor_div(-(std::min({bb.x[0], bb.x[1], bb.x[2]}) - kHalf), kSub)));
-      bb.c1 = static_cast<int>(std::min<i64>(width - 1, floor_div(std::max({bb.x[0], bb.x[1], bb.x[2]}) - kHalf, kSub)));
+      // Image pixel (r, c) has its centre at ((c + M) * kSub + kHalf, (r + M) * kSub + kHalf).
+      bb.r0 = static_cast<int>(std::max<i64>(0, -floor_div(-(std::min({bb.y[0], bb.y[1], bb.y[2]}) - kHalf), kSub) - M));
+      bb.r1 = static_cast<int>(std::min<i64>(height - 1, floor_div(std::max({bb.y[0], bb.y[1], bb.y[2]}) - kHalf, kSub) - M));
+      bb.c0 = static_cast<int>(std::max<i64>(0, -floor_div(-(std::min({bb.x[0], bb.x[1], bb.x[2]}) - kHalf), kSub) - M));
+      bb.c1 = static_cast<int>(std::min<i64>(width - 1, floor_div(std::max({bb.x[0], bb.x[1], bb.x[2]}) - kHalf, kSub) - M));
       if (bb.r0 > bb.r1 || bb.c0 > bb.c1) continue;  // holds no pixel centre
       ++first[bb.r0 + 1];
       tmp.push_back(bb);
@@ -393,15 +397,16 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
 
   // Top clip: the highest (smallest) row holding a point in each column,
   // then its minimum over +-top_window columns.
-  std::vector<int> top(width, 0);
+  std::vector<int> top(width, 0);   // first image row kept in each column
   if (opt.top_window >= 0) {
-    std::vector<int> col_top(width, height);
+    const int gw = width + 2 * M;
+    std::vector<int> col_top(gw, height + 2 * M);   // in grid rows
     for (int i = 0; i < np; ++i) col_top[s.col[i]] = std::min(col_top[s.col[i]], s.row[i]);
     const int w = opt.top_window;
     for (int c = 0; c < width; ++c) {
-      int m = height;
-      for (int d = std::max(0, c - w); d <= std::min(width - 1, c + w); ++d) m = std::min(m, col_top[d]);
-      top[c] = m;
+      int m = height + 2 * M;
+      for (int d = std::max(0, c + M - w); d <= std::min(gw - 1, c + M + w); ++d) m = std::min(m, col_top[d]);
+      top[c] = m - M;
     }
   }
 
@@ -409,14 +414,14 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const i64* Y = s.y.data();
 #pragma omp parallel for schedule(dynamic, 4) num_threads(resolve_threads(opt.num_threads))
   for (int r = 0; r < height; ++r) {
-    const i64 py = r * kSub + kHalf;
+    const i64 py = (r + M) * kSub + kHalf;
     float* row = out + static_cast<std::size_t>(r) * width;
     for (std::int64_t q = row_start[r]; q < row_start[r + 1]; ++q) {
       const Box& bb = box[row_tris[q]];
       const i64 ax = bb.x[0], ay = bb.y[0], bx = bb.x[1], by = bb.y[1], cx = bb.x[2], cy = bb.y[2];
       const int ia = bb.v[0], ib = bb.v[1], ic = bb.v[2];
       const int c0 = bb.c0, c1 = bb.c1;
-      const i64 px0 = c0 * kSub + kHalf;
+      const i64 px0 = (c0 + M) * kSub + kHalf;
       i64 ea = orient(bx, by, cx, cy, px0, py);  // weight of a
       i64 eb = orient(cx, cy, ax, ay, px0, py);  // weight of b
       i64 ec = orient(ax, ay, bx, by, px0, py);  // weight of c
@@ -430,7 +435,7 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
                              static_cast<double>(ec) * bb.z[2]) * inv;
           row[c] = static_cast<float>(zz);
         } else {
-          const i64 px = c * kSub + kHalf;
+          const i64 px = (c + M) * kSub + kHalf;
           auto dist = [&](int i) { const i64 dx = X[i] - px, dy = Y[i] - py; return dx * dx + dy * dy; };
           // Greedy walk on the Delaunay graph ends at the nearest point
           // (ties: the smallest index among the nearest reached).

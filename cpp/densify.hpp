@@ -2,7 +2,9 @@
 //
 // Points (u, v, z) in 0-based pixel coordinates (pixel (r, c) has its centre
 // at u = c, v = r and covers [c - 0.5, c + 0.5) x [r - 0.5, r + 0.5)) are
-// reduced to one per pixel (the nearest, i.e. smallest z), triangulated
+// reduced to one per pixel (the nearest, i.e. smallest z) over the image
+// grown by `margin` pixels on each side (so the border is covered),
+// triangulated
 // (Delaunay) and rasterised at every pixel centre:
 //
 //   linear   barycentric interpolation inside the triangle that holds the
@@ -31,13 +33,14 @@ struct DensifyOptions {
   DensifyMethod method = DensifyMethod::Linear;
   double max_edge = 0.0;   // pixels; <= 0 or inf keeps every triangle
   int top_window = -1;     // half-width in columns of the top clip; < 0 = off
+  int margin = 0;          // pixels outside the image whose points are triangulated too
   int num_threads = 0;     // 0 = OpenMP default
 };
 
 struct DensifyStats {
   std::int64_t points_in = 0;      // points given
   std::int64_t points_invalid = 0; // non-finite u, v or z, or z outside (1e-6, 1e6)
-  std::int64_t points_outside = 0; // finite but outside the image
+  std::int64_t points_outside = 0; // finite but outside the image (+ margin)
   std::int64_t points_unique = 0;  // after keeping the nearest point per pixel
   std::int64_t points_skipped = 0; // not triangulated (collinear seed set / duplicates)
   std::int64_t triangles = 0;      // Delaunay triangles
@@ -53,7 +56,7 @@ struct Triangulation {
   std::int64_t skipped = 0;
 };
 
-// Delaunay triangulation of the points (x[i], y[i]); |x|, |y| < 2^26.
+// Delaunay triangulation of the points (x[i], y[i]); 0 <= x, y < 2^25.
 Triangulation delaunay(const std::vector<std::int64_t>& x, const std::vector<std::int64_t>& y);
 
 // Dense depth (H x W floats, row-major, 0 = invalid) from n points.

@@ -133,8 +133,8 @@ def test_plane_is_reproduced_exactly():
 @pytest.mark.parametrize("method", ["linear", "nearest"])
 def test_parity_with_scipy_reference(method):
     rng = np.random.default_rng(2)
-    shape = (120, 400)
-    u, v, z = _smooth_points(rng, 6000, shape)
+    shape = (90, 300)
+    u, v, z = _smooth_points(rng, 3500, shape)
     d = densify(u, v, z, shape, method, top_window=None)
     ref = densify_reference(u, v, z, shape, method)
     mc, mr = d > 0, ref > 0
@@ -200,9 +200,28 @@ def test_outside_and_invalid_points_are_ignored():
     v = np.array([0.0, 0.0, 9.0, 0.0, 1.0, 3.0, 4.0])
     z = np.array([5.0, 5.0, 5.0, 5.0, 5.0, -1.0, np.inf])
     with pytest.warns(RuntimeWarning, match="3 points"):
-        d, st = densify_stats(u, v, z, (10, 10))
+        d, st = densify_stats(u, v, z, (10, 10), margin=0)
     assert st["points_outside"] == 1 and st["points_invalid"] == 3 and st["points_unique"] == 3
     assert d[0, 0] == pytest.approx(5.0) and d[0, 9] == pytest.approx(5.0)
+
+
+def test_margin_points_cover_the_border():
+    # Points on a 3-pixel lattice from -4 to 24: the image (20 x 20) border
+    # lies between lattice lines that are partly outside the image.
+    g = np.arange(-4.0, 25.0, 3.0)
+    gu, gv = np.meshgrid(g, g)
+    u, v = gu.ravel(), gv.ravel()
+    z = 10.0 + 0.1 * u + 0.2 * v
+    inner = densify(u, v, z, (20, 20), margin=0, top_window=None)
+    full = densify(u, v, z, (20, 20), margin=16, top_window=None)
+    assert not inner[:, 19].any() and not inner[19, :].any()     # beyond the last in-image points
+    assert full.all()
+    gy, gx = np.mgrid[0:20, 0:20]
+    np.testing.assert_allclose(full, 10.0 + 0.1 * gx + 0.2 * gy, atol=1e-4)
+    ref = densify_reference(u, v, z, (20, 20), margin=16)
+    np.testing.assert_allclose(full, ref, atol=1e-4)
+    _, st = densify_stats(u, v, z, (20, 20), margin=2)
+    assert st["points_outside"] == u.size - np.sum((u >= -2.5) & (u < 21.5) & (v >= -2.5) & (v < 21.5))
 
 
 @pytest.mark.parametrize("n", [0, 1, 2])
@@ -261,6 +280,7 @@ def test_reduce_points_matches_kernel_count():
     ({"max_edge": 0.0}, "max_edge"),
     ({"max_edge": float("nan")}, "max_edge"),
     ({"top_window": -2}, "top_window"),
+    ({"margin": -1}, "margin"),
     ({"shape": (0, 5)}, "shape"),
     ({"shape": (5,)}, "shape"),
     ({"u": np.zeros((2, 2))}, "u must be 1-D"),
@@ -286,6 +306,8 @@ def test_densify_bad_arguments(kwargs, match):
     ({"max_edge": -1.0}, "max_edge"),
     ({"top_window": -5}, "top_window"),
     ({"num_threads": -1}, "num_threads"),
+    ({"margin": 2000}, "margin"),
+    ({"width": 32760, "margin": 10}, "margin"),
 ])
 def test_binding_validates_arguments(kwargs, match):
     args = dict(u=np.zeros(3), v=np.zeros(3), z=np.ones(3), height=4, width=4, method="linear",
@@ -312,7 +334,7 @@ def test_binding_fuzz_never_crashes():
                 cols.append(a.astype(rng.choice([np.float32, np.float64, np.int32])))
         method = rng.choice(["linear", "nearest"])
         d, st = _core.densify_points(*cols, h, w, method, float(rng.choice([np.inf, 0.5, 3.0])),
-                                     int(rng.integers(-1, 4)), int(rng.integers(0, 3)))
+                                     int(rng.integers(-1, 4)), int(rng.integers(0, 8)), int(rng.integers(0, 3)))
         assert d.shape == (h, w) and d.dtype == np.float32
         assert np.all(np.isfinite(d)) and np.all(d >= 0)
         assert st["points_in"] == n

@@ -33,6 +33,11 @@ from .velodyne import Projection, _check_shape, project_file
 
 METHODS = ("linear", "nearest")
 
+#: Default margin (pixels) around the image whose points are triangulated
+#: too, so that border pixels interpolate between measurements instead of
+#: being lost: a little more than two beams apart at the bottom of a KITTI image.
+MARGIN = 16
+
 #: Default half-width (columns) of the top clip: wider than the gap between
 #: neighbouring points of one beam (0.08-0.2 deg at fx ~ 720 is 1-2.5 px),
 #: narrow enough that a chord over a 2-3 px dip adds nothing visible.
@@ -40,13 +45,15 @@ TOP_WINDOW = 4
 
 
 def densify(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int], method: str = "linear", *,
-            max_edge: float | None = None, top_window: int | None = TOP_WINDOW,
+            max_edge: float | None = None, top_window: int | None = TOP_WINDOW, margin: int = MARGIN,
             num_threads: int = 0) -> np.ndarray:
     """Dense ``H x W`` float32 depth (0 = none) from image points ``(u, v)`` with depth ``z``.
 
     ``u``, ``v`` are 0-based pixel coordinates (pixel centres at integers),
-    ``z`` metres; points outside the image or with non-finite values are
-    ignored (the latter with a ``RuntimeWarning``). ``max_edge`` (pixels)
+    ``z`` metres; points up to ``margin`` pixels outside the image take part
+    in the triangulation (they cover the border), points further out are
+    ignored, and so are points with non-finite values or ``z`` outside
+    (1e-6, 1e6) m (with a ``RuntimeWarning``). ``max_edge`` (pixels)
     drops long triangles, e.g. across depth edges; ``top_window=None``
     turns the top clip off (then the coverage is griddata's). No points, or
     all of them on one line, give an all-zero map.
@@ -56,12 +63,13 @@ def densify(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int],
     >>> int((d > 0).sum())                          # the triangle's 15 pixel centres
     15
     """
-    return densify_stats(u, v, z, shape, method, max_edge=max_edge, top_window=top_window,
+    return densify_stats(u, v, z, shape, method, max_edge=max_edge, top_window=top_window, margin=margin,
                          num_threads=num_threads)[0]
 
 
 def densify_stats(u, v, z, shape, method: str = "linear", *, max_edge: float | None = None,
-                  top_window: int | None = TOP_WINDOW, num_threads: int = 0) -> tuple[np.ndarray, dict]:
+                  top_window: int | None = TOP_WINDOW, margin: int = MARGIN,
+                  num_threads: int = 0) -> tuple[np.ndarray, dict]:
     """:func:`densify` and the kernel's counts (points in/invalid/outside/unique/skipped, triangles)."""
     h, w = _check_shape(shape)
     u, v, z = (np.asarray(a) for a in (u, v, z))
@@ -76,9 +84,12 @@ def densify_stats(u, v, z, shape, method: str = "linear", *, max_edge: float | N
         raise ValueError(f"max_edge must be a positive number of pixels or None, got {max_edge}")
     if top_window is not None and (int(top_window) != top_window or top_window < 0):
         raise ValueError(f"top_window must be a non-negative integer or None, got {top_window}")
+    if int(margin) != margin or not 0 <= margin <= 1024:
+        raise ValueError(f"margin must be an integer number of pixels in [0, 1024], got {margin}")
     depth, stats = _core.densify_points(u, v, z, h, w, method,
                                         np.inf if max_edge is None else float(max_edge),
-                                        -1 if top_window is None else int(top_window), int(num_threads))
+                                        -1 if top_window is None else int(top_window), int(margin),
+                                        int(num_threads))
     if stats["points_invalid"]:
         warnings.warn(f"{stats['points_invalid']} points with non-finite coordinates or depth outside "
                       "(1e-6, 1e6) m were ignored", RuntimeWarning, stacklevel=3)
@@ -91,15 +102,20 @@ def densify_projection(proj: Projection, shape: tuple[int, int], method: str = "
 
 
 def depth_from_velodyne(scan: str | os.PathLike, calib: str | os.PathLike, shape: tuple[int, int],
-                        method: str = "linear", *, min_depth: float = 0.1, **kwargs) -> np.ndarray:
+                        method: str = "linear", *, min_depth: float = 0.1, margin: int = MARGIN,
+                        **kwargs) -> np.ndarray:
     """Dense depth in camera 2 from a KITTI ``.bin`` scan and its calib file (``shape`` = image ``(H, W)``).
 
+    Points within ``margin`` pixels of the image take part (see :func:`densify`).
     Raises ``ValueError`` naming the file when no scan point lands in the image.
     """
-    proj = project_file(scan, calib, shape, min_depth=min_depth)
-    if proj.z.size == 0:
-        raise ValueError(f"{scan}: no scan point projects into the {shape[1]} x {shape[0]} image")
-    return densify_projection(proj, shape, method, **kwargs)
+    proj = project_file(scan, calib, shape, min_depth=min_depth, margin=margin)
+    h, w = shape
+    inside = (proj.u >= -0.5) & (proj.u < w - 0.5) & (proj.v >= -0.5) & (proj.v < h - 0.5)
+    if not inside.any():
+        raise ValueError(f"{scan}: no scan point projects into the {w} x {h} image")
+    return densify_projection(proj, shape, method, margin=margin, **kwargs)
 
 
-__all__ = ["densify", "densify_stats", "densify_projection", "depth_from_velodyne", "METHODS", "TOP_WINDOW"]
+__all__ = ["densify", "densify_stats", "densify_projection", "depth_from_velodyne", "METHODS", "TOP_WINDOW",
+           "MARGIN"]

@@ -20,40 +20,45 @@ from __future__ import annotations
 import numpy as np
 
 
-def reduce_points(u, v, z, shape):
-    """Points in the image with valid depth, one per pixel (the smallest z; ties: the first given)."""
+def reduce_points(u, v, z, shape, margin=0):
+    """Points in the image (grown by ``margin``) with valid depth, one per pixel (the smallest z;
+    ties: the first given), in row-major pixel order."""
     h, w = shape
+    gh, gw = h + 2 * margin, w + 2 * margin
     u, v, z = (np.asarray(a, np.float64) for a in (u, v, z))
     ok = np.isfinite(u) & np.isfinite(v) & np.isfinite(z) & (z > 1e-6) & (z < 1e6)
-    ok &= (u + 0.5 >= 0) & (u + 0.5 < w) & (v + 0.5 >= 0) & (v + 0.5 < h)
+    tu, tv = u + (0.5 + margin), v + (0.5 + margin)
+    ok &= (tu >= 0) & (tu < gw) & (tv >= 0) & (tv < gh)
     idx = np.nonzero(ok)[0]
-    pix = np.floor(v[idx] + 0.5).astype(np.int64) * w + np.floor(u[idx] + 0.5).astype(np.int64)
+    pix = np.floor(tv[idx]).astype(np.int64) * gw + np.floor(tu[idx]).astype(np.int64)
     order = np.lexsort((idx, z[idx], pix))          # by pixel, then depth, then input order
     first = np.r_[True, pix[order][1:] != pix[order][:-1]]
     keep = idx[order][first]                        # ascending pixel = row-major order
     return u[keep], v[keep], z[keep]
 
 
-def top_rows(u, v, shape, window):
-    """Per column: the smallest pixel row holding a point within +-window columns (H if none)."""
+def top_rows(u, v, shape, window, margin=0):
+    """Per image column: the smallest pixel row holding a point within +-window columns
+    (rows and columns of the grown grid count; H + margin if none)."""
     h, w = shape
+    gw = w + 2 * margin
     rows = np.floor(np.asarray(v) + 0.5).astype(np.int64)
-    cols = np.floor(np.asarray(u) + 0.5).astype(np.int64)
-    col_top = np.full(w, h, np.int64)
+    cols = np.floor(np.asarray(u) + 0.5).astype(np.int64) + margin
+    col_top = np.full(gw, h + margin, np.int64)
     np.minimum.at(col_top, cols, rows)
     top = col_top.copy()
     for d in range(1, window + 1):
         top[d:] = np.minimum(top[d:], col_top[:-d])
         top[:-d] = np.minimum(top[:-d], col_top[d:])
-    return top
+    return top[margin:margin + w]
 
 
-def densify_reference(u, v, z, shape, method="linear", *, max_edge=None, top_window=None):
+def densify_reference(u, v, z, shape, method="linear", *, max_edge=None, top_window=None, margin=0):
     """Dense float32 depth (0 = none) like :func:`sneroadseg.depth.densify`, with SciPy."""
     from scipy.spatial import Delaunay, cKDTree
 
     h, w = shape
-    pu, pv, pz = reduce_points(u, v, z, shape)
+    pu, pv, pz = reduce_points(u, v, z, shape, margin)
     out = np.zeros((h, w), np.float32)
     pts = np.column_stack([pu, pv])
     if len(pts) < 3 or np.linalg.matrix_rank(pts - pts[0]) < 2:
@@ -69,7 +74,7 @@ def densify_reference(u, v, z, shape, method="linear", *, max_edge=None, top_win
         short = edges.max(axis=1) <= max_edge
         inside &= short[np.maximum(simplex, 0)]
     if top_window is not None:
-        top = top_rows(pu, pv, shape, top_window)
+        top = top_rows(pu, pv, shape, top_window, margin)
         inside &= (gy.ravel() >= top[gx.ravel()])
     sel = np.nonzero(inside)[0]
     if method == "linear":
@@ -86,7 +91,7 @@ def densify_reference(u, v, z, shape, method="linear", *, max_edge=None, top_win
     return out
 
 
-def griddata_reference(u, v, z, shape, method="linear"):
+def griddata_reference(u, v, z, shape, method="linear", margin=0):
     """``scipy.interpolate.griddata`` on the reduced points at every pixel centre (NaN -> 0).
 
     For ``"nearest"`` griddata fills everything; like the kernel, the result
@@ -95,7 +100,7 @@ def griddata_reference(u, v, z, shape, method="linear"):
     from scipy.interpolate import griddata
 
     h, w = shape
-    pu, pv, pz = reduce_points(u, v, z, shape)
+    pu, pv, pz = reduce_points(u, v, z, shape, margin)
     gy, gx = np.mgrid[0:h, 0:w]
     lin = griddata((pu, pv), pz, (gx, gy), method="linear")
     if method == "nearest":

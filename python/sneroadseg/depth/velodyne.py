@@ -116,8 +116,11 @@ class Projection:
 
 
 def project_points(points: np.ndarray, calib: dict[str, np.ndarray], shape: tuple[int, int], *,
-                   min_depth: float = 0.1, path: PathLike = "calib") -> Projection:
+                   min_depth: float = 0.1, margin: int = 0, path: PathLike = "calib") -> Projection:
     """Project LiDAR points into camera 2; keep those in front (depth > ``min_depth``) and in the image.
+
+    ``margin`` > 0 also keeps points up to that many pixels outside the image
+    (the densification uses them to cover the border).
 
     ``points``: ``N x 3`` or ``N x 4`` (reflectance ignored); ``calib`` needs
     ``P2`` and ``Tr_velo_to_cam`` (``R0_rect`` defaults to I); ``shape`` is
@@ -148,13 +151,18 @@ def project_points(points: np.ndarray, calib: dict[str, np.ndarray], shape: tupl
     front = z > min_depth
     idx, hom, z = idx[front], hom[front], z[front]
     u, v = hom[:, 0] / z, hom[:, 1] / z
-    inside = (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5)
+    if int(margin) != margin or margin < 0:
+        raise ValueError(f"margin must be a non-negative integer, got {margin}")
+    lo = -0.5 - margin
+    inside = (u >= lo) & (u < w - 0.5 + margin) & (v >= lo) & (v < h - 0.5 + margin)
     return Projection(u=u[inside], v=v[inside], z=z[inside], index=idx[inside], dropped_nonfinite=bad)
 
 
-def project_file(scan: PathLike, calib: PathLike, shape: tuple[int, int], *, min_depth: float = 0.1) -> Projection:
+def project_file(scan: PathLike, calib: PathLike, shape: tuple[int, int], *, min_depth: float = 0.1,
+                 margin: int = 0) -> Projection:
     """:func:`project_points` on a ``.bin`` scan and a KITTI calib file."""
-    return project_points(read_velodyne(scan), parse_calib(calib), shape, min_depth=min_depth, path=calib)
+    return project_points(read_velodyne(scan), parse_calib(calib), shape, min_depth=min_depth, margin=margin,
+                          path=calib)
 
 
 def _check_shape(shape) -> tuple[int, int]:
