@@ -164,8 +164,9 @@ def main(argv=None) -> int:
                      for f in frames]
             print(f"| {m} | " + " | ".join(cells) + " |")
         for f in frames:
-            family = sorted(INVERSE_DEPTH_FAMILY, key=lambda m: rows[(f, m)][1])
-            print(f"- {f}: best of the inverse-depth family (folded): {family[0]}")
+            directed = min(INVERSE_DEPTH_FAMILY, key=lambda m: rows[(f, m)][0])
+            folded = min(INVERSE_DEPTH_FAMILY, key=lambda m: rows[(f, m)][1])
+            print(f"- {f}: best of the inverse-depth family: directed {directed}, folded {folded}")
     else:
         print(f"\n(no {args.normal_gt}: the 3F2N frames are skipped)")
 

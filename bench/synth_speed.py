@@ -65,7 +65,7 @@ def main(argv=None) -> int:
         culled["camera"].append(t_cam)
         culled["shadow"].append(t_sh)
         culled["shade"].append(max(wall - t_cam - t_sh, 0.0))
-        raycast.RayBlocks.touching = lambda self, c, r: np.arange(self.n)
+        raycast.RayBlocks.touching = lambda self, spheres: np.ones((len(spheres), len(self.axis)), bool)
         try:
             slow, wall_b, cpu_b = timed(render, scene)
         finally:

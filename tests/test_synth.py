@@ -143,7 +143,8 @@ def test_culling_never_changes_a_hit(monkeypatch):
     rng = np.random.default_rng(0)
     origins = rng.normal(0, 0.3, (d.shape[0], 3))
     fast_o = scene.cast(origins, d)
-    monkeypatch.setattr(raycast.RayBlocks, "touching", lambda self, c, r: np.arange(self.n))
+    monkeypatch.setattr(raycast.RayBlocks, "touching",
+                        lambda self, spheres: np.ones((len(spheres), len(self.axis)), bool))
     slow = scene.cast(np.zeros(3), d)
     slow_o = scene.cast(origins, d)
     for x, y in ((fast, slow), (fast_o, slow_o)):

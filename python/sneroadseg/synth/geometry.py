@@ -108,7 +108,8 @@ class Primitive:
     tint: int = 0  # which of the material's colours (a car's paint, a wall's plaster)
 
     @property
-    def bound(self) -> tuple[np.ndarray, float] | None:
+    def bound(self) -> np.ndarray | None:
+        """Bounding spheres as a ``k x 4`` array of ``(cx, cy, cz, r)`` rows, or None (unbounded)."""
         return None
 
     def materials(self, p: np.ndarray, part: np.ndarray) -> np.ndarray:
@@ -240,10 +241,30 @@ class LateralSurface(Primitive):
         lo, hi = pts.min(0), pts.max(0)
         # The parabola bulges at most a (dz/2)^2 beyond the chords of the samples.
         sag = abs(self.layout.a) * ((self.z_hi - self.z_lo) / 16) ** 2
-        return (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2 + sag + 1e-6)
+        return _spheres((lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2 + sag + 1e-6))
 
 
 # ---------------------------------------------------------------- objects
+
+def _spheres(center, radius) -> np.ndarray:
+    """One bounding sphere, slightly inflated so that rounding can only make it larger."""
+    return np.array([[*np.asarray(center, np.float64), float(radius) * (1 + 1e-9) + 1e-9]])
+
+
+def _chain(p0, p1, cross: float, max_pieces: int = 8) -> np.ndarray:
+    """Spheres covering the segment ``p0 -> p1`` swept by a disc of radius ``cross``.
+
+    A tall pole or a long car inside one sphere would be tested against a
+    large screen area; a chain of small spheres hugs it.
+    """
+    p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
+    length = float(np.linalg.norm(p1 - p0))
+    k = int(min(max_pieces, max(1, np.ceil(length / max(2.0 * cross, 1e-6)))))
+    piece = length / k
+    centres = p0 + (np.arange(k)[:, None] + 0.5) / k * (p1 - p0)
+    r = np.hypot(cross, piece / 2) * (1 + 1e-9) + 1e-9
+    return np.column_stack([centres, np.full(k, r)])
+
 
 def _unit(v) -> np.ndarray:
     v = np.asarray(v, np.float64)
@@ -273,9 +294,9 @@ class Sphere(Primitive):
     def residual(self, p, part):
         return np.abs(np.linalg.norm(p - np.asarray(self.center), axis=1) - self.radius)
 
-    @property
+    @cached_property
     def bound(self):
-        return np.asarray(self.center, np.float64), float(self.radius) * (1 + 1e-9) + 1e-9
+        return _spheres(self.center, self.radius)
 
 
 @dataclass
@@ -333,10 +354,10 @@ class Cylinder(Primitive):
             m[part != 0] = self.cap_material
         return m
 
-    @property
+    @cached_property
     def bound(self):
         b, ax = np.asarray(self.base, np.float64), _unit(self.axis)
-        return b + ax * self.height / 2, float(np.hypot(self.height / 2, self.radius)) * (1 + 1e-9) + 1e-9
+        return _chain(b, b + ax * self.height, self.radius)
 
 
 @dataclass
@@ -381,9 +402,13 @@ class Box(Primitive):
         k = np.arange(len(p))
         return np.abs(np.abs(pl[k, face]) - np.asarray(self.half)[face])
 
-    @property
+    @cached_property
     def bound(self):
-        return np.asarray(self.center, np.float64), float(np.linalg.norm(self.half)) * (1 + 1e-9) + 1e-9
+        h = np.asarray(self.half, np.float64)
+        k = int(np.argmax(h))  # chain along the longest axis
+        axis = self.rotation[:, k] * h[k]
+        c = np.asarray(self.center, np.float64)
+        return _chain(c - axis, c + axis, float(np.linalg.norm(np.delete(h, k))))
 
 
 def yaw_rotation(yaw: float) -> np.ndarray:

@@ -67,30 +67,33 @@ class RayBlocks:
         # How far the apex sits behind co; ro = back * sin(alpha) is used directly.
         self.back = self.ro / self.sin_a
 
-    def touching(self, center: np.ndarray, radius: float) -> np.ndarray:
-        """Indices of the rays whose block's cone meets the sphere ``(center, radius)``.
+    def touching(self, spheres: np.ndarray) -> np.ndarray:
+        """For ``k x 4`` spheres ``(cx, cy, cz, r)``: ``k x nb`` bool, block's cone meets sphere.
 
-        Computed from ``w = center - co`` (not from the far-away apex) so that
+        Computed from ``w = centre - co`` (not from the far-away apex) so that
         nearly parallel rays lose no precision: in the cone's half-plane the
         centre sits at axial ``l0 + back`` and radial ``perp = |w x axis|``.
         """
-        w = center - self.co
-        a = self.axis
-        l0 = np.einsum("bj,bj->b", w, a)
-        cx = w[:, 1] * a[:, 2] - w[:, 2] * a[:, 1]
-        cy = w[:, 2] * a[:, 0] - w[:, 0] * a[:, 2]
-        cz = w[:, 0] * a[:, 1] - w[:, 1] * a[:, 0]
+        wx, wy, wz = (spheres[:, j:j + 1] - self.co[:, j] for j in range(3))
+        ax, ay, az = self.axis[:, 0], self.axis[:, 1], self.axis[:, 2]
+        l0 = wx * ax + wy * ay + wz * az
+        cx = wy * az - wz * ay
+        cy = wz * ax - wx * az
+        cz = wx * ay - wy * ax
         perp = np.sqrt(cx * cx + cy * cy + cz * cz)
-        r = radius * (1 + 1e-9) + 1e-9
+        r = spheres[:, 3:4] * (1 + 1e-9) + 1e-9
         behind = (l0 + self.back) * self.cos_a + perp * self.sin_a < 0
         side = perp * self.cos_a - l0 * self.sin_a - self.ro
         dist = np.where(behind, np.hypot(l0 + self.back, perp), np.maximum(side, 0.0))
         # Rays only go forward: nothing wholly behind the origins' sphere is reachable.
-        hit = self.wide | ((dist <= r) & (l0 >= -(r + self.ro)))
-        blocks = np.nonzero(hit)[0]
-        if blocks.size == 0:
-            return blocks
-        idx = (blocks[:, None] * self.block + np.arange(self.block)).ravel()
+        return self.wide | ((dist <= r) & (l0 >= -(r + self.ro)))
+
+    def rays(self, blocks: np.ndarray) -> np.ndarray:
+        """Indices of the rays of the given blocks (a bool mask over blocks)."""
+        b = np.nonzero(blocks)[0]
+        if b.size == 0:
+            return b
+        idx = (b[:, None] * self.block + np.arange(self.block)).ravel()
         return idx[idx < self.n]
 
 
@@ -144,18 +147,23 @@ def cast_primitives(primitives, o: np.ndarray, d: np.ndarray, t_min: float = 1e-
     if n == 0:
         return Hits(t=t, point=np.zeros((0, 3)), normal=np.zeros((0, 3)), material=np.zeros(0, np.int8),
                     freespace=np.zeros(0, bool), prim=prim, part=part, tint=np.zeros(0, np.int64))
-    blocks = None
+    # All bounding spheres of all primitives against all blocks, in one pass.
+    bounds = [p.bound for p in primitives]
+    owner = np.concatenate([[k] * len(b) for k, b in enumerate(bounds) if b is not None] or [[]]).astype(int)
+    touch = None
+    if owner.size:
+        blocks = RayBlocks(o, d)
+        sph = np.concatenate([b for b in bounds if b is not None])
+        touch = np.zeros((len(primitives), len(blocks.axis)), bool)
+        np.logical_or.at(touch, owner, blocks.touching(sph))
     order = range(len(primitives))
     if any_hit:  # small, culled objects first: the big road surface then sees fewer open rays
-        order = sorted(order, key=lambda k: primitives[k].bound is None)
+        order = sorted(order, key=lambda k: bounds[k] is None)
     for k in order:
         p = primitives[k]
-        bound = p.bound
         idx = None
-        if bound is not None:
-            if blocks is None:
-                blocks = RayBlocks(o, d)
-            idx = blocks.touching(*bound)
+        if bounds[k] is not None:
+            idx = blocks.rays(touch[k])
         if any_hit:
             idx = np.nonzero(prim < 0)[0] if idx is None else idx[prim[idx] < 0]
         if idx is not None and idx.size == 0:

@@ -145,8 +145,7 @@ class Scene:
         if hit.size:
             # Same t in both frames; o + t d in the camera frame avoids a round trip.
             point[hit] = (o if o.shape[0] == 1 else o[hit]) + hits.t[hit, None] * d[hit]
-            n = g.matmul(hits.normal[hit], self.R)
-            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            n = g.matmul(hits.normal[hit], self.R)  # R is orthonormal: n stays unit
             facing = np.einsum("ij,ij->i", n, d[hit])
             n[(facing > 0) | ((facing == 0) & (n[:, 2] > 0))] *= -1.0
             normal[hit] = n
@@ -335,11 +334,10 @@ def _sample_objects(rng, L: g.Layout, sides: list[RoadSide], lanes: int, s_cam: 
         cab_len = length * rng.uniform(0.45, 0.6)
         prims.append(g.Box(material=g.WINDOW, center=tuple(base + rot @ [0, -(body_top + 0.25), -0.1 * length]),
                            half=(width * 0.43, 0.25, cab_len / 2), rotation=rot))
-        for wx in (-1, 1):
-            for wz in (-1, 1):
-                c = base + rot @ [wx * (width / 2 - 0.22), -0.32, wz * (length / 2 - 0.75)]
-                prims.append(g.Cylinder(material=g.TIRE, base=tuple(c - rot[:, 0] * 0.1),
-                                        axis=tuple(rot[:, 0]), radius=0.32, height=0.2))
+        for wz in (-1, 1):  # an axle's pair of wheels as one dark box: cheaper than four cylinders
+            c = base + rot @ [0, -0.3, wz * (length / 2 - 0.75)]
+            prims.append(g.Box(material=g.TIRE, center=tuple(c), half=(width / 2 - 0.12, 0.3, 0.3),
+                               rotation=rot))
         on = abs(s) < half
         n_on_road += on
         objects.append({"kind": "vehicle", "s": s, "z": z, "on_road": bool(on), "paint": paint})
