@@ -379,10 +379,12 @@ class Box(Primitive):
             t1 = (-h - ol) / dl
             t2 = (h - ol) / dl
         lo, hi = np.fmin(t1, t2), np.fmax(t1, t2)
-        # A ray parallel to a slab and outside it misses (its t's are +-inf of one sign or nan).
+        # fmax/fmin skip the nan of 0/0 (a ray in a slab's plane); a ray parallel to a
+        # slab and outside it misses.
+        tn = np.fmax(np.fmax(lo[:, 0], lo[:, 1]), lo[:, 2])
+        tf = np.fmin(np.fmin(hi[:, 0], hi[:, 1]), hi[:, 2])
         outside = (dl == 0) & (np.abs(ol) > h)
-        tn, tf = np.nanmax(lo, axis=1), np.nanmin(hi, axis=1)
-        ok = (tn <= tf) & ~outside.any(axis=1)
+        ok = (tn <= tf) & ~(outside[:, 0] | outside[:, 1] | outside[:, 2])
         t, _ = _nearest(t_min, (tn, ok), (tf, ok))
         return t, np.zeros(len(d), np.int8)
 

@@ -176,13 +176,16 @@ def cast_primitives(primitives, o: np.ndarray, d: np.ndarray, t_min: float = 1e-
             closer = tk < t[idx]
             sel = idx[closer]
             t[sel], prim[sel], part[sel] = tk[closer], k, pk[closer]
-    point = np.zeros((n, 3))
     normal = np.zeros((n, 3))
     material = np.zeros(n, np.int8)
     tint = np.zeros(n, np.int64)
     hit = np.nonzero(prim >= 0)[0]
+    if any_hit:
+        point = np.zeros((n, 3))
+    else:  # dense (most rays hit): cheaper than a gather and a scatter
+        point = o + np.where(prim >= 0, t, 0.0)[:, None] * d
+        point[prim < 0] = 0.0
     if hit.size and not any_hit:
-        point[hit] = _take(o, hit) + t[hit, None] * d[hit]
         # Group the hits by primitive with one sort (not one full scan per primitive).
         by_prim = hit[np.argsort(prim[hit], kind="stable")]
         counts = np.bincount(prim[hit], minlength=len(primitives))

@@ -131,24 +131,25 @@ class Scene:
             raise ValueError("origins and directions must be finite")
         if np.any(np.all(d == 0, axis=1)):
             raise ValueError("directions must be non-zero")
-        parts = [self._cast_chunk(o if o.shape[0] == 1 else o[a:a + CHUNK], d[a:a + CHUNK], t_min)
-                 for a in range(0, max(len(d), 1), CHUNK)]
-        if len(parts) == 1:
-            return parts[0]
-        return Hits(**{f: np.concatenate([getattr(h, f) for h in parts]) for f in Hits.__dataclass_fields__})
+        n = len(d)
+        out = Hits(t=np.empty(n), point=np.empty((n, 3)), normal=np.empty((n, 3)),
+                   material=np.empty(n, np.int8), freespace=np.empty(n, bool), prim=np.empty(n, np.int32),
+                   part=np.empty(n, np.int8), tint=np.empty(n, np.int64), local_point=np.empty((n, 3)))
+        for a in range(0, n, CHUNK):
+            hits = self._cast_chunk(o if o.shape[0] == 1 else o[a:a + CHUNK], d[a:a + CHUNK], t_min)
+            for f in Hits.__dataclass_fields__:
+                getattr(out, f)[a:a + CHUNK] = getattr(hits, f)
+        return out
 
     def _cast_chunk(self, o: np.ndarray, d: np.ndarray, t_min: float) -> Hits:
         hits = cast_primitives(self.primitives, g.matmul(o, self.R.T) + self.T, g.matmul(d, self.R.T), t_min)
-        hit = np.nonzero(hits.hit)[0]
-        point = np.zeros_like(hits.point)
-        normal = np.zeros_like(hits.normal)
-        if hit.size:
-            # Same t in both frames; o + t d in the camera frame avoids a round trip.
-            point[hit] = (o if o.shape[0] == 1 else o[hit]) + hits.t[hit, None] * d[hit]
-            n = g.matmul(hits.normal[hit], self.R)  # R is orthonormal: n stays unit
-            facing = np.einsum("ij,ij->i", n, d[hit])
-            n[(facing > 0) | ((facing == 0) & (n[:, 2] > 0))] *= -1.0
-            normal[hit] = n
+        miss = ~hits.hit
+        # Same t in both frames; o + t d in the camera frame avoids a round trip.
+        point = o + np.where(miss, 0.0, hits.t)[:, None] * d
+        point[miss] = 0.0
+        normal = g.matmul(hits.normal, self.R)  # R is orthonormal: unit normals stay unit
+        facing = g.dot(normal * d, (1.0, 1.0, 1.0))
+        normal[(facing > 0) | ((facing == 0) & (normal[:, 2] > 0))] *= -1.0
         hits.local_point, hits.point, hits.normal = hits.point, point, normal
         return hits
 
