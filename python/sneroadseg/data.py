@@ -42,6 +42,15 @@ from PIL import Image
 
 from . import io as sio
 
+def _current_umask() -> int:
+    mask = os.umask(0)  # the only way to read it; done once, at import
+    os.umask(mask)
+    return mask
+
+
+#: The process umask, for files written through mkstemp (which makes them 0600).
+UMASK = _current_umask()
+
 #: Bump when the cached normals would change (method, orientation, dtype).
 NORMALS_CACHE_VERSION = "sne_plus-v1"
 
@@ -197,6 +206,7 @@ def frame_normals(frame: FrameFiles, depth: np.ndarray, K: np.ndarray,
     try:
         with os.fdopen(fd, "wb") as fh:
             np.save(fh, n)
+        os.chmod(tmp, 0o666 & ~UMASK)  # mkstemp makes 0600
         os.replace(tmp, cache)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

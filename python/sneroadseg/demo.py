@@ -191,6 +191,8 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int) -> None
     b = a.twinx()
     b.bar(lv, [1000 * t for t in times], alpha=0.25, color="grey", label="forward time")
     b.set_ylabel("forward time, batch 1 (ms)")
+    a.set_zorder(b.get_zorder() + 1)  # lines in front of the timing bars
+    a.patch.set_visible(False)
     a.legend(loc="lower right", fontsize=7)
     _save(fig, out / "levels.png")
 

@@ -46,7 +46,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from .data import RoadDataset, split_frames
+from .data import UMASK, RoadDataset, split_frames
 
 
 @dataclass
@@ -200,6 +200,7 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, 0o666 & ~UMASK)  # mkstemp makes 0600; give the user's usual permissions
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -1,7 +1,7 @@
 """``sneroadseg predict``: confidence maps (and BEV maps, overlays) from a RoadSeg+ checkpoint.
 
     sneroadseg predict --checkpoint runs/r18/best.pt --data data --levels 3 --out pred [--bev]
-    sneroadseg evaluate --pred pred --data data        # then score them
+    sneroadseg evaluate --pred pred --kitti data       # then score them
 
 Maps are 8-bit PNGs named like the KITTI ground truth (um_road_000000.png) at
 each frame's own size; --bev also writes the 400x800 bird's-eye views to
