@@ -5,8 +5,18 @@
 // pass over a whole image row accumulates that neighbour's candidate into
 // per-pixel sums. The inner loop is contiguous and branch-free, so the
 // compiler vectorises it even at the default (SSE2) target.
+//
+// GCC (without -fno-math-errno -fno-trapping-math, which the default build
+// does not pass) vectorises neither std::sqrt nor float selects. So the hot
+// loops select by multiplying with 0/1 weights or by bit masks, and square
+// roots of whole rows go through sqrt_row (SSE2 sqrtps where available:
+// correctly rounded, so the same values as std::sqrt).
 #include <cmath>
+#include <cstring>
 #include <limits>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "normals.hpp"
 #include "normals_common.hpp"
@@ -80,46 +90,81 @@ LineWeights line_weights(Kernel k) {
 // d(1/z)/ds along one line of three samples before/mid/after, spacing 1:
 // central when both ends are valid, else one-sided against the middle,
 // undefined when that is impossible. 1/b - 1/a is written (a - b) / (a b),
-// which has no cancellation in float32.
-template <typename T>
-inline T line_derivative(T before, T mid, T after, bool* defined) {
-  const bool vb = before > T(0), va = after > T(0), vm = mid > T(0);
-  const bool both = vb && va;
-  *defined = both || (vm && (vb || va));
-  const T lo = vb ? before : mid;
-  const T hi = va ? after : mid;
-  const T d = (lo - hi) / (lo * hi);
-  return both ? T(0.5) * d : d;
+// which has no cancellation in float32. Validity flags are 0/1 values of G
+// (see the note at the top); `def` = 1 where the derivative is defined.
+template <typename G>
+struct LineDerivative {
+  G d, def;
+};
+
+// 1 where a (cleaned) depth is valid, else 0. Two comparisons on purpose:
+// GCC 12 if-converts (and so vectorises) a conjunction of float comparisons
+// but not a single one.
+template <typename G, typename T>
+inline G valid01(T z) {
+  return static_cast<G>((z > T(0)) & (z <= std::numeric_limits<T>::max()));
+}
+
+template <typename G, typename T>
+inline LineDerivative<G> line_derivative(T before, T mid, T after) {
+  const G vb = valid01<G>(before), va = valid01<G>(after), vm = valid01<G>(mid);
+  const G both = vb * va;
+  const G either = vb + va - both;
+  const G def = both + (G(1) - both) * vm * either;
+  // Exact selections: x * 1 + y * 0 == x for finite (cleaned) depths.
+  const G lo = vb * G(before) + (G(1) - vb) * G(mid);
+  const G hi = va * G(after) + (G(1) - va) * G(mid);
+  // Where undefined, lo * hi may be 0: divide by 1 instead (result unused).
+  const G d = (lo - hi) / (lo * hi + (G(1) - def));
+  return {d * (G(1) - G(0.5) * both), def};
 }
 
 }  // namespace
 
 template <typename T, typename G>
-void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* gu, G* gv,
-                  std::uint8_t* ok) {
+void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* __restrict gu,
+                  G* __restrict gv, std::uint8_t* __restrict ok, G* __restrict wsum_u,
+                  G* __restrict wsum_v) {
   const LineWeights lw = line_weights(kernel);
   const T* rows3[3] = {Z.at(v - 1, 0), Z.at(v, 0), Z.at(v + 1, 0)};
-  for (std::int64_t u = 0; u < Z.cols; ++u) {
-    G acc_u = 0, wsum_u = 0, acc_v = 0, wsum_v = 0;
-    for (int l = 0; l < 3; ++l) {
-      if (lw.w[l] == 0.0f) continue;
-      bool def = false;
-      // u-derivative along row v + l - 1.
-      const G w = lw.w[l];
-      const T* r = rows3[l] + u;
-      const G du = line_derivative<G>(r[-1], r[0], r[1], &def);
-      acc_u += def ? w * du : G(0);
-      wsum_u += def ? w : G(0);
-      // v-derivative along column u + l - 1.
-      const std::int64_t c = u + l - 1;
-      const G dv = line_derivative<G>(rows3[0][c], rows3[1][c], rows3[2][c], &def);
-      acc_v += def ? w * dv : G(0);
-      wsum_v += def ? w : G(0);
+  const std::int64_t n = Z.cols;
+  // gu / gv first hold the weighted sums of the line derivatives.
+  for (std::int64_t u = 0; u < n; ++u) gu[u] = gv[u] = wsum_u[u] = wsum_v[u] = G(0);
+  for (int l = 0; l < 3; ++l) {
+    if (lw.w[l] == 0.0f) continue;
+    const G w = lw.w[l];
+    const T* __restrict r = rows3[l];            // u-derivative along row v + l - 1
+    const T* __restrict a = rows3[0] + (l - 1);  // v-derivative along column u + l - 1
+    const T* __restrict m = rows3[1] + (l - 1);
+    const T* __restrict b = rows3[2] + (l - 1);
+    for (std::int64_t u = 0; u < n; ++u) {
+      const LineDerivative<G> du = line_derivative<G>(r[u - 1], r[u], r[u + 1]);
+      gu[u] += w * (du.def * du.d);
+      wsum_u[u] += w * du.def;
     }
-    const bool good = rows3[1][u] > T(0) && wsum_u > G(0) && wsum_v > G(0);
-    ok[u] = good ? 1 : 0;
-    gu[u] = good ? acc_u / wsum_u : G(0);
-    gv[u] = good ? acc_v / wsum_v : G(0);
+    for (std::int64_t u = 0; u < n; ++u) {
+      const LineDerivative<G> dv = line_derivative<G>(a[u], m[u], b[u]);
+      gv[u] += w * (dv.def * dv.d);
+      wsum_v[u] += w * dv.def;
+    }
+  }
+  const T* __restrict zc = rows3[1];
+  if (kernel == Kernel::Central) {  // the weight sums are 0 or 1: nothing to divide
+    for (std::int64_t u = 0; u < n; ++u) {
+      const bool good = (zc[u] > T(0)) & (wsum_u[u] > G(0)) & (wsum_v[u] > G(0));
+      const G gw = static_cast<G>(good);
+      ok[u] = static_cast<std::uint8_t>(good);
+      gu[u] *= gw;
+      gv[u] *= gw;
+    }
+    return;
+  }
+  for (std::int64_t u = 0; u < n; ++u) {
+    const bool good = (zc[u] > T(0)) & (wsum_u[u] > G(0)) & (wsum_v[u] > G(0));
+    const G gw = static_cast<G>(good);
+    ok[u] = static_cast<std::uint8_t>(good);
+    gu[u] = gw * (gu[u] / (wsum_u[u] + (G(1) - gw)));
+    gv[u] = gw * (gv[u] / (wsum_v[u] + (G(1) - gw)));
   }
 }
 
@@ -127,11 +172,11 @@ template PaddedDepth<float> pad_depth(const float*, std::int64_t, std::int64_t, 
 template PaddedDepth<double> pad_depth(const double*, std::int64_t, std::int64_t, std::int64_t,
                                        int);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, float*, float*,
-                           std::uint8_t*);
+                           std::uint8_t*, float*, float*);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, double*, double*,
-                           std::uint8_t*);
+                           std::uint8_t*, double*, double*);
 template void row_gradient(const PaddedDepth<double>&, std::int64_t, Kernel, double*, double*,
-                           std::uint8_t*);
+                           std::uint8_t*, double*, double*);
 
 }  // namespace detail
 
@@ -142,12 +187,47 @@ using detail::PaddedDepth;
 // Per-thread scratch of one image row, allocated once per thread per call.
 template <typename T>
 struct RowScratch {
-  std::vector<T> gu, gv, g, p, c, s;
-  std::vector<double> gu_d, gv_d;  // the baselines' gradient, always double
+  std::vector<T> gu, gv, wu, wv, g, p, c, s, nx, ny, nz;
+  std::vector<double> gu_d, gv_d, wu_d, wv_d;  // the baselines' gradient, always double
   std::vector<std::uint8_t> ok;
   explicit RowScratch(std::int64_t n)
-      : gu(n), gv(n), g(n), p(n), c(n), s(n), gu_d(n), gv_d(n), ok(n) {}
+      : gu(n), gv(n), wu(n), wv(n), g(n), p(n), c(n), s(n), nx(n), ny(n), nz(n), gu_d(n),
+        gv_d(n), wu_d(n), wv_d(n), ok(n) {}
 };
+
+// x[i] = sqrt(x[i]) for a whole row (x >= 0 or NaN).
+inline void sqrt_row(float* x, std::int64_t n) {
+  std::int64_t i = 0;
+#if defined(__SSE2__)
+  for (; i + 4 <= n; i += 4) _mm_storeu_ps(x + i, _mm_sqrt_ps(_mm_loadu_ps(x + i)));
+#endif
+  for (; i < n; ++i) x[i] = std::sqrt(x[i]);
+}
+
+inline void sqrt_row(double* x, std::int64_t n) {
+  std::int64_t i = 0;
+#if defined(__SSE2__)
+  for (; i + 2 <= n; i += 2) _mm_storeu_pd(x + i, _mm_sqrt_pd(_mm_loadu_pd(x + i)));
+#endif
+  for (; i < n; ++i) x[i] = std::sqrt(x[i]);
+}
+
+// x where keep, else +0, by a bit mask (a NaN x must not survive, so no multiply).
+inline float masked(float x, bool keep) {
+  std::uint32_t b;
+  std::memcpy(&b, &x, sizeof b);
+  b &= 0u - static_cast<std::uint32_t>(keep);
+  std::memcpy(&x, &b, sizeof b);
+  return x;
+}
+
+inline double masked(double x, bool keep) {
+  std::uint64_t b;
+  std::memcpy(&b, &x, sizeof b);
+  b &= std::uint64_t(0) - static_cast<std::uint64_t>(keep);
+  std::memcpy(&x, &b, sizeof b);
+  return x;
+}
 
 // SNE+ for one row. For neighbour i of pixel q, with d_i = p_i - q,
 //   a_i = g dz_i,  b_i = -(gx dx_i + gy dy_i),  |m_i|^2 = a_i^2 + b_i^2,
@@ -157,26 +237,29 @@ struct RowScratch {
 // division per candidate and no trigonometry.
 // Because gx = fx Gu and dx = ((u - u0) dz + du zn) / fx, fx cancels:
 //   b_i = -(dz_i (Gu (u - u0) + Gv (v - v0)) + zn_i (Gu du + Gv dv)).
+// The row's gradient (gu, gv, ok) must already be in `w`.
 template <typename T>
 void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, int radius,
-                  const T* cu, const T* rx, RowScratch<T>& w, float* out_row) {
+                  const T* __restrict cu, const T* __restrict rx, RowScratch<T>& w,
+                  float* __restrict out_row) {
   const std::int64_t n = Z.cols;
   const T cv = static_cast<T>(static_cast<double>(v) - K.v0);
   const T ry = static_cast<T>((static_cast<double>(v) - K.v0) / K.fy);
   const T fx = static_cast<T>(K.fx), fy = static_cast<T>(K.fy);
-  T* __restrict gu = w.gu.data();
-  T* __restrict gv = w.gv.data();
+  const T* __restrict gu = w.gu.data();
+  const T* __restrict gv = w.gv.data();
   T* __restrict g = w.g.data();
   T* __restrict p = w.p.data();
   T* __restrict C = w.c.data();
   T* __restrict S = w.s.data();
   for (std::int64_t u = 0; u < n; ++u) {
     const T gx = fx * gu[u], gy = fy * gv[u];
-    g[u] = std::sqrt(gx * gx + gy * gy);
+    g[u] = gx * gx + gy * gy;
     p[u] = gu[u] * cu[u] + gv[u] * cv;
     C[u] = 0;
     S[u] = 0;
   }
+  sqrt_row(g, n);
   const T* __restrict zc = Z.at(v, 0);
   for (int dv = -radius; dv <= radius; ++dv) {
     for (int du = -radius; du <= radius; ++du) {
@@ -190,55 +273,65 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
         const T b = -(dz * p[u] + zn * (gu[u] * fdu + gv[u] * fdv));
         const T aa = a * a, bb = b * b;
         const T m2 = aa + bb;
-        // An invalid neighbour or |m_i| = 0 carries no information.
-        // The weight w is 1 or 0 and multiplies instead of selecting: GCC
-        // does not if-convert float selects without -fno-trapping-math, and
-        // this form vectorises under the default flags. When w = 0 the
-        // denominator is >= 1, so the discarded term is finite.
-        const T w = static_cast<T>((zn > T(0)) & (m2 > T(0)));
-        const T inv = T(1) / (m2 + (T(1) - w));
-        C[u] += w * ((bb - aa) * inv);
-        S[u] += w * (T(2) * a * b * inv);
+        // An invalid neighbour or |m_i| = 0 carries no information. The 0/1
+        // weight keeps the loop branch-free; where it is 0 the denominator
+        // is >= 1, so the discarded term is finite.
+        const T use = static_cast<T>((zn > T(0)) & (m2 > T(0)));
+        const T inv = T(1) / (m2 + (T(1) - use));
+        C[u] += use * ((bb - aa) * inv);
+        S[u] += use * (T(2) * a * b * inv);
       }
     }
   }
-  const std::uint8_t* ok = w.ok.data();
+  // R = |(C, S)| into nz (scratch), then the half angle.
+  T* __restrict nx = w.nx.data();
+  T* __restrict ny = w.ny.data();
+  T* __restrict nz = w.nz.data();
+  for (std::int64_t u = 0; u < n; ++u) nz[u] = C[u] * C[u] + S[u] * S[u];
+  sqrt_row(nz, n);
   for (std::int64_t u = 0; u < n; ++u) {
-    T nx, ny, nz;
-    if (g[u] == T(0)) {
-      // Flat inverse depth: phi is undefined, the normal is the z axis.
-      nx = 0;
-      ny = 0;
-      nz = 1;
-    } else {
-      // (cos t, sin t) ~ (pc, ps): half the angle of (C, S), written so that
-      // neither branch cancels.
-      const T R = std::sqrt(C[u] * C[u] + S[u] * S[u]);
-      T pc, ps;
-      if (R == T(0)) {
-        pc = 1;  // atan2(0, 0) = 0: t = 0
-        ps = 0;
-      } else if (C[u] >= T(0)) {
-        pc = R + C[u];
-        ps = S[u];
-      } else {
-        pc = S[u];
-        ps = R - C[u];
-      }
-      // n = (sin t cos phi, sin t sin phi, cos t), scaled by g |(pc, ps)|.
-      nx = ps * (fx * gu[u]);
-      ny = ps * (fy * gv[u]);
-      nz = pc * g[u];
-    }
-    const T len = std::sqrt(nx * nx + ny * ny + nz * nz);
-    nx /= len;
-    ny /= len;
-    nz /= len;
-    detail::orient(nx, ny, nz, rx[u], ry);
-    const bool good = ok[u] && std::isfinite(nx) && std::isfinite(ny) && std::isfinite(nz);
-    out_row[3 * u + 0] = good ? static_cast<float>(nx) : 0.0f;
-    out_row[3 * u + 1] = good ? static_cast<float>(ny) : 0.0f;
-    out_row[3 * u + 2] = good ? static_cast<float>(nz) : 0.0f;
+    const T R = nz[u];
+    // (cos t, sin t) ~ (pc, ps) is half the angle of (C, S), in the form that
+    // does not cancel: (R + C, S) if C >= 0, else (S, R - C); t = 0 if R = 0.
+    const T cpos = static_cast<T>(C[u] >= T(0));
+    const T r0 = static_cast<T>(R == T(0));
+    T pc = cpos * (R + C[u]) + (T(1) - cpos) * S[u];
+    T ps = cpos * S[u] + (T(1) - cpos) * (R - C[u]);
+    pc = r0 + (T(1) - r0) * pc;
+    ps = (T(1) - r0) * ps;
+    // n = (sin t cos phi, sin t sin phi, cos t), scaled by g |(pc, ps)|.
+    // g = 0: flat inverse depth, phi undefined, the normal is the z axis.
+    const T g0 = static_cast<T>(g[u] == T(0));
+    const T x = (T(1) - g0) * (ps * (fx * gu[u]));
+    const T y = (T(1) - g0) * (ps * (fy * gv[u]));
+    const T z = g0 + (T(1) - g0) * (pc * g[u]);
+    nx[u] = x;
+    ny[u] = y;
+    nz[u] = z;
+    p[u] = x * x + y * y + z * z;  // p is free now: |n|^2
+  }
+  sqrt_row(p, n);
+  const std::uint8_t* __restrict ok = w.ok.data();
+  for (std::int64_t u = 0; u < n; ++u) {
+    const T len = p[u];
+    T x = nx[u] / len, y = ny[u] / len, z = nz[u] / len;
+    // Face the camera: n . q <= 0, ties take nz <= 0 (as detail::orient).
+    const T s = x * rx[u] + y * ry + z;
+    const T flip = static_cast<T>((s > T(0)) | ((s == T(0)) & (z > T(0))));
+    const T sign = T(1) - T(2) * flip;
+    x *= sign;
+    y *= sign;
+    z *= sign;
+    // x - x == 0 exactly when x is finite.
+    const bool good = (ok[u] != 0) & (x - x == T(0)) & (y - y == T(0)) & (z - z == T(0));
+    nx[u] = masked(x, good);
+    ny[u] = masked(y, good);
+    nz[u] = masked(z, good);
+  }
+  for (std::int64_t u = 0; u < n; ++u) {
+    out_row[3 * u + 0] = static_cast<float>(nx[u]);
+    out_row[3 * u + 1] = static_cast<float>(ny[u]);
+    out_row[3 * u + 2] = static_cast<float>(nz[u]);
   }
 }
 
@@ -264,10 +357,12 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
         continue;
       }
       if (method == Method::SnePlus) {
-        detail::row_gradient(Z, v, kernel, w.gu.data(), w.gv.data(), w.ok.data());
+        detail::row_gradient(Z, v, kernel, w.gu.data(), w.gv.data(), w.ok.data(), w.wu.data(),
+                             w.wv.data());
         row_sne_plus(Z, v, K, radius, cu.data(), rx.data(), w, out_row);
       } else {
-        detail::row_gradient(Z, v, kernel, w.gu_d.data(), w.gv_d.data(), w.ok.data());
+        detail::row_gradient(Z, v, kernel, w.gu_d.data(), w.gv_d.data(), w.ok.data(),
+                             w.wu_d.data(), w.wv_d.data());
         detail::row_signed_arc(Z, v, K, method, radius, w.gu_d.data(), w.gv_d.data(),
                                w.ok.data(), out_row);
       }

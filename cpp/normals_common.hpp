@@ -33,9 +33,10 @@ PaddedDepth<T> pad_depth(const T* depth, std::int64_t rows, std::int64_t cols, s
 // depth is valid and both derivatives are defined. Validity comes from
 // comparisons of depths with 0 only, so it never depends on rounding.
 // G is the precision of the arithmetic (the baselines use double on float depth).
+// wsum_u, wsum_v: scratch of one row.
 template <typename T, typename G>
 void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* gu, G* gv,
-                  std::uint8_t* ok);
+                  std::uint8_t* ok, G* wsum_u, G* wsum_v);
 
 // The normal facing the camera: n . q <= 0, ties (n . q == 0) take nz <= 0.
 // rx = (u - u0) / fx and ry = (v - v0) / fy are the pixel's ray slopes.
