@@ -3,7 +3,7 @@
 Renders the same scenes twice, side by side in one run: with the ray culling
 of :mod:`sneroadseg.synth.raycast` (what users get) and with culling turned off
 (every object tested against every ray), and prints per frame the median wall
-and CPU time of both, the ratio, and the split of the culled render into its
+and CPU time of both, the ratios, and the split of the culled render into its
 stages (camera rays, shadow rays, textures + shading). BLAS/OpenMP are pinned
 to one thread before NumPy loads.
 
@@ -59,12 +59,12 @@ def main(argv=None) -> int:
         culled["cpu"].append(cpu)
         # Stages of the same render, timed on their own.
         d = pixel_rays(scene.K, (w, h))
-        hits, t_cam, _ = timed(scene.cast, np.zeros(3), d)
+        hits, _, t_cam = timed(scene.cast, np.zeros(3), d)
         lit = np.nonzero(hits.hit & (hits.normal @ (scene.light.sun @ scene.R) > 0))[0]
-        _, t_sh, _ = timed(scene.occluded, hits.point[lit] + 1e-4 * hits.normal[lit], scene.light.sun @ scene.R)
+        _, _, t_sh = timed(scene.occluded, hits.point[lit] + 1e-4 * hits.normal[lit], scene.light.sun @ scene.R)
         culled["camera"].append(t_cam)
         culled["shadow"].append(t_sh)
-        culled["shade"].append(max(wall - t_cam - t_sh, 0.0))
+        culled["shade"].append(max(cpu - t_cam - t_sh, 0.0))
         raycast.RayBlocks.touching = lambda self, spheres: np.ones((len(spheres), len(self.axis)), bool)
         try:
             slow, wall_b, cpu_b = timed(render, scene)
@@ -78,13 +78,14 @@ def main(argv=None) -> int:
     medb = {k: statistics.median(v) for k, v in brute.items()}
     nprim = statistics.median(len(s.primitives) for s in scenes)
     print(f"## {args.scenes} scenes at {w}x{h}, one thread, median per frame (primitives per scene: {nprim:.0f})\n")
-    print("| render | wall s | CPU s | vs target 0.5 s |")
-    print("| --- | --- | --- | --- |")
-    print(f"| culled (default) | {med['wall']:.3f} | {med['cpu']:.3f} | {med['wall'] / TARGET_S:.2f}x |")
-    print(f"| no culling | {medb['wall']:.3f} | {medb['cpu']:.3f} | {medb['wall'] / TARGET_S:.2f}x |")
+    print("| render | wall s | CPU s | wall / 0.5 s | CPU / 0.5 s |")
+    print("| --- | --- | --- | --- | --- |")
+    for name, m in (("culled (default)", med), ("no culling", medb)):
+        print(f"| {name} | {m['wall']:.3f} | {m['cpu']:.3f} | {m['wall'] / TARGET_S:.2f} | {m['cpu'] / TARGET_S:.2f} |")
     print(f"\nculling speed-up: {medb['wall'] / med['wall']:.2f}x (identical images and depth)")
-    print(f"stages of the culled render: camera rays {med['camera']:.3f} s, shadow rays {med['shadow']:.3f} s, "
-          f"textures + shading + the rest {med['shade']:.3f} s")
+    print(f"CPU time by stage of the culled render: camera rays {med['camera']:.3f} s, "
+          f"shadow rays {med['shadow']:.3f} s, textures + shading + the rest {med['shade']:.3f} s")
+    print(f"(machine load while measuring: {os.getloadavg()[0]:.1f}; wall >> CPU means other processes ran)")
     return 0
 
 
