@@ -105,7 +105,7 @@ class Primitive:
     """Base class: a surface with a material and an optional bounding sphere for culling."""
 
     material: int
-    tint: int = 0  # which of the material's colours (a car's paint, a wall's plaster)
+    tint: int = field(default=0, kw_only=True)  # which of the material's colours (car paint, plaster)
 
     @property
     def bound(self) -> np.ndarray | None:

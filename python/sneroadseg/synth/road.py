@@ -21,10 +21,10 @@ segment k (in the order of :attr:`RoadSurface.segments`).
 >>> import numpy as np
 >>> road = RoadSurface(material=1, layout=Layout(width=8.0),
 ...                    sides=(RoadSide(sign=-1), RoadSide(sign=1, raised=True, curb=0.15)))
->>> o = np.array([[0.0, -1.65, 0.0]]); d = np.array([[0.0, 0.1, 1.0], [0.5, 0.1, 1.0]])
+>>> o = np.array([[0.0, -1.65, 0.0]]); d = np.array([[0.0, 0.1, 1.0], [0.25, 0.1, 1.0]])
 >>> t, part = road.intersect(o, d, 1e-9)
 >>> np.round(t, 6).tolist(), part.tolist()
-[[16.5, 8.0], [0, 4]]
+([16.5, 16.0], [0, 4])
 """
 from __future__ import annotations
 
