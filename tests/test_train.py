@@ -26,8 +26,8 @@ def scenes(tmp_path_factory) -> dict[str, Path]:
 
     base = tmp_path_factory.mktemp("scenes")
     cfg = SceneConfig(size=SIZE)
-    write_dataset(base / "train", 24, 0, cfg, split="training", progress=False)
-    write_dataset(base / "val", 8, 5000, cfg, split="training", progress=False)
+    write_dataset(base / "train", 32, 0, cfg, split="training", progress=False)
+    write_dataset(base / "val", 12, 5000, cfg, split="training", progress=False)
     return {"train": base / "train", "val": base / "val"}
 
 
@@ -100,7 +100,7 @@ def test_level_probabilities_equal_the_pruned_networks() -> None:
 @pytest.mark.slow
 def test_training_on_synthetic_scenes_reaches_80_percent_maxf(scenes, tmp_path: Path) -> None:
     torch.set_num_threads(2)
-    cfg = _fast(scenes, tmp_path / "run", epochs=6, lr_step=4, lr_gamma=0.5)
+    cfg = _fast(scenes, tmp_path / "run", epochs=7, batch_size=2, lr_step=5, lr_gamma=0.5)
     torch.manual_seed(0)
     untrained = RoadSegPlus("resnet18", levels=3)
     val_ds = RoadDataset(scenes["val"], size=SIZE)
@@ -112,10 +112,10 @@ def test_training_on_synthetic_scenes_reaches_80_percent_maxf(scenes, tmp_path: 
     # logs and checkpoints
     run = tmp_path / "run"
     rows = list(csv.DictReader((run / "log.csv").open()))
-    assert [int(r["epoch"]) for r in rows] == list(range(1, 7))
+    assert [int(r["epoch"]) for r in rows] == list(range(1, 8))
     assert {"loss", "loss_y1", "loss_y3", "val_maxf_l1", "val_maxf_l3", "lr", "time_s"} <= set(rows[0])
     assert float(rows[-1]["loss"]) < float(rows[0]["loss"])
-    assert float(rows[-1]["lr"]) == pytest.approx(0.01)   # halved after 4 epochs
+    assert float(rows[-1]["lr"]) == pytest.approx(0.01)   # halved after 5 epochs
     assert (run / "curves.png").stat().st_size > 1000
     best = load_checkpoint(run / "best.pt")
     assert best["extra"]["input_size"] == list(SIZE) and best["config"]["levels"] == 3
@@ -156,6 +156,11 @@ def test_early_stopping_stops_after_patience(scenes, tmp_path: Path, monkeypatch
     # resuming a run that stopped early does not train further
     assert train(_fast(scenes, tmp_path / "r", epochs=6, patience=2, size=(64, 32), levels=1,
                        resume=True)).epochs_run == 4
+
+
+def test_time_limit_stops_after_the_epoch_that_passes_it(scenes, tmp_path: Path) -> None:
+    r = train(_fast(scenes, tmp_path / "t", epochs=3, time_limit_s=0.0, size=(64, 32), levels=1))
+    assert r.epochs_run == 1 and (tmp_path / "t/last.pt").is_file()
 
 
 # ------------------------------------------------------------------ errors

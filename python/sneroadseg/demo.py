@@ -41,11 +41,12 @@ class DemoConfig:
     n_train: int = 48
     n_val: int = 16
     size: tuple[int, int] = (256, 64)        # (W, H): renders at this size, no resizing
-    epochs: int = 20
-    batch_size: int = 4
+    epochs: int = 14
+    batch_size: int = 2
     lr: float = 0.02
-    lr_step: int = 8
+    lr_step: int = 6
     lr_gamma: float = 0.5
+    train_time_limit_s: float | None = 420.0  # keeps the whole demo under 10 minutes on slow machines
     levels: int = 5
     seed: int = 0
     threads: int = 0
@@ -56,7 +57,8 @@ class DemoConfig:
     @classmethod
     def quick(cls) -> "DemoConfig":
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
-        return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2)
+        return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
+                   train_time_limit_s=None)
 
 
 # --------------------------------------------------------------------------- steps
@@ -86,7 +88,8 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=tuple(cfg.size), levels=cfg.levels,
                        epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
                        lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
-                       in_memory=True, threads=cfg.threads, progress=cfg.progress)
+                       in_memory=True, threads=cfg.threads, progress=cfg.progress,
+                       time_limit_s=cfg.train_time_limit_s)
     return train(tcfg)
 
 

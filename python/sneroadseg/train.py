@@ -81,6 +81,7 @@ class TrainConfig:
     in_memory: bool = False                     # keep resized samples in RAM (small sets)
     threads: int = 0                            # torch CPU threads; 0 = torch's default
     progress: bool = True
+    time_limit_s: float | None = None           # stop after the epoch that passes this wall time
 
     def resolved_weights(self) -> list[float]:
         w = [1.0] * self.levels if self.loss_weights is None else [float(a) for a in self.loss_weights]
@@ -400,6 +401,7 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     show = cfg.progress and rank == 0
     start = state["epoch"] + 1
+    t_start = time.perf_counter()
     for epoch in range(start, cfg.epochs):
         if cfg.patience is not None and state["best_epoch"] >= 0 and epoch - state["best_epoch"] > cfg.patience:
             break  # a resumed run that had already stopped early
@@ -455,6 +457,10 @@ def train(cfg: TrainConfig) -> TrainResult:
                            " ".join(f"L{i + 1} {100 * m.maxf:.2f}" for i, m in enumerate(metrics)) +
                            f"  (best L{val_level} {100 * state['best_maxf']:.2f} @ {state['best_epoch'] + 1})")
             if cfg.patience is not None and epoch - state["best_epoch"] >= cfg.patience:
+                stop[0] = 1
+            if cfg.time_limit_s is not None and time.perf_counter() - t_start > cfg.time_limit_s:
+                if show and epoch + 1 < cfg.epochs:
+                    tqdm.write(f"time limit of {cfg.time_limit_s:.0f} s reached after epoch {epoch + 1}")
                 stop[0] = 1
         if world > 1:
             dist.broadcast(stop, src=0)
