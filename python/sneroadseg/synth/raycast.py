@@ -187,7 +187,9 @@ def cast_primitives(primitives, o: np.ndarray, d: np.ndarray, t_min: float = 1e-
         point[prim < 0] = 0.0
     if hit.size and not any_hit:
         # Group the hits by primitive with one sort (not one full scan per primitive).
-        by_prim = hit[np.argsort(prim[hit], kind="stable")]
+        # (int16 keys let NumPy use its radix sort.)
+        key = prim[hit].astype(np.int16 if len(primitives) < 32768 else np.int32)
+        by_prim = hit[np.argsort(key, kind="stable")]
         counts = np.bincount(prim[hit], minlength=len(primitives))
         ends = np.cumsum(counts)
         for k in np.nonzero(counts)[0]:
