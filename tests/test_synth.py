@@ -237,3 +237,52 @@ def test_bad_arguments_raise_value_error():
         render("not a scene")
     with pytest.raises(ValueError, match="config"):
         sample_scene(0, {"size": (32, 16)})
+
+
+def _road_as_pieces(road):
+    """The same road built from generic primitives, each intersected on its own (brute force)."""
+    L, half = road.layout, road.layout.width / 2
+    pieces = [g.PlaneY(material=0, y0=0.0,
+                       keep=lambda p: road._in_z(p[:, 2]) & (np.abs(L.lateral(p)) < L.s_far)
+                       & ~road._raised_at(L.lateral(p)))]
+    parts = [0]
+    for j, side in enumerate(road.sides):
+        if side.raised:
+            sg = side.sign
+            pieces.append(g.PlaneY(material=0, y0=-side.curb, keep=lambda p, sg=sg: road._in_z(p[:, 2])
+                                   & (sg * L.lateral(p) >= half) & (sg * L.lateral(p) < L.s_far)))
+            pieces.append(g.LateralSurface(material=0, layout=L, s0=sg * half, y_top=-side.curb, y_bottom=0.0,
+                                           z_lo=road.z_lo, z_hi=L.z_far))
+            parts += [1 + j, 3 + j]
+    for k, (sg, z0, z1, height, _) in enumerate(road.segments):
+        side = road.sides[0 if sg < 0 else 1]
+        pieces.append(g.LateralSurface(material=0, layout=L, s0=sg * side.wall, y_top=side.base - height,
+                                       y_bottom=side.base, z_lo=z0, z_hi=z1))
+        parts.append(5 + k)
+    return pieces, np.array(parts)
+
+
+def test_road_surface_equals_its_pieces_intersected_one_by_one():
+    rng = np.random.default_rng(7)
+    checked = 0
+    for seed in range(40):
+        scene = sample_scene(seed, SMALL)
+        road = scene.primitives[0]
+        if not any(s.raised for s in road.sides) or not road.segments:
+            continue
+        pieces, parts = _road_as_pieces(road)
+        cam = np.zeros((1, 3)) @ scene.R.T + scene.T
+        d_cam = pixel_rays(scene.K, SMALL.size) @ scene.R.T
+        o_rand = rng.uniform([-8, -3, -5], [8, 0.05, 60], (20000, 3))  # above, on and just below the road
+        d_rand = rng.normal(size=(20000, 3))
+        for o, d in ((cam, d_cam), (o_rand, d_rand)):
+            t, part = road.intersect(o, d, 1e-9)
+            ref = raycast.cast_primitives(pieces, o, d, 1e-9)
+            assert np.array_equal(np.isfinite(t), ref.hit)
+            hit = ref.hit
+            assert np.allclose(t[hit], ref.t[hit], rtol=1e-9, atol=1e-9)
+            assert np.array_equal(part[hit], parts[ref.prim[hit]])
+        checked += 1
+        if checked == 4:
+            break
+    assert checked == 4
