@@ -10,7 +10,9 @@ it, so the cone with half-angle ``alpha`` whose apex is moved back by
 ``Ro / sin(alpha)`` (it then contains the origin sphere) contains all rays of
 the block; for parallel rays the cone degenerates to a cylinder of radius
 ``Ro``. A primitive is intersected only with the rays of blocks whose cone
-touches its bounding sphere. Culling never changes a result, only the cost.
+touches one of its bounding spheres (poles, trunks and cars get a chain of
+small ones rather than one big one). Culling never changes a result, only
+the cost; the test suite checks that against brute force.
 
 >>> import numpy as np
 >>> from sneroadseg.synth.geometry import Sphere
