@@ -47,26 +47,25 @@ def sky(scene, d_cam: np.ndarray) -> np.ndarray:
 
 
 def shade(scene, hits: Hits, d_cam: np.ndarray, albedo: np.ndarray) -> np.ndarray:
-    """Linear radiance ``n x 3`` of the hit rays (indices where ``hits.hit``), sky elsewhere."""
+    """Linear radiance ``n x 3`` (float32): shaded surfaces where ``hits.hit``, sky elsewhere.
+
+    Computed densely over all rays (most of them hit), then the sky is put in.
+    """
     light = scene.light
-    out = np.empty((len(d_cam), 3), np.float32)
-    hit = np.nonzero(hits.hit)[0]
+    sun_cam = light.sun @ scene.R
+    ndl = dot(hits.normal, sun_cam).astype(np.float32)  # 0 for misses: their normal is 0
+    lit = np.nonzero(ndl > 0)[0]
+    direct = np.zeros(len(d_cam), np.float32)
+    direct[lit] = ndl[lit] * sun_visibility(scene, hits, lit, sun_cam)
+    out = albedo * (light.ambient.astype(np.float32) + direct[:, None] * light.sun_color.astype(np.float32))
+    if light.fog_density > 0:
+        r = np.where(hits.hit, hits.t, 0.0) * np.sqrt(dot(d_cam * d_cam, (1.0, 1.0, 1.0)))
+        trans = np.exp(-np.float32(light.fog_density) * r.astype(np.float32))[:, None]
+        out = out * trans + light.fog_color.astype(np.float32) * (1 - trans)
     miss = np.nonzero(~hits.hit)[0]
     if miss.size:
         out[miss] = sky(scene, d_cam[miss])
-    if hit.size == 0:
-        return out
-    sun_cam = light.sun @ scene.R
-    ndl = dot(hits.normal[hit], sun_cam).astype(np.float32)
-    lit = np.nonzero(ndl > 0)[0]
-    direct = np.zeros(hit.size, np.float32)
-    direct[lit] = ndl[lit] * sun_visibility(scene, hits, hit[lit], sun_cam)
-    irr = light.ambient.astype(np.float32) + direct[:, None] * light.sun_color.astype(np.float32)
-    col = albedo[hit] * irr
-    r = (hits.t[hit] * np.linalg.norm(d_cam[hit], axis=1)).astype(np.float32)
-    trans = np.exp(-np.float32(light.fog_density) * r)[:, None]
-    out[hit] = col * trans + light.fog_color.astype(np.float32) * (1 - trans)
-    return out
+    return out.astype(np.float32, copy=False)
 
 
 def to_srgb8(linear: np.ndarray) -> np.ndarray:
