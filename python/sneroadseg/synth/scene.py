@@ -351,8 +351,8 @@ def _sample_objects(rng, L: g.Layout, sides: list[RoadSide], lanes: int, s_cam: 
         height = rng.uniform(1.5, 1.85)
         radius = rng.uniform(0.18, 0.25)
         base = _place(L, s, z, ground)
-        prims.append(g.Cylinder(material=g.PEDESTRIAN, tint=int(rng.integers(0, 1 << 30)), base=tuple(base), axis=(0, -1, 0),
-                                radius=radius, height=height - 0.24))
+        prims.append(g.Cylinder(material=g.PEDESTRIAN, tint=int(rng.integers(0, 1 << 30)), base=tuple(base),
+                                axis=(0, -1, 0), radius=radius, height=height - 0.24))
         prims.append(g.Sphere(material=g.SKIN, center=tuple(base + [0, -(height - 0.12), 0]), radius=0.12))
         on = abs(s) < half
         n_on_road += on
@@ -425,7 +425,8 @@ def sample_scene(seed: int | Sequence[int], config: SceneConfig | None = None) -
         "road": {"width": layout.width, "curvature": 2 * layout.a, "heading": layout.b,
                  "lanes": lanes, "lane_markings": bool(marked)},
         "edge_style": edge_style,
-        "sides": [{"side": "left" if s.sign < 0 else "right", "style": "curb" if s.raised else "road_level", "curb_height": s.curb,
+        "sides": [{"side": "left" if s.sign < 0 else "right", "style": "curb" if s.raised else "road_level",
+                   "curb_height": s.curb,
                    "sidewalk": s.sidewalk, "shoulder": s.shoulder, "verge": g.MATERIAL_NAMES[s.verge],
                    "wall": s.wall} for s in sides],
         "walls": walls,
