@@ -218,33 +218,53 @@ def test_python_runs_while_sne_plus_computes():
     pytest.fail(f"main thread stalled {gap:.3f} s of a {duration:.3f} s call ({ticks} ticks)")
 
 
+def _timed_pair():
+    """Two threads call sne_plus behind a barrier; returns their (start, end) times."""
+    barrier = threading.Barrier(2)
+    spans = []
+
+    def work():
+        barrier.wait()
+        t0 = time.perf_counter()
+        _call()
+        spans.append((t0, time.perf_counter()))
+
+    workers = [threading.Thread(target=work) for _ in range(2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    return spans
+
+
+def test_two_threads_run_at_the_same_time():
+    """The two calls overlap in time: with a held GIL one could not even begin
+    before the other returned. Independent of how loaded the machine is."""
+    (a0, a1), (b0, b1) = _timed_pair()
+    overlap = min(a1, b1) - max(a0, b0)
+    assert overlap > 0.5 * min(a1 - a0, b1 - b0), ((a0, a1), (b0, b1))
+
+
 def test_two_threads_finish_faster_together():
-    """Two Python threads in sne_plus at once beat one after the other."""
+    """Two Python threads in sne_plus at once beat one after the other.
+    Minimum times over interleaved repeats resist load from other jobs."""
     expected = sne_plus(GIL_Z, GIL_K, threads=1)
-
-    def sequential():
+    seq, con = [], []
+    for _ in range(6):
         t = time.perf_counter(); _call(); _call()
-        return time.perf_counter() - t
-
-    def concurrent(results):
+        seq.append(time.perf_counter() - t)
+        results = []
         workers = [threading.Thread(target=_call, args=(results,)) for _ in range(2)]
         t = time.perf_counter()
         for w in workers:
             w.start()
         for w in workers:
             w.join()
-        return time.perf_counter() - t
-
-    # A held GIL makes both runs take the same time. The machine is shared
-    # with other jobs, so keep the best of a few tries.
-    ratios = []
-    for _ in range(5):
-        results = []
-        ratios.append(concurrent(results) / sequential())
+        con.append(time.perf_counter() - t)
         assert len(results) == 2 and all(np.array_equal(r, expected) for r in results)
-        if ratios[-1] < 0.9:
+        if min(con) < 0.8 * min(seq):
             break
-    assert min(ratios) < 0.9, ratios
+    assert min(con) < 0.9 * min(seq), (seq, con)
 
 
 # --- metrics and picture ---------------------------------------------------
