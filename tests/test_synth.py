@@ -68,6 +68,7 @@ def test_normals_face_the_camera_and_are_unit(frames):
 
 
 def test_planar_surfaces_have_constant_analytic_normals(frames):
+    boxes = 0
     for scene, frame in frames:
         n = frame.normals.reshape(-1, 3)
         mat = frame.material.ravel()
@@ -77,6 +78,16 @@ def test_planar_surfaces_have_constant_analytic_normals(frames):
             if sel.any():
                 assert np.all(n[sel] == n[sel][0])          # constant, bit for bit
                 assert np.abs(n[sel][0] - up).max() < 1e-6  # and the analytic one
+        # Box faces (car bodies, cabins, axles): every normal is one of the box's six face normals.
+        hits = scene.cast(np.zeros(3), pixel_rays(scene.K, scene.config.size))
+        for k, prim in enumerate(scene.primitives):
+            sel = hits.prim == k
+            if isinstance(prim, g.Box) and sel.any():
+                faces = np.concatenate([prim.rotation.T, -prim.rotation.T]) @ scene.R  # road -> camera
+                dist = np.abs(n[sel][:, None, :] - faces[None].astype(np.float32)).max(axis=2)
+                assert dist.min(axis=1).max() < 1e-6
+                boxes += 1
+    assert boxes >= 3
     # A straight road: its curbs and walls are planes too, with normal +-X of the road frame.
     scene = next(s for s in (sample_scene(i, SMALL) for i in range(40))
                  if s.layout.a == 0 and s.meta["edge_style"] == "curb")
