@@ -148,43 +148,29 @@ class RoadSurface(g.Primitive):
             sh = (A * th + B) * th + C
             ok = np.isfinite(th) & self._in_z(oz + th * dz) & (sg * sh >= half) & (sg * sh < L.s_far)
             out.append((th, ok, 1 + j))
-            out.append((self._curb(o, d, A, B, C, side, t_min), True, 3 + j))
+            out.append((self._curb(o, d, A, B, C, t0, th, side, t_min), True, 3 + j))
         return out
 
-    def _candidates(self, o, d, A, B, C, target, y_band, z_band, t_min):
-        """Rays that can cross ``s = target`` while inside the box ``y_band x z_band``.
-
-        The ray is inside the box for ``t in [ta, tb]`` (two slabs); over that
-        interval ``s(t)`` ranges between its values at the ends and, on a curved
-        road, at its vertex. Only rays whose range contains ``target`` (or whose
-        interval is unbounded) need the quadratic solved.
-        """
-        ta = np.full(len(d), t_min)
-        tb = np.full(len(d), _INF)
-        for axis, (lo, hi) in ((1, y_band), (2, z_band)):
-            oa, da = o[:, axis], d[:, axis]
-            inside = (oa >= lo) & (oa <= hi)
-            flat = da == 0
-            with np.errstate(invalid="ignore", divide="ignore"):
-                t1, t2 = (lo - oa) / da, (hi - oa) / da
-            ta = np.maximum(ta, np.where(flat, np.where(inside, -_INF, _INF), np.fmin(t1, t2)))
-            tb = np.minimum(tb, np.where(flat, np.where(inside, _INF, -_INF), np.fmax(t1, t2)))
-        bounded = np.isfinite(tb)
-        tb_f = np.where(bounded, tb, ta)
-        sa = (A * ta + B) * ta + C
-        sb = (A * tb_f + B) * tb_f + C
-        lo, hi = np.fmin(sa, sb), np.fmax(sa, sb)
-        if self.layout.a != 0.0:  # a curved edge: s(t) may turn inside the interval
-            tv = np.clip(np.where(A != 0, -B / np.where(A != 0, 2 * A, 1.0), ta), ta, tb_f)
-            sv = (A * tv + B) * tv + C
-            lo, hi = np.fmin(lo, sv), np.fmax(hi, sv)
-        return np.nonzero((ta <= tb) & (((lo <= target) & (hi >= target)) | ~bounded))[0]
-
-    def _curb(self, o, d, A, B, C, side, t_min):
+    def _curb(self, o, d, A, B, C, t0, th, side, t_min):
         """Nearest crossing of ``s = sign * w/2`` while the ray is inside the curb's height band."""
         target = side.sign * self.layout.width / 2
+        inside = (o[:, 1] >= -side.curb) & (o[:, 1] <= 0.0)
+        flat = d[:, 1] == 0
+        ta = np.where(flat, np.where(inside, t_min, _INF), np.fmin(t0, th))
+        tb = np.where(flat, np.where(inside, _INF, -_INF), np.fmax(t0, th))
+        ta = np.maximum(ta, t_min)
         t = np.full(len(d), _INF)
-        idx = self._candidates(o, d, A, B, C, target, (-side.curb, 0.0), (self.z_lo, self.layout.z_far), t_min)
+        # The range of s(t) over [ta, tb]: its ends and, if inside, the vertex.
+        sa = (A * ta + B) * ta + C
+        sb = (A * tb + B) * tb + C
+        lo, hi = np.fmin(sa, sb), np.fmax(sa, sb)
+        if self.layout.a != 0.0:  # a curved edge: s(t) may turn inside the interval
+            tv = -B / np.where(A != 0, 2 * A, 1.0)
+            tv = np.clip(np.where(A != 0, tv, ta), ta, np.where(np.isfinite(tb), tb, ta))
+            sv = (A * tv + B) * tv + C
+            lo, hi = np.fmin(lo, sv), np.fmax(hi, sv)
+        cand = (ta <= tb) & (((lo <= target) & (hi >= target)) | ~np.isfinite(tb))
+        idx = np.nonzero(cand)[0]
         if idx.size == 0:
             return t
         a_, b_, c_ = A[idx], B[idx], C[idx] - target
@@ -206,30 +192,21 @@ class RoadSurface(g.Primitive):
         first = [i for i, seg in enumerate(self.segments) if seg[0] == side.sign][0]
         segs = np.array([seg[1:4] for seg in self.segments if seg[0] == side.sign])
         z0, z1, height = segs[:, 0], segs[:, 1], segs[:, 2]
-        target = side.sign * side.wall
+        c_ = C - side.sign * side.wall
+        roots, quad = self._roots(A, B, c_)
         best = np.full(len(d), _INF)
         which = np.zeros(len(d), np.int8)
-        idx = self._candidates(o, d, A, B, C, target, (side.base - height.max(), side.base),
-                               (z0.min(), z1.max()), t_min)
-        if idx.size == 0:
-            return best, which
-        oi = o if o.shape[0] == 1 else o[idx]
-        a_, b_, c_ = A[idx], B[idx], C[idx] - target
-        roots, quad = self._roots(a_, b_, c_)
-        t = np.full(idx.size, _INF)
-        kk = np.zeros(idx.size, np.int8)
         for r in roots:
-            y = oi[:, 1] + r * d[idx, 1]
-            z = oi[:, 2] + r * d[idx, 2]
+            y = o[:, 1] + r * d[:, 1]
+            z = o[:, 2] + r * d[:, 2]
             k = np.clip(np.searchsorted(z0, z, side="right") - 1, 0, len(z0) - 1)
             ok = (r > t_min) & (z >= z0[k]) & (z <= z1[k]) & (y <= side.base) & (y >= side.base - height[k])
-            closer = ok & (r < t)
-            t[closer] = r[closer]
-            kk[closer] = 5 + first + k[closer]
+            closer = ok & (r < best)
+            best[closer] = r[closer]
+            which[closer] = 5 + first + k[closer]
         if quad:  # one Newton step on the chosen root only
-            hit = np.nonzero(np.isfinite(t))[0]
-            t[hit] = _polish(t[hit], a_[hit], b_[hit], c_[hit])
-        best[idx], which[idx] = t, kk
+            hit = np.nonzero(np.isfinite(best))[0]
+            best[hit] = _polish(best[hit], A[hit], B[hit], c_[hit])
         return best, which
 
     # -------------------------------------------------------------- surface data
