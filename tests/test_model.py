@@ -215,3 +215,14 @@ def test_folding_batchnorm_keeps_the_outputs(r18):
         fast.train()
     with pytest.raises(RuntimeError, match="prune the unfolded model"):
         fast.prune(2)
+
+
+@pytest.mark.parametrize("backbone", ["resnet18", "resnet34", "resnet50", "resnet101", "resnet152"])
+def test_prune_keeps_exactly_the_level_weights_for_every_backbone(backbone):
+    with torch.device("meta"):  # structure only; values are covered by test_pruning_is_exact
+        full = RoadSegPlus(backbone)
+    keys = list(full.state_dict())
+    for L in (2, 4):  # every L is covered for resnet18/50 by test_pruning_is_exact
+        small = full.prune(L)
+        assert list(small.state_dict()) == [k for k in keys if level_of(k) <= L]
+        assert sum(p.numel() for p in small.parameters()) == count_parameters(full, levels=L)
