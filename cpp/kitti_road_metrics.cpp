@@ -141,13 +141,14 @@ int64_t histogram_masks(BinOf bin_of, const uint8_t* road, const uint8_t* valid,
 SNEROADSEG_CLONES
 bool blocks_have_bad_colour(const uint8_t* rgb, int64_t b0, int64_t b1) {
   constexpr int kBytes = 48;
-  unsigned bad = 0;
+  uint8_t bad = 0;
   for (int64_t blk = b0; blk < b1; ++blk) {
     const uint8_t* p = rgb + kBytes * blk;
     for (int j = 0; j < kBytes; ++j) {
-      const unsigned x = p[j];
-      const unsigned is_g = (j % 3) == 1;
-      bad |= (x != 0) & ((x != 255) | is_g);
+      const uint8_t x = p[j];
+      const uint8_t g_mask = (j % 3) == 1 ? 0xFF : 0x00;
+      // Bad: a non-zero G, or any byte other than 0 and 255 ((x + 1) mod 256 > 1).
+      bad |= static_cast<uint8_t>((x & g_mask) | (static_cast<uint8_t>(x + 1) > 1));
     }
   }
   return bad != 0;
