@@ -252,3 +252,15 @@ def test_bad_calib_files(small_root, tmp_path, capsys):
     out = tmp_path / "bevout"
     code, _, err = _run(capsys, "bev", "--kitti", str(root), "--pred", str(pred), "--out", str(out))
     assert code == 2 and "Tr_cam_to_road" in err and not out.exists()
+
+
+def test_bev_command_checks_sizes_before_writing(small_root, tmp_path, capsys):
+    root, pred = small_root
+    write_png(pred / "uu_road_000000.png", np.zeros((100, 200), np.uint8))
+    out = tmp_path / "bevout"
+    code, _, err = _run(capsys, "bev", "--kitti", str(root), "--pred", str(pred), "--out", str(out))
+    assert code == 2 and "uu_road_000000.png: prediction is 200 x 100" in err and "1242 x 375" in err
+    assert not out.exists()
+    code, _, err = _run(capsys, "bev", "--calib", str(root / "training/calib/um_000000.txt"),
+                        "--pred", str(pred), "--out", str(out / "x.png"))
+    assert code == 2 and "give one PNG, not a folder" in err

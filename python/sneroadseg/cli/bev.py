@@ -5,8 +5,9 @@
 
 Folder form: every frame of the split needs a prediction (named like the
 ground truth or like the image) and a calib file; outputs are named like the
-ground truth. All maps are transformed in memory before the first file is
-written, so a bad input leaves nothing behind.
+ground truth; where the split has the image, the prediction must have its
+size. All maps are transformed in memory before the first file is written, so
+a bad input leaves nothing behind. The single-file form cannot check the size.
 """
 from __future__ import annotations
 
@@ -30,10 +31,18 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     return p
 
 
-def _transform(pred_path: Path, calib_path: Path):
+def _transform(pred_path: Path, calib_path: Path, image_path: Path | None = None):
+    from PIL import Image
+
     from ..kitti import Calibration, read_confidence, to_bev
 
     conf = read_confidence(pred_path)
+    if image_path is not None:  # the lookup depends on the image size: a mismatch would be garbage
+        with Image.open(image_path) as im:
+            w, h = im.size
+        if conf.shape != (h, w):
+            raise CLIError(f"{pred_path}: prediction is {conf.shape[1]} x {conf.shape[0]}, "
+                           f"image {image_path} is {w} x {h}")
     calib = Calibration.from_file(calib_path)
     return to_bev(conf, calib)
 
@@ -63,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise CLIError(f"--out {out_dir}: exists and is not a folder")
     progress = not args.quiet and sys.stderr.isatty()
-    bevs = {f.gt_name: _transform(preds[f.name], f.calib)
+    bevs = {f.gt_name: _transform(preds[f.name], f.calib, f.image)
             for f in tqdm(frames, desc="bev", unit="frame", disable=not progress, leave=False)}
     for name, bev in bevs.items():
         write_png(out_dir / f"{name}.png", bev)
