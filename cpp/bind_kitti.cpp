@@ -29,13 +29,14 @@ std::string shape_str(const py::array& a) {
 
 py::array as_array(const py::object& obj, const char* name) {
   if (obj.is_none()) fail(std::string(name) + " must be an array, got None");
-  return py::array::ensure(obj);
+  py::array a = py::array::ensure(obj);
+  if (!a) fail(std::string(name) + " must be an array");
+  return a;
 }
 
 // A mask of bool or uint8 (nonzero = true), C-contiguous, with the given shape.
 py::array_t<uint8_t> as_mask(const py::object& obj, const char* name, const py::array& like) {
   py::array a = as_array(obj, name);
-  if (!a) fail(std::string(name) + " must be an array");
   const char kind = a.dtype().kind();
   if (!(kind == 'b' || (kind == 'u' && a.itemsize() == 1)))
     fail(std::string(name) + " must be bool or uint8, got " + std::string(py::str(a.dtype())));
