@@ -270,8 +270,10 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
         const T zn = zr[u];
         const T dz = zn - zc[u];
         const T a = g[u] * dz;
-        const T b = -(dz * p[u] + zn * (gu[u] * fdu + gv[u] * fdv));
-        const T aa = a * a, bb = b * b;
+        // nb = -b; the sign and the factor 2 of S are applied once per
+        // pixel below (both exact, so the bits do not change).
+        const T nb = dz * p[u] + zn * (gu[u] * fdu + gv[u] * fdv);
+        const T aa = a * a, bb = nb * nb;
         const T m2 = aa + bb;
         // An invalid neighbour or |m_i| = 0 carries no information. The 0/1
         // weight keeps the loop branch-free; where it is 0 the denominator
@@ -279,10 +281,11 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
         const T use = static_cast<T>((zn > T(0)) & (m2 > T(0)));
         const T inv = T(1) / (m2 + (T(1) - use));
         C[u] += use * ((bb - aa) * inv);
-        S[u] += use * (T(2) * a * b * inv);
+        S[u] += use * (a * nb * inv);
       }
     }
   }
+  for (std::int64_t u = 0; u < n; ++u) S[u] *= T(-2);
   // R = |(C, S)| into nz (scratch), then the half angle.
   T* __restrict nx = w.nx.data();
   T* __restrict ny = w.ny.data();
