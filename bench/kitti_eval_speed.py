@@ -89,12 +89,14 @@ def run_numpy(items, space, decode):
 
 
 def timed(fn, repeats):
-    times, out = [], None
+    """Median wall time, median CPU time of this process, and the result."""
+    times, cpu, out = [], [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times), out
+        cpu.append(time.process_time() - c)
+    return statistics.median(times), statistics.median(cpu), out
 
 
 def main() -> int:
@@ -121,14 +123,15 @@ def main() -> int:
     rows = []
     for space in ("bev", "perspective"):
         for decode, items in ((False, mem), (True, files)):
-            t_cpp, m_cpp = timed(lambda: run_cpp(items, space, decode), args.repeats)
-            t_pool, m_pool = timed(lambda: run_cpp_pool(items, space, decode, workers), args.repeats)
-            t_np, m_np = timed(lambda: run_numpy(items, space, decode), 1)
+            t_cpp, c_cpp, m_cpp = timed(lambda: run_cpp(items, space, decode), args.repeats)
+            t_pool, _, m_pool = timed(lambda: run_cpp_pool(items, space, decode, workers), args.repeats)
+            t_np, c_np, m_np = timed(lambda: run_numpy(items, space, decode), 1)
             for key in ("maxf", "ap", "precision", "recall", "fpr", "fnr"):
                 assert abs(getattr(m_cpp, key) - m_np[key]) <= 1e-12, key
                 assert getattr(m_pool, key) == getattr(m_cpp, key), key
             rows.append((space, "with PNG decoding" if decode else "in memory",
-                         1e3 * t_cpp / n, 1e3 * t_pool / n, 1e3 * t_np / n, m_cpp.maxf))
+                         1e3 * t_cpp / n, 1e3 * t_pool / n, 1e3 * t_np / n, m_cpp.maxf,
+                         c_np / c_cpp))
 
     # The whole command: fresh interpreter, thread pool, PNG decoding, table.
     cli = []
@@ -147,13 +150,14 @@ def main() -> int:
 
     print(f"KITTI road evaluation, {n} frames (urban_road MaxF of the blurred GT: "
           f"BEV {100 * rows[0][5]:.2f}, perspective {100 * rows[2][5]:.2f}), "
-          f"{os.cpu_count()} CPU(s)")
+          f"{os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.1f} at the end")
     print()
     print(f"| space | input | C++ 1 thread ms/frame | C++ {workers} workers ms/frame | "
-          "NumPy ms/frame | NumPy / C++ 1 thread | NumPy / C++ workers |")
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
-    for space, inp, tc, tp, tn, _ in rows:
-        print(f"| {space} | {inp} | {tc:.2f} | {tp:.2f} | {tn:.2f} | {tn / tc:.1f}x | {tn / tp:.1f}x |")
+          "NumPy ms/frame | NumPy / C++ 1 thread | NumPy / C++ workers | NumPy / C++ CPU time |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for space, inp, tc, tp, tn, _, cpu_ratio in rows:
+        print(f"| {space} | {inp} | {tc:.2f} | {tp:.2f} | {tn:.2f} | {tn / tc:.1f}x | "
+              f"{tn / tp:.1f}x | {cpu_ratio:.1f}x |")
     print()
     print("| command | wall time (s), median of", args.repeats, "|")
     print("| --- | ---: |")

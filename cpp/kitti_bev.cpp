@@ -14,6 +14,8 @@ BevProjector::BevProjector(const Eigen::Matrix3d& tr33, int64_t width, int64_t h
     xs_[c] = static_cast<double>(static_cast<float>((-10.0 + kBevRes / 2) + c * kBevRes));
   for (int64_t r = 0; r < kBevHeight; ++r)
     zs_[r] = static_cast<double>(static_cast<float>((46.0 - kBevRes / 2) + r * -kBevRes));
+  for (int i = 0; i < 3; ++i)
+    for (int64_t c = 0; c < kBevWidth; ++c) tx_[i][c] = t_(i, 0) * xs_[c];
 }
 
 namespace {
@@ -28,16 +30,17 @@ namespace {
 #endif
 
 SNEROADSEG_CLONES
-void project_row(const double* t, const double* xs, double z, int64_t width, int64_t height,
-                 int64_t* out) {
+void project_row(const double* t, const double (*tx)[kBevWidth], double z, int64_t width,
+                 int64_t height, int64_t* out) {
   const double w = static_cast<double>(width), h = static_cast<double>(height);
+  const double az = t[1] * z, bz = t[4] * z, dz = t[7] * z;
   // Branch-free so that it vectorises. The association matches the NumPy
-  // reference: (t0 * x + t1 * z) + t2.
+  // reference, (t0 * x + t1 * z) + t2; the products are precomputed, the
+  // sums are done here in that order, so the rounding is the same.
   for (int64_t c = 0; c < kBevWidth; ++c) {
-    const double x = xs[c];
-    const double a = t[0] * x + t[1] * z + t[2];
-    const double b = t[3] * x + t[4] * z + t[5];
-    const double d = t[6] * x + t[7] * z + t[8];
+    const double a = (tx[0][c] + az) + t[2];
+    const double b = (tx[1][c] + bz) + t[5];
+    const double d = (tx[2][c] + dz) + t[8];
     const double u = a / d, v = b / d;
     // NaN or infinite u, v (d == 0) fail these comparisons: invalid. Cells
     // behind the camera (d <= 0) are invalid too.
@@ -55,7 +58,7 @@ void BevProjector::row(int64_t r, int64_t* out) const {
   // Row-major copy of the homography for the plain-pointer kernel.
   const double t[9] = {t_(0, 0), t_(0, 1), t_(0, 2), t_(1, 0), t_(1, 1),
                        t_(1, 2), t_(2, 0), t_(2, 1), t_(2, 2)};
-  project_row(t, xs_, zs_[r], width_, height_, out);
+  project_row(t, tx_, zs_[r], width_, height_, out);
 }
 
 void bev_lookup(const Eigen::Matrix3d& t, int64_t width, int64_t height, int64_t* out,

@@ -25,6 +25,7 @@ class BevProjector {
   Eigen::Matrix3d t_;
   int64_t width_, height_;
   double xs_[kBevWidth], zs_[kBevHeight];
+  double tx_[3][kBevWidth];  // t(i, 0) * x of every column: the same products for every row
 };
 
 // Flat source index (row * width + col) for each of the kBevHeight x kBevWidth
