@@ -70,13 +70,12 @@ class Sweep {
     // Work on a copy in insertion order: the sweep front then touches
     // neighbouring memory, which matters more than the arithmetic.
     std::vector<int> order = sorted_by_distance();
-    x_.resize(n);
-    y_.resize(n);
-    for (int i = 0; i < n; ++i) { x_[i] = gx_[order[i]]; y_[i] = gy_[order[i]]; }
+    p_.resize(n);
+    for (int i = 0; i < n; ++i) p_[i] = {gx_[order[i]], gy_[order[i]]};
     // Seed: the two nearest points and the next point not collinear with them.
     int k = -1;
     for (int i = 2; i < n; ++i) {
-      if (orient(x_[0], y_[0], x_[1], y_[1], x_[i], y_[i]) != 0) {
+      if (orient(p_[0].x, p_[0].y, p_[1].x, p_[1].y, p_[i].x, p_[i].y) != 0) {
         k = i;
         break;
       }
@@ -99,7 +98,8 @@ class Sweep {
  private:
   const std::vector<i64>& gx_;
   const std::vector<i64>& gy_;
-  std::vector<i64> x_, y_;
+  struct Pt { i64 x, y; };
+  std::vector<Pt> p_;  // coordinates in insertion order, packed: one cache line per point
   i64 cx_ = 0, cy_ = 0;
   std::vector<std::int32_t> tri_, opp_;
   std::vector<int> hnext_, hprev_, htri_, hash_;
@@ -128,7 +128,7 @@ class Sweep {
 
   int hash_key(int p) const {
     // Monotone pseudo-angle of p around the centre, in [0, 1).
-    const double dx = static_cast<double>(x_[p] - cx_), dy = static_cast<double>(y_[p] - cy_);
+    const double dx = static_cast<double>(p_[p].x - cx_), dy = static_cast<double>(p_[p].y - cy_);
     const double s = std::fabs(dx) + std::fabs(dy);
     double t = s > 0 ? dx / s : 0.0;
     t = (dy > 0 ? 3.0 - t : 1.0 + t) / 4.0;
@@ -153,11 +153,11 @@ class Sweep {
   }
 
   bool visible(int i, int j, int p) const {
-    return orient(x_[i], y_[i], x_[j], y_[j], x_[p], y_[p]) < 0;
+    return orient(p_[i].x, p_[i].y, p_[j].x, p_[j].y, p_[p].x, p_[p].y) < 0;
   }
 
   void start(int a, int b, int c, int n) {
-    if (orient(x_[a], y_[a], x_[b], y_[b], x_[c], y_[c]) < 0) std::swap(b, c);
+    if (orient(p_[a].x, p_[a].y, p_[b].x, p_[b].y, p_[c].x, p_[c].y) < 0) std::swap(b, c);
     tri_.reserve(6 * static_cast<std::size_t>(n));
     opp_.reserve(6 * static_cast<std::size_t>(n));
     hnext_.assign(n, -1); hprev_.assign(n, -1); htri_.assign(n, -1); on_hull_.assign(n, 0);
@@ -186,7 +186,7 @@ class Sweep {
       e = hnext_[e];
       if (e == e0) return false;  // sees no edge: a duplicate point
     }
-    for (int guard = 0; visible(hprev_[e], e, p) && guard < static_cast<int>(x_.size()) + 3; ++guard) e = hprev_[e];
+    for (int guard = 0; visible(hprev_[e], e, p) && guard < static_cast<int>(p_.size()) + 3; ++guard) e = hprev_[e];
 
     int i = e, j = hnext_[i];
     int t = add_tri(j, i, p);  // half-edges j->i, i->p, p->j
@@ -222,7 +222,7 @@ class Sweep {
       if (g < 0) continue;
       const int hn = nxt(h), hp = prv(h), gn = nxt(g), gp = prv(g);
       const int a = tri_[h], b = tri_[hn], c = tri_[hp], d = tri_[gp];
-      if (!in_circle(x_[a], y_[a], x_[b], y_[b], x_[c], y_[c], x_[d], y_[d])) continue;
+      if (!in_circle(p_[a].x, p_[a].y, p_[b].x, p_[b].y, p_[c].x, p_[c].y, p_[d].x, p_[d].y)) continue;
       // Flip a-b to c-d: (a, b, c) + (b, a, d) -> (c, a, d) + (d, b, c).
       const int o_hn = opp_[hn], o_hp = opp_[hp], o_gn = opp_[gn], o_gp = opp_[gp];
       tri_[h] = c; tri_[hn] = a; tri_[hp] = d;
@@ -236,15 +236,6 @@ class Sweep {
       stack_.push_back(g);
     }
   }
-};
-
-// A triangle ready to rasterise: vertex ids, snapped coordinates, depths.
-struct Box {
-  int v[3];
-  std::int32_t x[3], y[3];
-  double z[3];
-  double inv_area;
-  int r0, r1, c0, c1;
 };
 
 struct Snapped {
@@ -327,70 +318,6 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const int ntri = static_cast<int>(tr.tri.size() / 3);
   st.triangles = ntri;
 
-  // Keep triangles whose longest edge is within max_edge pixels.
-  const bool edge_filter = opt.max_edge > 0 && std::isfinite(opt.max_edge);
-  const double max_e2 = edge_filter ? (opt.max_edge * kSub) * (opt.max_edge * kSub) : 0.0;
-  std::vector<int> kept;
-  kept.reserve(ntri);
-  for (int t = 0; t < ntri; ++t) {
-    bool ok = true;
-    if (edge_filter) {
-      for (int k = 0; k < 3 && ok; ++k) {
-        const int a = tr.tri[3 * t + k], b = tr.tri[3 * t + (k + 1) % 3];
-        const double dx = static_cast<double>(s.x[a] - s.x[b]), dy = static_cast<double>(s.y[a] - s.y[b]);
-        ok = dx * dx + dy * dy <= max_e2;
-      }
-    }
-    if (ok) kept.push_back(t);
-  }
-  st.triangles_kept = static_cast<i64>(kept.size());
-
-  // Per kept triangle, everything rasterising needs (so rows do not gather
-  // from scattered arrays), ordered by first row by a stable counting sort.
-  // Rows are then bucketed serially in that order, and each row is
-  // rasterised by one thread in a fixed order: the result cannot depend on
-  // the thread count.
-  std::vector<Box> box;
-  {
-    std::vector<Box> tmp;
-    tmp.reserve(kept.size());
-    std::vector<std::int64_t> first(height + 1, 0);
-    for (int t : kept) {
-      Box bb;
-      for (int k = 0; k < 3; ++k) {
-        const int i = tr.tri[3 * t + k];
-        bb.v[k] = i;
-        bb.x[k] = static_cast<std::int32_t>(s.x[i]);
-        bb.y[k] = static_cast<std::int32_t>(s.y[i]);
-        bb.z[k] = s.z[i];
-      }
-      const i64 area = orient(bb.x[0], bb.y[0], bb.x[1], bb.y[1], bb.x[2], bb.y[2]);
-      if (area <= 0) continue;  // cannot happen for a Delaunay triangle; be safe
-      bb.inv_area = 1.0 / static_cast<double>(area);
-      // Image pixel (r, c) has its centre at ((c + M) * kSub + kHalf, (r + M) * kSub + kHalf).
-      bb.r0 = static_cast<int>(std::max<i64>(0, -floor_div(-(std::min({bb.y[0], bb.y[1], bb.y[2]}) - kHalf), kSub) - M));
-      bb.r1 = static_cast<int>(std::min<i64>(height - 1, floor_div(std::max({bb.y[0], bb.y[1], bb.y[2]}) - kHalf, kSub) - M));
-      bb.c0 = static_cast<int>(std::max<i64>(0, -floor_div(-(std::min({bb.x[0], bb.x[1], bb.x[2]}) - kHalf), kSub) - M));
-      bb.c1 = static_cast<int>(std::min<i64>(width - 1, floor_div(std::max({bb.x[0], bb.x[1], bb.x[2]}) - kHalf, kSub) - M));
-      if (bb.r0 > bb.r1 || bb.c0 > bb.c1) continue;  // holds no pixel centre
-      ++first[bb.r0 + 1];
-      tmp.push_back(bb);
-    }
-    for (int r = 0; r < height; ++r) first[r + 1] += first[r];
-    box.resize(tmp.size());
-    for (const Box& bb : tmp) box[first[bb.r0]++] = bb;
-  }
-  std::vector<std::int64_t> row_start(height + 1, 0);
-  for (const Box& bb : box)
-    for (int r = bb.r0; r <= bb.r1; ++r) ++row_start[r + 1];
-  for (int r = 0; r < height; ++r) row_start[r + 1] += row_start[r];
-  std::vector<int> row_tris(static_cast<std::size_t>(row_start[height]));
-  {
-    std::vector<std::int64_t> fill(row_start.begin(), row_start.end() - 1);
-    for (std::size_t q = 0; q < box.size(); ++q)
-      for (int r = box[q].r0; r <= box[q].r1; ++r) row_tris[fill[r]++] = static_cast<int>(q);
-  }
-
   std::vector<int> adj_start, adj;
   const bool nearest = opt.method == DensifyMethod::Nearest;
   if (nearest) adjacency(tr.tri, np, adj_start, adj);
@@ -410,57 +337,118 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
     }
   }
 
+  const bool edge_filter = opt.max_edge > 0 && std::isfinite(opt.max_edge);
+  const double max_e2 = edge_filter ? (opt.max_edge * kSub) * (opt.max_edge * kSub) : 0.0;
   const i64* X = s.x.data();
   const i64* Y = s.y.data();
-#pragma omp parallel for schedule(dynamic, 4) num_threads(resolve_threads(opt.num_threads))
-  for (int r = 0; r < height; ++r) {
-    const i64 py = (r + M) * kSub + kHalf;
-    float* row = out + static_cast<std::size_t>(r) * width;
-    for (std::int64_t q = row_start[r]; q < row_start[r + 1]; ++q) {
-      const Box& bb = box[row_tris[q]];
-      const i64 ax = bb.x[0], ay = bb.y[0], bx = bb.x[1], by = bb.y[1], cx = bb.x[2], cy = bb.y[2];
-      const int ia = bb.v[0], ib = bb.v[1], ic = bb.v[2];
-      const int c0 = bb.c0, c1 = bb.c1;
-      const i64 px0 = (c0 + M) * kSub + kHalf;
-      i64 ea = orient(bx, by, cx, cy, px0, py);  // weight of a
-      i64 eb = orient(cx, cy, ax, ay, px0, py);  // weight of b
-      i64 ec = orient(ax, ay, bx, by, px0, py);  // weight of c
-      const i64 sa = -(cy - by) * kSub, sb = -(ay - cy) * kSub, sc = -(by - ay) * kSub;
-      const double inv = bb.inv_area;
-      for (int c = c0; c <= c1; ++c, ea += sa, eb += sb, ec += sc) {
-        if (ea < 0 || eb < 0 || ec < 0) continue;
-        if (r < top[c]) continue;
-        if (!nearest) {
-          const double zz = (static_cast<double>(ea) * bb.z[0] + static_cast<double>(eb) * bb.z[1] +
-                             static_cast<double>(ec) * bb.z[2]) * inv;
-          row[c] = static_cast<float>(zz);
-        } else {
-          const i64 px = (c + M) * kSub + kHalf;
-          auto dist = [&](int i) { const i64 dx = X[i] - px, dy = Y[i] - py; return dx * dx + dy * dy; };
-          // Greedy walk on the Delaunay graph ends at the nearest point
-          // (ties: the smallest index among the nearest reached).
-          int cur = ia;
-          i64 dcur = dist(ia);
-          for (int cand : {ib, ic}) {
-            const i64 d = dist(cand);
-            if (d < dcur || (d == dcur && cand < cur)) { cur = cand; dcur = d; }
-          }
-          for (;;) {
-            int best = cur;
-            i64 dbest = dcur;
-            for (int k = adj_start[cur]; k < adj_start[cur + 1]; ++k) {
-              const int cand = adj[k];
-              const i64 d = dist(cand);
-              if (d < dbest || (d == dbest && cand < best)) { best = cand; dbest = d; }
-            }
-            if (best == cur) break;
-            cur = best;
-            dcur = dbest;
-          }
-          row[c] = static_cast<float>(s.z[cur]);
-        }
+  const double* Z = s.z.data();
+  const std::int32_t* T = tr.tri.data();
+  const std::int32_t* O = tr.opp.data();
+  const int* TOP = top.data();
+
+  auto keep = [&](int t) {
+    if (!edge_filter) return true;
+    for (int k = 0; k < 3; ++k) {
+      const int a = T[3 * t + k], b = T[3 * t + (k + 1) % 3];
+      const double dx = static_cast<double>(X[a] - X[b]), dy = static_cast<double>(Y[a] - Y[b]);
+      if (dx * dx + dy * dy > max_e2) return false;
+    }
+    return true;
+  };
+
+  // The nearest point to image pixel (r, c), from a vertex of its triangle:
+  // a greedy walk on the Delaunay graph ends at the nearest point (ties: the
+  // smallest index among the nearest reached).
+  auto nearest_point = [&](int ia, int ib, int ic, int r, int c) -> int {
+    const i64 px = (c + M) * kSub + kHalf, py = (r + M) * kSub + kHalf;
+    auto dist = [&](int i) { const i64 dx = X[i] - px, dy = Y[i] - py; return dx * dx + dy * dy; };
+    int cur = ia;
+    i64 dcur = dist(ia);
+    for (int cand : {ib, ic}) {
+      const i64 d = dist(cand);
+      if (d < dcur || (d == dcur && cand < cur)) { cur = cand; dcur = d; }
+    }
+    for (;;) {
+      int best = cur;
+      i64 dbest = dcur;
+      for (int k = adj_start[cur]; k < adj_start[cur + 1]; ++k) {
+        const int cand = adj[k];
+        const i64 d = dist(cand);
+        if (d < dbest || (d == dbest && cand < best)) { best = cand; dbest = d; }
+      }
+      if (best == cur) return cur;
+      cur = best;
+      dcur = dbest;
+    }
+  };
+
+  // Rasterise triangle t over its pixel centres. Inside = every edge function
+  // > 0, or == 0 on an edge the triangle owns: the tie rule of a point pushed
+  // infinitesimally left and up, so a centre on a shared edge or vertex
+  // belongs to exactly one triangle (exact integers make this hold). Then no
+  // two triangles write one pixel, and any thread order gives the same map.
+  // With hull_edge = k, only the centres on edge k (a hull edge, which no
+  // other triangle can own) are written.
+  auto raster = [&](int t, int hull_edge) {
+    const int ia = T[3 * t], ib = T[3 * t + 1], ic = T[3 * t + 2];
+    const i64 ax = X[ia], ay = Y[ia], bx = X[ib], by = Y[ib], cx = X[ic], cy = Y[ic];
+    const i64 area = orient(ax, ay, bx, by, cx, cy);
+    if (area <= 0) return;  // cannot happen for a Delaunay triangle; be safe
+    i64 x0 = std::min({ax, bx, cx}), x1 = std::max({ax, bx, cx});
+    i64 y0 = std::min({ay, by, cy}), y1 = std::max({ay, by, cy});
+    if (hull_edge >= 0) {  // the bounding box of the edge only
+      const int e0 = T[3 * t + hull_edge], e1 = T[3 * t + (hull_edge + 1) % 3];
+      x0 = std::min(X[e0], X[e1]); x1 = std::max(X[e0], X[e1]);
+      y0 = std::min(Y[e0], Y[e1]); y1 = std::max(Y[e0], Y[e1]);
+    }
+    // Image pixel (r, c) has its centre at ((c + M) * kSub + kHalf, (r + M) * kSub + kHalf).
+    const int r0 = static_cast<int>(std::max<i64>(0, -floor_div(-(y0 - kHalf), kSub) - M));
+    const int r1 = static_cast<int>(std::min<i64>(height - 1, floor_div(y1 - kHalf, kSub) - M));
+    const int c0 = static_cast<int>(std::max<i64>(0, -floor_div(-(x0 - kHalf), kSub) - M));
+    const int c1 = static_cast<int>(std::min<i64>(width - 1, floor_div(x1 - kHalf, kSub) - M));
+    if (r0 > r1 || c0 > c1) return;
+    // Edge functions of the weights of a (edge b->c), b (c->a), c (a->b),
+    // biased by -1 where the edge is not owned, so "inside" is ">= 0".
+    auto bias = [hull_edge](i64 dx, i64 dy) -> i64 {
+      return hull_edge >= 0 || dy > 0 || (dy == 0 && dx < 0) ? 0 : -1;
+    };
+    const i64 ba = bias(cx - bx, cy - by), bb = bias(ax - cx, ay - cy), bc = bias(bx - ax, by - ay);
+    const i64 px0 = (c0 + M) * kSub + kHalf, py0 = (r0 + M) * kSub + kHalf;
+    i64 ra = orient(bx, by, cx, cy, px0, py0), rb = orient(cx, cy, ax, ay, px0, py0),
+        rc = orient(ax, ay, bx, by, px0, py0);
+    const i64 sxa = -(cy - by) * kSub, sxb = -(ay - cy) * kSub, sxc = -(by - ay) * kSub;
+    const i64 sya = (cx - bx) * kSub, syb = (ax - cx) * kSub, syc = (bx - ax) * kSub;
+    const double inv = 1.0 / static_cast<double>(area);
+    const double za = Z[ia] * inv, zb = Z[ib] * inv, zc = Z[ic] * inv;
+    for (int r = r0; r <= r1; ++r, ra += sya, rb += syb, rc += syc) {
+      float* row = out + static_cast<std::size_t>(r) * width;
+      i64 ea = ra + ba, eb = rb + bb, ec = rc + bc;
+      for (int c = c0; c <= c1; ++c, ea += sxa, eb += sxb, ec += sxc) {
+        if ((ea | eb | ec) < 0 || r < TOP[c]) continue;   // some weight negative, or above the top
+        if (hull_edge >= 0 && (hull_edge == 0 ? ec : hull_edge == 1 ? ea : eb) != 0) continue;
+        // The weights without the tie bias.
+        const double wa = static_cast<double>(ea - ba), wb = static_cast<double>(eb - bb),
+                     wc = static_cast<double>(ec - bc);
+        row[c] = nearest ? static_cast<float>(Z[nearest_point(ia, ib, ic, r, c)])
+                         : static_cast<float>(wa * za + wb * zb + wc * zc);
       }
     }
+  };
+
+  i64 kept = 0;
+#pragma omp parallel for schedule(dynamic, 256) reduction(+ : kept) num_threads(resolve_threads(opt.num_threads))
+  for (int t = 0; t < ntri; ++t) {
+    if (!keep(t)) continue;
+    ++kept;
+    raster(t, -1);
+  }
+  st.triangles_kept = kept;
+  // Centres exactly on the hull belong to the hull's triangles (as in
+  // griddata); serial, so shared hull vertices are written in a fixed order.
+  for (int t = 0; t < ntri; ++t) {
+    if (!keep(t)) continue;
+    for (int k = 0; k < 3; ++k)
+      if (O[3 * t + k] < 0) raster(t, k);
   }
   return st;
 }
