@@ -7,7 +7,10 @@ with its calib, kernel `central`, radius 1; the median ms per frame of C++
 with 1 and 2 threads and of the NumPy reference, measured interleaved in one
 run so that machine load hits all columns alike. Accuracy: e_A (degrees,
 sign-folded as the 3F2N/D2NT evaluations do; background masked) on the three
-frames of normal_gt. Prints one table.
+frames of normal_gt. Prints one table. The extra column "C++ 1T CPU ms" (the
+minimum thread CPU time of the 1-thread runs) and the "speed-up CPU" (NumPy's
+CPU time over it) are robust to other jobs on a shared machine; wall-clock
+medians are not.
 """
 from __future__ import annotations
 
@@ -38,6 +41,14 @@ def timed(fn) -> float:
     return (time.perf_counter() - t) * 1e3
 
 
+def cpu_timed(fn) -> float:
+    """CPU time of the calling thread (ms): with threads=1 the kernel runs on
+    it, so this is what the work costs even when other jobs share the CPUs."""
+    t = time.thread_time()
+    fn()
+    return (time.thread_time() - t) * 1e3
+
+
 def cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -66,21 +77,26 @@ def main() -> int:
           f"median of {args.reps} (C++) / {args.numpy_reps} (NumPy) interleaved runs")
     names = [name.replace("easy_", "").replace("_3f2nrepo", " (3F2N)").replace("_d2ntrepo", " (D2NT)")
              for name, _ in gts]
-    head = (f"| estimator | C++ 1 thread ms | C++ 2 threads ms | NumPy ms | speed-up 1T | speed-up 2T | "
+    head = (f"| estimator | C++ 1 thread ms | C++ 2 threads ms | C++ 1T CPU ms | NumPy ms | "
+            f"speed-up 1T | speed-up 2T | speed-up CPU | "
             + " | ".join(f"e_A {n}" for n in names) + " |")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
     for method in METHODS:
-        one, two, ref = [], [], []
+        one, two, ref, cpu, ref_cpu = [], [], [], [], []
         every = max(1, args.reps // max(args.numpy_reps, 1))
         for i in range(args.reps):
             one.append(timed(lambda: estimate_normals(z, K, method, threads=1)))
+            cpu.append(cpu_timed(lambda: estimate_normals(z, K, method, threads=1)))
             two.append(timed(lambda: estimate_normals(z, K, method, threads=2)))
             if i % every == 0 and len(ref) < args.numpy_reps:
+                c = time.thread_time()
                 ref.append(timed(lambda: reference.estimate_normals(z, K, method)))
+                ref_cpu.append((time.thread_time() - c) * 1e3)
         t1, t2, tr = (statistics.median(x) for x in (one, two, ref))
         errs = [angular_error(estimate_normals(d, Kg, method), n, folded=True) for _, (d, Kg, n) in gts]
-        print(f"| {method} | {t1:.2f} | {t2:.2f} | {tr:.0f} | {tr / t1:.0f}x | {tr / t2:.0f}x | "
+        print(f"| {method} | {t1:.2f} | {t2:.2f} | {min(cpu):.2f} | {tr:.0f} | {tr / t1:.0f}x | {tr / t2:.0f}x | "
+              f"{min(ref_cpu) / min(cpu):.0f}x | "
               + " | ".join(f"{e:.3f}" for e in errs) + " |", flush=True)
     # The parity tests hold the reference to the C++; here, its e_A as a check.
     e_ref = angular_error(reference.estimate_normals(*gts[0][1][:2]), gts[0][1][2], folded=True)

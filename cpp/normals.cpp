@@ -327,9 +327,10 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
     z *= sign;
     // x - x == 0 exactly when x is finite.
     const bool good = (ok[u] != 0) & (x - x == T(0)) & (y - y == T(0)) & (z - z == T(0));
-    nx[u] = masked(x, good);
-    ny[u] = masked(y, good);
-    nz[u] = masked(z, good);
+    // + 0 turns the -0 of a flipped zero component into +0.
+    nx[u] = masked(x, good) + T(0);
+    ny[u] = masked(y, good) + T(0);
+    nz[u] = masked(z, good) + T(0);
   }
   for (std::int64_t u = 0; u < n; ++u) {
     out_row[3 * u + 0] = static_cast<float>(nx[u]);

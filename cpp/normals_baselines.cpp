@@ -16,9 +16,10 @@ namespace {
 
 void write(float* px, bool good, double nx, double ny, double nz) {
   good = good && std::isfinite(nx) && std::isfinite(ny) && std::isfinite(nz);
-  px[0] = good ? static_cast<float>(nx) : 0.0f;
-  px[1] = good ? static_cast<float>(ny) : 0.0f;
-  px[2] = good ? static_cast<float>(nz) : 0.0f;
+  // + 0 turns the -0 of a flipped zero component into +0.
+  px[0] = good ? static_cast<float>(nx) + 0.0f : 0.0f;
+  px[1] = good ? static_cast<float>(ny) + 0.0f : 0.0f;
+  px[2] = good ? static_cast<float>(nz) + 0.0f : 0.0f;
 }
 
 // Median of n values, n >= 1; the mean of the middle two when n is even.

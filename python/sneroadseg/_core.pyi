@@ -9,6 +9,15 @@ import numpy.typing as npt
 def max_threads() -> int: ...
 
 # --- normals (cpp/bind_normals.cpp) ---
+def estimate_normals(depth: npt.NDArray[np.float32] | npt.NDArray[np.float64],
+                     K: npt.ArrayLike, method: str = "sne_plus", kernel: str = "central",
+                     radius: int = 1, num_threads: int = 0) -> npt.NDArray[np.float32]:
+    """H x W x 3 unit normals facing the camera, (0, 0, 0) where invalid.
+
+    depth: H x W float32 or float64 metres (computed in that precision; any
+    layout). K: 3x3 (no skew) or (fx, fy, u0, v0). method: sne_plus, sne,
+    three_f2n_mean, three_f2n_median, plane_pca. kernel: central, sobel,
+    scharr. 1 <= radius <= 10. Use sneroadseg.normals.estimate_normals."""
 
 # --- kitti (cpp/bind_kitti.cpp) ---
 # BEV grid: 800 rows (Z 46 -> 6 m) x 400 columns (X -10 -> 10 m), 0.05 m cells.
@@ -31,3 +40,19 @@ def kitti_metrics(fn: npt.ArrayLike, fp: npt.ArrayLike, pos: int, neg: int) -> d
     """maxf, ap, precision, recall, fpr, fnr, accuracy, threshold_index, precision/recall/f curves."""
 
 # --- depth (cpp/bind_depth.cpp) ---
+
+def densify_points(u: npt.ArrayLike, v: npt.ArrayLike, z: npt.ArrayLike, height: int, width: int,
+                   method: str = "linear", max_edge: float = ..., top_window: int = -1, margin: int = 0,
+                   num_threads: int = 0) -> tuple[npt.NDArray[np.float32], dict[str, int]]:
+    """Dense depth (height x width float32, 0 = invalid) from image points (u, v, z).
+
+    u, v: 1-D pixel coordinates (0-based, centres at integers); z: metres.
+    One point per pixel (smallest z) over the image grown by ``margin``
+    pixels, Delaunay-triangulated with exact predicates; ``method`` "linear"
+    (barycentric, as griddata) or "nearest". 0 outside the hull, in triangles
+    with an edge > ``max_edge`` px (inf = keep all) and, with top_window >= 0,
+    above the topmost point within +-top_window columns. Non-finite points and
+    z outside (1e-6, 1e6) are dropped and counted. Returns (depth, stats) with
+    stats points_in/points_invalid/points_outside/points_unique/points_skipped/
+    triangles/triangles_kept. Bit-identical for any num_threads.
+    """

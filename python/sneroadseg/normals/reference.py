@@ -215,4 +215,4 @@ def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central"
         n, ok = _arc_estimator(img, method, kernel, radius, fx, fy, u0, v0)
     n = _orient(n, img, fx, fy, u0, v0)
     ok = ok & np.all(np.isfinite(n), axis=-1)
-    return np.where(ok[..., None], n, 0.0).astype(np.float32)
+    return (np.where(ok[..., None], n, 0.0) + 0.0).astype(np.float32)  # + 0.0: no -0
