@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -100,6 +101,14 @@ def timed(fn, repeats):
 
 
 def main() -> int:
+    tmp = Path(tempfile.mkdtemp(prefix="kitti_bench_"))
+    try:
+        return bench(tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def bench(tmp: Path) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kitti", default=str(REPO.parent / "shared/data/kitti_road"))
     ap.add_argument("--repeats", type=int, default=3, help="C++ repeats (median); NumPy runs once")
@@ -107,7 +116,6 @@ def main() -> int:
     ds = KittiRoad(args.kitti)
     frames = [f for f in ds.frames if f.gt is not None]
     n = len(frames)
-    tmp = Path(tempfile.mkdtemp(prefix="kitti_bench_"))
     mem, files = [], []
     for f in frames:
         rgb = read_rgb(f.gt)
@@ -163,9 +171,6 @@ def main() -> int:
     print("| --- | ---: |")
     for space, t in cli:
         print(f"| sneroadseg evaluate --space {space} ({n} frames) | {t:.2f} |")
-    for p in tmp.iterdir():
-        p.unlink()
-    tmp.rmdir()
     return 0
 
 
