@@ -33,7 +33,7 @@ sys.path.insert(0, str(REPO / "python"))
 
 from sneroadseg import _core  # noqa: E402
 from sneroadseg.io import read_gray8, read_rgb  # noqa: E402
-from sneroadseg.kitti import (Accumulator, Calibration, KittiRoad, bev_lookup, decode_gt,  # noqa: E402
+from sneroadseg.kitti import (Accumulator, Calibration, KittiRoad, decode_gt,  # noqa: E402
                               evaluate_dir, write_confidence)
 from sneroadseg.kitti import bev as bev_module  # noqa: E402
 from sneroadseg.kitti import reference as ref  # noqa: E402
