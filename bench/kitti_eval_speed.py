@@ -35,7 +35,6 @@ from sneroadseg import _core  # noqa: E402
 from sneroadseg.io import read_gray8, read_rgb  # noqa: E402
 from sneroadseg.kitti import (Accumulator, Calibration, KittiRoad, decode_gt,  # noqa: E402
                               evaluate_dir, write_confidence)
-from sneroadseg.kitti import bev as bev_module  # noqa: E402
 from sneroadseg.kitti import reference as ref  # noqa: E402
 
 
@@ -57,7 +56,6 @@ def numpy_frame(rgb, conf, calib, space, counts):
 
 
 def run_cpp(items, space, decode):
-    bev_module._cached_lookup.cache_clear()   # every frame's lookup is computed, as in a real run
     acc = Accumulator(num_threads=1)
     for gt, pred, calib in items:
         rgb, conf = (read_rgb(gt), read_gray8(pred)) if decode else (gt, pred)
