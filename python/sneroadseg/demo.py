@@ -41,10 +41,10 @@ class DemoConfig:
     n_train: int = 48
     n_val: int = 16
     size: tuple[int, int] = (256, 64)        # (W, H): renders at this size, no resizing
-    epochs: int = 14
+    epochs: int = 24
     batch_size: int = 2
     lr: float = 0.02
-    lr_step: int = 6
+    lr_step: int = 8
     lr_gamma: float = 0.5
     train_time_limit_s: float | None = 420.0  # keeps the whole demo under 10 minutes on slow machines
     levels: int = 5
