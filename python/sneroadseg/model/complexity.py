@@ -43,7 +43,7 @@ def count_macs(model: RoadSegPlus, levels: int | None = None, size: tuple[int, i
         raise ValueError(f"size must be (H, W), got {size!r}")
     h, w = check_input_shape(*size)
     with torch.device("meta"):
-        ghost = RoadSegPlus(**{**model.config, "levels": levels})
+        ghost = RoadSegPlus(**{**model.config, "levels": levels}).eval()  # BN in train mode rejects 1x1 maps
         rgb = torch.empty(1, 3, h, w)
         normals = torch.empty(1, model.normal_channels, h, w)
     total = 0

@@ -1,0 +1,32 @@
+"""bench/roadseg_levels.py still runs (a tiny size, one round): the benchmark cannot rot silently."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+torch = pytest.importorskip("torch")
+torch.set_num_threads(1)
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "roadseg_levels.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("roadseg_levels", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_level_benchmark_prints_a_row_per_level(tmp_path, capsys):
+    bench = _bench()
+    plot = tmp_path / "levels.png"
+    assert bench.main(["--sizes", "40x32", "--warmup", "0", "--repeats", "1", "--threads", "1",
+                       "--plot", str(plot)]) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3", "4", "5"]
+    assert rows[-1].split("|")[2].strip() == "28.41"  # ResNet-18 RoadSeg+, all levels: 28.41 M parameters
+    assert "40x32" in out  # not a multiple of 32: timed through predict(pad=True)
+    assert plot.is_file()
