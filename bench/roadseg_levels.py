@@ -145,14 +145,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"validation: {n} frames of {args.data} at {size}")
 
     deepest = levels[-1]
-    head = f"| L | params (M) | GMACs {sizes[0][0]}x{sizes[0][1]} |"
+    mw, mh = (-(-v // 32) * 32 for v in sizes[0])  # MACs of what runs: the padded size
+    head = f"| L | params (M) | GMACs {mw}x{mh} |"
     head += "".join(f" ms {w}x{h} | ms folded | x L{deepest} |" for w, h in sizes)
     head += " val MaxF (%) |" if maxf else ""
     print()
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for i, L in enumerate(levels):
-        macs = count_macs(model, L, (sizes[0][1], sizes[0][0]))
+        macs = count_macs(model, L, (mh, mw))
         row = f"| {L} | {count_parameters(model, L) / 1e6:.2f} | {macs / 1e9:.2f} |"
         for t in times.values():
             row += f" {1000 * t['plain'][i]:.0f} | {1000 * t['folded'][i]:.0f} | {t['folded'][i] / t['folded'][-1]:.2f} |"
