@@ -195,3 +195,33 @@ def test_list_frames_paths(root: Path) -> None:
     assert [f.name for f in frames] == ["um_000000", "um_000001", "uu_000000", "uu_000001"]
     assert all(f.depth.is_file() and f.calib.is_file() and f.gt is not None for f in frames)
     assert os.path.basename(frames[0].gt) == "um_road_000000.png"
+
+
+# ------------------------------------------------------------------ real KITTI frames
+
+
+def test_real_kitti_rgbd_frames(kitti_root: Path) -> None:
+    """The two real training frames with depth: labels as the benchmark reads them, sane normals."""
+    from sneroadseg.kitti import read_gt
+
+    names = ["uu_000000", "uu_000001"]
+    ds = RoadDataset(kitti_root, frames=names)
+    assert ds.size == (1248, 384)          # 1242 x 375 rounded to multiples of 32
+    for i, name in enumerate(names):
+        nat = ds.load_native(i)
+        road, valid = read_gt(kitti_root / f"training/gt_image_2/uu_road_{name[3:]}.png")
+        assert (nat["road"] == road).all() and (nat["valid"] == valid).all()
+        n = nat["normals"]
+        norm = np.linalg.norm(n, axis=2)
+        has = nat["depth"] > 0
+        assert np.isfinite(n).all() and np.allclose(norm[has & (norm > 0)], 1, atol=1e-4)
+        # the road faces up: most road pixels with depth have a normal with y < -0.8
+        on_road = road & valid & has & (norm > 0)
+        assert on_road.sum() > 1000 and np.mean(n[on_road][:, 1] < -0.8) > 0.8
+        s = ds[i]
+        assert s["rgb"].shape == (3, 384, 1248) and s["label"].float().mean() > 0.05
+    # the other frames have no depth: asking for all of them names the first missing file
+    with pytest.raises(FileNotFoundError, match="depth_u16/um_000000.png"):
+        RoadDataset(kitti_root)
+    t = RoadDataset(kitti_root, split="testing")[0]
+    assert not t["valid"].any() and t["normals"].shape == (3, 384, 1248)

@@ -163,6 +163,22 @@ def test_time_limit_stops_after_the_epoch_that_passes_it(scenes, tmp_path: Path)
     assert r.epochs_run == 1 and (tmp_path / "t/last.pt").is_file()
 
 
+def test_pretrained_weights_start_both_encoders(scenes, tmp_path: Path) -> None:
+    from sneroadseg.model import build_encoder
+
+    torch.manual_seed(123)
+    enc = build_encoder("resnet18")
+    state = {k: v for k, v in enc.state_dict().items()}
+    state["fc.weight"], state["fc.bias"] = torch.zeros(1000, 512), torch.zeros(1000)  # torchvision's classifier
+    torch.save(state, tmp_path / "resnet18.pth")
+    r = train(_fast(scenes, tmp_path / "p", lr=1e-9, momentum=0.0, size=(64, 32), levels=1,
+                    pretrained=str(tmp_path / "resnet18.pth")))
+    for stream in (r.model.rgb_encoder, r.model.normal_encoder):
+        assert torch.allclose(stream.conv1.weight, enc.conv1.weight, atol=1e-6)
+    with pytest.raises(FileNotFoundError, match="no such weights file"):
+        train(_fast(scenes, tmp_path / "q", pretrained=str(tmp_path / "none.pth")))
+
+
 # ------------------------------------------------------------------ errors
 
 

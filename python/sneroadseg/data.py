@@ -127,13 +127,15 @@ class FrameFiles:
         return f"{cat}_road_{fid}.png" if cat else f"{self.name}_road.png"
 
 
-def list_frames(root: str | os.PathLike, split: str = "training") -> list[FrameFiles]:
+def list_frames(root: str | os.PathLike, split: str = "training",
+                names: Sequence[str] | None = None) -> list[FrameFiles]:
     """The frames of ``root/split`` with their image, depth, calib and ground-truth paths.
 
     Uses :class:`sneroadseg.kitti.KittiRoad` for the layout and then checks
     what RoadSeg+ needs beyond it: a depth map and a calib file for every
     image. Raises ``ValueError`` for an empty root and ``FileNotFoundError``
-    naming the first missing file.
+    naming the first missing file. With ``names`` only those frames are
+    returned and checked (e.g. the few real KITTI frames that have depth).
     """
     from .kitti import KittiRoad  # the KITTI engineer's layout reader
 
@@ -143,8 +145,17 @@ def list_frames(root: str | os.PathLike, split: str = "training") -> list[FrameF
     image_dir = root / split / "image_2"
     if not image_dir.is_dir() or not any(image_dir.glob("*.png")):
         raise ValueError(f"{image_dir}: no images, the data root is empty")
+    frames = KittiRoad(root, split).frames
+    if names is not None:
+        by_name = {f.name: f for f in frames}
+        unknown = [n for n in names if n not in by_name]
+        if unknown:
+            raise ValueError(f"{root / split}: unknown frames {unknown[:5]}")
+        if not names:
+            raise ValueError("frames is empty: nothing to load")
+        frames = [by_name[n] for n in names]
     out = []
-    for f in KittiRoad(root, split).frames:
+    for f in frames:
         if f.image is None:
             raise FileNotFoundError(f"{image_dir / (f.name + '.png')}: missing image for frame {f.name}")
         depth = Path(f.depth) if getattr(f, "depth", None) else root / split / "depth_u16" / f"{f.name}.png"
@@ -313,16 +324,7 @@ class RoadDataset(torch.utils.data.Dataset):
                  cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False):
         self.root = Path(root)
         self.split = split
-        all_frames = list_frames(root, split)
-        if frames is not None:
-            by_name = {f.name: f for f in all_frames}
-            missing = [n for n in frames if n not in by_name]
-            if missing:
-                raise ValueError(f"{self.root / split}: unknown frames {missing[:5]}")
-            all_frames = [by_name[n] for n in frames]
-            if not all_frames:
-                raise ValueError("frames is empty: nothing to load")
-        self.frames = all_frames
+        self.frames = list_frames(root, split, frames)
         self.check_sizes()  # fail before training starts, not at epoch 7
         if size is None:
             size = nearest_valid_size(*_image_size(self.frames[0].image))

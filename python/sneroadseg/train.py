@@ -60,6 +60,7 @@ class TrainConfig:
     backbone: str = "resnet18"
     levels: int = 5
     normalize: str = "none"                     # "imagenet" with ImageNet weights
+    pretrained: str | None = None               # local torchvision ResNet state dict for both encoders
     size: tuple[int, int] | None = None         # (W, H); None = first frame's, rounded to /32
     epochs: int = 100
     batch_size: int = 2
@@ -388,6 +389,13 @@ def train(cfg: TrainConfig) -> TrainResult:
             torch.set_rng_state(extra["torch_rng"])
     else:
         model = RoadSegPlus(backbone=cfg.backbone, levels=cfg.levels, normalize=cfg.normalize)
+        if cfg.pretrained:
+            from .model import load_pretrained
+
+            # The paper starts both streams from ImageNet; the normal stream's
+            # conv1 is adapted by load_pretrained when it has another channel count.
+            load_pretrained(model.rgb_encoder, cfg.pretrained)
+            load_pretrained(model.normal_encoder, cfg.pretrained)
     model.to(device)
     opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)

@@ -42,6 +42,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--levels", type=int, default=5, help="levels to train (1..5, default 5)")
     p.add_argument("--normalize", choices=("none", "imagenet"), default="none",
                    help="input normalisation inside the model (imagenet with ImageNet weights)")
+    p.add_argument("--pretrained", metavar="FILE", help="local torchvision ResNet weights (.pth) for both "
+                   "encoders; nothing is downloaded (use with --normalize imagenet)")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--size", type=parse_size, help="network input WxH, multiples of 32 "
                    "(default: the first frame's size rounded to multiples of 32)")
@@ -74,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("--patience must be >= 0")
     cfg = TrainConfig(
         data=args.data, val=args.val, split=args.split, val_fraction=args.val_fraction,
-        backbone=args.backbone, levels=args.levels, normalize=args.normalize, size=args.size,
+        backbone=args.backbone, levels=args.levels, normalize=args.normalize, pretrained=args.pretrained,
+        size=args.size,
         epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, momentum=args.momentum,
         weight_decay=args.weight_decay, lr_step=args.lr_step, lr_gamma=args.lr_gamma,
         loss_weights=args.loss_weights, val_level=args.val_level,
