@@ -17,5 +17,9 @@ if [ ! -f "$BUILD/build.ninja" ]; then
 fi
 cmake --build "$BUILD" -j 2
 if [ "$SAN" != ON ]; then
-  cp -f "$BUILD"/_core*.so python/sneroadseg/
+  # Copy then rename: overwriting the .so in place crashes processes that have it mapped.
+  for so in "$BUILD"/_core*.so; do
+    cp -f "$so" "python/sneroadseg/.$(basename "$so").tmp"
+    mv -f "python/sneroadseg/.$(basename "$so").tmp" "python/sneroadseg/$(basename "$so")"
+  done
 fi

@@ -71,6 +71,12 @@ def read_depth_u16(path: PathLike, scale: float = DEPTH_U16_SCALE) -> np.ndarray
     return (read_u16(path).astype(np.float32) / np.float32(scale)).astype(np.float32)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _atomic_save(path: PathLike, img: Image.Image, **kwargs) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -78,6 +84,7 @@ def _atomic_save(path: PathLike, img: Image.Image, **kwargs) -> None:
     os.close(fd)
     try:
         img.save(tmp, format="PNG", **kwargs)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual file mode
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
