@@ -53,6 +53,16 @@ def test_round_trip_gives_the_same_outputs(trained):
     assert torch.equal(pruned.predict(rgb, nrm), model.predict(rgb, nrm, 2))
 
 
+def test_models_from_one_checkpoint_dict_share_no_weights(trained):
+    _, _, path = trained
+    ckpt = load_checkpoint(path)
+    a, b = model_from_checkpoint(ckpt), model_from_checkpoint(ckpt)
+    with torch.no_grad():
+        a.heads[0].conv.weight.add_(1.0)
+    assert not torch.equal(a.heads[0].conv.weight, b.heads[0].conv.weight)
+    assert torch.equal(b.heads[0].conv.weight, ckpt["state_dict"]["heads.0.conv.weight"])
+
+
 def test_plain_weights_only_load_and_contents(trained):
     model, opt, path = trained
     raw = torch.load(path, weights_only=True)  # no code can run from the file

@@ -173,7 +173,12 @@ def model_from_checkpoint(path_or_ckpt: str | os.PathLike | dict, levels: int | 
     if problem:
         raise ValueError(f"{where}: weights do not fit a {config['backbone']} RoadSeg+ with "
                          f"{config['levels']} levels and {config['normal_channels']} normal channels: {problem}")
-    model = RoadSegPlus.from_state_dict(config, ckpt["state_dict"])
+    state = ckpt["state_dict"]
+    if isinstance(path_or_ckpt, dict):
+        # The model takes ownership of the tensors it is given; copy the caller's
+        # so two models built from one dict never share (and co-train) weights.
+        state = {k: v.clone() for k, v in state.items()}
+    model = RoadSegPlus.from_state_dict(config, state)
     if levels is not None:
         check_levels(levels, config["levels"])
         if levels != config["levels"]:
