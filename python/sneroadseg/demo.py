@@ -41,17 +41,19 @@ class DemoConfig:
     n_train: int = 48
     n_val: int = 16
     size: tuple[int, int] = (256, 64)        # (W, H): renders at this size, no resizing
-    epochs: int = 24
+    epochs: int = 20
     batch_size: int = 2
     lr: float = 0.02
-    lr_step: int = 8
+    lr_step: int = 7
     lr_gamma: float = 0.5
-    train_time_limit_s: float | None = 420.0  # keeps the whole demo under 10 minutes on slow machines
+    # Stop training after the epoch that passes this: with rendering (~10 s) and
+    # evaluation (~20 s quiet, ~2 min on a busy machine) the demo stays under 10 minutes.
+    train_time_limit_s: float | None = 400.0
     levels: int = 5
     seed: int = 0
     threads: int = 0
     progress: bool = True
-    timing_runs: int = 5
+    timing_runs: int = 3
     figure_frames: int = 4
 
     @classmethod
