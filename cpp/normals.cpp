@@ -123,7 +123,7 @@ inline LineDerivative<G> line_derivative(T before, T mid, T after) {
 
 template <typename T, typename G>
 void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* __restrict gu,
-                  G* __restrict gv, std::uint8_t* __restrict ok, G* __restrict wsum_u,
+                  G* __restrict gv, G* __restrict ok, G* __restrict wsum_u,
                   G* __restrict wsum_v) {
   const LineWeights lw = line_weights(kernel);
   const T* rows3[3] = {Z.at(v - 1, 0), Z.at(v, 0), Z.at(v + 1, 0)};
@@ -151,18 +151,16 @@ void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* __r
   const T* __restrict zc = rows3[1];
   if (kernel == Kernel::Central) {  // the weight sums are 0 or 1: nothing to divide
     for (std::int64_t u = 0; u < n; ++u) {
-      const bool good = (zc[u] > T(0)) & (wsum_u[u] > G(0)) & (wsum_v[u] > G(0));
-      const G gw = static_cast<G>(good);
-      ok[u] = static_cast<std::uint8_t>(good);
+      const G gw = valid01<G>(zc[u]) * static_cast<G>((wsum_u[u] > G(0)) & (wsum_v[u] > G(0)));
+      ok[u] = gw;
       gu[u] *= gw;
       gv[u] *= gw;
     }
     return;
   }
   for (std::int64_t u = 0; u < n; ++u) {
-    const bool good = (zc[u] > T(0)) & (wsum_u[u] > G(0)) & (wsum_v[u] > G(0));
-    const G gw = static_cast<G>(good);
-    ok[u] = static_cast<std::uint8_t>(good);
+    const G gw = valid01<G>(zc[u]) * static_cast<G>((wsum_u[u] > G(0)) & (wsum_v[u] > G(0)));
+    ok[u] = gw;
     gu[u] = gw * (gu[u] / (wsum_u[u] + (G(1) - gw)));
     gv[u] = gw * (gv[u] / (wsum_v[u] + (G(1) - gw)));
   }
@@ -172,11 +170,11 @@ template PaddedDepth<float> pad_depth(const float*, std::int64_t, std::int64_t, 
 template PaddedDepth<double> pad_depth(const double*, std::int64_t, std::int64_t, std::int64_t,
                                        int);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, float*, float*,
-                           std::uint8_t*, float*, float*);
+                           float*, float*, float*);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, double*, double*,
-                           std::uint8_t*, double*, double*);
+                           double*, double*, double*);
 template void row_gradient(const PaddedDepth<double>&, std::int64_t, Kernel, double*, double*,
-                           std::uint8_t*, double*, double*);
+                           double*, double*, double*);
 
 }  // namespace detail
 
@@ -189,10 +187,11 @@ template <typename T>
 struct RowScratch {
   std::vector<T> gu, gv, wu, wv, g, p, c, s, nx, ny, nz;
   std::vector<double> gu_d, gv_d, wu_d, wv_d;  // the baselines' gradient, always double
-  std::vector<std::uint8_t> ok;
+  std::vector<T> ok;
+  std::vector<double> ok_d;
   explicit RowScratch(std::int64_t n)
       : gu(n), gv(n), wu(n), wv(n), g(n), p(n), c(n), s(n), nx(n), ny(n), nz(n), gu_d(n),
-        gv_d(n), wu_d(n), wv_d(n), ok(n) {}
+        gv_d(n), wu_d(n), wv_d(n), ok(n), ok_d(n) {}
 };
 
 // x[i] = sqrt(x[i]) for a whole row (x >= 0 or NaN).
@@ -229,6 +228,35 @@ inline double masked(double x, bool keep) {
   return x;
 }
 
+// One neighbour offset's candidates, added to the sums C and S of a row.
+// For pixel u: zn = zr[u] (the neighbour), a = g dz, nb = -b with
+// b = -(gx dx + gy dy) = -(dz (Gu (u - u0) + Gv (v - v0)) + zn (Gu du + Gv dv)).
+// The sign and the factor 2 of S are applied once per pixel by the caller
+// (both exact, so the bits are those of summing 2ab/|m|^2). A separate
+// function with __restrict parameters, so that GCC vectorises it without a
+// runtime alias check.
+template <typename T>
+void accumulate_neighbour(const T* __restrict zr, const T* __restrict zc, const T* __restrict g,
+                          const T* __restrict p, const T* __restrict gu,
+                          const T* __restrict gv, T fdu, T fdv, T* __restrict C,
+                          T* __restrict S, std::int64_t n) {
+  for (std::int64_t u = 0; u < n; ++u) {
+    const T zn = zr[u];
+    const T dz = zn - zc[u];
+    const T a = g[u] * dz;
+    const T nb = dz * p[u] + zn * (gu[u] * fdu + gv[u] * fdv);
+    const T aa = a * a, bb = nb * nb;
+    const T m2 = aa + bb;
+    // An invalid neighbour or |m_i| = 0 carries no information. The 0/1
+    // weight keeps the loop branch-free; where it is 0 the denominator is
+    // >= 1, so the discarded term is finite.
+    const T use = static_cast<T>((zn > T(0)) & (m2 > T(0)));
+    const T inv = T(1) / (m2 + (T(1) - use));
+    C[u] += use * ((bb - aa) * inv);
+    S[u] += use * (a * nb * inv);
+  }
+}
+
 // SNE+ for one row. For neighbour i of pixel q, with d_i = p_i - q,
 //   a_i = g dz_i,  b_i = -(gx dx_i + gy dy_i),  |m_i|^2 = a_i^2 + b_i^2,
 // the candidate's inclination theta_i has (sin, cos) ~ (a_i, b_i). The
@@ -260,29 +288,12 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
     S[u] = 0;
   }
   sqrt_row(g, n);
-  const T* __restrict zc = Z.at(v, 0);
+  const T* zc = Z.at(v, 0);
   for (int dv = -radius; dv <= radius; ++dv) {
     for (int du = -radius; du <= radius; ++du) {
       if (du == 0 && dv == 0) continue;
-      const T* __restrict zr = Z.at(v + dv, du);
-      const T fdu = static_cast<T>(du), fdv = static_cast<T>(dv);
-      for (std::int64_t u = 0; u < n; ++u) {
-        const T zn = zr[u];
-        const T dz = zn - zc[u];
-        const T a = g[u] * dz;
-        // nb = -b; the sign and the factor 2 of S are applied once per
-        // pixel below (both exact, so the bits do not change).
-        const T nb = dz * p[u] + zn * (gu[u] * fdu + gv[u] * fdv);
-        const T aa = a * a, bb = nb * nb;
-        const T m2 = aa + bb;
-        // An invalid neighbour or |m_i| = 0 carries no information. The 0/1
-        // weight keeps the loop branch-free; where it is 0 the denominator
-        // is >= 1, so the discarded term is finite.
-        const T use = static_cast<T>((zn > T(0)) & (m2 > T(0)));
-        const T inv = T(1) / (m2 + (T(1) - use));
-        C[u] += use * ((bb - aa) * inv);
-        S[u] += use * (a * nb * inv);
-      }
+      accumulate_neighbour(Z.at(v + dv, du), zc, g, p, gu, gv, static_cast<T>(du),
+                           static_cast<T>(dv), C, S, n);
     }
   }
   for (std::int64_t u = 0; u < n; ++u) S[u] *= T(-2);
@@ -314,7 +325,7 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
     p[u] = x * x + y * y + z * z;  // p is free now: |n|^2
   }
   sqrt_row(p, n);
-  const std::uint8_t* __restrict ok = w.ok.data();
+  const T* __restrict ok = w.ok.data();
   for (std::int64_t u = 0; u < n; ++u) {
     const T len = p[u];
     T x = nx[u] / len, y = ny[u] / len, z = nz[u] / len;
@@ -326,7 +337,7 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
     y *= sign;
     z *= sign;
     // x - x == 0 exactly when x is finite.
-    const bool good = (ok[u] != 0) & (x - x == T(0)) & (y - y == T(0)) & (z - z == T(0));
+    const bool good = (ok[u] != T(0)) & (x - x == T(0)) & (y - y == T(0)) & (z - z == T(0));
     // + 0 turns the -0 of a flipped zero component into +0.
     nx[u] = masked(x, good) + T(0);
     ny[u] = masked(y, good) + T(0);
@@ -365,10 +376,10 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
                              w.wv.data());
         row_sne_plus(Z, v, K, radius, cu.data(), rx.data(), w, out_row);
       } else {
-        detail::row_gradient(Z, v, kernel, w.gu_d.data(), w.gv_d.data(), w.ok.data(),
+        detail::row_gradient(Z, v, kernel, w.gu_d.data(), w.gv_d.data(), w.ok_d.data(),
                              w.wu_d.data(), w.wv_d.data());
         detail::row_signed_arc(Z, v, K, method, radius, w.gu_d.data(), w.gv_d.data(),
-                               w.ok.data(), out_row);
+                               w.ok_d.data(), out_row);
       }
     }
   }

@@ -32,14 +32,14 @@ double median(double* x, int n) {
 
 template <typename T>
 void row_signed_arc(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, Method method,
-                    int radius, const double* gu, const double* gv, const std::uint8_t* ok,
+                    int radius, const double* gu, const double* gv, const double* ok,
                     float* out_row) {
   double nzs[(2 * kMaxRadius + 1) * (2 * kMaxRadius + 1)];
   const double ry = (static_cast<double>(v) - K.v0) / K.fy;
   for (std::int64_t u = 0; u < Z.cols; ++u) {
     float* px = out_row + 3 * u;
     const double rx = (static_cast<double>(u) - K.u0) / K.fx;
-    if (!ok[u]) {
+    if (ok[u] == 0.0) {
       write(px, false, 0, 0, 0);
       continue;
     }
@@ -155,9 +155,9 @@ void row_plane_pca(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K,
 }
 
 template void row_signed_arc(const PaddedDepth<float>&, std::int64_t, const Intrinsics&, Method,
-                             int, const double*, const double*, const std::uint8_t*, float*);
+                             int, const double*, const double*, const double*, float*);
 template void row_signed_arc(const PaddedDepth<double>&, std::int64_t, const Intrinsics&, Method,
-                             int, const double*, const double*, const std::uint8_t*, float*);
+                             int, const double*, const double*, const double*, float*);
 template void row_plane_pca(const PaddedDepth<float>&, std::int64_t, const Intrinsics&, int,
                             float*);
 template void row_plane_pca(const PaddedDepth<double>&, std::int64_t, const Intrinsics&, int,

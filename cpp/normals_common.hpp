@@ -29,14 +29,14 @@ PaddedDepth<T> pad_depth(const T* depth, std::int64_t rows, std::int64_t cols, s
                       int threads);
 
 // The inverse-depth gradient of one image row: gu[u] = d(1/z)/du and
-// gv[u] = d(1/z)/dv in units of 1/(metre pixel), and ok[u] = 1 where the centre
+// gv[u] = d(1/z)/dv in units of 1/(metre pixel), and ok[u] = 1 (else 0) where the centre
 // depth is valid and both derivatives are defined. Validity comes from
 // comparisons of depths with 0 only, so it never depends on rounding.
 // G is the precision of the arithmetic (the baselines use double on float depth).
 // wsum_u, wsum_v: scratch of one row.
 template <typename T, typename G>
 void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* gu, G* gv,
-                  std::uint8_t* ok, G* wsum_u, G* wsum_v);
+                  G* ok, G* wsum_u, G* wsum_v);
 
 // The normal facing the camera: n . q <= 0, ties (n . q == 0) take nz <= 0.
 // rx = (u - u0) / fx and ry = (v - v0) / fy are the pixel's ray slopes.
@@ -54,7 +54,7 @@ inline void orient(T& nx, T& ny, T& nz, T rx, T ry) {
 // rows x 3 floats of the row `v` into `out_row`; gu, gv, ok as above.
 template <typename T>
 void row_signed_arc(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, Method method,
-                    int radius, const double* gu, const double* gv, const std::uint8_t* ok,
+                    int radius, const double* gu, const double* gv, const double* ok,
                     float* out_row);
 template <typename T>
 void row_plane_pca(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, int radius,
