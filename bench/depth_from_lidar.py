@@ -13,19 +13,27 @@ Accuracy against the exact depth, over the pixels each method covers that
 have exact depth: coverage, mean absolute error, mean relative error; also
 MAE over the pixels every method covers. e_A: SNE+ on each densified map
 against the exact normals (road pixels, and all covered pixels). Time per
-frame: medians over --repeats, measured interleaved in one run.
+frame: medians over --repeats, measured interleaved in one run, wall clock
+and process CPU time (the CPU-time ratio of the 1-thread runs is the one a
+busy machine does not distort). BLAS/OpenMP pools of NumPy/SciPy are pinned
+to one thread (set OPENBLAS_NUM_THREADS to override): on a shared machine
+their spinning threads cost SciPy more than the maths.
 
     PYTHONPATH=python .venv/bin/python bench/depth_from_lidar.py [--scenes 4] [--repeats 3]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 try:
     import sneroadseg  # noqa: F401  (an installed or PYTHONPATH build wins)
@@ -53,12 +61,14 @@ def methods(threads: int):
 
 
 def timed(fn, repeats):
-    times, out = [], None
+    """(result, median wall seconds, median process CPU seconds)."""
+    wall, cpu, out = [], [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - t)
-    return out, statistics.median(times)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return out, statistics.median(wall), statistics.median(cpu)
 
 
 def main() -> int:
@@ -72,7 +82,9 @@ def main() -> int:
     fns = methods(args.threads)
     one_thread = {"C++ linear": methods(1)["C++ linear"], "C++ nearest": methods(1)["C++ nearest"]}
     acc = {name: {"cov": [], "mae": [], "rel": [], "mae_common": [], "ea_road": [], "ea_all": []} for name in fns}
-    times = {name: [] for name in list(fns) + [f"{n} (1 thread)" for n in one_thread]}
+    names = list(fns) + [f"{n} (1 thread)" for n in one_thread]
+    times = {name: [] for name in names}
+    cpus = {name: [] for name in names}
     npts, ea_exact = [], []
     for k in range(args.scenes):
         scene = sample_scene(args.seed + k, SceneConfig())
@@ -86,11 +98,13 @@ def main() -> int:
         ea_exact.append(angular_error(sne_plus(exact, frame.K), frame.normals, mask=frame.freespace))
         maps = {}
         for name, fn in fns.items():
-            maps[name], t = timed(lambda fn=fn: fn(p.u, p.v, p.z, shape), args.repeats)
+            maps[name], t, c = timed(lambda fn=fn: fn(p.u, p.v, p.z, shape), args.repeats)
             times[name].append(t)
+            cpus[name].append(c)
         for name, fn in one_thread.items():
-            _, t = timed(lambda fn=fn: fn(p.u, p.v, p.z, shape), args.repeats)
+            _, t, c = timed(lambda fn=fn: fn(p.u, p.v, p.z, shape), args.repeats)
             times[f"{name} (1 thread)"].append(t)
+            cpus[f"{name} (1 thread)"].append(c)
         common = exact > 0
         for d in maps.values():
             common &= d > 0
@@ -109,19 +123,20 @@ def main() -> int:
 
     print(f"\n{args.scenes} synthetic scenes, 1242 x 375, 64-beam 360-degree sweeps "
           f"({np.mean(npts):.0f} points in the image on average), C++ threads: "
-          f"{args.threads or _core.max_threads()}; e_A of SNE+ on the exact depth (road): {np.mean(ea_exact):.2f} deg\n")
+          f"{args.threads or _core.max_threads()}; e_A of SNE+ on the exact depth (road): "
+          f"{np.mean(ea_exact):.2f} deg\n")
     print("| method | coverage | MAE (m) | rel. error | MAE, common pixels (m) | e_A road (deg) | e_A all (deg) |")
     print("|---|---|---|---|---|---|---|")
     for name, a in acc.items():
         print(f"| {name} | {np.mean(a['cov']):.3f} | {np.mean(a['mae']):.3f} | {np.mean(a['rel']):.4f} | "
               f"{np.mean(a['mae_common']):.3f} | {np.mean(a['ea_road']):.2f} | {np.mean(a['ea_all']):.2f} |")
-    ref_lin = np.mean(times["SciPy griddata linear"])
-    ref_near = np.mean(times["SciPy griddata nearest"])
-    print("\n| method | time per frame (ms) | speed-up vs SciPy (same method) |")
-    print("|---|---|---|")
-    for name, ts in times.items():
-        ref = ref_near if "nearest" in name else ref_lin
-        print(f"| {name} | {1e3 * np.mean(ts):.1f} | {ref / np.mean(ts):.1f}x |")
+    print("\n| method | wall ms per frame | speed-up (wall) | CPU ms per frame | speed-up (CPU) |")
+    print("|---|---|---|---|---|")
+    for name in names:
+        ref = "SciPy griddata nearest" if "nearest" in name else "SciPy griddata linear"
+        w, c = np.mean(times[name]), np.mean(cpus[name])
+        print(f"| {name} | {1e3 * w:.1f} | {np.mean(times[ref]) / w:.1f}x | {1e3 * c:.1f} | "
+              f"{np.mean(cpus[ref]) / c:.1f}x |")
     return 0
 
 
