@@ -22,6 +22,16 @@
 #include "normals_common.hpp"
 #include "parallel.hpp"
 
+// The hottest loop is also compiled for AVX2, picked at load time when the
+// CPU has it (the default build stays plain x86-64). It is element-wise IEEE
+// arithmetic without FMA (-mavx2 does not enable FMA), so both versions give
+// the same bits; it calls no other function, so nothing loses inlining.
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && !defined(SNEROADSEG_NO_CLONES)
+#define SNEROADSEG_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define SNEROADSEG_CLONES
+#endif
+
 namespace sneroadseg {
 namespace normals {
 
@@ -236,7 +246,7 @@ inline double masked(double x, bool keep) {
 // function with __restrict parameters, so that GCC vectorises it without a
 // runtime alias check.
 template <typename T>
-void accumulate_neighbour(const T* __restrict zr, const T* __restrict zc, const T* __restrict g,
+SNEROADSEG_CLONES void accumulate_neighbour(const T* __restrict zr, const T* __restrict zc, const T* __restrict g,
                           const T* __restrict p, const T* __restrict gu,
                           const T* __restrict gv, T fdu, T fdv, T* __restrict C,
                           T* __restrict S, std::int64_t n) {
