@@ -10,7 +10,7 @@ def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
     out = tmp_path / "report"
     assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2"]) == 0
     for name in ("report.md", "normals.png", "overlays.png", "pr_curves.png", "levels.png",
-                 "run/best.pt", "run/last.pt", "run/log.csv", "run/curves.png"):
+                 "model/best.pt", "model/last.pt", "model/log.csv", "model/curves.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     rows = [line for line in report.splitlines() if line.startswith("| ") and line[2].isdigit()]

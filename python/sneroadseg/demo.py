@@ -74,7 +74,7 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     if data.exists():
         shutil.rmtree(data)
     scene = SceneConfig(size=tuple(cfg.size))
-    train_root, val_root = data / "train", data / "val"
+    train_root, val_root = data / "train", data / "validation"
     write_dataset(train_root, cfg.n_train, cfg.seed, scene, split="training", progress=cfg.progress)
     # A distant seed keeps the validation scenes disjoint from the training ones.
     write_dataset(val_root, cfg.n_val, cfg.seed + 1_000_003, scene, split="training", progress=cfg.progress)
@@ -84,7 +84,7 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
 def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     from .train import TrainConfig, train
 
-    run = out / "run"
+    run = out / "model"
     if run.exists():
         shutil.rmtree(run)
     tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=tuple(cfg.size), levels=cfg.levels,
@@ -226,8 +226,10 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         "| --- | --- | --- | --- | --- | --- | --- | --- |", *rows, "",
         "Wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",
         "![normals](normals.png)", "", "![overlays](overlays.png)", "", "![pr](pr_curves.png)", "",
-        "![levels](levels.png)", "", "![training](run/curves.png)", "",
-        "Files: `run/best.pt` (checkpoint), `run/log.csv` (per-epoch log), `data/` (the scenes).", ""])
+        "![levels](levels.png)", "", "![training](model/curves.png)", "",
+        "Files: `model/best.pt` (checkpoint), `model/log.csv` (per-epoch log), `data/` (the scenes).", "",
+        "Level trade-off on this model: `bench/roadseg_levels.py --checkpoint " + str(out / "model/best.pt") +
+        " --data " + str(out / "data/validation") + "`.", ""])
     (out / "report.md").write_text(text)
     lv3 = min(3, len(times)) - 1
     return (f"demo: level {lv3 + 1} validation MaxF {100 * ev['perspective'][lv3].maxf:.2f} % perspective, "
@@ -254,7 +256,7 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None) -> 
     result = train_model(out, train_root, val_root, cfg)
     seconds["training"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    model = model_from_checkpoint(out / "run" / "best.pt")
+    model = model_from_checkpoint(out / "model" / "best.pt")
     ev = evaluate_levels(model, val_root, tuple(cfg.size))
     times = time_levels(model, tuple(cfg.size), cfg.timing_runs)
     w, h = cfg.size

@@ -349,6 +349,27 @@ def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict) -> dict:
     }
 
 
+def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weights: list[float],
+                 device: torch.device, world: int, desc: str, show: bool) -> list[float]:
+    """One pass over ``loader``; returns [total, head 1, ..., head L] mean losses (over all ranks)."""
+    sums = torch.zeros(len(weights) + 2, dtype=torch.float64)   # losses..., sample count
+    net.train()
+    bar = tqdm(loader, desc=desc, leave=False, disable=None if show else True)
+    for batch in bar:
+        logits = net(batch["rgb"].to(device), batch["normals"].to(device))
+        total, heads = deep_supervision_loss(logits, batch["label"].to(device), batch["valid"].to(device),
+                                             weights)
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+        n = batch["rgb"].shape[0]
+        sums += torch.tensor([total.item(), *[h.item() for h in heads], 1.0], dtype=torch.float64) * n
+        bar.set_postfix(loss=f"{total.item():.4f}")
+    if world > 1:
+        dist.all_reduce(sums)  # gloo and nccl both sum float64
+    return (sums[:-1] / sums[-1].clamp_min(1)).tolist()
+
+
 def train(cfg: TrainConfig) -> TrainResult:
     """Run (or resume) a training as configured; see the module docstring."""
     from .model import RoadSegPlus
@@ -415,27 +436,10 @@ def train(cfg: TrainConfig) -> TrainResult:
             break  # a resumed run that had already stopped early
         t0 = time.perf_counter()
         lr = opt.param_groups[0]["lr"]
-        sums = torch.zeros(len(weights) + 1, dtype=torch.float64)
-        count = 0
-        net.train()
-        bar = tqdm(_train_loader(train_ds, cfg, epoch, world), desc=f"epoch {epoch + 1}/{cfg.epochs}",
-                   leave=False, disable=None if show else True)
-        for batch in bar:
-            logits = net(batch["rgb"].to(device), batch["normals"].to(device))
-            total, heads = deep_supervision_loss(logits, batch["label"].to(device), batch["valid"].to(device),
-                                                 weights)
-            opt.zero_grad(set_to_none=True)
-            total.backward()
-            opt.step()
-            n = batch["rgb"].shape[0]
-            sums += torch.tensor([total.item(), *[h.item() for h in heads]], dtype=torch.float64) * n
-            count += n
-            bar.set_postfix(loss=f"{total.item():.4f}")
+        loader = _train_loader(train_ds, cfg, epoch, world)
+        losses = _train_epoch(net, loader, opt, weights, device, world,
+                              desc=f"epoch {epoch + 1}/{cfg.epochs}", show=show)
         sched.step()
-        stats = torch.cat([sums, torch.tensor([float(count)], dtype=torch.float64)])
-        if world > 1:
-            dist.all_reduce(stats)  # gloo and nccl both sum float64 on their devices
-        losses = (stats[:-1] / stats[-1].clamp_min(1)).tolist()
         if world > 1:
             _average_bn_statistics(model, world)
 
