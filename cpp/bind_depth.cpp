@@ -36,6 +36,7 @@ py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const
   if (u.shape(0) != v.shape(0) || u.shape(0) != z.shape(0))
     throw py::value_error("u, v, z: lengths differ (" + std::to_string(u.shape(0)) + ", " +
                           std::to_string(v.shape(0)) + ", " + std::to_string(z.shape(0)) + ")");
+  if (u.shape(0) > 2147483647L) throw py::value_error("u, v, z: more than 2^31 - 1 points");
   if (height < 1 || height > 32768) throw py::value_error("height: must be in [1, 32768], got " + std::to_string(height));
   if (width < 1 || width > 32768) throw py::value_error("width: must be in [1, 32768], got " + std::to_string(width));
   if (height * width > (1L << 27)) throw py::value_error("height * width: more than 2^27 pixels");

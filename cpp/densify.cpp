@@ -261,23 +261,26 @@ Snapped reduce_points(const double* u, const double* v, const double* z, std::si
       ++st.points_outside;
       continue;
     }
-    const std::size_t pix = static_cast<std::size_t>(std::floor(tv)) * gw + static_cast<std::size_t>(std::floor(tu));
+    // tu, tv >= 0 here, so truncation is floor.
+    const std::size_t pix = static_cast<std::size_t>(tv) * gw + static_cast<std::size_t>(tu);
     const std::int32_t cur = best[pix];
+    if (cur < 0) ++st.points_unique;
     if (cur < 0 || z[i] < z[cur]) best[pix] = static_cast<std::int32_t>(i);
   }
   Snapped s;
+  const std::size_t m = static_cast<std::size_t>(st.points_unique);
+  s.x.reserve(m); s.y.reserve(m); s.z.reserve(m); s.row.reserve(m); s.col.reserve(m);
   for (std::size_t pix = 0; pix < best.size(); ++pix) {
     const std::int32_t i = best[pix];
     if (i < 0) continue;
     // floor of the same (u + 0.5) that chose the pixel: the snapped point
     // stays inside its pixel, so no two points coincide.
-    s.x.push_back(static_cast<i64>(std::floor((u[i] + (0.5 + margin)) * kSub)));
-    s.y.push_back(static_cast<i64>(std::floor((v[i] + (0.5 + margin)) * kSub)));
+    s.x.push_back(static_cast<i64>((u[i] + (0.5 + margin)) * kSub));   // >= 0: truncation is floor
+    s.y.push_back(static_cast<i64>((v[i] + (0.5 + margin)) * kSub));
     s.z.push_back(z[i]);
     s.row.push_back(static_cast<int>(pix / gw));   // grid rows/columns: image ones + margin
     s.col.push_back(static_cast<int>(pix % gw));
   }
-  st.points_unique = static_cast<i64>(s.z.size());
   return s;
 }
 
