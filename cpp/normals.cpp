@@ -238,6 +238,43 @@ inline double masked(double x, bool keep) {
   return x;
 }
 
+// out[3u + k] = (x, y, z)[k][u]: the row's normals into the H x W x 3 output.
+template <typename T>
+void interleave3(const T* x, const T* y, const T* z, float* out, std::int64_t n) {
+  for (std::int64_t u = 0; u < n; ++u) {
+    out[3 * u + 0] = static_cast<float>(x[u]);
+    out[3 * u + 1] = static_cast<float>(y[u]);
+    out[3 * u + 2] = static_cast<float>(z[u]);
+  }
+}
+
+#if defined(__SSE2__)
+// float: four pixels per step with shuffles (the compiler emits scalar
+// stores here). Pure data movement.
+template <>
+void interleave3(const float* x, const float* y, const float* z, float* out, std::int64_t n) {
+  std::int64_t u = 0;
+  for (; u + 4 <= n; u += 4) {
+    const __m128 X = _mm_loadu_ps(x + u), Y = _mm_loadu_ps(y + u), Z = _mm_loadu_ps(z + u);
+    const __m128 xy01 = _mm_unpacklo_ps(X, Y);                       // x0 y0 x1 y1
+    const __m128 xy23 = _mm_unpackhi_ps(X, Y);                       // x2 y2 x3 y3
+    const __m128 z0x1 = _mm_shuffle_ps(Z, X, _MM_SHUFFLE(1, 1, 0, 0));  // z0 z0 x1 x1
+    const __m128 y1z1 = _mm_shuffle_ps(xy01, Z, _MM_SHUFFLE(1, 1, 3, 3));  // y1 y1 z1 z1
+    const __m128 z2x3 = _mm_shuffle_ps(Z, xy23, _MM_SHUFFLE(2, 2, 2, 2));  // z2 z2 x3 x3
+    const __m128 y3z3 = _mm_shuffle_ps(xy23, Z, _MM_SHUFFLE(3, 3, 3, 3));  // y3 y3 z3 z3
+    float* o = out + 3 * u;
+    _mm_storeu_ps(o + 0, _mm_shuffle_ps(xy01, z0x1, _MM_SHUFFLE(2, 0, 1, 0)));  // x0 y0 z0 x1
+    _mm_storeu_ps(o + 4, _mm_shuffle_ps(y1z1, xy23, _MM_SHUFFLE(1, 0, 2, 0)));  // y1 z1 x2 y2
+    _mm_storeu_ps(o + 8, _mm_shuffle_ps(z2x3, y3z3, _MM_SHUFFLE(2, 0, 2, 0)));  // z2 x3 y3 z3
+  }
+  for (; u < n; ++u) {
+    out[3 * u + 0] = x[u];
+    out[3 * u + 1] = y[u];
+    out[3 * u + 2] = z[u];
+  }
+}
+#endif
+
 // One neighbour offset's candidates, added to the sums C and S of a row.
 // For pixel u: zn = zr[u] (the neighbour), a = g dz, nb = -b with
 // b = -(gx dx + gy dy) = -(dz (Gu (u - u0) + Gv (v - v0)) + zn (Gu du + Gv dv)).
@@ -353,11 +390,7 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
     ny[u] = masked(y, good) + T(0);
     nz[u] = masked(z, good) + T(0);
   }
-  for (std::int64_t u = 0; u < n; ++u) {
-    out_row[3 * u + 0] = static_cast<float>(nx[u]);
-    out_row[3 * u + 1] = static_cast<float>(ny[u]);
-    out_row[3 * u + 2] = static_cast<float>(nz[u]);
-  }
+  interleave3(nx, ny, nz, out_row, n);
 }
 
 template <typename T>
