@@ -7,7 +7,8 @@ import pytest
 from sneroadseg import _core
 from sneroadseg.calib import write_calib
 from sneroadseg.depth import (baseline_from_calib, densify, densify_stats, depth_from_velodyne,
-                              disparity_to_depth, project_points, read_velodyne, write_velodyne)
+                              disparity_to_depth, project_points, read_velodyne, velo_to_rect,
+                              write_velodyne)
 from sneroadseg.depth.reference import densify_reference, griddata_reference, reduce_points
 
 # Camera 2 with a KITTI-like offset column, the Velodyne axes, a mount offset.
@@ -383,3 +384,25 @@ def test_disparity_bad_input(tmp_path):
         disparity_to_depth(np.zeros(5), 700.0, 0.5)
     with pytest.raises(ValueError, match="fx and baseline"):
         disparity_to_depth(np.zeros((2, 2)), 700.0, 0.0)
+
+
+def test_projection_with_a_real_kitti_calib(kitti_root):
+    """Points placed in camera 2's rectified frame, carried into the Velodyne frame with the
+    inverse of the real R0_rect @ Tr_velo_to_cam, must project where P2 puts them."""
+    from sneroadseg.calib import parse_calib
+
+    path = kitti_root / "training" / "calib" / "umm_000010.txt"
+    calib = parse_calib(path)
+    rng = np.random.default_rng(8)
+    rect = np.column_stack([rng.uniform(-8, 8, 200), rng.uniform(-1, 1.7, 200), rng.uniform(4, 60, 200)])
+    velo = (np.linalg.inv(velo_to_rect(calib, path)) @ np.c_[rect, np.ones(200)].T).T[:, :3]
+    p = project_points(velo, calib, SHAPE, min_depth=0.1)
+    hom = rect @ calib["P2"][:, :3].T + calib["P2"][:, 3]
+    u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
+    inside = (u >= -0.5) & (u < SHAPE[1] - 0.5) & (v >= -0.5) & (v < SHAPE[0] - 0.5)
+    assert inside.sum() > 50 and p.index.tolist() == np.nonzero(inside)[0].tolist()
+    np.testing.assert_allclose(p.u, u[inside], atol=1e-6)
+    np.testing.assert_allclose(p.v, v[inside], atol=1e-6)
+    np.testing.assert_allclose(p.z, hom[inside, 2], atol=1e-9)
+    # The rectified z is the depth up to camera 2's small offset along z (P2[2, 3]).
+    np.testing.assert_allclose(p.z, rect[inside, 2] + calib["P2"][2, 3], atol=1e-9)
