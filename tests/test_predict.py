@@ -84,3 +84,15 @@ def test_predict_errors(setup, tmp_path: Path, capsys) -> None:
     assert main(["predict", "--checkpoint", str(setup["ck"]), "--data", str(tmp_path / "empty"),
                  "--out", str(tmp_path)]) == 2
     assert "empty" in capsys.readouterr().err
+
+
+def test_predict_real_kitti_rgbd_frames(kitti_root: Path, tmp_path: Path) -> None:
+    """The real frames with depth, chosen with --frames; the maps keep each frame's own size."""
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "ck.pt", RoadSegPlus("resnet18", levels=1), extra={"input_size": [1248, 384]})
+    out = tmp_path / "out"
+    assert main(["predict", "--checkpoint", str(tmp_path / "ck.pt"), "--data", str(kitti_root),
+                 "--frames", "uu_000001", "--levels", "1", "--out", str(out), "--quiet"]) == 0
+    conf = sio.read_gray8(out / "uu_road_000001.png")
+    assert conf.shape == sio.read_rgb(kitti_root / "training/image_2/uu_000001.png").shape[:2]
+    assert (out / "overlay/uu_000001.png").is_file()

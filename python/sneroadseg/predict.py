@@ -96,13 +96,14 @@ def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device) -> 
 def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str | os.PathLike,
                 levels: int | None = 3, split: str = "training", bev: bool = False,
                 overlays: bool = True, size: tuple[int, int] | None = None, device: str = "cpu",
-                cache_dir: str | os.PathLike | None = None, progress: bool = True) -> list[Path]:
+                cache_dir: str | os.PathLike | None = None, progress: bool = True,
+                frames: list[str] | None = None) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written."""
     from .kitti import Calibration, to_bev, write_confidence
 
     dev = torch.device(device if device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu"))
     model, ck_size = load_model(checkpoint, levels, dev)
-    ds = RoadDataset(data, split=split, size=size or ck_size, cache_dir=cache_dir)
+    ds = RoadDataset(data, split=split, size=size or ck_size, cache_dir=cache_dir, frames=frames)
     out = Path(out)
     written = []
     for i in tqdm(range(len(ds)), desc="predict", disable=None if progress else True):
