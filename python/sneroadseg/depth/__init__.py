@@ -1,7 +1,9 @@
 """Dense depth for SNE+ and RoadSeg+: from KITTI Velodyne scans or stereo disparity.
 
->>> from sneroadseg.depth import depth_from_velodyne, depth_from_disparity_file  # doctest: +SKIP
->>> z = depth_from_velodyne("velodyne/um_000000.bin", "calib/um_000000.txt", (375, 1242))  # doctest: +SKIP
+    from sneroadseg.depth import depth_from_velodyne
+    z = depth_from_velodyne("velodyne/um_000000.bin", "calib/um_000000.txt", (375, 1242))
+
+(tested examples are in the modules' docstrings).
 
 See docs/depth.md. ``sneroadseg.depth.reference`` holds the SciPy references.
 """
