@@ -97,16 +97,6 @@ LineWeights line_weights(Kernel k) {
   return {{0.0f, 1.0f, 0.0f}};
 }
 
-// d(1/z)/ds along one line of three samples before/mid/after, spacing 1:
-// central when both ends are valid, else one-sided against the middle,
-// undefined when that is impossible. 1/b - 1/a is written (a - b) / (a b),
-// which has no cancellation in float32. Validity flags are 0/1 values of G
-// (see the note at the top); `def` = 1 where the derivative is defined.
-template <typename G>
-struct LineDerivative {
-  G d, def;
-};
-
 // 1 where a (cleaned) depth is valid, else 0. Two comparisons on purpose:
 // GCC 12 if-converts (and so vectorises) a conjunction of float comparisons
 // but not a single one.
@@ -115,18 +105,34 @@ inline G valid01(T z) {
   return static_cast<G>((z > T(0)) & (z <= std::numeric_limits<T>::max()));
 }
 
-template <typename G, typename T>
-inline LineDerivative<G> line_derivative(T before, T mid, T after) {
-  const G vb = valid01<G>(before), va = valid01<G>(after), vm = valid01<G>(mid);
-  const G both = vb * va;
-  const G either = vb + va - both;
-  const G def = both + (G(1) - both) * vm * either;
-  // Exact selections: x * 1 + y * 0 == x for finite (cleaned) depths.
-  const G lo = vb * G(before) + (G(1) - vb) * G(mid);
-  const G hi = va * G(after) + (G(1) - va) * G(mid);
-  // Where undefined, lo * hi may be 0: divide by 1 instead (result unused).
-  const G d = (lo - hi) / (lo * hi + (G(1) - def));
-  return {d * (G(1) - G(0.5) * both), def};
+// d(1/z)/ds along lines of three samples before/mid/after, spacing 1:
+// central when both ends are valid, else one-sided against the middle,
+// undefined when that is impossible. 1/b - 1/a is written (a - b) / (a b),
+// which has no cancellation in float32. Validity flags are 0/1 values of G
+// (see the note at the top), def = 1 where the derivative is defined. For
+// each u: acc[u] += w d[u] and wsum[u] += w def[u]. This loop is also
+// compiled for AVX2, so it calls no helper: the math is written out.
+template <typename T, typename G>
+SNEROADSEG_CLONES void accumulate_line(const T* __restrict before, const T* __restrict mid,
+                                       const T* __restrict after, G w, G* __restrict acc,
+                                       G* __restrict wsum, std::int64_t n) {
+  const T big = std::numeric_limits<T>::max();
+  for (std::int64_t u = 0; u < n; ++u) {
+    const T zb = before[u], zm = mid[u], za = after[u];
+    const G vb = static_cast<G>((zb > T(0)) & (zb <= big));
+    const G va = static_cast<G>((za > T(0)) & (za <= big));
+    const G vm = static_cast<G>((zm > T(0)) & (zm <= big));
+    const G both = vb * va;
+    const G either = vb + va - both;
+    const G def = both + (G(1) - both) * vm * either;
+    // Exact selections: x * 1 + y * 0 == x for finite (cleaned) depths;
+    // where undefined, lo * hi may be 0: divide by 1 instead (result unused).
+    const G lo = vb * G(zb) + (G(1) - vb) * G(zm);
+    const G hi = va * G(za) + (G(1) - va) * G(zm);
+    const G d = (lo - hi) / (lo * hi + (G(1) - def));
+    acc[u] += w * (def * (d * (G(1) - G(0.5) * both)));
+    wsum[u] += w * def;
+  }
 }
 
 }  // namespace
@@ -147,16 +153,8 @@ void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* __r
     const T* __restrict a = rows3[0] + (l - 1);  // v-derivative along column u + l - 1
     const T* __restrict m = rows3[1] + (l - 1);
     const T* __restrict b = rows3[2] + (l - 1);
-    for (std::int64_t u = 0; u < n; ++u) {
-      const LineDerivative<G> du = line_derivative<G>(r[u - 1], r[u], r[u + 1]);
-      gu[u] += w * (du.def * du.d);
-      wsum_u[u] += w * du.def;
-    }
-    for (std::int64_t u = 0; u < n; ++u) {
-      const LineDerivative<G> dv = line_derivative<G>(a[u], m[u], b[u]);
-      gv[u] += w * (dv.def * dv.d);
-      wsum_v[u] += w * dv.def;
-    }
+    accumulate_line(r - 1, r, r + 1, w, gu, wsum_u, n);
+    accumulate_line(a, m, b, w, gv, wsum_v, n);
   }
   const T* __restrict zc = rows3[1];
   if (kernel == Kernel::Central) {  // the weight sums are 0 or 1: nothing to divide
