@@ -22,7 +22,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+# NumPy's BLAS pool would otherwise spin on idle cores after each reference
+# call and steal them from the C++ 2-thread runs; the reference is serial.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "python"))

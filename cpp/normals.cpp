@@ -14,6 +14,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -219,23 +220,6 @@ inline void sqrt_row(double* x, std::int64_t n) {
   for (; i < n; ++i) x[i] = std::sqrt(x[i]);
 }
 
-// x where keep, else +0, by a bit mask (a NaN x must not survive, so no multiply).
-inline float masked(float x, bool keep) {
-  std::uint32_t b;
-  std::memcpy(&b, &x, sizeof b);
-  b &= 0u - static_cast<std::uint32_t>(keep);
-  std::memcpy(&x, &b, sizeof b);
-  return x;
-}
-
-inline double masked(double x, bool keep) {
-  std::uint64_t b;
-  std::memcpy(&b, &x, sizeof b);
-  b &= std::uint64_t(0) - static_cast<std::uint64_t>(keep);
-  std::memcpy(&x, &b, sizeof b);
-  return x;
-}
-
 // out[3u + k] = (x, y, z)[k][u]: the row's normals into the H x W x 3 output.
 template <typename T>
 void interleave3(const T* x, const T* y, const T* z, float* out, std::int64_t n) {
@@ -302,6 +286,75 @@ SNEROADSEG_CLONES void accumulate_neighbour(const T* __restrict zr, const T* __r
   }
 }
 
+// The normal from the sums: nz holds R = |(C, S)| on entry. (cos t, sin t)
+// ~ (pc, ps) is half the angle of (C, S), in the form that does not cancel:
+// (R + C, S) if C >= 0, else (S, R - C); t = 0 if R = 0. Then
+// n = (sin t cos phi, sin t sin phi, cos t) scaled by g |(pc, ps)| into
+// nx, ny, nz and |n|^2 into len2. g = 0: flat inverse depth, phi undefined,
+// the normal is the z axis. Also compiled for AVX2: no helper calls.
+template <typename T>
+SNEROADSEG_CLONES void half_angle_normal(const T* __restrict C, const T* __restrict S,
+                                         const T* __restrict g, const T* __restrict gu,
+                                         const T* __restrict gv, T fx, T fy, T* __restrict nx,
+                                         T* __restrict ny, T* __restrict nz,
+                                         T* __restrict len2, std::int64_t n) {
+  for (std::int64_t u = 0; u < n; ++u) {
+    const T R = nz[u];
+    const T cpos = static_cast<T>(C[u] >= T(0));
+    const T r0 = static_cast<T>(R == T(0));
+    T pc = cpos * (R + C[u]) + (T(1) - cpos) * S[u];
+    T ps = cpos * S[u] + (T(1) - cpos) * (R - C[u]);
+    pc = r0 + (T(1) - r0) * pc;
+    ps = (T(1) - r0) * ps;
+    const T g0 = static_cast<T>(g[u] == T(0));
+    const T x = (T(1) - g0) * (ps * (fx * gu[u]));
+    const T y = (T(1) - g0) * (ps * (fy * gv[u]));
+    const T z = g0 + (T(1) - g0) * (pc * g[u]);
+    nx[u] = x;
+    ny[u] = y;
+    nz[u] = z;
+    len2[u] = x * x + y * y + z * z;
+  }
+}
+
+// n / |n|, flipped to face the camera (n . q <= 0, ties take nz <= 0, as
+// detail::orient), zeroed where ok is 0 or the result is not finite. Also
+// compiled for AVX2: no helper calls (the bit masks are written out).
+template <typename T>
+SNEROADSEG_CLONES void normalise_and_orient(T* __restrict nx, T* __restrict ny,
+                                            T* __restrict nz, const T* __restrict len,
+                                            const T* __restrict rx, T ry,
+                                            const T* __restrict ok, std::int64_t n) {
+  using Bits = typename std::conditional<sizeof(T) == 4, std::uint32_t, std::uint64_t>::type;
+  for (std::int64_t u = 0; u < n; ++u) {
+    T x = nx[u] / len[u], y = ny[u] / len[u], z = nz[u] / len[u];
+    const T s = x * rx[u] + y * ry + z;
+    const T flip = static_cast<T>((s > T(0)) | ((s == T(0)) & (z > T(0))));
+    const T sign = T(1) - T(2) * flip;
+    x *= sign;
+    y *= sign;
+    z *= sign;
+    // x - x == 0 exactly when x is finite; a NaN must not survive, so the
+    // invalid ones are cleared by a bit mask, not a multiply.
+    const bool good = (ok[u] != T(0)) & (x - x == T(0)) & (y - y == T(0)) & (z - z == T(0));
+    const Bits mask = Bits(0) - static_cast<Bits>(good);
+    Bits bx, by, bz;
+    std::memcpy(&bx, &x, sizeof x);
+    std::memcpy(&by, &y, sizeof y);
+    std::memcpy(&bz, &z, sizeof z);
+    bx &= mask;
+    by &= mask;
+    bz &= mask;
+    std::memcpy(&x, &bx, sizeof x);
+    std::memcpy(&y, &by, sizeof y);
+    std::memcpy(&z, &bz, sizeof z);
+    // + 0 turns the -0 of a flipped zero component into +0.
+    nx[u] = x + T(0);
+    ny[u] = y + T(0);
+    nz[u] = z + T(0);
+  }
+}
+
 // SNE+ for one row. For neighbour i of pixel q, with d_i = p_i - q,
 //   a_i = g dz_i,  b_i = -(gx dx_i + gy dy_i),  |m_i|^2 = a_i^2 + b_i^2,
 // the candidate's inclination theta_i has (sin, cos) ~ (a_i, b_i). The
@@ -348,46 +401,9 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
   T* __restrict nz = w.nz.data();
   for (std::int64_t u = 0; u < n; ++u) nz[u] = C[u] * C[u] + S[u] * S[u];
   sqrt_row(nz, n);
-  for (std::int64_t u = 0; u < n; ++u) {
-    const T R = nz[u];
-    // (cos t, sin t) ~ (pc, ps) is half the angle of (C, S), in the form that
-    // does not cancel: (R + C, S) if C >= 0, else (S, R - C); t = 0 if R = 0.
-    const T cpos = static_cast<T>(C[u] >= T(0));
-    const T r0 = static_cast<T>(R == T(0));
-    T pc = cpos * (R + C[u]) + (T(1) - cpos) * S[u];
-    T ps = cpos * S[u] + (T(1) - cpos) * (R - C[u]);
-    pc = r0 + (T(1) - r0) * pc;
-    ps = (T(1) - r0) * ps;
-    // n = (sin t cos phi, sin t sin phi, cos t), scaled by g |(pc, ps)|.
-    // g = 0: flat inverse depth, phi undefined, the normal is the z axis.
-    const T g0 = static_cast<T>(g[u] == T(0));
-    const T x = (T(1) - g0) * (ps * (fx * gu[u]));
-    const T y = (T(1) - g0) * (ps * (fy * gv[u]));
-    const T z = g0 + (T(1) - g0) * (pc * g[u]);
-    nx[u] = x;
-    ny[u] = y;
-    nz[u] = z;
-    p[u] = x * x + y * y + z * z;  // p is free now: |n|^2
-  }
+  half_angle_normal(C, S, g, gu, gv, fx, fy, nx, ny, nz, p, n);
   sqrt_row(p, n);
-  const T* __restrict ok = w.ok.data();
-  for (std::int64_t u = 0; u < n; ++u) {
-    const T len = p[u];
-    T x = nx[u] / len, y = ny[u] / len, z = nz[u] / len;
-    // Face the camera: n . q <= 0, ties take nz <= 0 (as detail::orient).
-    const T s = x * rx[u] + y * ry + z;
-    const T flip = static_cast<T>((s > T(0)) | ((s == T(0)) & (z > T(0))));
-    const T sign = T(1) - T(2) * flip;
-    x *= sign;
-    y *= sign;
-    z *= sign;
-    // x - x == 0 exactly when x is finite.
-    const bool good = (ok[u] != T(0)) & (x - x == T(0)) & (y - y == T(0)) & (z - z == T(0));
-    // + 0 turns the -0 of a flipped zero component into +0.
-    nx[u] = masked(x, good) + T(0);
-    ny[u] = masked(y, good) + T(0);
-    nz[u] = masked(z, good) + T(0);
-  }
+  normalise_and_orient(nx, ny, nz, p, rx, ry, w.ok.data(), n);
   interleave3(nx, ny, nz, out_row, n);
 }
 
