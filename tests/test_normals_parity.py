@@ -127,6 +127,8 @@ surfaces = st.one_of(
     st.builds(lambda c, r: ("sphere", c, r),
               st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(3, 10)), st.floats(0.5, 2.5)),
     st.builds(lambda s, a: ("smooth", s, a), st.integers(0, 10**6), st.floats(0.0, 0.5)),
+    # Not smooth at all: independent depths per pixel (ill-conditioned candidates).
+    st.builds(lambda s, a: ("noise", s, a), st.integers(0, 10**6), st.floats(0.01, 2.0)),
 )
 
 
@@ -136,13 +138,15 @@ def render(spec, shape):
         return plane_depth(p, q, shape)
     if kind == "sphere":
         return sphere_depth(p, q, shape)
+    if kind == "noise":
+        return 3.0 + np.random.default_rng(p).uniform(-q, q, shape)
     return smooth_depth(p, shape, amplitude=q)
 
 
-@settings(max_examples=60, deadline=None, derandomize=True,
+@settings(max_examples=400, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(spec=surfaces,
-       shape=st.tuples(st.integers(1, 14), st.integers(1, 14)),
+       shape=st.tuples(st.integers(1, 20), st.integers(1, 20)),
        holes=st.floats(0, 0.4), hole_seed=st.integers(0, 1000),
        as_float32=st.booleans(),
        method=st.sampled_from(METHODS), kernel=st.sampled_from(KERNELS),
