@@ -57,27 +57,26 @@ bool parse_kernel(const std::string& name, Kernel* out) {
 namespace detail {
 
 template <typename T>
-PaddedDepth<T> pad_depth(const T* depth, std::int64_t rows, std::int64_t cols, std::int64_t pad,
-                         int threads) {
+PaddedDepth<T> empty_padded(std::int64_t rows, std::int64_t cols, std::int64_t pad) {
   PaddedDepth<T> Z;
   Z.rows = rows;
   Z.cols = cols;
   Z.pad = pad;
   Z.stride = cols + 2 * pad;
   Z.z.assign(static_cast<std::size_t>((rows + 2 * pad) * Z.stride), T(0));
-  T* base = Z.z.data();
-  const T big = std::numeric_limits<T>::max();
-#pragma omp parallel for schedule(static) num_threads(resolve_threads(threads))
-  for (std::int64_t v = 0; v < rows; ++v) {
-    const T* src = depth + v * cols;
-    T* dst = base + (v + pad) * Z.stride + pad;
-    for (std::int64_t u = 0; u < cols; ++u) {
-      const T z = src[u];
-      // NaN fails both comparisons, so it becomes 0 as well.
-      dst[u] = (z > T(0) && z <= big) ? z : T(0);
-    }
-  }
   return Z;
+}
+
+template <typename T>
+void fill_padded_row(PaddedDepth<T>& Z, const T* depth, std::int64_t v) {
+  const T big = std::numeric_limits<T>::max();
+  const T* src = depth + v * Z.cols;
+  T* dst = Z.z.data() + (v + Z.pad) * Z.stride + Z.pad;
+  for (std::int64_t u = 0; u < Z.cols; ++u) {
+    const T z = src[u];
+    // NaN fails both comparisons, so it becomes 0 as well.
+    dst[u] = (z > T(0) && z <= big) ? z : T(0);
+  }
 }
 
 namespace {
@@ -175,9 +174,10 @@ void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* __r
   }
 }
 
-template PaddedDepth<float> pad_depth(const float*, std::int64_t, std::int64_t, std::int64_t, int);
-template PaddedDepth<double> pad_depth(const double*, std::int64_t, std::int64_t, std::int64_t,
-                                       int);
+template PaddedDepth<float> empty_padded(std::int64_t, std::int64_t, std::int64_t);
+template PaddedDepth<double> empty_padded(std::int64_t, std::int64_t, std::int64_t);
+template void fill_padded_row(PaddedDepth<float>&, const float*, std::int64_t);
+template void fill_padded_row(PaddedDepth<double>&, const double*, std::int64_t);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, float*, float*,
                            float*, float*, float*);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, double*, double*,
@@ -411,15 +411,19 @@ template <typename T>
 void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                    Method method, Kernel kernel, int radius, int num_threads, float* out) {
   const int threads = resolve_threads(num_threads);
-  const PaddedDepth<T> Z = detail::pad_depth(depth, rows, cols, radius, threads);
+  PaddedDepth<T> Zw = detail::empty_padded<T>(rows, cols, radius);
+  const PaddedDepth<T>& Z = Zw;
   // Column constants in T, computed from the exact (double) intrinsics.
   std::vector<T> cu(cols), rx(cols);
   for (std::int64_t u = 0; u < cols; ++u) {
     cu[u] = static_cast<T>(static_cast<double>(u) - K.u0);
     rx[u] = static_cast<T>((static_cast<double>(u) - K.u0) / K.fx);
   }
+  // One parallel region (each fork/join costs a wake-up): pad, barrier, rows.
 #pragma omp parallel num_threads(threads)
   {
+#pragma omp for schedule(static)
+    for (std::int64_t v = 0; v < rows; ++v) detail::fill_padded_row(Zw, depth, v);
     RowScratch<T> w(cols);
 #pragma omp for schedule(static)
     for (std::int64_t v = 0; v < rows; ++v) {

@@ -24,9 +24,12 @@ struct PaddedDepth {
   }
 };
 
+// An all-zero padded image, then its rows filled one by one (so that the
+// caller can fill them inside its own parallel region).
 template <typename T>
-PaddedDepth<T> pad_depth(const T* depth, std::int64_t rows, std::int64_t cols, std::int64_t pad,
-                      int threads);
+PaddedDepth<T> empty_padded(std::int64_t rows, std::int64_t cols, std::int64_t pad);
+template <typename T>
+void fill_padded_row(PaddedDepth<T>& Z, const T* depth, std::int64_t v);
 
 // The inverse-depth gradient of one image row: gu[u] = d(1/z)/du and
 // gv[u] = d(1/z)/dv in units of 1/(metre pixel), and ok[u] = 1 (else 0) where the centre
