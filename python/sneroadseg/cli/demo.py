@@ -2,8 +2,9 @@
 
 Renders a small synthetic train/validation set, trains RoadSeg+ (ResNet-18)
 on the CPU, evaluates every level in perspective and bird's-eye view, and
-writes a report folder (report.md, figures, the checkpoint). About 6 to 9
-minutes on two CPU cores; --quick is a smoke run of well under a minute.
+writes a report folder (report.md, figures, the checkpoint). About 6 minutes
+on two quiet CPU cores (training stops at 400 s on a busy machine); --quick is
+a smoke run of well under a minute.
 """
 from __future__ import annotations
 
