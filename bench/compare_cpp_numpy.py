@@ -30,7 +30,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "2")
 import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "python"))
 
 from sneroadseg.calib import intrinsics_from_calib  # noqa: E402
 from sneroadseg.io import read_depth_u16  # noqa: E402

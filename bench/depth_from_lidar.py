@@ -35,10 +35,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-try:
-    import sneroadseg  # noqa: F401  (an installed or PYTHONPATH build wins)
-except ImportError:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 
 from sneroadseg import _core  # noqa: E402
 from sneroadseg.depth import MARGIN, densify, project_points  # noqa: E402

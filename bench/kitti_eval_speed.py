@@ -29,7 +29,6 @@ import numpy as np
 from scipy.ndimage import uniform_filter
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "python"))
 
 from sneroadseg import _core  # noqa: E402
 from sneroadseg.io import read_gray8, read_rgb  # noqa: E402
@@ -141,7 +140,7 @@ def bench(tmp: Path) -> int:
 
     # The whole command: fresh interpreter, thread pool, PNG decoding, table.
     cli = []
-    env = dict(os.environ, PYTHONPATH=str(REPO / "python"))
+    env = dict(os.environ)  # the same sneroadseg as this process (installed or PYTHONPATH)
     for space in ("bev", "perspective"):
         times = []
         for _ in range(args.repeats):

@@ -29,7 +29,6 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "python"))
 
 from sneroadseg.normals import (METHODS, angular_error, angular_error_map, estimate_normals,  # noqa: E402
                                 normals_to_rgb, read_normal_gt)

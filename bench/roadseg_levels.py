@@ -25,7 +25,6 @@ from pathlib import Path
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "python"))
 
 from sneroadseg.model import RoadSegPlus, count_macs, count_parameters  # noqa: E402
 

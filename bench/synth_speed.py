@@ -26,7 +26,6 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "python"))
 
 from sneroadseg.synth import SceneConfig, pixel_rays, render, sample_scene  # noqa: E402
 from sneroadseg.synth import raycast  # noqa: E402
