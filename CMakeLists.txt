@@ -26,7 +26,9 @@ target_compile_definitions(_core PRIVATE VERSION_INFO=${PROJECT_VERSION} EIGEN_D
 
 # -O3 without -ffast-math: results must be bit-identical across thread counts
 # and close to the NumPy references, so no reassociation of floating point.
-target_compile_options(_core PRIVATE $<$<CONFIG:Release>:-O3> -Wall -Wextra)
+# -ffp-contract=off: no fused multiply-add either, so an opt-in -march=native
+# build (which has FMA) gives the same bits as the portable default.
+target_compile_options(_core PRIVATE $<$<CONFIG:Release>:-O3> -ffp-contract=off -Wall -Wextra)
 if(SNEROADSEG_NATIVE)
   target_compile_options(_core PRIVATE -march=native)
 endif()
