@@ -18,3 +18,13 @@ def test_cli_help_lists_commands():
 
 def test_version():
     assert sneroadseg.__version__.count(".") == 2
+
+
+def test_console_entry_point_help():
+    # The installed `sneroadseg` script calls cli.main() in a bare interpreter
+    # (no runpy), so nothing may rely on modules that `-m` happens to import.
+    code = "import sys; from sneroadseg.cli import main; sys.exit(main(['--help']))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    for command in ("demo", "normals", "evaluate", "bev", "synth", "depth", "train", "predict", "export"):
+        assert command in out.stdout
