@@ -7,6 +7,7 @@
 #include <cmath>
 #include <memory>
 #include <string>
+#include <tuple>
 
 #include "bindings.hpp"
 #include "kitti_bev.hpp"
@@ -144,6 +145,19 @@ py::tuple decode_gt_binding(const py::object& rgb_obj, int num_threads) {
   return py::make_tuple(road, valid, bad);
 }
 
+// The 256-threshold counts of a histogram as NumPy arrays; `bad` is the
+// first out-of-range confidence element (or -1) reported by the counting loop.
+std::tuple<py::array_t<int64_t>, py::array_t<int64_t>, int64_t, int64_t> counts_result(
+    const Histogram& hist, int64_t bad) {
+  if (bad >= 0)
+    fail("confidence must be finite and in [0, 1]; element " + std::to_string(bad) + " is not");
+  const Counts c = counts_from_histogram(hist);
+  py::array_t<int64_t> fn(kThresholds), fp(kThresholds);
+  std::copy(c.fn.begin(), c.fn.end(), fn.mutable_data());
+  std::copy(c.fp.begin(), c.fp.end(), fp.mutable_data());
+  return {fn, fp, c.pos, c.neg};
+}
+
 py::tuple counts_binding(const py::object& conf_obj, const py::object& road_obj,
                          const py::object& valid_obj, int num_threads) {
   py::array conf = as_array(conf_obj, "confidence");
@@ -177,13 +191,8 @@ py::tuple counts_binding(const py::object& conf_obj, const py::object& road_obj,
   } else {
     fail("confidence must be uint8, float32 or float64, got " + std::string(py::str(dt)));
   }
-  if (bad >= 0)
-    fail("confidence must be finite and in [0, 1]; element " + std::to_string(bad) + " is not");
-  const Counts c = counts_from_histogram(hist);
-  py::array_t<int64_t> fn(kThresholds), fp(kThresholds);
-  std::copy(c.fn.begin(), c.fn.end(), fn.mutable_data());
-  std::copy(c.fp.begin(), c.fp.end(), fp.mutable_data());
-  return py::make_tuple(fn, fp, c.pos, c.neg);
+  const auto [fn, fp, pos, neg] = counts_result(hist, bad);
+  return py::make_tuple(fn, fp, pos, neg);
 }
 
 // The fused counting paths: by pixel (no BEV), through a stored lookup, or
@@ -260,13 +269,8 @@ py::tuple gt_counts_binding(const py::object& conf_obj, const py::object& rgb_ob
     bad = gt_hist_typed<double>(conf, rp, h * w, how, hist, &bad_colour, num_threads);
   else
     fail("confidence must be uint8, float32 or float64, got " + std::string(py::str(dt)));
-  if (bad >= 0)
-    fail("confidence must be finite and in [0, 1]; element " + std::to_string(bad) + " is not");
-  const Counts c = counts_from_histogram(hist);
-  py::array_t<int64_t> fn(kThresholds), fp(kThresholds);
-  std::copy(c.fn.begin(), c.fn.end(), fn.mutable_data());
-  std::copy(c.fp.begin(), c.fp.end(), fp.mutable_data());
-  return py::make_tuple(fn, fp, c.pos, c.neg, bad_colour);
+  const auto [fn, fp, pos, neg] = counts_result(hist, bad);
+  return py::make_tuple(fn, fp, pos, neg, bad_colour);
 }
 
 py::tuple reduce_binding(const py::object& fn_obj, const py::object& fp_obj,

@@ -1,5 +1,7 @@
 #include "kitti_bev.hpp"
 
+#include "clones.hpp"
+
 #include <cmath>
 
 #include "parallel.hpp"
@@ -21,13 +23,7 @@ BevProjector::BevProjector(const Eigen::Matrix3d& tr33, int64_t width, int64_t h
 namespace {
 
 // The projection is the hot loop of a BEV evaluation (every frame has its own
-// calibration). On x86-64 GCC also builds an AVX2 copy, chosen at load time;
-// AVX2 brings no FMA, so both copies round exactly alike (no contraction).
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define SNEROADSEG_CLONES __attribute__((target_clones("avx2", "default")))
-#else
-#define SNEROADSEG_CLONES
-#endif
+// calibration), so it gets an AVX2 copy (clones.hpp).
 
 SNEROADSEG_CLONES
 void project_row(const double* t, const double (*tx)[kBevWidth], double z, int64_t width,

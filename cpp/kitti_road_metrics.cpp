@@ -1,5 +1,7 @@
 #include "kitti_road_metrics.hpp"
 
+#include "clones.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -128,12 +130,6 @@ int64_t histogram_masks(BinOf bin_of, const uint8_t* road, const uint8_t* valid,
       },
       n, hist, num_threads);
 }
-
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define SNEROADSEG_CLONES __attribute__((target_clones("avx2", "default")))
-#else
-#define SNEROADSEG_CLONES
-#endif
 
 // Whether any pixel of blocks [b0, b1) (16 pixels each) is off-colour,
 // checked byte-wise without branches (each byte must be 0 or 255, G must be

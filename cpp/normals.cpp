@@ -19,19 +19,13 @@
 #include <emmintrin.h>
 #endif
 
+#include "clones.hpp"
 #include "normals.hpp"
 #include "normals_common.hpp"
 #include "parallel.hpp"
 
-// The hottest loop is also compiled for AVX2, picked at load time when the
-// CPU has it (the default build stays plain x86-64). It is element-wise IEEE
-// arithmetic without FMA (-mavx2 does not enable FMA), so both versions give
-// the same bits; it calls no other function, so nothing loses inlining.
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && !defined(SNEROADSEG_NO_CLONES)
-#define SNEROADSEG_CLONES __attribute__((target_clones("avx2", "default")))
-#else
-#define SNEROADSEG_CLONES
-#endif
+// The hottest loops carry SNEROADSEG_CLONES (clones.hpp): element-wise IEEE
+// arithmetic that calls no other function, so nothing loses inlining.
 
 namespace sneroadseg {
 namespace normals {
