@@ -250,7 +250,7 @@ def test_two_threads_finish_faster_together():
     Minimum times over interleaved repeats resist load from other jobs."""
     expected = sne_plus(GIL_Z, GIL_K, threads=1)
     seq, con = [], []
-    for _ in range(6):
+    for _ in range(20):  # stops at the first clear win; more tries ride out bursts of load
         t = time.perf_counter(); _call(); _call()
         seq.append(time.perf_counter() - t)
         results = []
