@@ -68,9 +68,10 @@ Eigen::Matrix3d as_tr33(const py::object& obj) {
 py::array_t<int64_t> lookup_binding(const py::object& tr33_obj, int64_t width, int64_t height,
                                     int num_threads) {
   const Eigen::Matrix3d t = as_tr33(tr33_obj);
-  if (width < 1 || height < 1 || width > (1 << 20) || height > (1 << 20))
-    fail("width and height must be in [1, 2^20], got " + std::to_string(width) + " x " +
-         std::to_string(height));
+  if (width < 1 || height < 1 || width > (1 << 20) || height > (1 << 20) ||
+      width * height >= (int64_t{1} << 31))
+    fail("width and height must be in [1, 2^20] with fewer than 2^31 pixels, got " +
+         std::to_string(width) + " x " + std::to_string(height));
   py::array_t<int64_t> res({kBevHeight, kBevWidth});
   int64_t* out = res.mutable_data();
   {
@@ -229,6 +230,7 @@ py::tuple gt_counts_binding(const py::object& conf_obj, const py::object& rgb_ob
   const int64_t h = rgb.shape(0), w = rgb.shape(1);
   if (conf.ndim() != 2) fail("confidence must be H x W, got shape " + shape_str(conf));
   if (!lookup_obj.is_none() && !tr33_obj.is_none()) fail("give lookup or tr33, not both");
+  if (h * w >= (int64_t{1} << 31)) fail("ground truth of 2^31 pixels or more");
   const bool bev = !lookup_obj.is_none() || !tr33_obj.is_none();
   const bool same = conf.shape(0) == h && conf.shape(1) == w;
   GtSampling how;
@@ -253,7 +255,8 @@ py::tuple gt_counts_binding(const py::object& conf_obj, const py::object& rgb_ob
     if (bad >= 0) fail("lookup does not fit a ground truth of " + std::to_string(w) + " x " +
                        std::to_string(h) + " (made for another image size?)");
   } else if (!tr33_obj.is_none()) {
-    if (w > (1 << 20) || h > (1 << 20)) fail("ground truth larger than 2^20 pixels a side");
+    if (w > (1 << 20) || h > (1 << 20) || w * h >= (int64_t{1} << 31))
+      fail("ground truth larger than 2^20 pixels a side or 2^31 pixels in all");
     proj = std::make_unique<BevProjector>(as_tr33(tr33_obj), w, h);
     how.proj = proj.get();
   }

@@ -17,15 +17,26 @@ constexpr double kBevRes = 0.05;
 class BevProjector {
  public:
   BevProjector(const Eigen::Matrix3d& tr33, int64_t width, int64_t height);
-  // Flat source index (row * width + col) of each of the kBevWidth cells of
-  // BEV row r, or -1 where the cell centre does not project into the image.
-  void row(int64_t r, int64_t* out) const;
+  // Flat source index + 1 (row * width + col + 1) of each of the kBevWidth
+  // cells of BEV row r, or 0 where the cell centre does not project into the
+  // image (so that 0 can index a sentinel). Needs sides of at most 2^20 and
+  // fewer than 2^31 pixels (checked at the binding).
+  // Returns the span of columns outside which every entry is 0 (a multiple
+  // of 8 at both ends), so that callers can skip the rest.
+  struct Span {
+    int64_t begin, end;
+  };
+  Span row(int64_t r, int32_t* out) const;
+  // An image row above which no cell lands (0 when that cannot be bounded).
+  int64_t first_image_row() const;
+  int64_t height() const { return height_; }
 
  private:
-  Eigen::Matrix3d t_;
+  double t_[9];  // row-major
   int64_t width_, height_;
   double xs_[kBevWidth], zs_[kBevHeight];
   double tx_[3][kBevWidth];  // t(i, 0) * x of every column: the same products for every row
+  float txf_[3][kBevWidth];  // the same in float32, for the fast pass
 };
 
 // Flat source index (row * width + col) for each of the kBevHeight x kBevWidth

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 #include <type_traits>
+#include <vector>
 
 #include "parallel.hpp"
 
@@ -73,42 +74,67 @@ struct BinFloat {
 
 constexpr int64_t kNone = std::numeric_limits<int64_t>::max();
 
-// A thread's histogram, split in four interleaved copies: runs of equal
-// confidence (0 and 255 dominate real maps) would otherwise chain every
-// increment on the previous store to the same counter.
+// A sample's histogram slot: its bin plus 256 x its class, the class being
+// 0 for a valid non-road pixel, 1 for valid road and 2 for a pixel the
+// benchmark does not evaluate (R == 0), whose slots are dropped at the end.
+// One slot number per pixel lets the ground truth be decoded once, in a
+// vectorised pass, and then costs one load per BEV cell.
+constexpr int kSlots = 3 * kThresholds;
+constexpr uint16_t kNotEvaluated = 2 * kThresholds;
+
+inline int slot_of(int bin, int road, int valid) {
+  return valid ? bin + road * kThresholds : kNotEvaluated + bin;
+}
+
+// A thread's histogram, split in interleaved copies: runs of equal slots (0
+// and 255 dominate real maps, and cells outside the image all share one)
+// would otherwise chain every increment on the previous store to the same
+// counter. The fused ground-truth paths count at most 2^31 samples a call
+// (checked at the binding), so they can use 8 copies of uint32 counters,
+// 24 KB that stay in L1; the mask path takes any n and keeps int64.
+template <class Count, int kCopies>
 struct LocalHistogram {
-  int64_t h[4][2 * kThresholds] = {};  // per copy: [other | road]
-  // Branch-free: road samples go to the upper half, invalid ones add 0.
-  void add(int64_t i, int k, int road, int valid) { h[i & 3][k + road * kThresholds] += valid; }
+  Count h[kCopies][kSlots] = {};
+  void add(int64_t i, int slot) { ++h[i % kCopies][slot]; }
+  // slot[idx[0..n)] with n a multiple of kCopies, unrolled so that each copy
+  // is a fixed address rather than an index computed per sample.
+  template <class Idx>
+  void add_gathered(const uint16_t* slot, const Idx* idx, int64_t n) {
+    for (int64_t i = 0; i < n; i += kCopies) {
+#pragma GCC unroll 8
+      for (int j = 0; j < kCopies; ++j) ++h[j][slot[idx[i + j]]];
+    }
+  }
   void merge_into(Histogram& out) const {
-    for (int c = 0; c < 4; ++c)
+    for (int c = 0; c < kCopies; ++c)
       for (int k = 0; k < kThresholds; ++k) {
-        out.other[k] += h[c][k];
-        out.road[k] += h[c][kThresholds + k];
+        out.other[k] += static_cast<int64_t>(h[c][k]);
+        out.road[k] += static_cast<int64_t>(h[c][kThresholds + k]);
       }
   }
 };
+using WideHistogram = LocalHistogram<int64_t, 4>;
+using FastHistogram = LocalHistogram<uint32_t, 8>;
 
-// The shared loop: for sample i, sample_of(i) gives (bin, is_road, is_valid) or
-// bin < 0 for a bad confidence. Each thread fills its own histogram; integer
-// sums make the merge order irrelevant, so any thread count gives the same counts.
-template <class Sample>
-int64_t histogram_loop(Sample sample_of, int64_t n, Histogram& hist, int num_threads) {
+// The shared loop: slot_at(i) gives sample i's slot, or < 0 for a bad
+// confidence. Each thread fills its own histogram; integer sums make the
+// merge order irrelevant, so any thread count gives the same counts.
+template <class SlotAt>
+int64_t histogram_loop(SlotAt slot_at, int64_t n, Histogram& hist, int num_threads) {
   hist = Histogram{};
   int64_t first_bad = kNone;
 #pragma omp parallel num_threads(resolve_threads(num_threads))
   {
-    LocalHistogram local;
+    WideHistogram local;
     int64_t bad = kNone;
 #pragma omp for schedule(static) nowait
     for (int64_t i = 0; i < n; ++i) {
-      int road = 0, valid = 0;
-      const int k = sample_of(i, road, valid);
-      if (k < 0) {
+      const int s = slot_at(i);
+      if (s < 0) {
         if (i < bad) bad = i;
         continue;
       }
-      local.add(i, k, road, valid);
+      local.add(i, s);
     }
 #pragma omp critical(sneroadseg_kitti_hist)
     {
@@ -123,63 +149,84 @@ template <class BinOf>
 int64_t histogram_masks(BinOf bin_of, const uint8_t* road, const uint8_t* valid, int64_t n,
                         Histogram& hist, int num_threads) {
   return histogram_loop(
-      [&](int64_t i, int& r, int& v) {
-        r = road[i] != 0;
-        v = valid ? valid[i] != 0 : 1;
-        return bin_of(i);
+      [&](int64_t i) {
+        const int k = bin_of(i);
+        return k < 0 ? -1 : slot_of(k, road[i] != 0, valid ? valid[i] != 0 : 1);
       },
       n, hist, num_threads);
 }
 
-// Whether any pixel of blocks [b0, b1) (16 pixels each) is off-colour,
-// checked byte-wise without branches (each byte must be 0 or 255, G must be
-// 0) so that it vectorises; an AVX2 copy is chosen at load time on x86-64.
+// Slots of n ground-truth pixels (with their uint8 confidence as the bin, or
+// bin 0 when conf is null), and whether any of them is not a KITTI colour
+// (each byte 0 or 255, G == 0). Branch-free so that both vectorise; an AVX2
+// copy is chosen at load time on x86-64.
 SNEROADSEG_CLONES
-bool blocks_have_bad_colour(const uint8_t* rgb, int64_t b0, int64_t b1) {
-  constexpr int kBytes = 48;
+bool pixel_slots_u8(const uint8_t* rgb, const uint8_t* conf, int64_t n, uint16_t* slot) {
   uint8_t bad = 0;
-  for (int64_t blk = b0; blk < b1; ++blk) {
-    const uint8_t* p = rgb + kBytes * blk;
-    for (int j = 0; j < kBytes; ++j) {
-      const uint8_t x = p[j];
-      const uint8_t g_mask = (j % 3) == 1 ? 0xFF : 0x00;
-      // Bad: a non-zero G, or any byte other than 0 and 255 ((x + 1) mod 256 > 1).
-      bad |= static_cast<uint8_t>((x & g_mask) | (static_cast<uint8_t>(x + 1) > 1));
-    }
+  for (int64_t i = 0; i < n; ++i) {
+    const uint8_t r = rgb[3 * i], g = rgb[3 * i + 1], b = rgb[3 * i + 2];
+    // A byte other than 0 and 255 is the one with (x + 1) mod 256 > 1.
+    bad |= g | (static_cast<uint8_t>(r + 1) > 1) | (static_cast<uint8_t>(b + 1) > 1);
+    const uint16_t cls = r == 0 ? kNotEvaluated : static_cast<uint16_t>((b != 0) << 8);
+    slot[i] = static_cast<uint16_t>(cls | conf[i]);
   }
   return bad != 0;
 }
 
-// First off-colour pixel of the image, or -1. Chunks of 64 blocks are scanned
-// fast; only a chunk that fails is searched pixel by pixel.
-int64_t first_bad_colour(const uint8_t* rgb, int64_t npix, int num_threads) {
-  constexpr int64_t kBlock = 16, kChunk = 64;
-  const int64_t nblocks = npix / kBlock;
-  const int64_t nchunks = (nblocks + kChunk - 1) / kChunk;
-  int64_t first = kNone;
+SNEROADSEG_CLONES
+bool pixel_slots_class(const uint8_t* rgb, int64_t n, uint16_t* slot) {
+  uint8_t bad = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    const uint8_t r = rgb[3 * i], g = rgb[3 * i + 1], b = rgb[3 * i + 2];
+    bad |= g | (static_cast<uint8_t>(r + 1) > 1) | (static_cast<uint8_t>(b + 1) > 1);
+    slot[i] = r == 0 ? kNotEvaluated : static_cast<uint16_t>((b != 0) << 8);
+  }
+  return bad != 0;
+}
+
+constexpr int64_t kChunk = 4096;  // pixels per slot pass: a 8 KB buffer that stays in L1
+
+// Fills slot[first, npix) in parallel chunks (pixels before first are only
+// colour-checked: no cell reads them); returns the first pixel that is not a
+// KITTI colour, or -1. Only a chunk that fails is searched pixel by pixel.
+int64_t fill_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t npix, int64_t first,
+                   uint16_t* slot, int num_threads) {
+  const int64_t nchunks = (npix + kChunk - 1) / kChunk;
+  int64_t first_bad = kNone;
 #pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
-    reduction(min : first)
+    reduction(min : first_bad)
   for (int64_t ch = 0; ch < nchunks; ++ch) {
-    const int64_t b0 = ch * kChunk, b1 = std::min(nblocks, b0 + kChunk);
-    if (!blocks_have_bad_colour(rgb, b0, b1)) continue;
-    for (int64_t i = b0 * kBlock; i < b1 * kBlock; ++i)
+    const int64_t i0 = ch * kChunk, n = std::min(kChunk, npix - i0);
+    // The image is usually far from this core's caches (decoded by another
+    // thread, or long ago); asking for the chunk after next early hides
+    // much of the wait.
+    if (const int64_t ahead = i0 + 2 * kChunk; ahead < npix) {
+      const int64_t m = std::min(kChunk, npix - ahead);
+      for (int64_t b = 0; b < 3 * m; b += 64) __builtin_prefetch(rgb + 3 * ahead + b, 0, 1);
+      if (conf_u8 && ahead + m > first)
+        for (int64_t b = 0; b < m; b += 64) __builtin_prefetch(conf_u8 + ahead + b, 0, 1);
+    }
+    uint16_t scratch[kChunk];
+    bool bad;
+    if (i0 + n <= first)
+      bad = pixel_slots_class(rgb + 3 * i0, n, scratch);
+    else if (conf_u8)
+      bad = pixel_slots_u8(rgb + 3 * i0, conf_u8 + i0, n, slot + i0);
+    else
+      bad = pixel_slots_class(rgb + 3 * i0, n, slot + i0);
+    if (!bad) continue;
+    for (int64_t i = i0; i < i0 + n; ++i)
       if (!kitti_colour(rgb + 3 * i)) {
-        if (i < first) first = i;
+        first_bad = std::min(first_bad, i);
         break;
       }
   }
-  if (first == kNone)
-    for (int64_t i = nblocks * kBlock; i < npix; ++i)
-      if (!kitti_colour(rgb + 3 * i)) {
-        first = i;
-        break;
-      }
-  return first == kNone ? -1 : first;
+  return first_bad == kNone ? -1 : first_bad;
 }
 
 // First element of a floating confidence map outside [0, 1] (or NaN), -1 if none.
-// The fused BEV paths only sample some pixels; this keeps a broken map from
-// passing unnoticed.
+// The BEV paths only sample some pixels; this keeps a broken map from passing
+// unnoticed.
 template <class T>
 int64_t first_bad_confidence(const T* conf, int64_t n, int num_threads) {
   if constexpr (std::is_same_v<T, uint8_t>) {
@@ -197,66 +244,118 @@ int64_t first_bad_confidence(const T* conf, int64_t n, int num_threads) {
   }
 }
 
-template <class BinOf>
-int64_t histogram_gt_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix, const int64_t* lookup,
-                          int64_t ncells, bool conf_per_cell, Histogram& hist,
-                          int64_t* bad_colour, int num_threads) {
-  // valid = R > 0, road = B > 0, as the benchmark reads its ground truth.
-  *bad_colour = first_bad_colour(rgb, npix, num_threads);
-  if (!lookup) {
-    return histogram_loop(
-        [&](int64_t i, int& r, int& v) {
-          const uint8_t* px = rgb + 3 * i;
-          r = px[2] > 0;
-          v = px[0] > 0;
-          return bin_of(i);
-        },
-        npix, hist, num_threads);
-  }
-  return histogram_loop(
-      [&](int64_t i, int& r, int& v) {
-        const int64_t s = lookup[i];
-        if (s < 0) return 0;  // no image pixel: r = v = 0, counts nothing
-        const uint8_t* px = rgb + 3 * s;
-        r = px[2] > 0;
-        v = px[0] > 0;
-        return bin_of(conf_per_cell ? i : s);
-      },
-      ncells, hist, num_threads);
-}
-
-template <class BinOf>
-int64_t histogram_gt_bev_impl(BinOf bin_of, const uint8_t* rgb, int64_t npix,
-                              const BevProjector& proj, bool conf_per_cell, Histogram& hist,
-                              int64_t* bad_colour, int num_threads) {
-  *bad_colour = first_bad_colour(rgb, npix, num_threads);
+// Perspective: every pixel is a sample. Slots are made a chunk at a time into
+// a small buffer and counted straight away.
+template <class T>
+int64_t histogram_gt_perspective(const T* conf, const uint8_t* rgb, int64_t npix,
+                                 Histogram& hist, int64_t* bad_colour, int num_threads) {
+  constexpr bool kU8 = std::is_same_v<T, uint8_t>;
   hist = Histogram{};
-  int64_t first_bad = kNone;
+  const int64_t nchunks = (npix + kChunk - 1) / kChunk;
+  int64_t first_bad = kNone, first_colour = kNone;
 #pragma omp parallel num_threads(resolve_threads(num_threads))
   {
-    LocalHistogram local;
-    int64_t bad = kNone;
-    int64_t src[kBevWidth];
+    FastHistogram local;
+    uint16_t slot[kChunk];
+    int64_t bad = kNone, colour = kNone;
 #pragma omp for schedule(static) nowait
-    for (int64_t r = 0; r < kBevHeight; ++r) {
-      proj.row(r, src);
-      for (int64_t c = 0; c < kBevWidth; ++c) {
-        const int64_t s = src[c];
-        if (s < 0) continue;  // no image pixel: not valid, counts nothing
-        const int64_t cell = r * kBevWidth + c;
-        const int k = bin_of(conf_per_cell ? cell : s);
-        if (k < 0) {
-          if (cell < bad) bad = cell;
-          continue;
+    for (int64_t ch = 0; ch < nchunks; ++ch) {
+      const int64_t i0 = ch * kChunk, n = std::min(kChunk, npix - i0);
+      bool off;
+      if constexpr (kU8)
+        off = pixel_slots_u8(rgb + 3 * i0, conf + i0, n, slot);
+      else
+        off = pixel_slots_class(rgb + 3 * i0, n, slot);
+      if (off && colour == kNone)
+        for (int64_t i = i0; i < i0 + n; ++i)
+          if (!kitti_colour(rgb + 3 * i)) {
+            colour = i;
+            break;
+          }
+      for (int64_t j = 0; j < n; ++j) {
+        int s = slot[j];
+        if constexpr (!kU8) {
+          const int k = BinFloat<T>{conf}(i0 + j);
+          if (k < 0) {
+            bad = std::min(bad, i0 + j);
+            continue;
+          }
+          s += k;
         }
-        const uint8_t* px = rgb + 3 * s;
-        local.add(c, k, px[2] > 0, px[0] > 0);
+        local.add(j, s);
       }
     }
 #pragma omp critical(sneroadseg_kitti_hist)
     {
       local.merge_into(hist);
-      if (bad < first_bad) first_bad = bad;
+      first_bad = std::min(first_bad, bad);
+      first_colour = std::min(first_colour, colour);
+    }
+  }
+  *bad_colour = first_colour == kNone ? -1 : first_colour;
+  return first_bad == kNone ? -1 : first_bad;
+}
+
+// The slot image of a BEV evaluation, with a sentinel in front: entry 0 is
+// "not evaluated", entry s + 1 is pixel s, so a cell's lookup + 1 (0 for no
+// pixel) indexes it without a branch. Reused by the calling thread.
+uint16_t* slot_image(int64_t npix) {
+  thread_local std::vector<uint16_t> buf;
+  buf.resize(static_cast<size_t>(npix) + 1);
+  buf[0] = kNotEvaluated;
+  return buf.data();
+}
+
+// BEV: the samples are the cells; src1(r, row) fills the lookup + 1 of row r
+// and returns the span outside which it is 0. No cell reads a pixel before
+// first_pixel. The confidence is taken per source pixel (a perspective map;
+// for uint8 it is already inside the slot) or per cell (a map already in BEV).
+template <class T, class Src1>
+int64_t histogram_gt_cells(const T* conf, const uint8_t* rgb, int64_t npix, int64_t first_pixel,
+                           Src1 src1, bool conf_per_cell, Histogram& hist, int64_t* bad_colour,
+                           int num_threads) {
+  constexpr bool kU8 = std::is_same_v<T, uint8_t>;
+  const bool bin_in_slot = kU8 && !conf_per_cell;
+  uint16_t* slot = slot_image(npix);
+  *bad_colour = fill_slots(rgb, bin_in_slot ? reinterpret_cast<const uint8_t*>(conf) : nullptr,
+                           npix, first_pixel, slot + 1, num_threads);
+  hist = Histogram{};
+  int64_t first_bad = kNone;
+#pragma omp parallel num_threads(resolve_threads(num_threads))
+  {
+    FastHistogram local;
+    int64_t bad = kNone;
+    int32_t idx1[kBevWidth];
+#pragma omp for schedule(static) nowait
+    for (int64_t r = 0; r < kBevHeight; ++r) {
+      // Cells outside the span have no pixel: they would only land in the
+      // dropped slot.
+      const auto [begin, end] = src1(r, idx1);
+      if (bin_in_slot) {
+        local.add_gathered(slot, idx1 + begin, end - begin);
+        continue;
+      }
+      for (int64_t c = begin; c < end; ++c) {
+        const int64_t cell = r * kBevWidth + c;
+        // A cell with no pixel reads pixel 0's confidence, which is checked
+        // like all others, and lands in a dropped slot.
+        const int64_t at = conf_per_cell ? cell : std::max<int64_t>(idx1[c] - 1, 0);
+        int k;
+        if constexpr (kU8)
+          k = conf[at];
+        else
+          k = BinFloat<T>{conf}(at);
+        if (k < 0) {
+          bad = std::min(bad, cell);
+          continue;
+        }
+        local.add(c, slot[idx1[c]] + k);
+      }
+    }
+#pragma omp critical(sneroadseg_kitti_hist)
+    {
+      local.merge_into(hist);
+      first_bad = std::min(first_bad, bad);
     }
   }
   return first_bad == kNone ? -1 : first_bad;
@@ -271,12 +370,11 @@ int64_t histogram_gt_bev(const T* conf, const uint8_t* rgb, int64_t npix, const 
   const int64_t bad =
       first_bad_confidence(conf, conf_per_cell ? kBevHeight * kBevWidth : npix, num_threads);
   if (bad >= 0) return bad;
-  if constexpr (std::is_same_v<T, uint8_t>)
-    return histogram_gt_bev_impl(BinU8{conf}, rgb, npix, proj, conf_per_cell, hist, bad_colour,
-                                 num_threads);
-  else
-    return histogram_gt_bev_impl(BinFloat<T>{conf}, rgb, npix, proj, conf_per_cell, hist,
-                                 bad_colour, num_threads);
+  const int64_t width = npix / proj.height();
+  return histogram_gt_cells(
+      conf, rgb, npix, proj.first_image_row() * width,
+      [&](int64_t r, int32_t* idx1) { return proj.row(r, idx1); }, conf_per_cell, hist,
+      bad_colour, num_threads);
 }
 
 template int64_t histogram_gt_bev<uint8_t>(const uint8_t*, const uint8_t*, int64_t,
@@ -308,12 +406,17 @@ int64_t histogram_gt(const T* conf, const uint8_t* rgb, int64_t npix, const int6
                      int64_t* bad_colour, int num_threads) {
   const int64_t bad = first_bad_confidence(conf, conf_per_cell ? ncells : npix, num_threads);
   if (bad >= 0) return bad;
-  if constexpr (std::is_same_v<T, uint8_t>)
-    return histogram_gt_impl(BinU8{conf}, rgb, npix, lookup, ncells, conf_per_cell, hist,
-                             bad_colour, num_threads);
-  else
-    return histogram_gt_impl(BinFloat<T>{conf}, rgb, npix, lookup, ncells, conf_per_cell, hist,
-                             bad_colour, num_threads);
+  if (!lookup) return histogram_gt_perspective(conf, rgb, npix, hist, bad_colour, num_threads);
+  // ncells == kBevHeight * kBevWidth: the binding checks the lookup's shape.
+  (void)ncells;
+  return histogram_gt_cells(
+      conf, rgb, npix, 0,
+      [&](int64_t r, int32_t* idx1) {
+        const int64_t* row = lookup + r * kBevWidth;
+        for (int64_t c = 0; c < kBevWidth; ++c) idx1[c] = static_cast<int32_t>(row[c] + 1);
+        return BevProjector::Span{0, kBevWidth};
+      },
+      conf_per_cell, hist, bad_colour, num_threads);
 }
 
 template int64_t histogram_gt<uint8_t>(const uint8_t*, const uint8_t*, int64_t, const int64_t*,

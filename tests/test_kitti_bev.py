@@ -79,6 +79,44 @@ def test_lookup_parity_on_real_calibs(frames):
         np.testing.assert_array_equal(_core.kitti_bev_lookup(calib.road_to_image, w, h, 1), got)
 
 
+def _near_integer_homographies():
+    """Homographies that put many cell centres on or next to pixel edges and the
+    image border, where the float32 fast pass must hand over to float64."""
+    # u = 20 x + 209.5 = 10 + c (up to the float32 rounding of the centres),
+    # v = 20 z - 100.5 = 819 - 20 r ... : every cell sits on an integer
+    yield np.array([[20.0, 0, 209.5], [0, 20, -100.5], [0, 0, 1]]), 420, 820
+    # the same scaled by a depth-like denominator: quotients near integers
+    yield np.array([[20.0, 0, 209.5], [0, 20, -100.5], [0, 0, 1]]) * 3.7, 420, 820
+    # the border exactly at a column of cell centres
+    yield np.array([[20.0, 0, 200.5], [0, 1, 0], [0, 0, 1]]), 400, 60
+    # a camera whose d changes sign inside the grid (and rows entirely behind it)
+    yield np.array([[700.0, 600, 0], [0, 180, 500], [0.05, 1, -20]]), 1242, 375
+    rng = np.random.default_rng(3)
+    for _ in range(6):   # KITTI-like cameras, jittered
+        tr = np.array([[721.5, 609.6, -120.9], [-11.1, 177.7, 1101.1], [-7e-5, 1.0, -0.29]])
+        yield tr * (1 + 0.05 * rng.standard_normal((3, 3))), 1242, 375
+
+
+@pytest.mark.parametrize("case", range(10))
+def test_lookup_parity_where_float32_cannot_decide(case):
+    tr, w, h = list(_near_integer_homographies())[case]
+    want = ref.bev_lookup(tr, w, h)
+    got = _core.kitti_bev_lookup(tr, w, h, 1)
+    np.testing.assert_array_equal(got, want)
+    if case < 3:
+        assert (want >= 0).mean() > 0.05   # the cases do exercise valid cells
+    # the fused counts sample exactly the lookup's cells
+    rng = np.random.default_rng(case)
+    rgb = np.zeros((h, w, 3), np.uint8)
+    rgb[..., 0] = 255
+    rgb[..., 2] = rng.integers(0, 2, (h, w)) * 255
+    conf = rng.integers(0, 256, (h, w)).astype(np.uint8)
+    fly = _core.kitti_gt_counts(conf, rgb, tr33=tr, num_threads=1)
+    via = _core.kitti_gt_counts(conf, rgb, lookup=want, num_threads=1)
+    for a, b in zip(fly, via):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("shape,dtype", [((37, 53), np.uint8), ((37, 53, 3), np.uint8),
                                          ((37, 53), np.float32), ((37, 53, 2), np.float32),
                                          ((37, 53), np.bool_)])
