@@ -16,8 +16,8 @@
 // top_window >= 0, above the topmost point of the columns around a pixel
 // (so hull chords never invent depth above the top beam).
 //
-// The Delaunay triangulation is a sweep-hull construction with Lawson flips
-// on coordinates snapped to 1/1024 pixel, with exact integer predicates: it
+// The Delaunay triangulation is Guibas and Stolfi's divide and conquer on
+// coordinates snapped to 1/1024 pixel, with exact integer predicates: it
 // cannot loop or produce overlapping triangles, whatever the input.
 #pragma once
 #include <cstddef>
@@ -56,8 +56,11 @@ struct Triangulation {
   std::int64_t skipped = 0;
 };
 
-// Delaunay triangulation of the points (x[i], y[i]); 0 <= x, y < 2^25.
-Triangulation delaunay(const std::vector<std::int64_t>& x, const std::vector<std::int64_t>& y);
+// Delaunay triangulation of the points (x[i], y[i]); 0 <= x, y < 2^25. Runs
+// on two threads when num_threads allows (0 = OpenMP default), with the same
+// result as on one.
+Triangulation delaunay(const std::vector<std::int64_t>& x, const std::vector<std::int64_t>& y,
+                       int num_threads = 1);
 
 // Dense depth (H x W floats, row-major, 0 = invalid) from n points.
 DensifyStats densify(const double* u, const double* v, const double* z, std::size_t n,
