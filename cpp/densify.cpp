@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <initializer_list>
 #include <limits>
 #include <numeric>
 
@@ -47,8 +48,10 @@ inline bool in_circle(i64 ax, i64 ay, i64 bx, i64 by, i64 cx, i64 cy, i64 dx, i6
 }
 
 
-// floor(a / b) for b > 0.
-inline i64 floor_div(i64 a, i64 b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+// floor(a / kSub): an arithmetic shift, as kSub is a power of two.
+constexpr int kSubBits = 10;
+static_assert(kSub == i64{1} << kSubBits);
+inline i64 floor_sub(i64 a) { return a >> kSubBits; }
 
 struct Pt {
   i64 x, y;
@@ -98,6 +101,7 @@ class Builder {
       : m_(m), p_(pts), ids_(ids), cur_(begin), end_(end) {}
 
   bool overflow() const { return overflow_; }
+  int used_end() const { return cur_; }  // quad-edges [begin, used_end()) were handed out
   void adopt_free(const Builder& other) {
     free_.insert(free_.end(), other.free_.begin(), other.free_.end());
   }
@@ -283,30 +287,35 @@ class Builder {
 // Triangles (counter-clockwise, original point ids) and twins from the edge
 // store: each triangle is the left face of three edges, listed once from its
 // lowest edge, in store order (so the same for any thread count).
-Triangulation faces(const QuadEdges& m, const std::vector<Pt>& p, const std::vector<int>& ids) {
+Triangulation faces(const QuadEdges& m, const std::vector<Pt>& p, const std::vector<int>& ids,
+                    const std::pair<int, int> (&ranges)[2]) {
   Triangulation out;
-  const int ne = static_cast<int>(m.org.size());
   // Half-edge of each directed edge e (even) at e / 2; -2 = not yet walked.
-  std::vector<std::int32_t> slot(ne / 2, -2);
-  for (int e = 0; e < ne; e += 2) {
-    if (m.org[e] < 0 || slot[e / 2] != -2) continue;
-    // Each face is walked once, from its first edge in store order.
-    const int e1 = m.lnext(e), e2 = m.lnext(e1);
-    slot[e / 2] = slot[e1 / 2] = slot[e2 / 2] = -1;
-    if (m.lnext(e2) != e) continue;  // not a triangle: the outer face (or a chain)
-    const int a = m.org[e], b = m.org[e1], c = m.org[e2];
-    if (orient(p[a].x, p[a].y, p[b].x, p[b].y, p[c].x, p[c].y) <= 0) continue;  // the outer face
-    const int t = static_cast<int>(out.tri.size());
-    out.tri.push_back(ids[a]);
-    out.tri.push_back(ids[b]);
-    out.tri.push_back(ids[c]);
-    slot[e / 2] = t;
-    slot[e1 / 2] = t + 1;
-    slot[e2 / 2] = t + 2;
-  }
+  // Only the quad-edges handed out are looked at: the rest of the store is
+  // not initialised.
+  std::vector<std::int32_t> slot(m.org.size() / 2, -2);
+  for (const auto& [q0, q1] : ranges)
+    for (int e = 4 * q0; e < 4 * q1; e += 2) {
+      if (m.org[e] < 0 || slot[e / 2] != -2) continue;
+      // Each face is walked once, from its first edge met.
+      const int e1 = m.lnext(e), e2 = m.lnext(e1);
+      slot[e / 2] = slot[e1 / 2] = slot[e2 / 2] = -1;
+      if (m.lnext(e2) != e) continue;  // not a triangle: the outer face (or a chain)
+      const int a = m.org[e], b = m.org[e1], c = m.org[e2];
+      if (orient(p[a].x, p[a].y, p[b].x, p[b].y, p[c].x, p[c].y) <= 0) continue;  // the outer face
+      const int t = static_cast<int>(out.tri.size());
+      out.tri.push_back(ids[a]);
+      out.tri.push_back(ids[b]);
+      out.tri.push_back(ids[c]);
+      slot[e / 2] = t;
+      slot[e1 / 2] = t + 1;
+      slot[e2 / 2] = t + 2;
+    }
   out.opp.assign(out.tri.size(), -1);
-  for (int e = 0; e < ne; e += 2)
-    if (slot[e / 2] >= 0) out.opp[slot[e / 2]] = std::max(-1, slot[QuadEdges::sym(e) / 2]);
+  for (const auto& [q0, q1] : ranges)
+    for (int e = 4 * q0; e < 4 * q1; e += 2)
+      if (m.org[e] >= 0 && slot[e / 2] >= 0)
+        out.opp[slot[e / 2]] = std::max(-1, slot[QuadEdges::sym(e) / 2]);
   return out;
 }
 
@@ -325,9 +334,13 @@ Triangulation divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int nu
   // Live edges never exceed 3 n; deleted ones are recycled. A store that
   // still runs out (it has not happened) is doubled and the work redone.
   for (int half = 3 * (n / 2) + 64;; half *= 2) {
-    QuadEdges m;
-    m.next.assign(8 * static_cast<std::size_t>(half), 0);
-    m.org.assign(8 * static_cast<std::size_t>(half), -1);
+    // Reused between calls and not initialised: fresh pages of this size
+    // cost more than the triangulation's own writes to them.
+    thread_local QuadEdges m;
+    if (m.org.size() < 8 * static_cast<std::size_t>(half)) {
+      m.next.resize(8 * static_cast<std::size_t>(half));
+      m.org.resize(8 * static_cast<std::size_t>(half));
+    }
     Builder left(m, p.data(), ids.data(), 0, half), right(m, p.data(), ids.data(), half, 2 * half);
     int mid;
     const int axis = left.cut(0, n, mid);
@@ -348,7 +361,8 @@ Triangulation divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int nu
       left.adopt_free(right);
       left.join(l, r, axis);
       if (!left.overflow()) {
-        Triangulation t = faces(m, p, ids);
+        const std::pair<int, int> ranges[2] = {{0, left.used_end()}, {half, right.used_end()}};
+        Triangulation t = faces(m, p, ids, ranges);
         if (t.tri.empty()) t.skipped = n;  // all points collinear
         return t;
       }
@@ -364,13 +378,19 @@ struct Snapped {
   std::vector<int> row, col;
 };
 
-// One point per pixel (smallest z; ties: the first given), in row-major pixel order.
-// The grid is the image grown by `margin` pixels on every side: points just
-// outside the image still span triangles over its border pixels.
+// One point per pixel (smallest z; ties: the first given), in the order the
+// pixels were first hit. The grid is the image grown by `margin` pixels on
+// every side: points just outside the image still span triangles over its
+// border pixels. The grid of best points is kept per thread between calls
+// (all -1; only the touched entries are reset), so a call costs in the number
+// of points, not of pixels.
 Snapped reduce_points(const double* u, const double* v, const double* z, std::size_t n, int height,
                       int width, int margin, DensifyStats& st) {
   const int gw = width + 2 * margin, gh = height + 2 * margin;
-  std::vector<std::int32_t> best(static_cast<std::size_t>(gh) * gw, -1);
+  thread_local std::vector<std::int32_t> best;
+  if (best.size() < static_cast<std::size_t>(gh) * gw) best.assign(static_cast<std::size_t>(gh) * gw, -1);
+  std::vector<std::int32_t> touched;
+  touched.reserve(n);
   for (std::size_t i = 0; i < n; ++i) {
     if (!std::isfinite(u[i]) || !std::isfinite(v[i]) || !std::isfinite(z[i]) || !(z[i] > 1e-6) || !(z[i] < 1e6)) {
       ++st.points_invalid;
@@ -382,31 +402,32 @@ Snapped reduce_points(const double* u, const double* v, const double* z, std::si
       continue;
     }
     // tu, tv >= 0 here, so truncation is floor.
-    const std::size_t pix = static_cast<std::size_t>(tv) * gw + static_cast<std::size_t>(tu);
+    const std::int32_t pix = static_cast<std::int32_t>(tv) * gw + static_cast<std::int32_t>(tu);
     const std::int32_t cur = best[pix];
-    if (cur < 0) ++st.points_unique;
+    if (cur < 0) touched.push_back(pix);
     if (cur < 0 || z[i] < z[cur]) best[pix] = static_cast<std::int32_t>(i);
   }
+  st.points_unique = static_cast<i64>(touched.size());
   Snapped s;
-  const std::size_t m = static_cast<std::size_t>(st.points_unique);
-  s.x.reserve(m); s.y.reserve(m); s.z.reserve(m); s.row.reserve(m); s.col.reserve(m);
-  for (std::size_t pix = 0; pix < best.size(); ++pix) {
-    const std::int32_t i = best[pix];
-    if (i < 0) continue;
+  const std::size_t m = touched.size();
+  s.x.resize(m); s.y.resize(m); s.z.resize(m); s.row.resize(m); s.col.resize(m);
+  for (std::size_t k = 0; k < m; ++k) {
+    const std::int32_t pix = touched[k], i = best[pix];
+    best[pix] = -1;
     // floor of the same (u + 0.5) that chose the pixel: the snapped point
     // stays inside its pixel, so no two points coincide.
-    s.x.push_back(static_cast<i64>((u[i] + (0.5 + margin)) * kSub));   // >= 0: truncation is floor
-    s.y.push_back(static_cast<i64>((v[i] + (0.5 + margin)) * kSub));
-    s.z.push_back(z[i]);
-    s.row.push_back(static_cast<int>(pix / gw));   // grid rows/columns: image ones + margin
-    s.col.push_back(static_cast<int>(pix % gw));
+    s.x[k] = static_cast<i64>((u[i] + (0.5 + margin)) * kSub);   // >= 0: truncation is floor
+    s.y[k] = static_cast<i64>((v[i] + (0.5 + margin)) * kSub);
+    s.z[k] = z[i];
+    s.row[k] = pix / gw;   // grid rows/columns: image ones + margin
+    s.col[k] = pix % gw;
   }
   return s;
 }
 
-// The Delaunay triangulation of reduced points. They come in pixel order, so
-// points of equal x are already in y order, and a stable radix sort on x
-// alone gives the (x, y) order the divide and conquer needs.
+// The Delaunay triangulation of the reduced points: a stable radix sort by x,
+// then runs of equal x (rare: x is in 1/1024 pixel) put in y order, give the
+// (x, y) order the divide and conquer needs.
 Triangulation delaunay_snapped(const Snapped& s, int num_threads) {
   const int n = static_cast<int>(s.x.size());
   std::vector<int> order(n), other(n);
@@ -421,6 +442,9 @@ Triangulation delaunay_snapped(const Snapped& s, int num_threads) {
     for (const int i : order) other[count[(s.x[i] >> shift) & (kBuckets - 1)]++] = i;
     order.swap(other);
   }
+  for (int i = 1; i < n; ++i)
+    for (int j = i; j > 0 && s.x[order[j]] == s.x[order[j - 1]] && s.y[order[j]] < s.y[order[j - 1]]; --j)
+      std::swap(order[j], order[j - 1]);
   std::vector<Pt> p(n);
   for (int k = 0; k < n; ++k) p[k] = {s.x[order[k]], s.y[order[k]]};
   return divide_and_conquer(std::move(p), std::move(order), num_threads);
@@ -565,10 +589,10 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
       y0 = std::min(Y[e0], Y[e1]); y1 = std::max(Y[e0], Y[e1]);
     }
     // Image pixel (r, c) has its centre at ((c + M) * kSub + kHalf, (r + M) * kSub + kHalf).
-    const int r0 = static_cast<int>(std::max<i64>(0, -floor_div(-(y0 - kHalf), kSub) - M));
-    const int r1 = static_cast<int>(std::min<i64>(height - 1, floor_div(y1 - kHalf, kSub) - M));
-    const int c0 = static_cast<int>(std::max<i64>(0, -floor_div(-(x0 - kHalf), kSub) - M));
-    const int c1 = static_cast<int>(std::min<i64>(width - 1, floor_div(x1 - kHalf, kSub) - M));
+    const int r0 = static_cast<int>(std::max<i64>(0, -floor_sub(-(y0 - kHalf)) - M));
+    const int r1 = static_cast<int>(std::min<i64>(height - 1, floor_sub(y1 - kHalf) - M));
+    const int c0 = static_cast<int>(std::max<i64>(0, -floor_sub(-(x0 - kHalf)) - M));
+    const int c1 = static_cast<int>(std::min<i64>(width - 1, floor_sub(x1 - kHalf) - M));
     if (r0 > r1 || c0 > c1) return;
     // Edge functions of the weights of a (edge b->c), b (c->a), c (a->b),
     // biased by -1 where the edge is not owned, so "inside" is ">= 0".
