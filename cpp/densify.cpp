@@ -6,6 +6,10 @@
 #include <limits>
 #include <numeric>
 
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
+
 #include "parallel.hpp"
 
 namespace sneroadseg {
@@ -466,6 +470,60 @@ void adjacency(const std::vector<std::int32_t>& tri, int n, std::vector<int>& st
   }
 }
 
+
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(SNEROADSEG_NO_CLONES)
+#define SNEROADSEG_RASTER_AVX2 1
+
+bool cpu_has_avx2() {
+  static const bool has = __builtin_cpu_supports("avx2");
+  return has;
+}
+
+// The pixel loop of one triangle, 4 columns at a time. The edge functions
+// are integers below 2^53 (the caller checks the coordinate range), so they
+// are exact in float64, and the interpolation is the scalar loop's, operation
+// for operation: the same bits. A masked store writes only the centres inside
+// (and at or below the top clip), so threads never touch each other's pixels.
+//   w*0: unbiased edge functions at (c0, r0); s*x, s*y: their steps;
+//   t*: 0, or 1 where the edge is not owned (inside is w >= t);
+//   z*: vertex depth / area.
+__attribute__((target("avx2"))) void raster_rows_avx2(
+    float* out, int width, const int* top, int r0, int r1, int c0, int c1, double wa0, double wb0,
+    double wc0, double sxa, double sxb, double sxc, double sya, double syb, double syc, double ta,
+    double tb, double tc, double za, double zb, double zc) {
+  const __m256d lane = _mm256_set_pd(3, 2, 1, 0);
+  const __m256d dxa = _mm256_mul_pd(lane, _mm256_set1_pd(sxa));
+  const __m256d dxb = _mm256_mul_pd(lane, _mm256_set1_pd(sxb));
+  const __m256d dxc = _mm256_mul_pd(lane, _mm256_set1_pd(sxc));
+  const __m256d vta = _mm256_set1_pd(ta), vtb = _mm256_set1_pd(tb), vtc = _mm256_set1_pd(tc);
+  const __m256d vza = _mm256_set1_pd(za), vzb = _mm256_set1_pd(zb), vzc = _mm256_set1_pd(zc);
+  const __m128i lane32 = _mm_set_epi32(3, 2, 1, 0);
+  for (int c = c0; c <= c1; c += 4) {
+    // Lanes past c1 are masked off.
+    const __m128i in_box = _mm_cmpgt_epi32(_mm_set1_epi32(c1 - c + 1), lane32);
+    const __m128i tops = _mm_loadu_si128(reinterpret_cast<const __m128i*>(top + c));
+    const double k = c - c0;
+    double wa = wa0 + k * sxa, wb = wb0 + k * sxb, wc = wc0 + k * sxc;  // exact: integers < 2^53
+    for (int r = r0; r <= r1; ++r, wa += sya, wb += syb, wc += syc) {
+      const __m256d va = _mm256_add_pd(_mm256_set1_pd(wa), dxa);
+      const __m256d vb = _mm256_add_pd(_mm256_set1_pd(wb), dxb);
+      const __m256d vc = _mm256_add_pd(_mm256_set1_pd(wc), dxc);
+      const __m256d inside = _mm256_and_pd(
+          _mm256_and_pd(_mm256_cmp_pd(va, vta, _CMP_GE_OQ), _mm256_cmp_pd(vb, vtb, _CMP_GE_OQ)),
+          _mm256_cmp_pd(vc, vtc, _CMP_GE_OQ));
+      // 64-bit lane masks to 32-bit ones.
+      const __m128i in32 = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(
+          _mm256_castpd_si256(inside), _mm256_set_epi32(7, 5, 3, 1, 6, 4, 2, 0)));
+      const __m128i below_top = _mm_cmpgt_epi32(_mm_set1_epi32(r + 1), tops);  // r >= top[c]
+      const __m128i mask = _mm_and_si128(_mm_and_si128(in32, in_box), below_top);
+      if (_mm_testz_si128(mask, mask)) continue;
+      const __m256d value = _mm256_add_pd(
+          _mm256_add_pd(_mm256_mul_pd(va, vza), _mm256_mul_pd(vb, vzb)), _mm256_mul_pd(vc, vzc));
+      _mm_maskstore_ps(out + static_cast<std::size_t>(r) * width + c, mask, _mm256_cvtpd_ps(value));
+    }
+  }
+}
+#endif
 }  // namespace
 
 Triangulation delaunay(const std::vector<std::int64_t>& x, const std::vector<std::int64_t>& y,
@@ -511,7 +569,7 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
 
   // Top clip: the highest (smallest) row holding a point in each column,
   // then its minimum over +-top_window columns.
-  std::vector<int> top(width, 0);   // first image row kept in each column
+  std::vector<int> top(width + 4, 0);   // first image row kept in each column (+4: vector loads)
   if (opt.top_window >= 0) {
     const int gw = width + 2 * M;
     std::vector<int> col_top(gw, height + 2 * M);   // in grid rows
@@ -532,6 +590,13 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const std::int32_t* T = tr.tri.data();
   const std::int32_t* O = tr.opp.data();
   const int* TOP = top.data();
+  // The vector pixel loop needs edge functions exact in float64: products of
+  // coordinate differences below 2^26 are below 2^52.
+#ifdef SNEROADSEG_RASTER_AVX2
+  const bool vector_raster = !nearest && cpu_has_avx2() &&
+                             (static_cast<i64>(width) + 2 * M + 2) * kSub < (i64{1} << 25) &&
+                             (static_cast<i64>(height) + 2 * M + 2) * kSub < (i64{1} << 25);
+#endif
 
   auto keep = [&](int t) {
     if (!edge_filter) return true;
@@ -607,6 +672,16 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
     const i64 sya = (cx - bx) * kSub, syb = (ax - cx) * kSub, syc = (bx - ax) * kSub;
     const double inv = 1.0 / static_cast<double>(area);
     const double za = Z[ia] * inv, zb = Z[ib] * inv, zc = Z[ic] * inv;
+#ifdef SNEROADSEG_RASTER_AVX2
+    if (vector_raster && hull_edge < 0) {
+      raster_rows_avx2(out, width, TOP, r0, r1, c0, c1, static_cast<double>(ra),
+                       static_cast<double>(rb), static_cast<double>(rc), static_cast<double>(sxa),
+                       static_cast<double>(sxb), static_cast<double>(sxc), static_cast<double>(sya),
+                       static_cast<double>(syb), static_cast<double>(syc), static_cast<double>(-ba),
+                       static_cast<double>(-bb), static_cast<double>(-bc), za, zb, zc);
+      return;
+    }
+#endif
     for (int r = r0; r <= r1; ++r, ra += sya, rb += syb, rc += syc) {
       float* row = out + static_cast<std::size_t>(r) * width;
       i64 ea = ra + ba, eb = rb + bb, ec = rc + bc;
