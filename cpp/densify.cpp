@@ -382,19 +382,33 @@ struct Snapped {
   std::vector<int> row, col;
 };
 
-// One point per pixel (smallest z; ties: the first given), in the order the
-// pixels were first hit. The grid is the image grown by `margin` pixels on
-// every side: points just outside the image still span triangles over its
-// border pixels. The grid of best points is kept per thread between calls
-// (all -1; only the touched entries are reset), so a call costs in the number
-// of points, not of pixels.
+// Stable radix sort of ids by key (non-negative, below 2^31), 11 bits a pass.
+void radix_sort(std::vector<std::int32_t>& ids, const std::vector<std::int32_t>& key) {
+  std::vector<std::int32_t> other(ids.size());
+  std::int32_t kmax = 0;
+  for (const std::int32_t k : key) kmax = std::max(kmax, k);
+  constexpr int kBits = 11, kBuckets = 1 << kBits;
+  for (int shift = 0; (kmax >> shift) > 0; shift += kBits) {
+    std::vector<int> count(kBuckets + 1, 0);
+    for (const std::int32_t i : ids) ++count[((key[i] >> shift) & (kBuckets - 1)) + 1];
+    for (int b = 0; b < kBuckets; ++b) count[b + 1] += count[b];
+    for (const std::int32_t i : ids) other[count[(key[i] >> shift) & (kBuckets - 1)]++] = i;
+    ids.swap(other);
+  }
+}
+
+// One point per pixel (smallest z; ties: the first given), in row-major pixel
+// order. The grid is the image grown by `margin` pixels on every side: points
+// just outside the image still span triangles over its border pixels. The
+// points are radix-sorted by pixel rather than dropped into a per-pixel grid:
+// the work and memory follow the number of points, not of pixels, and a
+// call that finds its caches cold (the usual case in a pipeline) does not
+// pay a cache miss per point.
 Snapped reduce_points(const double* u, const double* v, const double* z, std::size_t n, int height,
                       int width, int margin, DensifyStats& st) {
   const int gw = width + 2 * margin, gh = height + 2 * margin;
-  thread_local std::vector<std::int32_t> best;
-  if (best.size() < static_cast<std::size_t>(gh) * gw) best.assign(static_cast<std::size_t>(gh) * gw, -1);
-  std::vector<std::int32_t> touched;
-  touched.reserve(n);
+  std::vector<std::int32_t> pix(n), ids;
+  ids.reserve(n);
   for (std::size_t i = 0; i < n; ++i) {
     if (!std::isfinite(u[i]) || !std::isfinite(v[i]) || !std::isfinite(z[i]) || !(z[i] > 1e-6) || !(z[i] < 1e6)) {
       ++st.points_invalid;
@@ -406,26 +420,28 @@ Snapped reduce_points(const double* u, const double* v, const double* z, std::si
       continue;
     }
     // tu, tv >= 0 here, so truncation is floor.
-    const std::int32_t pix = static_cast<std::int32_t>(tv) * gw + static_cast<std::int32_t>(tu);
-    const std::int32_t cur = best[pix];
-    if (cur < 0) touched.push_back(pix);
-    if (cur < 0 || z[i] < z[cur]) best[pix] = static_cast<std::int32_t>(i);
+    pix[i] = static_cast<std::int32_t>(tv) * gw + static_cast<std::int32_t>(tu);
+    ids.push_back(static_cast<std::int32_t>(i));
   }
-  st.points_unique = static_cast<i64>(touched.size());
+  radix_sort(ids, pix);
   Snapped s;
-  const std::size_t m = touched.size();
-  s.x.resize(m); s.y.resize(m); s.z.resize(m); s.row.resize(m); s.col.resize(m);
-  for (std::size_t k = 0; k < m; ++k) {
-    const std::int32_t pix = touched[k], i = best[pix];
-    best[pix] = -1;
+  s.x.reserve(ids.size()); s.y.reserve(ids.size()); s.z.reserve(ids.size());
+  s.row.reserve(ids.size()); s.col.reserve(ids.size());
+  for (std::size_t a = 0; a < ids.size();) {
+    std::size_t b = a + 1;
+    std::int32_t i = ids[a];
+    for (; b < ids.size() && pix[ids[b]] == pix[ids[a]]; ++b)
+      if (z[ids[b]] < z[i]) i = ids[b];  // stable sort: earlier points first, so ties keep the first
     // floor of the same (u + 0.5) that chose the pixel: the snapped point
     // stays inside its pixel, so no two points coincide.
-    s.x[k] = static_cast<i64>((u[i] + (0.5 + margin)) * kSub);   // >= 0: truncation is floor
-    s.y[k] = static_cast<i64>((v[i] + (0.5 + margin)) * kSub);
-    s.z[k] = z[i];
-    s.row[k] = pix / gw;   // grid rows/columns: image ones + margin
-    s.col[k] = pix % gw;
+    s.x.push_back(static_cast<i64>((u[i] + (0.5 + margin)) * kSub));   // >= 0: truncation is floor
+    s.y.push_back(static_cast<i64>((v[i] + (0.5 + margin)) * kSub));
+    s.z.push_back(z[i]);
+    s.row.push_back(pix[i] / gw);   // grid rows/columns: image ones + margin
+    s.col.push_back(pix[i] % gw);
+    a = b;
   }
+  st.points_unique = static_cast<i64>(s.x.size());
   return s;
 }
 
