@@ -70,7 +70,7 @@ inline bool before(const Pt& a, const Pt& b, int axis) {
 
 // Quad-edge store (Guibas & Stolfi): edge e = 4 q + r, r = 0 and 2 the two
 // directions of an undirected edge, 1 and 3 its duals. next[e] is Onext(e);
-// org[e] (r even) a vertex, or -1 once the edge is deleted.
+// org[e / 2] (e primal, r even) its origin vertex, or -1 once the edge is deleted.
 struct QuadEdges {
   std::vector<int> next, org;
   static int rot(int e) { return (e & ~3) | ((e + 1) & 3); }
@@ -80,8 +80,8 @@ struct QuadEdges {
   int oprev(int e) const { return rot(next[rot(e)]); }
   int lnext(int e) const { return rot(next[irot(e)]); }
   int rprev(int e) const { return next[sym(e)]; }
-  int o(int e) const { return org[e]; }
-  int d(int e) const { return org[sym(e)]; }
+  int o(int e) const { return org[e >> 1]; }
+  int d(int e) const { return org[sym(e) >> 1]; }
   void splice(int a, int b) {
     const int al = rot(next[a]), be = rot(next[b]);
     std::swap(next[a], next[b]);
@@ -193,8 +193,8 @@ class Builder {
     m_.next[q + 1] = q + 3;
     m_.next[q + 2] = q + 2;
     m_.next[q + 3] = q + 1;
-    m_.org[q] = a;
-    m_.org[q + 2] = b;
+    m_.org[q >> 1] = a;
+    m_.org[(q + 2) >> 1] = b;
     return q;
   }
   int connect(int a, int b) {
@@ -207,7 +207,7 @@ class Builder {
   void remove(int e) {
     m_.splice(e, m_.oprev(e));
     m_.splice(QuadEdges::sym(e), m_.oprev(QuadEdges::sym(e)));
-    m_.org[e] = m_.org[QuadEdges::sym(e)] = -1;
+    m_.org[e >> 1] = m_.org[QuadEdges::sym(e) >> 1] = -1;
     free_.push_back(e & ~3);
   }
 
@@ -291,35 +291,41 @@ class Builder {
 // Triangles (counter-clockwise, original point ids) and twins from the edge
 // store: each triangle is the left face of three edges, listed once from its
 // lowest edge, in store order (so the same for any thread count).
-Triangulation faces(const QuadEdges& m, const std::vector<Pt>& p, const std::vector<int>& ids,
+Triangulation faces(const QuadEdges& m, const std::vector<int>& ids, int hull,
                     const std::pair<int, int> (&ranges)[2]) {
   Triangulation out;
-  // Half-edge of each directed edge e (even) at e / 2; -2 = not yet walked.
-  // Only the quad-edges handed out are looked at: the rest of the store is
-  // not initialised.
-  std::vector<std::int32_t> slot(m.org.size() / 2, -2);
+  // Half-edge of each directed edge e (primal) at e / 2: -2 = not met yet,
+  // -1 = on the outer face. Only the quad-edges handed out are looked at:
+  // the rest of the store is not initialised.
+  std::vector<std::int32_t> slot(m.next.size() / 2, -2);
+  out.tri.reserve(6 * ids.size());
+  out.opp.reserve(6 * ids.size());
+  // The outer face first (hull has it on its left); every other face of a
+  // triangulation is a triangle.
+  int e = hull;
+  do {
+    slot[e / 2] = -1;
+    e = m.lnext(e);
+  } while (e != hull);
   for (const auto& [q0, q1] : ranges)
-    for (int e = 4 * q0; e < 4 * q1; e += 2) {
-      if (m.org[e] < 0 || slot[e / 2] != -2) continue;
-      // Each face is walked once, from its first edge met.
-      const int e1 = m.lnext(e), e2 = m.lnext(e1);
-      slot[e / 2] = slot[e1 / 2] = slot[e2 / 2] = -1;
-      if (m.lnext(e2) != e) continue;  // not a triangle: the outer face (or a chain)
-      const int a = m.org[e], b = m.org[e1], c = m.org[e2];
-      if (orient(p[a].x, p[a].y, p[b].x, p[b].y, p[c].x, p[c].y) <= 0) continue;  // the outer face
+    for (int f = 4 * q0; f < 4 * q1; f += 2) {
+      if (m.o(f) < 0 || slot[f / 2] != -2) continue;
+      const int es[3] = {f, m.lnext(f), m.lnext(m.lnext(f))};
       const int t = static_cast<int>(out.tri.size());
-      out.tri.push_back(ids[a]);
-      out.tri.push_back(ids[b]);
-      out.tri.push_back(ids[c]);
-      slot[e / 2] = t;
-      slot[e1 / 2] = t + 1;
-      slot[e2 / 2] = t + 2;
+      for (int j = 0; j < 3; ++j) {
+        out.tri.push_back(ids[m.o(es[j])]);
+        out.opp.push_back(-1);
+        slot[es[j] / 2] = t + j;
+      }
+      // Twins met earlier are linked now, the others when their face comes.
+      for (int j = 0; j < 3; ++j) {
+        const int twin = slot[QuadEdges::sym(es[j]) / 2];
+        if (twin >= 0) {
+          out.opp[t + j] = twin;
+          out.opp[twin] = t + j;
+        }
+      }
     }
-  out.opp.assign(out.tri.size(), -1);
-  for (const auto& [q0, q1] : ranges)
-    for (int e = 4 * q0; e < 4 * q1; e += 2)
-      if (m.org[e] >= 0 && slot[e / 2] >= 0)
-        out.opp[slot[e / 2]] = std::max(-1, slot[QuadEdges::sym(e) / 2]);
   return out;
 }
 
@@ -341,9 +347,9 @@ Triangulation divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int nu
     // Reused between calls and not initialised: fresh pages of this size
     // cost more than the triangulation's own writes to them.
     thread_local QuadEdges m;
-    if (m.org.size() < 8 * static_cast<std::size_t>(half)) {
+    if (m.next.size() < 8 * static_cast<std::size_t>(half)) {
       m.next.resize(8 * static_cast<std::size_t>(half));
-      m.org.resize(8 * static_cast<std::size_t>(half));
+      m.org.resize(4 * static_cast<std::size_t>(half));
     }
     Builder left(m, p.data(), ids.data(), 0, half), right(m, p.data(), ids.data(), half, 2 * half);
     int mid;
@@ -363,10 +369,10 @@ Triangulation divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int nu
     }
     if (!left.overflow() && !right.overflow()) {
       left.adopt_free(right);
-      left.join(l, r, axis);
+      const int hull = left.join(l, r, axis);
       if (!left.overflow()) {
         const std::pair<int, int> ranges[2] = {{0, left.used_end()}, {half, right.used_end()}};
-        Triangulation t = faces(m, p, ids, ranges);
+        Triangulation t = faces(m, ids, hull, ranges);
         if (t.tri.empty()) t.skipped = n;  // all points collinear
         return t;
       }
@@ -569,8 +575,6 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
                      int width, const DensifyOptions& opt, float* out) {
   DensifyStats st;
   st.points_in = static_cast<i64>(n);
-  const std::size_t npix = static_cast<std::size_t>(height) * width;
-  std::fill(out, out + npix, 0.0f);
   const int M = opt.margin;
   Snapped s = reduce_points(u, v, z, n, height, width, M, st);
   const int np = static_cast<int>(s.z.size());
@@ -714,11 +718,19 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   };
 
   i64 kept = 0;
-#pragma omp parallel for schedule(dynamic, 256) reduction(+ : kept) num_threads(resolve_threads(opt.num_threads))
-  for (int t = 0; t < ntri; ++t) {
-    if (!keep(t)) continue;
-    ++kept;
-    raster(t, -1);
+  // One team: the map is cleared (a fresh array: its page faults are shared
+  // out too), then the triangles are drawn.
+#pragma omp parallel num_threads(resolve_threads(opt.num_threads))
+  {
+#pragma omp for schedule(static)
+    for (int r = 0; r < height; ++r)
+      std::fill(out + static_cast<std::size_t>(r) * width, out + static_cast<std::size_t>(r + 1) * width, 0.0f);
+#pragma omp for schedule(dynamic, 256) reduction(+ : kept)
+    for (int t = 0; t < ntri; ++t) {
+      if (!keep(t)) continue;
+      ++kept;
+      raster(t, -1);
+    }
   }
   st.triangles_kept = kept;
   // Centres exactly on the hull belong to the hull's triangles (as in
