@@ -1,6 +1,7 @@
 #include "densify.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <initializer_list>
 #include <limits>
@@ -11,6 +12,7 @@
 #endif
 
 #include "parallel.hpp"
+#include "workers.hpp"
 
 namespace sneroadseg {
 namespace depth {
@@ -288,32 +290,50 @@ class Builder {
   }
 };
 
+// A finished triangulation, still as quad-edges: where the store's edges
+// are, one hull edge (outer face on its left), and the point ids.
+struct Mesh {
+  const QuadEdges* m = nullptr;
+  std::vector<int> ids;
+  int hull = -1;
+  std::pair<int, int> ranges[2] = {{0, 0}, {0, 0}};  // quad-edges handed out
+};
+
 // Triangles (counter-clockwise, original point ids) and twins from the edge
-// store: each triangle is the left face of three edges, listed once from its
-// lowest edge, in store order (so the same for any thread count).
-Triangulation faces(const QuadEdges& m, const std::vector<int>& ids, int hull,
-                    const std::pair<int, int> (&ranges)[2]) {
-  Triangulation out;
+// store: each face but the outer one is a triangle, listed once from the
+// first of its edges met in store order (so the same for any thread count).
+// With `published`, the number of triangles whose vertices are written is
+// stored (release) every so often, so that another thread can draw them
+// while the rest are found.
+void faces(const Mesh& mesh, Triangulation& out, std::atomic<int>* published = nullptr) {
+  const QuadEdges& m = *mesh.m;
   // Half-edge of each directed edge e (primal) at e / 2: -2 = not met yet,
   // -1 = on the outer face. Only the quad-edges handed out are looked at:
   // the rest of the store is not initialised.
   std::vector<std::int32_t> slot(m.next.size() / 2, -2);
-  out.tri.reserve(6 * ids.size());
-  out.opp.reserve(6 * ids.size());
-  // The outer face first (hull has it on its left); every other face of a
-  // triangulation is a triangle.
-  int e = hull;
+  // Capacity for every triangle (at most 2 n): the arrays never move, which
+  // a thread reading them meanwhile relies on.
+  out.tri.clear();
+  out.opp.clear();
+  out.tri.reserve(6 * mesh.ids.size() + 3);
+  out.opp.reserve(6 * mesh.ids.size() + 3);
+  if (mesh.hull < 0) {
+    if (published) published->store(0, std::memory_order_release);
+    return;
+  }
+  int e = mesh.hull;
   do {
     slot[e / 2] = -1;
     e = m.lnext(e);
-  } while (e != hull);
-  for (const auto& [q0, q1] : ranges)
+  } while (e != mesh.hull);
+  int since = 0;
+  for (const auto& [q0, q1] : mesh.ranges)
     for (int f = 4 * q0; f < 4 * q1; f += 2) {
       if (m.o(f) < 0 || slot[f / 2] != -2) continue;
       const int es[3] = {f, m.lnext(f), m.lnext(m.lnext(f))};
       const int t = static_cast<int>(out.tri.size());
       for (int j = 0; j < 3; ++j) {
-        out.tri.push_back(ids[m.o(es[j])]);
+        out.tri.push_back(mesh.ids[m.o(es[j])]);
         out.opp.push_back(-1);
         slot[es[j] / 2] = t + j;
       }
@@ -325,18 +345,25 @@ Triangulation faces(const QuadEdges& m, const std::vector<int>& ids, int hull,
           out.opp[twin] = t + j;
         }
       }
+      if (published && ++since == 64) {
+        since = 0;
+        published->store(t / 3 + 1, std::memory_order_release);
+      }
     }
-  return out;
+  if (published) published->store(static_cast<int>(out.tri.size() / 3), std::memory_order_release);
 }
 
-// Delaunay triangulation of distinct points sorted by (x, y); the two top
-// halves run on two threads when num_threads allows, with the same result.
-Triangulation divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int num_threads) {
+// Delaunay triangulation of distinct points sorted by (x, y), as quad-edges;
+// the two top halves run on two threads when num_threads allows, with the
+// same result. The store is per thread and reused by the next call.
+Mesh divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int num_threads) {
   const int n = static_cast<int>(p.size());
-  Triangulation none;
+  thread_local QuadEdges m;
+  Mesh mesh;
+  mesh.m = &m;
   if (n < 3) {
-    none.skipped = n;
-    return none;
+    mesh.ids = std::move(ids);
+    return mesh;
   }
   const std::vector<Pt> p0 = p;
   const std::vector<int> ids0 = ids;
@@ -344,9 +371,8 @@ Triangulation divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int nu
   // Live edges never exceed 3 n; deleted ones are recycled. A store that
   // still runs out (it has not happened) is doubled and the work redone.
   for (int half = 3 * (n / 2) + 64;; half *= 2) {
-    // Reused between calls and not initialised: fresh pages of this size
-    // cost more than the triangulation's own writes to them.
-    thread_local QuadEdges m;
+    // Not initialised: fresh pages of this size cost more than the
+    // triangulation's own writes to them.
     if (m.next.size() < 8 * static_cast<std::size_t>(half)) {
       m.next.resize(8 * static_cast<std::size_t>(half));
       m.org.resize(4 * static_cast<std::size_t>(half));
@@ -355,32 +381,28 @@ Triangulation divide_and_conquer(std::vector<Pt> p, std::vector<int> ids, int nu
     int mid;
     const int axis = left.cut(0, n, mid);
     int l = 0, r = 0;
-    if (two) {
-#pragma omp parallel sections num_threads(2)
-      {
-#pragma omp section
+    share_jobs(2, two ? 2 : 1, [&](int k) {
+      if (k == 0)
         l = left.build(0, mid);
-#pragma omp section
+      else
         r = right.build(mid, n);
-      }
-    } else {
-      l = left.build(0, mid);
-      r = right.build(mid, n);
-    }
+    });
     if (!left.overflow() && !right.overflow()) {
       left.adopt_free(right);
       const int hull = left.join(l, r, axis);
       if (!left.overflow()) {
-        const std::pair<int, int> ranges[2] = {{0, left.used_end()}, {half, right.used_end()}};
-        Triangulation t = faces(m, ids, hull, ranges);
-        if (t.tri.empty()) t.skipped = n;  // all points collinear
-        return t;
+        mesh.hull = hull;
+        mesh.ranges[0] = {0, left.used_end()};
+        mesh.ranges[1] = {half, right.used_end()};
+        mesh.ids = std::move(ids);
+        return mesh;
       }
     }
     p = p0;
     ids = ids0;
   }
 }
+
 
 struct Snapped {
   std::vector<i64> x, y;   // snapped coordinates, (u + 0.5) * kSub
@@ -451,10 +473,10 @@ Snapped reduce_points(const double* u, const double* v, const double* z, std::si
   return s;
 }
 
-// The Delaunay triangulation of the reduced points: a stable radix sort by x,
+// The Delaunay triangulation (as quad-edges) of the reduced points: a stable radix sort by x,
 // then runs of equal x (rare: x is in 1/1024 pixel) put in y order, give the
 // (x, y) order the divide and conquer needs.
-Triangulation delaunay_snapped(const Snapped& s, int num_threads) {
+Mesh delaunay_snapped(const Snapped& s, int num_threads) {
   const int n = static_cast<int>(s.x.size());
   std::vector<int> order(n), other(n);
   std::iota(order.begin(), order.end(), 0);
@@ -566,8 +588,9 @@ Triangulation delaunay(const std::vector<std::int64_t>& x, const std::vector<std
     ids.push_back(i);
   }
   const std::int64_t duplicates = n - static_cast<std::int64_t>(p.size());
-  Triangulation t = divide_and_conquer(std::move(p), std::move(ids), num_threads);
-  t.skipped = t.tri.empty() ? n : duplicates;
+  Triangulation t;
+  faces(divide_and_conquer(std::move(p), std::move(ids), num_threads), t);
+  t.skipped = t.tri.empty() ? n : duplicates;  // no triangle: all points collinear
   return t;
 }
 
@@ -578,13 +601,18 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const int M = opt.margin;
   Snapped s = reduce_points(u, v, z, n, height, width, M, st);
   const int np = static_cast<int>(s.z.size());
-  Triangulation tr = delaunay_snapped(s, opt.num_threads);
-  st.points_skipped = tr.skipped;
-  const int ntri = static_cast<int>(tr.tri.size() / 3);
-  st.triangles = ntri;
+  const Mesh mesh = delaunay_snapped(s, opt.num_threads);
+  const bool nearest = opt.method == DensifyMethod::Nearest;
+  const int threads = resolve_threads(opt.num_threads);
+  // With two threads or more, linear: one thread lists the triangles while
+  // the others already draw those listed (see the raster pass below).
+  const bool stream = !nearest && threads >= 2;
+  Triangulation tr;
+  tr.tri.reserve(6 * static_cast<std::size_t>(np) + 3);  // faces() keeps this capacity
+  tr.opp.reserve(6 * static_cast<std::size_t>(np) + 3);
+  if (!stream) faces(mesh, tr);
 
   std::vector<int> adj_start, adj;
-  const bool nearest = opt.method == DensifyMethod::Nearest;
   if (nearest) adjacency(tr.tri, np, adj_start, adj);
 
   // Top clip: the highest (smallest) row holding a point in each column,
@@ -717,22 +745,64 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
     }
   };
 
-  i64 kept = 0;
-  // One team: the map is cleared (a fresh array: its page faults are shared
-  // out too), then the triangles are drawn.
-#pragma omp parallel num_threads(resolve_threads(opt.num_threads))
-  {
-#pragma omp for schedule(static)
-    for (int r = 0; r < height; ++r)
-      std::fill(out + static_cast<std::size_t>(r) * width, out + static_cast<std::size_t>(r + 1) * width, 0.0f);
-#pragma omp for schedule(dynamic, 256) reduction(+ : kept)
-    for (int t = 0; t < ntri; ++t) {
+  // Jobs, claimed in this order by this thread and any helper that is
+  // running (workers.hpp): clearing bands of the map (a fresh array: its page
+  // faults are shared out too), listing the triangles when streaming (the
+  // count of those ready is published as it grows), then drawing chunks of
+  // triangles, each after the map is clear and its triangles are listed.
+  // Each pixel centre belongs to one triangle, so which thread draws which
+  // chunk does not change the map.
+  constexpr int kBands = 8, kChunk = 256;
+  std::atomic<int> published{0}, cleared{0};
+  std::atomic<bool> listed{false};
+  std::atomic<i64> kept{0};
+  if (!stream) {
+    published.store(static_cast<int>(tr.tri.size() / 3));
+    listed.store(true);
+  }
+  const int max_tri = stream ? 2 * np + 1 : static_cast<int>(tr.tri.size() / 3);
+  const int chunks = (max_tri + kChunk - 1) / kChunk;
+  auto spin = [] {
+#if defined(__x86_64__)
+    __builtin_ia32_pause();
+#endif
+  };
+  const int first_chunk = kBands + (stream ? 1 : 0);
+  share_jobs(first_chunk + chunks, threads, [&](int k) {
+    if (k < kBands) {
+      const std::size_t r0 = static_cast<std::size_t>(height) * k / kBands;
+      const std::size_t r1 = static_cast<std::size_t>(height) * (k + 1) / kBands;
+      std::fill(out + r0 * width, out + r1 * width, 0.0f);
+      cleared.fetch_add(1, std::memory_order_acq_rel);
+      return;
+    }
+    if (k < first_chunk) {
+      faces(mesh, tr, &published);
+      listed.store(true, std::memory_order_release);
+      return;
+    }
+    // Claimed after every earlier job was: the waits below end.
+    while (cleared.load(std::memory_order_acquire) < kBands) spin();
+    const int c = (k - first_chunk) * kChunk;
+    int ready;
+    for (;;) {
+      const bool all = listed.load(std::memory_order_acquire);
+      ready = published.load(std::memory_order_acquire);  // final once all is true
+      if (all || ready >= c + kChunk) break;
+      spin();
+    }
+    i64 mine = 0;
+    for (int t = c, end = std::min(c + kChunk, ready); t < end; ++t) {
       if (!keep(t)) continue;
-      ++kept;
+      ++mine;
       raster(t, -1);
     }
-  }
-  st.triangles_kept = kept;
+    kept.fetch_add(mine, std::memory_order_relaxed);
+  });
+  const int ntri = static_cast<int>(tr.tri.size() / 3);
+  st.triangles = ntri;
+  st.points_skipped = ntri == 0 ? np : 0;  // no triangle: fewer than 3 points, or all collinear
+  st.triangles_kept = kept.load();
   // Centres exactly on the hull belong to the hull's triangles (as in
   // griddata); serial, so shared hull vertices are written in a fixed order.
   for (int t = 0; t < ntri; ++t) {

@@ -259,6 +259,24 @@ def test_thread_count_does_not_change_the_result(method):
     assert a.tobytes() == b.tobytes() == c.tobytes()
 
 
+def test_concurrent_calls_give_the_serial_result():
+    # Calls from several Python threads at once: one shares the helper
+    # threads, the others run on their own thread; all must match.
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(6)
+    shape = (150, 400)
+    inputs = []
+    for _ in range(6):
+        u, v, z = _smooth_points(rng, 6000, shape)
+        inputs.append((u, v, z + rng.normal(0, 0.2, z.size)))
+    want = [densify(u, v, z, shape, num_threads=1) for u, v, z in inputs]
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        got = list(pool.map(lambda a: densify(*a, shape, num_threads=2), inputs * 3))
+    for k, g in enumerate(got):
+        assert g.tobytes() == want[k % len(inputs)].tobytes()
+
+
 def test_input_order_does_not_change_the_result():
     rng = np.random.default_rng(5)
     shape = (80, 200)
