@@ -37,17 +37,17 @@ from sneroadseg.kitti import (Accumulator, Calibration, KittiRoad, decode_gt,  #
 from sneroadseg.kitti import reference as ref  # noqa: E402
 
 
-def cpp_frame(rgb, conf, calib, space, acc):
-    """What sneroadseg.kitti.evaluate does per frame: lookup, then one fused pass."""
-    tr33 = calib.road_to_image if space == "bev" else None
-    fn, fp, pos, neg, bad = _core.kitti_gt_counts(conf, rgb, tr33=tr33, num_threads=1)
+def cpp_frame(rgb, conf, tr33, space, acc):
+    """What sneroadseg.kitti.evaluate does per frame: one fused pass (grid projected on the fly)."""
+    fn, fp, pos, neg, bad = _core.kitti_gt_counts(conf, rgb, tr33=tr33 if space == "bev" else None,
+                                                  num_threads=1)
     assert bad < 0
     acc.add_counts(fn, fp, pos, neg)
 
 
-def numpy_frame(rgb, conf, calib, space, counts):
+def numpy_frame(rgb, conf, tr33, space, counts):
     if space == "bev":
-        lk = ref.bev_lookup(calib.road_to_image, rgb.shape[1], rgb.shape[0])
+        lk = ref.bev_lookup(tr33, rgb.shape[1], rgb.shape[0])
         rgb, conf = ref.bev_gather(rgb, lk), ref.bev_gather(conf, lk)
     road, valid, bad = ref.decode_gt(rgb)
     assert bad < 0
@@ -56,19 +56,19 @@ def numpy_frame(rgb, conf, calib, space, counts):
 
 def run_cpp(items, space, decode):
     acc = Accumulator(num_threads=1)
-    for gt, pred, calib in items:
+    for gt, pred, tr33 in items:
         rgb, conf = (read_rgb(gt), read_gray8(pred)) if decode else (gt, pred)
-        cpp_frame(rgb, conf, calib, space, acc)
+        cpp_frame(rgb, conf, tr33, space, acc)
     return acc.result()
 
 
 def run_cpp_pool(items, space, decode, workers):
     """As sneroadseg.kitti.evaluate_frames runs it: one frame per worker thread."""
     def one(item):
-        gt, pred, calib = item
+        gt, pred, tr33 = item
         rgb, conf = (read_rgb(gt), read_gray8(pred)) if decode else (gt, pred)
-        tr33 = calib.road_to_image if space == "bev" else None
-        return _core.kitti_gt_counts(conf, rgb, tr33=tr33, num_threads=1)[:4]
+        return _core.kitti_gt_counts(conf, rgb, tr33=tr33 if space == "bev" else None,
+                                     num_threads=1)[:4]
 
     acc = Accumulator()
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -79,9 +79,9 @@ def run_cpp_pool(items, space, decode, workers):
 
 def run_numpy(items, space, decode):
     counts = []
-    for gt, pred, calib in items:
+    for gt, pred, tr33 in items:
         rgb, conf = (read_rgb(gt), read_gray8(pred)) if decode else (gt, pred)
-        numpy_frame(rgb, conf, calib, space, counts)
+        numpy_frame(rgb, conf, tr33, space, counts)
     fn, fp, pos, neg = ref.reduce_counts(*(np.array([c[i] for c in counts]) for i in range(4)))
     return ref.metrics(fn, fp, pos, neg)
 
@@ -120,9 +120,11 @@ def bench(tmp: Path) -> int:
         pred = np.clip(uniform_filter((road & valid).astype(np.float32), 15), 0, 1)
         path = tmp / f"{f.gt_name}.png"
         write_confidence(path, pred)
-        calib = Calibration.from_file(f.calib)
-        mem.append((rgb, read_gray8(path), calib))
-        files.append((f.gt, path, calib))
+        # The homography is derived once per frame here, for both sides: the
+        # comparison is of the kernels (the whole command below includes it).
+        tr33 = Calibration.from_file(f.calib).road_to_image
+        mem.append((rgb, read_gray8(path), tr33))
+        files.append((f.gt, path, tr33))
 
     workers = os.cpu_count() or 1
     rows = []

@@ -68,9 +68,7 @@ __attribute__((target("avx2"))) void row_fast_avx2(const float (*txf)[kBevWidth]
                                                    float kb, float kd, float tol_u, float tol_v,
                                                    int32_t width, int32_t height, int64_t begin,
                                                    int64_t end, int32_t* out, uint64_t* redo) {
-  const __m256 one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f);
-  const __m256 u_max = _mm256_set1_ps(static_cast<float>(width) + 0.5f);
-  const __m256 v_max = _mm256_set1_ps(static_cast<float>(height) + 0.5f);
+  const __m256 one = _mm256_set1_ps(1.0f);
   const __m256 tu = _mm256_set1_ps(tol_u), tv = _mm256_set1_ps(tol_v);
   const __m256 va = _mm256_set1_ps(ka), vb = _mm256_set1_ps(kb), vd = _mm256_set1_ps(kd);
   const __m256i ones = _mm256_set1_epi32(1), w = _mm256_set1_epi32(width);
@@ -82,10 +80,12 @@ __attribute__((target("avx2"))) void row_fast_avx2(const float (*txf)[kBevWidth]
     const __m256 b = _mm256_add_ps(_mm256_loadu_ps(txf[1] + c), vb);
     const __m256 d = _mm256_add_ps(_mm256_loadu_ps(txf[2] + c), vd);
     const __m256 inv = _mm256_div_ps(one, d);
-    // Clamped to [0.5, size + 0.5]: a clamped cell is invalid and decided.
-    const __m256 u = _mm256_min_ps(_mm256_max_ps(_mm256_mul_ps(a, inv), half), u_max);
-    const __m256 v = _mm256_min_ps(_mm256_max_ps(_mm256_mul_ps(b, inv), half), v_max);
-    // Positive, so truncation is floor; the two ends differ near an integer.
+    // Not clamped: where u < 0 truncation is not floor, but such a cell is
+    // invalid either way (col < 0 below), and far outside the image the
+    // conversion gives INT_MIN, invalid too; for 0 <= u < 2^31 truncation is
+    // floor, and the two ends differ near an integer.
+    const __m256 u = _mm256_mul_ps(a, inv);
+    const __m256 v = _mm256_mul_ps(b, inv);
     const __m256i ul = _mm256_cvttps_epi32(_mm256_sub_ps(u, tu));
     const __m256i uh = _mm256_cvttps_epi32(_mm256_add_ps(u, tu));
     const __m256i vl = _mm256_cvttps_epi32(_mm256_sub_ps(v, tv));
@@ -152,8 +152,10 @@ BevProjector::Span BevProjector::row(int64_t r, int32_t* out) const {
     const double wu = width + 1.0, wv = height + 1.0;
     const double tol_u = 2 * ((ma + wu * md) / d_min + 2.1 * kEps32 * wu);
     const double tol_v = 2 * ((mb + wv * md) / d_min + 2.1 * kEps32 * wv);
-    // Also false for NaN or infinite terms: those rows go the exact way.
-    if (d_min > 0 && tol_u < 0.25 && tol_v < 0.25) {
+    // Also false for NaN or infinite terms: those rows go the exact way, and
+    // so do images one pixel wide or high (where a valid u or v is an integer,
+    // never decided in float32, and the unsigned range test below has no room).
+    if (d_min > 0 && tol_u < 0.25 && tol_v < 0.25 && width >= 2 && height >= 2) {
       // Only the cells whose centre can land in the image (u, v within
       // [0.5, size + 0.5]), widened by a cell and rounded out to groups of 8;
       // the others are 0. Near the car most of a row falls outside.

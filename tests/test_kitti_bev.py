@@ -117,6 +117,22 @@ def test_lookup_parity_where_float32_cannot_decide(case):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("w,h", [(1, 1), (12, 1), (1, 12), (2, 2), (3, 5), (53, 37)])
+def test_lookup_parity_on_tiny_images(w, h):
+    # One pixel wide or high, every valid quotient is an integer: the float32
+    # pass must leave all of them to float64.
+    rng = np.random.default_rng(w * 100 + h)
+    for _ in range(5):
+        tr = np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]]) * (1 + 0.3 * rng.standard_normal((3, 3)))
+        np.testing.assert_array_equal(_core.kitti_bev_lookup(tr, w, h, 1), ref.bev_lookup(tr, w, h))
+    # cells landing exactly on the pixel of a 1 x 1 image
+    tr = np.array([[0.0, 0, 1.0], [0, 0, 1.0], [0, 0, 1]])   # u = v = 1 exactly
+    lk = _core.kitti_bev_lookup(tr, 1, 1, 1)
+    np.testing.assert_array_equal(lk, ref.bev_lookup(tr, 1, 1))
+    if (w, h) == (1, 1):
+        assert (lk == 0).all()
+
+
 @pytest.mark.parametrize("shape,dtype", [((37, 53), np.uint8), ((37, 53, 3), np.uint8),
                                          ((37, 53), np.float32), ((37, 53, 2), np.float32),
                                          ((37, 53), np.bool_)])
