@@ -10,3 +10,15 @@
 #else
 #define SNEROADSEG_CLONES
 #endif
+
+// Hand-written AVX2 paths (intrinsics in a target("avx2") function) check the
+// CPU once with cpu_has_avx2(); SNEROADSEG_NO_CLONES leaves them out too.
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(SNEROADSEG_NO_CLONES)
+#define SNEROADSEG_AVX2_PATHS 1
+namespace sneroadseg {
+inline bool cpu_has_avx2() {
+  static const bool has = __builtin_cpu_supports("avx2");
+  return has;
+}
+}  // namespace sneroadseg
+#endif

@@ -11,6 +11,7 @@
 #include <immintrin.h>
 #endif
 
+#include "clones.hpp"
 #include "parallel.hpp"
 #include "workers.hpp"
 
@@ -515,13 +516,7 @@ void adjacency(const std::vector<std::int32_t>& tri, int n, std::vector<int>& st
 }
 
 
-#if defined(__GNUC__) && defined(__x86_64__) && !defined(SNEROADSEG_NO_CLONES)
-#define SNEROADSEG_RASTER_AVX2 1
-
-bool cpu_has_avx2() {
-  static const bool has = __builtin_cpu_supports("avx2");
-  return has;
-}
+#ifdef SNEROADSEG_AVX2_PATHS
 
 // The pixel loop of one triangle, 4 columns at a time. The edge functions
 // are integers below 2^53 (the caller checks the coordinate range), so they
@@ -640,7 +635,7 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const int* TOP = top.data();
   // The vector pixel loop needs edge functions exact in float64: products of
   // coordinate differences below 2^26 are below 2^52.
-#ifdef SNEROADSEG_RASTER_AVX2
+#ifdef SNEROADSEG_AVX2_PATHS
   const bool vector_raster = !nearest && cpu_has_avx2() &&
                              (static_cast<i64>(width) + 2 * M + 2) * kSub < (i64{1} << 25) &&
                              (static_cast<i64>(height) + 2 * M + 2) * kSub < (i64{1} << 25);
@@ -720,7 +715,7 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
     const i64 sya = (cx - bx) * kSub, syb = (ax - cx) * kSub, syc = (bx - ax) * kSub;
     const double inv = 1.0 / static_cast<double>(area);
     const double za = Z[ia] * inv, zb = Z[ib] * inv, zc = Z[ic] * inv;
-#ifdef SNEROADSEG_RASTER_AVX2
+#ifdef SNEROADSEG_AVX2_PATHS
     if (vector_raster && hull_edge < 0) {
       raster_rows_avx2(out, width, TOP, r0, r1, c0, c1, static_cast<double>(ra),
                        static_cast<double>(rb), static_cast<double>(rc), static_cast<double>(sxa),

@@ -53,13 +53,7 @@ inline int32_t exact_cell(double a, double b, double d, int32_t width, int32_t h
   return (static_cast<int32_t>(v) - 1) * width + static_cast<int32_t>(u);
 }
 
-#if defined(__GNUC__) && defined(__x86_64__) && !defined(SNEROADSEG_NO_CLONES)
-#define SNEROADSEG_BEV_AVX2 1
-
-bool cpu_has_avx2() {
-  static const bool has = __builtin_cpu_supports("avx2");
-  return has;
-}
+#ifdef SNEROADSEG_AVX2_PATHS
 
 // Cells [begin, end) of one row (multiples of 8): writes index + 1 (or 0)
 // and sets the bit of each cell float32 could not decide in redo (zeroed by
@@ -135,7 +129,7 @@ BevProjector::Span BevProjector::row(int64_t r, int32_t* out) const {
     const double d = (tx_[2][c] + dz) + t_[8];
     return exact_cell(a, b, d, width, height);
   };
-#ifdef SNEROADSEG_BEV_AVX2
+#ifdef SNEROADSEG_AVX2_PATHS
   if (cpu_has_avx2()) {
     // Error bound of the float32 pass (a = t0 x + ka with float32 terms, |x| <= 10):
     // each of a, b, d is off by at most 3 roundings of its largest terms; the
