@@ -12,12 +12,20 @@
 #endif
 
 // Hand-written AVX2 paths (intrinsics in a target("avx2") function) check the
-// CPU once with cpu_has_avx2(); SNEROADSEG_NO_CLONES leaves them out too.
+// CPU once with cpu_has_avx2(); SNEROADSEG_NO_CLONES leaves them out too, and
+// the environment variable SNEROADSEG_NO_AVX2=1 turns them off at run time
+// (the tests compare both).
 #if defined(__GNUC__) && defined(__x86_64__) && !defined(SNEROADSEG_NO_CLONES)
+#include <cstdlib>
+#include <cstring>
 #define SNEROADSEG_AVX2_PATHS 1
 namespace sneroadseg {
 inline bool cpu_has_avx2() {
-  static const bool has = __builtin_cpu_supports("avx2");
+  static const bool has = [] {
+    const char* off = std::getenv("SNEROADSEG_NO_AVX2");
+    if (off && *off && std::strcmp(off, "0") != 0) return false;
+    return static_cast<bool>(__builtin_cpu_supports("avx2"));
+  }();
   return has;
 }
 }  // namespace sneroadseg

@@ -1,0 +1,51 @@
+"""The hand-written AVX2 paths (BEV projection, LiDAR rasterisation) give the same bits as the plain code.
+
+Each side runs in a fresh interpreter: SNEROADSEG_NO_AVX2=1 turns the AVX2
+paths off when the module loads. On a CPU without AVX2 both runs take the
+plain path and the test still holds.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+
+SCRIPT = r'''
+import hashlib, numpy as np
+from sneroadseg import _core
+from sneroadseg.depth import densify
+h = hashlib.sha256()
+rng = np.random.default_rng(0)
+base = np.array([[721.5, 609.6, -120.9], [-11.1, 177.7, 1101.1], [-7e-5, 1.0, -0.29]])
+cases = [(base * (1 + 0.05 * rng.standard_normal((3, 3))), 1242, 375) for _ in range(4)]
+cases += [(np.array([[20.0, 0, 209.5], [0, 20, -100.5], [0, 0, 1]]), 420, 820),
+          (np.array([[20.0, 26, 0], [0, 15, 20], [0, 1, 0]]), 1, 12)]
+for tr, w, hgt in cases:
+    h.update(_core.kitti_bev_lookup(tr, w, hgt, 1).tobytes())
+    rgb = np.zeros((hgt, w, 3), np.uint8); rgb[..., 0] = 255
+    rgb[..., 2] = rng.integers(0, 2, (hgt, w)) * 255
+    conf = rng.integers(0, 256, (hgt, w)).astype(np.uint8)
+    for a in _core.kitti_gt_counts(conf, rgb, tr33=tr, num_threads=1)[:2]:
+        h.update(np.asarray(a).tobytes())
+shape = (120, 400)
+u, v = rng.uniform(-10, 410, 9000), rng.uniform(20, 130, 9000)
+z = 2000.0 / (v + 60.0) + 0.5 * np.sin(u / 17.0) + rng.normal(0, 0.1, u.size)
+for threads in (1, 2):
+    h.update(densify(u, v, z, shape, num_threads=threads).tobytes())
+print(h.hexdigest())
+'''
+
+
+def _digest(no_avx2: bool) -> str:
+    env = dict(os.environ)
+    env.pop("SNEROADSEG_NO_AVX2", None)
+    if no_avx2:
+        env["SNEROADSEG_NO_AVX2"] = "1"
+    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, check=True, capture_output=True, text=True)
+    return out.stdout.strip()
+
+
+def test_avx2_paths_match_the_plain_code():
+    fast, plain = _digest(False), _digest(True)
+    assert len(fast) == 64 and fast == plain
