@@ -8,6 +8,8 @@
 #include <thread>
 #include <vector>
 
+#include <unistd.h>
+
 namespace sneroadseg {
 namespace {
 
@@ -19,8 +21,11 @@ class Pool {
     return *pool;
   }
 
-  // False (nothing run) when another call is sharing the helpers right now.
+  // False (nothing run) when another call is sharing the helpers right now,
+  // or in a child process forked after the helpers started: it has none of
+  // them, and its copies of the locks may have been taken at the fork.
   bool run(int n, int helpers, const std::function<void(int)>& job) {
+    if (getpid() != pid_) return false;
     std::unique_lock<std::mutex> one(run_mu_, std::try_to_lock);
     if (!one.owns_lock()) return false;
     {
@@ -43,6 +48,7 @@ class Pool {
   }
 
  private:
+  const pid_t pid_ = getpid();
   std::mutex run_mu_, mu_;
   std::condition_variable cv_;
   const std::function<void(int)>* job_ = nullptr;

@@ -424,3 +424,18 @@ def test_projection_with_a_real_kitti_calib(kitti_root):
     np.testing.assert_allclose(p.z, hom[inside, 2], atol=1e-9)
     # The rectified z is the depth up to camera 2's small offset along z (P2[2, 3]).
     np.testing.assert_allclose(p.z, rect[inside, 2] + calib["P2"][2, 3], atol=1e-9)
+
+
+def test_densify_in_a_forked_child():
+    # A child forked after the helper threads started has none of them: it
+    # must still densify (on its own thread), not wait for them.
+    import multiprocessing as mp
+
+    rng = np.random.default_rng(8)
+    shape = (100, 300)
+    u, v, z = _smooth_points(rng, 5000, shape)
+    want = densify(u, v, z, shape, num_threads=2)   # starts the helpers here
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as pool:
+        got = pool.apply_async(densify, (u, v, z, shape), {"num_threads": 2}).get(timeout=60)
+    assert got.tobytes() == want.tobytes()
