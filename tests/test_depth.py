@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies
 
 from sneroadseg import _core
 from sneroadseg.calib import write_calib
@@ -439,3 +441,60 @@ def test_densify_in_a_forked_child():
     with ctx.Pool(1) as pool:
         got = pool.apply_async(densify, (u, v, z, shape), {"num_threads": 2}).get(timeout=60)
     assert got.tobytes() == want.tobytes()
+
+
+def _boundary_count(x, y):
+    """Points on the convex hull's boundary, collinear ones included (exact, integer coordinates)."""
+    from scipy.spatial import ConvexHull
+
+    pts = np.c_[x, y].astype(np.int64)
+    hull = ConvexHull(pts.astype(float))
+    on = np.zeros(len(pts), bool)
+    for a, b in hull.simplices:
+        pa, pb = pts[a], pts[b]
+        d = pb - pa
+        cross = d[0] * (pts[:, 1] - pa[1]) - d[1] * (pts[:, 0] - pa[0])
+        within = (np.minimum(pa, pb) <= pts).all(1) & (pts <= np.maximum(pa, pb)).all(1)
+        on |= (cross == 0) & within
+    return int(on.sum())
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(seed=strategies.integers(0, 2**32 - 1),
+       kind=strategies.sampled_from(["uniform", "grid", "lines", "clusters"]),
+       n=strategies.integers(3, 400))
+def test_triangle_count_is_that_of_a_triangulation(seed, kind, n):
+    # Any triangulation of P points with B of them on the hull boundary has
+    # 2 P - 2 - B triangles: a check of the divide and conquer on random,
+    # cocircular (grid), collinear (lines) and clustered sets, at any size.
+    rng = np.random.default_rng(seed)
+    w, h = 64, 48
+    if kind == "uniform":
+        q = rng.integers(0, w * 1024, (n, 2))
+    elif kind == "grid":
+        q = rng.integers(0, 16, (n, 2)) * 3 * 1024 + 512
+    elif kind == "lines":
+        t = rng.integers(0, w * 1024, n)
+        q = np.c_[t, (t // 3 + rng.integers(0, 3, n) * 9000) % (h * 1024)]
+    else:
+        c = rng.integers(0, 40 * 1024, (4, 2))
+        q = c[rng.integers(0, 4, n)] + rng.integers(0, 3 * 1024, (n, 2))
+    q[:, 1] %= h * 1024
+    # Exactly on the kernel's 1/1024-pixel grid (pixel centres at integers).
+    u, v = q[:, 0] / 1024 - 0.5, q[:, 1] / 1024 - 0.5
+    z = rng.uniform(1, 50, n)
+    _, st_ = densify_stats(u, v, z, (h, w), top_window=None, margin=0)
+    # One point per pixel (the kernel keeps the nearest).
+    pix = (q[:, 1] // 1024) * w + q[:, 0] // 1024
+    order = np.lexsort((np.arange(n), z, pix))
+    keep = order[np.r_[True, pix[order][1:] != pix[order][:-1]]]
+    x, y = q[keep, 0], q[keep, 1]
+    p = len(keep)
+    assert st_["points_unique"] == p
+    d = np.c_[x - x[0], y - y[0]]
+    k = d[1]   # points are distinct: a nonzero direction
+    collinear = p < 3 or not np.any(k[0] * d[:, 1] - k[1] * d[:, 0])
+    if collinear:
+        assert st_["triangles"] == 0
+    else:
+        assert st_["triangles"] == 2 * p - 2 - _boundary_count(x, y)
