@@ -772,7 +772,12 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
       return;
     }
     if (k < first_chunk) {
-      faces(mesh, tr, &published);
+      try {
+        faces(mesh, tr, &published);
+      } catch (...) {  // (out of memory) release the drawing jobs first
+        listed.store(true, std::memory_order_release);
+        throw;
+      }
       listed.store(true, std::memory_order_release);
       return;
     }

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <atomic>
+#include <exception>
+#include <system_error>
 #include <condition_variable>
 #include <memory>
 #include <mutex>
@@ -38,12 +40,19 @@ class Pool {
       ++generation_;
     }
     cv_.notify_all();
-    for (int k; (k = next_.fetch_add(1)) < n;) job(k);
+    work(job, n);
     {
       std::lock_guard<std::mutex> lk(mu_);
       job_ = nullptr;  // no helper joins from now on
     }
     while (busy_.load(std::memory_order_acquire) > 0) std::this_thread::yield();
+    // The first exception of any job, thrown here once no job is running.
+    std::exception_ptr error;
+    {
+      std::lock_guard<std::mutex> lk(mu_);
+      std::swap(error, error_);
+    }
+    if (error) std::rethrow_exception(error);
     return true;
   }
 
@@ -55,9 +64,26 @@ class Pool {
   int n_ = 0, wanted_ = 0, started_ = 0;
   unsigned long generation_ = 0;
   std::atomic<int> next_{0}, busy_{0};
+  std::exception_ptr error_;
+
+  // Claims and runs jobs until none is left. An exception stops the claiming
+  // (the jobs not started are skipped) and is kept for run() to rethrow.
+  void work(const std::function<void(int)>& job, int n) {
+    try {
+      for (int k; (k = next_.fetch_add(1)) < n;) job(k);
+    } catch (...) {
+      next_.store(n);
+      std::lock_guard<std::mutex> lk(mu_);
+      if (!error_) error_ = std::current_exception();
+    }
+  }
 
   void grow(int helpers) {
-    for (; started_ < std::min(helpers, 64); ++started_) std::thread([this] { loop(); }).detach();
+    try {
+      for (; started_ < std::min(helpers, 64); ++started_) std::thread([this] { loop(); }).detach();
+    } catch (const std::system_error&) {
+      // No more threads to be had: share with those running.
+    }
   }
 
   void loop() {
@@ -72,7 +98,7 @@ class Pool {
       const int n = n_;
       busy_.fetch_add(1, std::memory_order_acq_rel);
       lk.unlock();
-      for (int k; (k = next_.fetch_add(1)) < n;) (*job)(k);
+      work(*job, n);
       busy_.fetch_sub(1, std::memory_order_acq_rel);
     }
   }

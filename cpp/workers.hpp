@@ -14,7 +14,9 @@ namespace sneroadseg {
 // when all have finished. Jobs are claimed in order, and a job may wait for
 // one claimed before it (never after). Which thread runs a job must not
 // change its result. While one call shares the helpers, calls from other
-// threads run their jobs on their own thread.
+// threads run their jobs on their own thread. If a job throws, the jobs not
+// yet started are skipped and the first exception is rethrown here (a job
+// that others wait for must therefore release them before throwing).
 void share_jobs(int n, int num_threads, const std::function<void(int)>& job);
 
 }  // namespace sneroadseg
