@@ -3,9 +3,12 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdlib>
 #include <initializer_list>
 #include <limits>
 #include <numeric>
+#include <thread>
+#include <chrono>
 
 #if defined(__x86_64__)
 #include <immintrin.h>
@@ -303,31 +306,22 @@ struct Mesh {
 // Triangles (counter-clockwise, original point ids) and twins from the edge
 // store: each face but the outer one is a triangle, listed once from the
 // first of its edges met in store order (so the same for any thread count).
-// With `published`, the number of triangles whose vertices are written is
-// stored (release) every so often, so that another thread can draw them
-// while the rest are found.
-void faces(const Mesh& mesh, Triangulation& out, std::atomic<int>* published = nullptr) {
+void faces(const Mesh& mesh, Triangulation& out) {
   const QuadEdges& m = *mesh.m;
   // Half-edge of each directed edge e (primal) at e / 2: -2 = not met yet,
   // -1 = on the outer face. Only the quad-edges handed out are looked at:
   // the rest of the store is not initialised.
   std::vector<std::int32_t> slot(m.next.size() / 2, -2);
-  // Capacity for every triangle (at most 2 n): the arrays never move, which
-  // a thread reading them meanwhile relies on.
   out.tri.clear();
   out.opp.clear();
   out.tri.reserve(6 * mesh.ids.size() + 3);
   out.opp.reserve(6 * mesh.ids.size() + 3);
-  if (mesh.hull < 0) {
-    if (published) published->store(0, std::memory_order_release);
-    return;
-  }
+  if (mesh.hull < 0) return;
   int e = mesh.hull;
   do {
     slot[e / 2] = -1;
     e = m.lnext(e);
   } while (e != mesh.hull);
-  int since = 0;
   for (const auto& [q0, q1] : mesh.ranges)
     for (int f = 4 * q0; f < 4 * q1; f += 2) {
       if (m.o(f) < 0 || slot[f / 2] != -2) continue;
@@ -346,12 +340,7 @@ void faces(const Mesh& mesh, Triangulation& out, std::atomic<int>* published = n
           out.opp[twin] = t + j;
         }
       }
-      if (published && ++since == 64) {
-        since = 0;
-        published->store(t / 3 + 1, std::memory_order_release);
-      }
     }
-  if (published) published->store(static_cast<int>(out.tri.size() / 3), std::memory_order_release);
 }
 
 // Delaunay triangulation of distinct points sorted by (x, y), as quad-edges;
@@ -599,13 +588,11 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const Mesh mesh = delaunay_snapped(s, opt.num_threads);
   const bool nearest = opt.method == DensifyMethod::Nearest;
   const int threads = resolve_threads(opt.num_threads);
-  // With two threads or more, linear: one thread lists the triangles while
-  // the others already draw those listed (see the raster pass below).
-  const bool stream = !nearest && threads >= 2;
   Triangulation tr;
   tr.tri.reserve(6 * static_cast<std::size_t>(np) + 3);  // faces() keeps this capacity
   tr.opp.reserve(6 * static_cast<std::size_t>(np) + 3);
-  if (!stream) faces(mesh, tr);
+  // nearest walks the vertex adjacency, built from the triangles up front.
+  if (nearest) faces(mesh, tr);
 
   std::vector<int> adj_start, adj;
   if (nearest) adjacency(tr.tri, np, adj_start, adj);
@@ -741,58 +728,54 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   };
 
   // Jobs, claimed in this order by this thread and any helper that is
-  // running (workers.hpp): clearing bands of the map (a fresh array: its page
-  // faults are shared out too), listing the triangles when streaming (the
-  // count of those ready is published as it grows), then drawing chunks of
-  // triangles, each after the map is clear and its triangles are listed.
-  // Each pixel centre belongs to one triangle, so which thread draws which
-  // chunk does not change the map.
+  // running (workers.hpp): listing the triangles (unless done above), while
+  // a helper clears bands of the map (a fresh array: page faults), then
+  // drawing chunks of triangles once both are done. Each pixel centre
+  // belongs to one triangle, so which thread draws which chunk does not
+  // change the map.
   constexpr int kBands = 8, kChunk = 256;
-  std::atomic<int> published{0}, cleared{0};
-  std::atomic<bool> listed{false};
+  std::atomic<int> cleared{0};
+  std::atomic<bool> listed{nearest};
   std::atomic<i64> kept{0};
-  if (!stream) {
-    published.store(static_cast<int>(tr.tri.size() / 3));
-    listed.store(true);
-  }
-  const int max_tri = stream ? 2 * np + 1 : static_cast<int>(tr.tri.size() / 3);
+  const int max_tri = nearest ? static_cast<int>(tr.tri.size() / 3) : 2 * np + 1;
   const int chunks = (max_tri + kChunk - 1) / kChunk;
-  auto spin = [] {
-#if defined(__x86_64__)
-    __builtin_ia32_pause();
-#endif
-  };
-  const int first_chunk = kBands + (stream ? 1 : 0);
+  const int first_chunk = 1 + kBands;
   share_jobs(first_chunk + chunks, threads, [&](int k) {
-    if (k < kBands) {
-      const std::size_t r0 = static_cast<std::size_t>(height) * k / kBands;
-      const std::size_t r1 = static_cast<std::size_t>(height) * (k + 1) / kBands;
-      std::fill(out + r0 * width, out + r1 * width, 0.0f);
-      cleared.fetch_add(1, std::memory_order_acq_rel);
-      return;
-    }
-    if (k < first_chunk) {
-      try {
-        faces(mesh, tr, &published);
-      } catch (...) {  // (out of memory) release the drawing jobs first
-        listed.store(true, std::memory_order_release);
-        throw;
+    if (k == 0) {
+      if (!nearest) {
+        try {
+          faces(mesh, tr);
+        } catch (...) {  // (out of memory) release the drawing jobs first
+          listed.store(true, std::memory_order_release);
+          throw;
+        }
       }
       listed.store(true, std::memory_order_release);
       return;
     }
-    // Claimed after every earlier job was: the waits below end.
-    while (cleared.load(std::memory_order_acquire) < kBands) spin();
-    const int c = (k - first_chunk) * kChunk;
-    int ready;
-    for (;;) {
-      const bool all = listed.load(std::memory_order_acquire);
-      ready = published.load(std::memory_order_acquire);  // final once all is true
-      if (all || ready >= c + kChunk) break;
-      spin();
+    if (k < first_chunk) {
+      const std::size_t r0 = static_cast<std::size_t>(height) * (k - 1) / kBands;
+      const std::size_t r1 = static_cast<std::size_t>(height) * k / kBands;
+      std::fill(out + r0 * width, out + r1 * width, 0.0f);
+      cleared.fetch_add(1, std::memory_order_acq_rel);
+      return;
     }
+    // Claimed after every earlier job was, so the wait ends: a few pauses,
+    // then short sleeps (a waiting thread should not slow the one it waits
+    // for when the two share a core).
+    for (int tries = 0; !listed.load(std::memory_order_acquire) ||
+                        cleared.load(std::memory_order_acquire) < kBands;) {
+      if (++tries < 64) {
+#if defined(__x86_64__)
+        __builtin_ia32_pause();
+#endif
+      } else {
+        std::this_thread::sleep_for(std::chrono::microseconds(20));
+      }
+    }
+    const int ntri = static_cast<int>(tr.tri.size() / 3);
     i64 mine = 0;
-    for (int t = c, end = std::min(c + kChunk, ready); t < end; ++t) {
+    for (int t = (k - first_chunk) * kChunk, end = std::min(t + kChunk, ntri); t < end; ++t) {
       if (!keep(t)) continue;
       ++mine;
       raster(t, -1);
