@@ -91,7 +91,6 @@ def main() -> int:
         inside = (p.u >= -0.5) & (p.u < shape[1] - 0.5) & (p.v >= -0.5) & (p.v < shape[0] - 0.5)
         npts.append(int(inside.sum()))
         exact = frame.depth
-        ea_exact.append(angular_error(sne_plus(exact, frame.K), frame.normals, mask=frame.freespace))
         maps = {}
         for name, fn in fns.items():
             maps[name], t, c = timed(lambda fn=fn: fn(p.u, p.v, p.z, shape), args.repeats)
@@ -101,6 +100,9 @@ def main() -> int:
             _, t, c = timed(lambda fn=fn: fn(p.u, p.v, p.z, shape), args.repeats)
             times[f"{name} (1 thread)"].append(t)
             cpus[f"{name} (1 thread)"].append(c)
+        # After the timings: an OpenMP kernel's threads spin for ~10 ms after it
+        # returns, and would compete with the densifier's helper (docs/depth.md).
+        ea_exact.append(angular_error(sne_plus(exact, frame.K), frame.normals, mask=frame.freespace))
         common = exact > 0
         for d in maps.values():
             common &= d > 0
