@@ -588,10 +588,9 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const Mesh mesh = delaunay_snapped(s, opt.num_threads);
   const bool nearest = opt.method == DensifyMethod::Nearest;
   const int threads = resolve_threads(opt.num_threads);
+  // nearest walks the vertex adjacency, built from a triangle list made up
+  // front; linear draws straight from the edge store (below).
   Triangulation tr;
-  tr.tri.reserve(6 * static_cast<std::size_t>(np) + 3);  // faces() keeps this capacity
-  tr.opp.reserve(6 * static_cast<std::size_t>(np) + 3);
-  // nearest walks the vertex adjacency, built from the triangles up front.
   if (nearest) faces(mesh, tr);
 
   std::vector<int> adj_start, adj;
@@ -617,8 +616,6 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const i64* X = s.x.data();
   const i64* Y = s.y.data();
   const double* Z = s.z.data();
-  const std::int32_t* T = tr.tri.data();
-  const std::int32_t* O = tr.opp.data();
   const int* TOP = top.data();
   // The vector pixel loop needs edge functions exact in float64: products of
   // coordinate differences below 2^26 are below 2^52.
@@ -628,10 +625,11 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
                              (static_cast<i64>(height) + 2 * M + 2) * kSub < (i64{1} << 25);
 #endif
 
-  auto keep = [&](int t) {
+  // Triangles are given as their three vertex ids (counter-clockwise).
+  auto keep = [&](const std::int32_t* v) {
     if (!edge_filter) return true;
     for (int k = 0; k < 3; ++k) {
-      const int a = T[3 * t + k], b = T[3 * t + (k + 1) % 3];
+      const int a = v[k], b = v[(k + 1) % 3];
       const double dx = static_cast<double>(X[a] - X[b]), dy = static_cast<double>(Y[a] - Y[b]);
       if (dx * dx + dy * dy > max_e2) return false;
     }
@@ -671,15 +669,15 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   // two triangles write one pixel, and any thread order gives the same map.
   // With hull_edge = k, only the centres on edge k (a hull edge, which no
   // other triangle can own) are written.
-  auto raster = [&](int t, int hull_edge) {
-    const int ia = T[3 * t], ib = T[3 * t + 1], ic = T[3 * t + 2];
+  auto raster = [&](const std::int32_t* v, int hull_edge) {
+    const int ia = v[0], ib = v[1], ic = v[2];
     const i64 ax = X[ia], ay = Y[ia], bx = X[ib], by = Y[ib], cx = X[ic], cy = Y[ic];
     const i64 area = orient(ax, ay, bx, by, cx, cy);
     if (area <= 0) return;  // cannot happen for a Delaunay triangle; be safe
     i64 x0 = std::min({ax, bx, cx}), x1 = std::max({ax, bx, cx});
     i64 y0 = std::min({ay, by, cy}), y1 = std::max({ay, by, cy});
     if (hull_edge >= 0) {  // the bounding box of the edge only
-      const int e0 = T[3 * t + hull_edge], e1 = T[3 * t + (hull_edge + 1) % 3];
+      const int e0 = v[hull_edge], e1 = v[(hull_edge + 1) % 3];
       x0 = std::min(X[e0], X[e1]); x1 = std::max(X[e0], X[e1]);
       y0 = std::min(Y[e0], Y[e1]); y1 = std::max(Y[e0], Y[e1]);
     }
@@ -728,43 +726,41 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   };
 
   // Jobs, claimed in this order by this thread and any helper that is
-  // running (workers.hpp): listing the triangles (unless done above), while
-  // a helper clears bands of the map (a fresh array: page faults), then
-  // drawing chunks of triangles once both are done. Each pixel centre
-  // belongs to one triangle, so which thread draws which chunk does not
-  // change the map.
+  // running (workers.hpp): clearing bands of the map (a fresh array: page
+  // faults), then drawing. Each pixel centre belongs to one triangle, so
+  // which thread draws which triangle does not change the map.
+  //   linear: one job per part of the edge store (the two top halves of the
+  //   triangulation); each walks the faces met from its own edges and draws
+  //   those whose lowest edge is its own, so listing and drawing both run
+  //   on two threads, and no triangle array is built.
+  //   nearest: chunks of the triangle list made above.
   constexpr int kBands = 8, kChunk = 256;
+  const QuadEdges& m = *mesh.m;
+  std::vector<char> met;  // per directed primal edge (e / 2): 1 = walked, 2 = outer face
+  if (!nearest && mesh.hull >= 0) {
+    met.assign(m.next.size() / 2, 0);
+    int e = mesh.hull;
+    do {
+      met[e / 2] = 2;
+      e = m.lnext(e);
+    } while (e != mesh.hull);
+  }
   std::atomic<int> cleared{0};
-  std::atomic<bool> listed{nearest};
-  std::atomic<i64> kept{0};
-  const int max_tri = nearest ? static_cast<int>(tr.tri.size() / 3) : 2 * np + 1;
-  const int chunks = (max_tri + kChunk - 1) / kChunk;
-  const int first_chunk = 1 + kBands;
-  share_jobs(first_chunk + chunks, threads, [&](int k) {
-    if (k == 0) {
-      if (!nearest) {
-        try {
-          faces(mesh, tr);
-        } catch (...) {  // (out of memory) release the drawing jobs first
-          listed.store(true, std::memory_order_release);
-          throw;
-        }
-      }
-      listed.store(true, std::memory_order_release);
-      return;
-    }
-    if (k < first_chunk) {
-      const std::size_t r0 = static_cast<std::size_t>(height) * (k - 1) / kBands;
-      const std::size_t r1 = static_cast<std::size_t>(height) * k / kBands;
+  std::atomic<i64> kept{0}, listed{0};
+  const int draw_jobs =
+      nearest ? (static_cast<int>(tr.tri.size() / 3) + kChunk - 1) / kChunk : (mesh.hull >= 0 ? 2 : 0);
+  share_jobs(kBands + draw_jobs, threads, [&](int k) {
+    if (k < kBands) {
+      const std::size_t r0 = static_cast<std::size_t>(height) * k / kBands;
+      const std::size_t r1 = static_cast<std::size_t>(height) * (k + 1) / kBands;
       std::fill(out + r0 * width, out + r1 * width, 0.0f);
       cleared.fetch_add(1, std::memory_order_acq_rel);
       return;
     }
-    // Claimed after every earlier job was, so the wait ends: a few pauses,
-    // then short sleeps (a waiting thread should not slow the one it waits
-    // for when the two share a core).
-    for (int tries = 0; !listed.load(std::memory_order_acquire) ||
-                        cleared.load(std::memory_order_acquire) < kBands;) {
+    // Claimed after every band was, so the wait ends: a few pauses, then
+    // short sleeps (a waiting thread should not slow the one it waits for
+    // when the two share a core).
+    for (int tries = 0; cleared.load(std::memory_order_acquire) < kBands;) {
       if (++tries < 64) {
 #if defined(__x86_64__)
         __builtin_ia32_pause();
@@ -773,25 +769,51 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
         std::this_thread::sleep_for(std::chrono::microseconds(20));
       }
     }
-    const int ntri = static_cast<int>(tr.tri.size() / 3);
-    i64 mine = 0;
-    for (int t = (k - first_chunk) * kChunk, end = std::min(t + kChunk, ntri); t < end; ++t) {
-      if (!keep(t)) continue;
-      ++mine;
-      raster(t, -1);
+    i64 mine = 0, seen_here = 0;
+    if (nearest) {
+      const int ntri = static_cast<int>(tr.tri.size() / 3);
+      for (int t = (k - kBands) * kChunk, end = std::min(t + kChunk, ntri); t < end; ++t) {
+        if (!keep(&tr.tri[3 * t])) continue;
+        ++mine;
+        raster(&tr.tri[3 * t], -1);
+      }
+    } else {
+      const auto [q0, q1] = mesh.ranges[k - kBands];
+      auto mine_edge = [&, q0 = q0, q1 = q1](int e) { return e >= 4 * q0 && e < 4 * q1; };
+      for (int f = 4 * q0; f < 4 * q1; f += 2) {
+        if (m.o(f) < 0 || met[f / 2]) continue;
+        const int f1 = m.lnext(f), f2 = m.lnext(f1);
+        for (const int g : {f, f1, f2})
+          if (mine_edge(g)) met[g / 2] = 1;  // only this job's edges: no two jobs write one mark
+        if (!mine_edge(std::min({f, f1, f2}))) continue;  // the other job draws it
+        const std::int32_t v[3] = {mesh.ids[m.o(f)], mesh.ids[m.o(f1)], mesh.ids[m.o(f2)]};
+        ++seen_here;
+        if (!keep(v)) continue;
+        ++mine;
+        raster(v, -1);
+      }
     }
     kept.fetch_add(mine, std::memory_order_relaxed);
+    listed.fetch_add(seen_here, std::memory_order_relaxed);
   });
-  const int ntri = static_cast<int>(tr.tri.size() / 3);
+  const int ntri = static_cast<int>(nearest ? tr.tri.size() / 3 : listed.load());
   st.triangles = ntri;
   st.points_skipped = ntri == 0 ? np : 0;  // no triangle: fewer than 3 points, or all collinear
   st.triangles_kept = kept.load();
   // Centres exactly on the hull belong to the hull's triangles (as in
-  // griddata); serial, so shared hull vertices are written in a fixed order.
-  for (int t = 0; t < ntri; ++t) {
-    if (!keep(t)) continue;
-    for (int k = 0; k < 3; ++k)
-      if (O[3 * t + k] < 0) raster(t, k);
+  // griddata); serial, along the hull, so shared hull vertices are written in
+  // a fixed order. The triangle left of Sym(e), for e on the outer face, has
+  // the hull edge as its edge 0.
+  if (mesh.hull >= 0 && ntri > 0) {
+    int e = mesh.hull;
+    do {
+      const int f = QuadEdges::sym(e), f1 = m.lnext(f), f2 = m.lnext(f1);
+      if (m.lnext(f2) == f) {
+        const std::int32_t v[3] = {mesh.ids[m.o(f)], mesh.ids[m.o(f1)], mesh.ids[m.o(f2)]};
+        if (keep(v)) raster(v, 0);
+      }
+      e = m.lnext(e);
+    } while (e != mesh.hull);
   }
   return st;
 }
