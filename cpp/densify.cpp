@@ -400,11 +400,12 @@ struct Snapped {
   std::vector<int> row, col;
 };
 
-// Stable radix sort of ids by key (non-negative, below 2^31), 11 bits a pass.
-void radix_sort(std::vector<std::int32_t>& ids, const std::vector<std::int32_t>& key) {
+// Stable radix sort of ids by key[id] (non-negative integers), 11 bits a pass.
+template <class Key>
+void radix_sort(std::vector<std::int32_t>& ids, const std::vector<Key>& key) {
   std::vector<std::int32_t> other(ids.size());
-  std::int32_t kmax = 0;
-  for (const std::int32_t k : key) kmax = std::max(kmax, k);
+  Key kmax = 0;
+  for (const Key k : key) kmax = std::max(kmax, k);
   constexpr int kBits = 11, kBuckets = 1 << kBits;
   for (int shift = 0; (kmax >> shift) > 0; shift += kBits) {
     std::vector<int> count(kBuckets + 1, 0);
@@ -463,26 +464,15 @@ Snapped reduce_points(const double* u, const double* v, const double* z, std::si
   return s;
 }
 
-// The Delaunay triangulation (as quad-edges) of the reduced points: a stable radix sort by x,
-// then runs of equal x (rare: x is in 1/1024 pixel) put in y order, give the
-// (x, y) order the divide and conquer needs.
+// The Delaunay triangulation (as quad-edges) of the reduced points. They come
+// in row-major pixel order, so points of equal x (one pixel column) are
+// already in y order, and a stable radix sort on x alone gives the (x, y)
+// order the divide and conquer needs.
 Mesh delaunay_snapped(const Snapped& s, int num_threads) {
   const int n = static_cast<int>(s.x.size());
-  std::vector<int> order(n), other(n);
+  std::vector<std::int32_t> order(n);
   std::iota(order.begin(), order.end(), 0);
-  i64 xmax = 0;
-  for (const i64 x : s.x) xmax = std::max(xmax, x);
-  constexpr int kBits = 11, kBuckets = 1 << kBits;
-  for (int shift = 0; (xmax >> shift) > 0; shift += kBits) {
-    int count[kBuckets + 1] = {};
-    for (int i = 0; i < n; ++i) ++count[((s.x[i] >> shift) & (kBuckets - 1)) + 1];
-    for (int b = 0; b < kBuckets; ++b) count[b + 1] += count[b];
-    for (const int i : order) other[count[(s.x[i] >> shift) & (kBuckets - 1)]++] = i;
-    order.swap(other);
-  }
-  for (int i = 1; i < n; ++i)
-    for (int j = i; j > 0 && s.x[order[j]] == s.x[order[j - 1]] && s.y[order[j]] < s.y[order[j - 1]]; --j)
-      std::swap(order[j], order[j - 1]);
+  radix_sort(order, s.x);
   std::vector<Pt> p(n);
   for (int k = 0; k < n; ++k) p[k] = {s.x[order[k]], s.y[order[k]]};
   return divide_and_conquer(std::move(p), std::move(order), num_threads);

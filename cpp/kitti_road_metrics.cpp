@@ -186,9 +186,22 @@ bool pixel_slots_class(const uint8_t* rgb, int64_t n, uint16_t* slot) {
 
 constexpr int64_t kChunk = 4096;  // pixels per slot pass: a 8 KB buffer that stays in L1
 
+// Slots of pixels [i0, i0 + n) into out (bins from conf_u8, or bin 0 when it
+// is null); returns the first of those pixels that is not a KITTI colour, or
+// kNone. Only a chunk that fails is searched pixel by pixel.
+int64_t chunk_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t i0, int64_t n,
+                    uint16_t* out) {
+  const bool off = conf_u8 ? pixel_slots_u8(rgb + 3 * i0, conf_u8 + i0, n, out)
+                           : pixel_slots_class(rgb + 3 * i0, n, out);
+  if (off)
+    for (int64_t i = i0; i < i0 + n; ++i)
+      if (!kitti_colour(rgb + 3 * i)) return i;
+  return kNone;
+}
+
 // Fills slot[first, npix) in parallel chunks (pixels before first are only
 // colour-checked: no cell reads them); returns the first pixel that is not a
-// KITTI colour, or -1. Only a chunk that fails is searched pixel by pixel.
+// KITTI colour, or -1.
 int64_t fill_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t npix, int64_t first,
                    uint16_t* slot, int num_threads) {
   const int64_t nchunks = (npix + kChunk - 1) / kChunk;
@@ -207,19 +220,9 @@ int64_t fill_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t npix, int
         for (int64_t b = 0; b < m; b += 64) __builtin_prefetch(conf_u8 + ahead + b, 0, 1);
     }
     uint16_t scratch[kChunk];
-    bool bad;
-    if (i0 + n <= first)
-      bad = pixel_slots_class(rgb + 3 * i0, n, scratch);
-    else if (conf_u8)
-      bad = pixel_slots_u8(rgb + 3 * i0, conf_u8 + i0, n, slot + i0);
-    else
-      bad = pixel_slots_class(rgb + 3 * i0, n, slot + i0);
-    if (!bad) continue;
-    for (int64_t i = i0; i < i0 + n; ++i)
-      if (!kitti_colour(rgb + 3 * i)) {
-        first_bad = std::min(first_bad, i);
-        break;
-      }
+    const bool needed = i0 + n > first;
+    first_bad = std::min(first_bad, chunk_slots(rgb, needed ? conf_u8 : nullptr, i0, n,
+                                                needed ? slot + i0 : scratch));
   }
   return first_bad == kNone ? -1 : first_bad;
 }
@@ -261,17 +264,9 @@ int64_t histogram_gt_perspective(const T* conf, const uint8_t* rgb, int64_t npix
 #pragma omp for schedule(static) nowait
     for (int64_t ch = 0; ch < nchunks; ++ch) {
       const int64_t i0 = ch * kChunk, n = std::min(kChunk, npix - i0);
-      bool off;
-      if constexpr (kU8)
-        off = pixel_slots_u8(rgb + 3 * i0, conf + i0, n, slot);
-      else
-        off = pixel_slots_class(rgb + 3 * i0, n, slot);
-      if (off && colour == kNone)
-        for (int64_t i = i0; i < i0 + n; ++i)
-          if (!kitti_colour(rgb + 3 * i)) {
-            colour = i;
-            break;
-          }
+      const uint8_t* conf_u8 = nullptr;
+      if constexpr (kU8) conf_u8 = conf;
+      colour = std::min(colour, chunk_slots(rgb, conf_u8, i0, n, slot));
       for (int64_t j = 0; j < n; ++j) {
         int s = slot[j];
         if constexpr (!kU8) {

@@ -84,19 +84,8 @@ def format_calib(matrices: dict[str, np.ndarray]) -> str:
 
 def write_calib(path: str | os.PathLike, matrices: dict[str, np.ndarray]) -> None:
     """Write a KITTI calib file atomically (temporary file + rename)."""
-    import tempfile
+    from .io import atomic_path
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     text = format_calib(matrices)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write(text)

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -41,15 +40,6 @@ import torch.nn.functional as F
 from PIL import Image
 
 from . import io as sio
-
-def _current_umask() -> int:
-    mask = os.umask(0)  # the only way to read it; done once, at import
-    os.umask(mask)
-    return mask
-
-
-#: The process umask, for files written through mkstemp (which makes them 0600).
-UMASK = _current_umask()
 
 #: Bump when the cached normals would change (method, orientation, dtype).
 NORMALS_CACHE_VERSION = "sne_plus-v1"
@@ -212,16 +202,8 @@ def frame_normals(frame: FrameFiles, depth: np.ndarray, K: np.ndarray,
         except (OSError, ValueError):
             pass  # a corrupt cache entry is recomputed below
     n = compute_normals(depth, K)
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{cache.name}.", suffix=".tmp", dir=cache.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.save(fh, n)
-        os.chmod(tmp, 0o666 & ~UMASK)  # mkstemp makes 0600
-        os.replace(tmp, cache)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with sio.atomic_path(cache) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, n)
     return n
 
 

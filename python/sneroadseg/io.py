@@ -12,8 +12,11 @@ rename, so an interrupted run never leaves a half-written PNG behind.
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -71,24 +74,46 @@ def read_depth_u16(path: PathLike, scale: float = DEPTH_U16_SCALE) -> np.ndarray
     return (read_u16(path).astype(np.float32) / np.float32(scale)).astype(np.float32)
 
 
+@functools.cache
 def _umask() -> int:
-    mask = os.umask(0)
+    mask = os.umask(0)  # the only way to read it; once, as it changes a process-wide setting
     os.umask(mask)
     return mask
 
 
-def _atomic_save(path: PathLike, img: Image.Image, **kwargs) -> None:
+@contextlib.contextmanager
+def atomic_path(path: PathLike, suffix: str = ".tmp") -> Iterator[str]:
+    """A temporary file name beside ``path``, for writing ``path`` atomically.
+
+    Write the file under the yielded name; when the block ends it gets the
+    usual file mode (mkstemp makes 0600) and is renamed over ``path``, so a
+    reader never sees a half-written file. If the block raises, it is removed.
+    ``suffix`` matters to writers that pick the format by name (``np.save``
+    adds ``.npy`` otherwise). The folder is created.
+
+    >>> import tempfile, os
+    >>> p = os.path.join(tempfile.mkdtemp(), "sub", "a.txt")
+    >>> with atomic_path(p) as tmp:
+    ...     _ = open(tmp, "w").write("done")
+    >>> open(p).read()
+    'done'
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     try:
-        img.save(tmp, format="PNG", **kwargs)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual file mode
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _atomic_save(path: PathLike, img: Image.Image, **kwargs) -> None:
+    with atomic_path(path) as tmp:
+        img.save(tmp, format="PNG", **kwargs)
 
 
 def write_png(path: PathLike, array: np.ndarray) -> None:

@@ -9,14 +9,12 @@ The PNG shows RGB = 255 (1 + n) / 2, black where invalid.
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..calib import intrinsics_from_calib
-from ..io import DEPTH_U16_SCALE, read_u16, write_png
+from ..io import DEPTH_U16_SCALE, atomic_path, read_u16, write_png
 from ..normals import KERNELS, METHODS, estimate_normals, normals_to_rgb
 from . import CLIError
 
@@ -52,16 +50,8 @@ def _read_depth(path: str, scale: float):
 
 def _save_npy(path: str, array: np.ndarray) -> None:
     """np.save through a temporary file and a rename (atomic)."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".npy", dir=target.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".npy") as tmp:  # np.save would add .npy to another name
         np.save(tmp, array)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run(args: argparse.Namespace) -> int:

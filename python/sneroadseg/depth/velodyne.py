@@ -26,7 +26,6 @@ pixel ``(row r, column c)`` has its centre at ``(u, v) = (c, r)`` and covers
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..calib import parse_calib, require
+from ..io import atomic_path
 
 PathLike = str | os.PathLike
 
@@ -66,16 +66,8 @@ def write_velodyne(path: PathLike, points: np.ndarray) -> None:
     if pts.ndim != 2 or pts.shape[1] != 4:
         raise ValueError(f"points must be N x 4 (x, y, z, reflectance), got shape {pts.shape}")
     data = np.ascontiguousarray(pts, dtype="<f4").tobytes()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
 
 
 def _pad4(m: np.ndarray) -> np.ndarray:

@@ -12,9 +12,8 @@ True
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 
+from ..io import atomic_path
 from .metrics import Metrics
 
 
@@ -39,18 +38,8 @@ def plot_pr_curves(results: dict[str, Metrics], path: str | os.PathLike, title: 
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
     ax.set_title(title or "KITTI road: precision-recall")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png")
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, format="png")
     finally:
         plt.close(fig)

@@ -16,12 +16,12 @@ Example:
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping
 
 import torch
 from torch import nn
 
+from ..io import atomic_path
 from .roadseg import RoadSegPlus, check_levels
 
 FORMAT = "sneroadseg.roadseg_plus"
@@ -82,20 +82,10 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module, *, extra: dict | 
         _check_plain(ckpt["scheduler"], "scheduler.state_dict()")
     if epoch is not None:
         ckpt["epoch"] = int(epoch)
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(ckpt, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path, suffix=".pt") as tmp, open(tmp, "wb") as f:
+        torch.save(ckpt, f)
+        f.flush()
+        os.fsync(f.fileno())  # on disk before the rename makes it the checkpoint
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:

@@ -14,13 +14,13 @@ fragile across torch versions; see docs/decisions.md.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 
 import numpy as np
 import torch
 from torch import nn
 
+from ..io import atomic_path
 from .roadseg import RoadSegPlus, check_input_shape, check_levels
 
 ONNX_OPSET = 17
@@ -57,13 +57,8 @@ def _example_inputs(model: RoadSegPlus, size: tuple[int, int], seed: int = 0) ->
     return rgb, normals
 
 
-def _atomic_target(path: str | os.PathLike) -> tuple[str, str]:
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=folder)
-    os.close(fd)
-    return path, tmp
+def _suffix(path: str | os.PathLike) -> str:
+    return os.path.splitext(os.fspath(path))[1]
 
 
 def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None = None,
@@ -85,23 +80,17 @@ def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None 
     """
     wrapper = ProbabilityModel(model, levels)
     rgb, normals = _example_inputs(model, size)
-    path, tmp = _atomic_target(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-            torch.onnx.export(
-                wrapper, (rgb, normals), tmp, dynamo=False, opset_version=opset,
-                input_names=["rgb", "normals"], output_names=["prob"],
-                dynamic_axes={"rgb": {0: "batch", 2: "height", 3: "width"},
-                              "normals": {0: "batch", 2: "height", 3: "width"},
-                              "prob": {0: "batch", 1: "height", 2: "width"}})
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path, suffix=_suffix(path)) as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        torch.onnx.export(
+            wrapper, (rgb, normals), tmp, dynamo=False, opset_version=opset,
+            input_names=["rgb", "normals"], output_names=["prob"],
+            dynamic_axes={"rgb": {0: "batch", 2: "height", 3: "width"},
+                          "normals": {0: "batch", 2: "height", 3: "width"},
+                          "prob": {0: "batch", 1: "height", 2: "width"}})
     if not check:
         return None
-    return check_onnx(ProbabilityModel(model, levels, fold=False), path, rgb, normals)
+    return check_onnx(ProbabilityModel(model, levels, fold=False), os.fspath(path), rgb, normals)
 
 
 def check_onnx(reference: nn.Module, path: str, rgb: torch.Tensor, normals: torch.Tensor,
@@ -140,20 +129,14 @@ def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int 
     """
     wrapper = ProbabilityModel(model, levels)
     rgb, normals = _example_inputs(model, size)
-    path, tmp = _atomic_target(path)
-    try:
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")  # torch.jit deprecation notices
-            traced = torch.jit.trace(wrapper, (rgb, normals), check_trace=False)
-            traced.save(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path, suffix=_suffix(path)) as tmp, warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")  # torch.jit deprecation notices
+        traced = torch.jit.trace(wrapper, (rgb, normals), check_trace=False)
+        traced.save(tmp)
     if not check:
         return None
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        loaded = torch.jit.load(path)
+        loaded = torch.jit.load(os.fspath(path))
         reference = ProbabilityModel(model, levels, fold=False)
         return float((loaded(rgb, normals) - reference(rgb, normals)).abs().max())

@@ -33,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..calib import write_calib
-from ..io import DEPTH_U16_SCALE, write_depth_u16, write_png
+from ..io import DEPTH_U16_SCALE, atomic_path, write_depth_u16, write_png
 from .noise import apply_depth_noise
 from .render import render
 from .scene import SceneConfig, sample_scene
@@ -55,16 +55,13 @@ def _json(obj) -> str:
 
 
 def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write(text)
 
 
 def _write_npy(path: Path, array: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.save(fh, array)
-    os.replace(tmp, path)
 
 
 def encode_gt(road: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -92,10 +89,8 @@ def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lid
 
         lidar_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 2)))
         points, tr_velo_to_cam = simulate_scan(scene, lidar_rng)
-        (split_dir / "velodyne").mkdir(exist_ok=True)
-        tmp = split_dir / "velodyne" / f".{name}.bin.tmp"
-        np.asarray(points, "<f4").tofile(tmp)
-        os.replace(tmp, split_dir / "velodyne" / f"{name}.bin")
+        with atomic_path(split_dir / "velodyne" / f"{name}.bin") as tmp:
+            np.asarray(points, "<f4").tofile(tmp)
         calib["Tr_velo_to_cam"] = np.asarray(tr_velo_to_cam, np.float64)
     write_calib(split_dir / "calib" / f"{name}.txt", calib)
     _write_npy(split_dir / "normal_gt" / f"{name}.npy", frame.normals)
