@@ -96,7 +96,7 @@ py::array_t<float> estimate_normals(const py::object& depth_obj, const py::objec
   normals::Method method;
   normals::Kernel kernel;
   if (!normals::parse_method(method_name, &method)) {
-    fail("method must be one of sne_plus, sne, three_f2n_mean, three_f2n_median, plane_pca; got '" +
+    fail("method must be one of sne_plus, sne, three_f2n_mean, three_f2n_median, plane_pca, inverse_depth_fit; got '" +
          method_name + "'");
   }
   if (!normals::parse_kernel(kernel_name, &kernel)) {

@@ -36,6 +36,7 @@ bool parse_method(const std::string& name, Method* out) {
   else if (name == "three_f2n_mean") *out = Method::ThreeF2NMean;
   else if (name == "three_f2n_median") *out = Method::ThreeF2NMedian;
   else if (name == "plane_pca") *out = Method::PlanePca;
+  else if (name == "inverse_depth_fit") *out = Method::InverseDepthFit;
   else return false;
   return true;
 }
@@ -404,6 +405,10 @@ void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, 
 template <typename T>
 void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                    Method method, Kernel kernel, int radius, int num_threads, float* out) {
+  if (method == Method::InverseDepthFit) {
+    detail::inverse_depth_fit(depth, rows, cols, K, radius, num_threads, out);
+    return;
+  }
   const int threads = resolve_threads(num_threads);
   PaddedDepth<T> Zw = detail::empty_padded<T>(rows, cols, radius);
   const PaddedDepth<T>& Z = Zw;

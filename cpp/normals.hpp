@@ -8,12 +8,16 @@
 namespace sneroadseg {
 namespace normals {
 
-enum class Method { SnePlus, Sne, ThreeF2NMean, ThreeF2NMedian, PlanePca };
+enum class Method { SnePlus, Sne, ThreeF2NMean, ThreeF2NMedian, PlanePca, InverseDepthFit };
 enum class Kernel { Central, Sobel, Scharr };
 
 // Largest supported window radius: the 3F2N median keeps every candidate of
 // a window on the stack, (2 * kMaxRadius + 1)^2 of them.
 constexpr int kMaxRadius = 10;
+
+// inverse_depth_fit: a window whose plane leaves a relative RMS residual of
+// inverse depth above this (about 1 % of the depth) straddles a depth edge.
+constexpr double kEdgeTolerance = 0.01;
 
 struct Intrinsics {
   double fx, fy, u0, v0;  // pixels; u0, v0 zero-based

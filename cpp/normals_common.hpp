@@ -63,6 +63,12 @@ template <typename T>
 void row_plane_pca(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, int radius,
                    float* out_row);
 
+// The inverse-depth plane fit over whole images (normals_fit.cpp): its own
+// two passes instead of rows, always in double precision.
+template <typename T>
+void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
+                       int radius, int num_threads, float* out);
+
 }  // namespace detail
 }  // namespace normals
 }  // namespace sneroadseg

@@ -9,7 +9,8 @@ import numbers
 
 import numpy as np
 
-METHODS: tuple[str, ...] = ("sne_plus", "sne", "three_f2n_mean", "three_f2n_median", "plane_pca")
+METHODS: tuple[str, ...] = (
+    "sne_plus", "sne", "three_f2n_mean", "three_f2n_median", "plane_pca", "inverse_depth_fit")
 KERNELS: tuple[str, ...] = ("central", "sobel", "scharr")
 #: Largest window radius (the C++ 3F2N median keeps a window's candidates on the stack).
 MAX_RADIUS = 10

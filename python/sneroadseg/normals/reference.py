@@ -202,12 +202,141 @@ def _plane_pca(img, radius, fx, fy, u0, v0):
     return normals, ok
 
 
+# --- inverse-depth plane fit ------------------------------------------------
+# The same operations, in the same order, as cpp/normals_fit.cpp, so the two
+# give identical bits: sliding window sums that restart every ROW_BLOCK rows
+# and COL_BLOCK columns, a closed-form least-squares plane of w = 1/z per
+# window centre, then per pixel the centred window unless it straddles a
+# depth edge.
+
+FIT_ROW_BLOCK, FIT_COL_BLOCK = 32, 64
+#: Relative RMS residual of inverse depth above which a window straddles an edge.
+EDGE_TOLERANCE = 0.01
+
+
+def _sliding(x: np.ndarray, r: int, axis: int, block: int, ramp_of=None):
+    """Box, ramp and quad window sums of ``x`` along ``axis`` (x zero-padded by r there).
+
+    Box S = sum x[c+i], ramp R = sum i x[c+i], quad Q = sum i^2 x[c+i], i = -r..r.
+    Restarts with a direct sum where c % block == 0, else slides:
+    S' = S + x_in - x_out, R' = R - S' + (r+1) x_in + r x_out,
+    Q' = Q - 2 R' - S' + (r+1)^2 x_in - r^2 x_out.
+    """
+    x = np.moveaxis(x, axis, 0)
+    n = x.shape[0] - 2 * r
+    S = np.empty((n,) + x.shape[1:]); R = np.empty_like(S); Q = np.empty_like(S)
+    r1, rr, r1sq, rsq = float(r + 1), float(r), float((r + 1) ** 2), float(r * r)
+    for c in range(n):
+        xc = c + r                               # index of sample c in the padded axis
+        if c % block == 0:
+            s = np.zeros(x.shape[1:]); ra = np.zeros_like(s); q = np.zeros_like(s)
+            for i in range(-r, r + 1):
+                s = s + x[xc + i]
+                ra = ra + float(i) * x[xc + i]
+                q = q + float(i * i) * x[xc + i]
+        else:
+            xi, xo = x[xc + r], x[xc - r - 1]
+            s = (S[c - 1] + xi) - xo
+            ra = ((R[c - 1] - s) + r1 * xi) + rr * xo
+            q = (((Q[c - 1] - 2.0 * ra) - s) + r1sq * xi) - rsq * xo
+        S[c], R[c], Q[c] = s, ra, q
+    return tuple(np.moveaxis(a, 0, axis) for a in (S, R, Q))
+
+
+def _box(x, r, axis, block):
+    return _sliding(x, r, axis, block)[0]
+
+
+def _fit_moments(w: np.ndarray, r: int):
+    """The ten window moments (n, su, suu, sv, suv, svv, sw, swu, swv, sww) of every
+    window centre; offsets u, v relative to the centre; w padded by r on every side."""
+    m = (w > 0).astype(np.float64)
+    hb_m, hr_m, hq_m = _sliding(m, r, 1, FIT_COL_BLOCK)
+    hb_w, hr_w, _ = _sliding(w, r, 1, FIT_COL_BLOCK)
+    # The C++ sums w*w box-wise in the same order: box of x*x.
+    hb_ww = _box(w * w, r, 1, FIT_COL_BLOCK)
+    n, sv, svv = _sliding(hb_m, r, 0, FIT_ROW_BLOCK)
+    su, suv, _ = _sliding(hr_m, r, 0, FIT_ROW_BLOCK)
+    suu = _box(hq_m, r, 0, FIT_ROW_BLOCK)
+    sw, swv, _ = _sliding(hb_w, r, 0, FIT_ROW_BLOCK)
+    swu = _box(hr_w, r, 0, FIT_ROW_BLOCK)
+    sww = _box(hb_ww, r, 0, FIT_ROW_BLOCK)
+    return n, su, suu, sv, suv, svv, sw, swu, swv, sww
+
+
+def _fit_planes(moments, fx, fy, u0, v0):
+    """Unit normal (unoriented, float32) and rho^2 (float32, NaN = no fit) per window."""
+    n, su, suu, sv, suv, svv, sw, swu, swv, sww = moments
+    h, w = n.shape
+    v, u = np.indices((h, w), dtype=np.float64)
+    cu, rv = u - u0, v - v0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        A = n * suu - su * su
+        B = n * suv - su * sv
+        C = n * svv - sv * sv
+        det = A * C - B * B
+        Fu = n * swu - su * sw
+        Fv = n * swv - sv * sw
+        a = (C * Fu - B * Fv) / det
+        b = (A * Fv - B * Fu) / det
+        nx = a * fx
+        ny = b * fy
+        nz = (sw / n - a * (cu + su / n)) - b * (rv + sv / n)
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        ok = (det > 0) & (length > 0) & (length <= np.finfo(np.float64).max)
+        unit = np.stack([nx / length, ny / length, nz / length], -1)
+        unit = np.where(np.abs(unit) < 1e-10, 0.0, unit)
+        nssr = (n * sww - sw * sw) - (a * Fu + b * Fv)
+        rho2 = np.where(n > 3, ((nssr * n) / ((n - 3.0) * (sw * sw))).astype(np.float32),
+                        np.float32(np.inf))
+    rho2 = np.where(np.isnan(rho2), np.float32(np.inf), rho2)
+    return (np.where(ok[..., None], unit, 0.0).astype(np.float32),
+            np.where(ok, rho2, np.float32(np.nan)).astype(np.float32))
+
+
+def _inverse_depth_fit(z: np.ndarray, radius: int, fx, fy, u0, v0) -> np.ndarray:
+    """Oriented float32 normals of the inverse-depth plane fit (0 where invalid)."""
+    r = radius
+    h, w_ = z.shape
+    zd = z.astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        good = (zd >= 1e-150) & (zd <= 1e150)
+        w = np.where(good, 1.0 / np.where(good, zd, 1.0), 0.0)
+    fitn, fitr = _fit_planes(_fit_moments(np.pad(w, r), r), fx, fy, u0, v0)
+    # Candidates in the C++ order: the centre, then the eight shifted windows.
+    best_n = fitn.copy()
+    best_r = fitr.copy()
+    have = ~np.isnan(fitr)
+    search = ~have | ~(best_r.astype(np.float64) <= EDGE_TOLERANCE * EDGE_TOLERANCE)
+    pad_n = np.pad(fitn, ((r, r), (r, r), (0, 0)))
+    pad_r = np.pad(fitr, r, constant_values=np.nan)
+    for dv in (-r, 0, r):
+        for du in (-r, 0, r):
+            if dv == 0 and du == 0:
+                continue
+            cand_r = pad_r[r + dv: r + dv + h, r + du: r + du + w_]
+            cand_n = pad_n[r + dv: r + dv + h, r + du: r + du + w_]
+            take = search & ~np.isnan(cand_r) & (~have | (cand_r < best_r))
+            best_r = np.where(take, cand_r, best_r)
+            best_n = np.where(take[..., None], cand_n, best_n)
+            have = have | take
+    ok = have & (w > 0)
+    n = best_n.astype(np.float64)
+    v, u = np.indices((h, w_), dtype=np.float64)
+    s = (n[..., 0] * ((u - u0) / fx) + n[..., 1] * ((v - v0) / fy)) + n[..., 2]
+    flip = (s > 0) | ((s == 0) & (n[..., 2] > 0))
+    n = np.where(flip[..., None], -n, n)
+    return (np.where(ok[..., None], n, 0.0).astype(np.float32) + np.float32(0.0))
+
+
 def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central", radius: int = 1,
                      *, depth_scale: float | None = None, threads: int | None = None) -> np.ndarray:
     """NumPy twin of :func:`sneroadseg.normals.estimate_normals` (``threads`` is ignored)."""
     check_options(method, kernel, radius, threads)
     z = as_depth(depth, depth_scale)
     fx, fy, u0, v0 = as_intrinsics(K)
+    if method == "inverse_depth_fit":
+        return _inverse_depth_fit(z, radius, fx, fy, u0, v0)
     img = _Image(z, radius)
     if method == "plane_pca":
         n, ok = _plane_pca(img, radius, fx, fy, u0, v0)
