@@ -55,6 +55,7 @@ class DemoConfig:
     progress: bool = True
     timing_runs: int = 3
     figure_frames: int = 4
+    overlay_threshold: str | float = "maxf"   # "maxf" (the MaxF operating point) or a probability
 
     @classmethod
     def quick(cls) -> "DemoConfig":
@@ -71,7 +72,7 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     from .synth import SceneConfig, write_dataset
 
     data = out / "data"
-    if data.exists():
+    if data.exists():  # prepare_out() let it through: a previous demo's own scenes
         shutil.rmtree(data)
     scene = SceneConfig(size=tuple(cfg.size))
     train_root, val_root = data / "train", data / "validation"
@@ -85,7 +86,7 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     from .train import TrainConfig, train
 
     run = out / "model"
-    if run.exists():
+    if run.exists():  # prepare_out() let it through: a previous demo's own run
         shutil.rmtree(run)
     tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=tuple(cfg.size), levels=cfg.levels,
                        epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
@@ -149,19 +150,22 @@ def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps a legend placed outside the axes
     plt.close(fig)
 
 
-def figures(out: Path, ev: dict, times: list[float], n: int, level: int) -> None:
+def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
+            overlay_threshold: str | float = "maxf") -> dict:
+    """Write the report's figures; returns the Figure objects by file name (closed, for inspection)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from .normals import normals_to_rgb
-    from .predict import overlay
+    from .predict import overlay, overlay_threshold_index
 
+    figs = {}
     frames = ev["frames"][:n]
     fig, axes = plt.subplots(len(frames), 2, figsize=(9, 1.6 * len(frames) + 0.4), squeeze=False)
     for row, f in zip(axes, frames):
@@ -170,14 +174,17 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int) -> None
     for a in axes.ravel():
         a.axis("off")
     _save(fig, out / "normals.png")
+    figs["normals.png"] = fig
 
     fig, axes = plt.subplots(len(frames), 1, figsize=(6, 1.6 * len(frames) + 0.4), squeeze=False)
+    k, how = overlay_threshold_index(overlay_threshold, ev["perspective"][level - 1])
     for a, f in zip(axes[:, 0], frames):
         nat = f["nat"]
-        a.imshow(overlay(nat["rgb"], f["confs"][level - 1] >= 128, nat["road"], nat["valid"]))
+        a.imshow(overlay(nat["rgb"], f["confs"][level - 1] >= k, nat["road"], nat["valid"]))
         a.axis("off")
-    axes[0][0].set_title(f"level {level}: TP green, FP blue, FN red")
+    axes[0][0].set_title(f"level {level} at {how}: TP green, FP blue, FN red", fontsize=9)
     _save(fig, out / "overlays.png")
+    figs["overlays.png"] = fig
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for a, space in zip(axes, ("perspective", "bev")):
@@ -187,6 +194,7 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int) -> None
         a.set_title(f"{'BEV' if space == 'bev' else 'perspective'} precision-recall")
         a.set_xlabel("recall (%)"), a.set_ylabel("precision (%)"), a.grid(alpha=0.3), a.legend(fontsize=7)
     _save(fig, out / "pr_curves.png")
+    figs["pr_curves.png"] = fig
 
     lv = np.arange(1, len(times) + 1)
     fig, a = plt.subplots(figsize=(6, 3.6))
@@ -198,8 +206,11 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int) -> None
     b.set_ylabel("forward time, batch 1 (ms)")
     a.set_zorder(b.get_zorder() + 1)  # lines in front of the timing bars
     a.patch.set_visible(False)
-    a.legend(loc="lower right", fontsize=7)
+    # Below the axes, not over them: any corner can hide a level's point.
+    a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, fontsize=7, frameon=False)
     _save(fig, out / "levels.png")
+    figs["levels.png"] = fig
+    return figs
 
 
 # --------------------------------------------------------------------------- report
@@ -238,16 +249,53 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
             f"; total {sum(seconds.values()):.0f} s; report in {out / 'report.md'}")
 
 
-def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None) -> str:
-    """Run the whole demo into ``out``; returns the printed summary."""
+#: Written into the report folder when a demo starts: a folder holding it is
+#: the demo's own, whose ``data/`` and ``model/`` a later demo may replace.
+MARKER = ".sneroadseg-demo"
+#: What a demo creates in its folder (the only names it ever replaces or deletes).
+DEMO_SUBFOLDERS = ("data", "model")
+
+
+def prepare_out(out: str | Path, overwrite: bool = False) -> Path:
+    """Check that the demo may write into ``out`` and mark it as a demo folder.
+
+    ``out`` may be new, empty, or a previous demo's folder (it holds
+    :data:`MARKER`): the demo then replaces its own ``data/`` and ``model/``.
+    Any other non-empty folder is refused (``ValueError``) unless
+    ``overwrite``, and even then a ``data/`` or ``model/`` that is not the
+    demo's own is never deleted: the demo refuses instead.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder")
+    if out.is_dir() and not (out / MARKER).is_file():
+        entries = sorted(p.name for p in out.iterdir())
+        if entries and not overwrite:
+            raise ValueError(f"{out}: the folder is not empty and is not a previous demo output "
+                             f"(no {MARKER} in it); choose another --out or pass --overwrite")
+        mine = [n for n in DEMO_SUBFOLDERS if (out / n).exists()]
+        if mine:
+            raise ValueError(f"{out}: holds {', '.join(n + '/' for n in mine)} that the demo did not create; "
+                             "it would have to delete them: choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("sneroadseg demo output: data/ and model/ are replaced by the next demo run\n")
+    return out
+
+
+def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, overwrite: bool = False) -> str:
+    """Run the whole demo into ``out``; returns the printed summary.
+
+    ``out`` must be new, empty or a previous demo's folder unless
+    ``overwrite`` (see :func:`prepare_out`); nothing the demo did not create
+    is ever deleted.
+    """
     from .model import count_macs, count_parameters
     from .model.checkpoint import model_from_checkpoint
 
     cfg = cfg or DemoConfig()
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out(out, overwrite)
     seconds = {}
     t0 = time.perf_counter()
     train_root, val_root = render_sets(out, cfg)
@@ -262,6 +310,6 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None) -> 
     w, h = cfg.size
     params = [count_parameters(model, levels=lv) for lv in range(1, model.levels + 1)]
     macs = [count_macs(model, levels=lv, size=(h, w)) for lv in range(1, model.levels + 1)]
-    figures(out, ev, times, cfg.figure_frames, min(3, model.levels))
+    figures(out, ev, times, cfg.figure_frames, min(3, model.levels), cfg.overlay_threshold)
     seconds["evaluation"] = time.perf_counter() - t0
     return write_report(out, cfg, result, ev, times, params, macs, seconds)

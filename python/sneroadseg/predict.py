@@ -11,7 +11,14 @@ probability (bilinear) back to the frame's own size and writes
                                      view of that map, a benchmark submission
     OUT/overlay/<name>.png           where ground truth exists: the image with true
                                      positives green, false positives blue and false
-                                     negatives red (the paper's colours) at p >= 0.5
+                                     negatives red (the paper's colours); frames
+                                     without ground truth show the predicted road
+
+Overlays are drawn at the threshold of the MaxF operating point on the
+frames predicted (the KITTI benchmark reports PRE and REC there too), so a
+young model whose best threshold is 0.2 does not look like a failure;
+``overlay_threshold=0.5`` (or any value in [0, 1]) fixes it instead. Without
+ground truth on any frame there is no MaxF, and the threshold is 0.5.
 
 >>> from sneroadseg.predict import predict_dir
 >>> predict_dir("runs/roadseg/best.pt", "data/kitti", "out", levels=3)  # doctest: +SKIP
@@ -62,6 +69,52 @@ def overlay(rgb: np.ndarray, road_pred: np.ndarray, road: np.ndarray, valid: np.
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
+def overlay_prediction(rgb: np.ndarray, road_pred: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """The image with the predicted road blended in green (frames without ground truth)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or np.shape(road_pred) != rgb.shape[:2]:
+        raise ValueError(f"need H x W x 3 uint8 and an H x W mask, got {rgb.dtype} {rgb.shape}, "
+                         f"{np.shape(road_pred)}")
+    out = rgb.astype(np.float32)
+    m = np.asarray(road_pred, bool)
+    out[m] = (1 - alpha) * out[m] + alpha * np.asarray(TP_COLOUR, np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def parse_overlay_threshold(value) -> str | float:
+    """``"maxf"`` or a probability in [0, 1] (``"0.5"``, ``0.3``); ``ValueError`` otherwise."""
+    if isinstance(value, str) and value.strip().lower() == "maxf":
+        return "maxf"
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"overlay threshold must be 'maxf' or a number in [0, 1], got {value!r}") from None
+    if not 0.0 <= t <= 1.0:
+        raise ValueError(f"overlay threshold must be 'maxf' or a number in [0, 1], got {value!r}")
+    return t
+
+
+def overlay_threshold_index(spec, metrics=None) -> tuple[int, str]:
+    """(k, description): road is drawn where the 8-bit confidence is >= k.
+
+    ``spec`` is ``"maxf"`` (the MaxF operating point of ``metrics``, a
+    :class:`sneroadseg.kitti.Metrics`; 0.5 when ``metrics`` is None) or a
+    probability p, drawn at ``k = ceil(255 p)`` (p = 0.5 gives k = 128,
+    confidence >= 127.5).
+
+    >>> overlay_threshold_index(0.5)
+    (128, 'p >= 0.50')
+    """
+    spec = parse_overlay_threshold(spec)
+    if spec == "maxf":
+        if metrics is None:
+            return 128, "p >= 0.50 (no ground truth, so no MaxF threshold)"
+        k = int(metrics.threshold_index)
+        return k, f"p >= {k / 255:.2f} (the MaxF threshold)"
+    k = int(np.ceil(255 * spec - 1e-9))
+    return k, f"p >= {spec:.2f}"
+
+
 def upsample_prob(prob: torch.Tensor, height: int, width: int) -> torch.Tensor:
     """h x w probability -> height x width, bilinear (the network's grid to the frame's)."""
     if prob.shape[-2:] == (height, width):
@@ -97,15 +150,25 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 levels: int | None = 3, split: str = "training", bev: bool = False,
                 overlays: bool = True, size: tuple[int, int] | None = None, device: str = "cpu",
                 cache_dir: str | os.PathLike | None = None, progress: bool = True,
-                frames: list[str] | None = None) -> list[Path]:
-    """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written."""
-    from .kitti import Calibration, to_bev, write_confidence
+                frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
+                info: list | None = None) -> list[Path]:
+    """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
+
+    ``overlay_threshold``: ``"maxf"`` (default) or a probability, see the
+    module docstring. When ``info`` is a list, a line describing the overlay
+    threshold is appended to it.
+    """
+    from .kitti import Accumulator, Calibration, to_bev, write_confidence
+
+    spec = parse_overlay_threshold(overlay_threshold)
 
     dev = torch.device(device if device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu"))
     model, ck_size = load_model(checkpoint, levels, dev)
     ds = RoadDataset(data, split=split, size=size or ck_size, cache_dir=cache_dir, frames=frames)
     out = Path(out)
     written = []
+    acc = Accumulator()
+    drawn = []  # (frame, map path) for the overlays, drawn once the threshold is known
     for i in tqdm(range(len(ds)), desc="predict", disable=None if progress else True):
         conf, nat = predict_frame(model, ds, i, dev)
         frame = nat["frame"]
@@ -115,7 +178,23 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
         if bev:
             bev_conf = to_bev(conf, Calibration.from_file(frame.calib))
             sio.write_png(out / "bev" / frame.gt_name, np.asarray(bev_conf, np.uint8))
-        if overlays and nat["road"] is not None:
-            img = overlay(nat["rgb"], conf >= 128, nat["road"], nat["valid"])
+        if nat["road"] is not None:
+            acc.add(conf, nat["road"], nat["valid"])
+        if overlays:
+            drawn.append((frame, path))
+    if overlays and drawn:
+        from .kitti import read_confidence, read_gt
+
+        metrics = acc.result() if acc.pos > 0 else None
+        k, how = overlay_threshold_index(spec, metrics)
+        for frame, path in drawn:
+            rgb, conf = sio.read_rgb(frame.image), read_confidence(path)
+            if frame.gt is not None:
+                road, valid = read_gt(frame.gt)
+                img = overlay(rgb, conf >= k, np.asarray(road, bool), np.asarray(valid, bool))
+            else:
+                img = overlay_prediction(rgb, conf >= k)
             sio.write_png(out / "overlay" / f"{frame.name}.png", img)
+        if info is not None:
+            info.append(f"overlays in {out / 'overlay'} at {how}")
     return written

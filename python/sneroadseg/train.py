@@ -31,8 +31,10 @@ DistributedSampler shard, and rank 0 alone validates and writes files.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -46,7 +48,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from .data import RoadDataset, split_frames
-from .io import atomic_path
+from .io import atomic_path, remove_stale_temps
 
 
 @dataclass
@@ -214,28 +216,38 @@ def write_log_csv(path: Path, history: list[dict]) -> None:
     _atomic_bytes(path, buf.getvalue().encode())
 
 
-def plot_curves(path: Path, history: list[dict]) -> None:
-    """``curves.png``: training loss (total and per head) and validation MaxF per level."""
+def plot_curves(path: Path, history: list[dict]):
+    """``curves.png``: training loss (total and per head) and validation MaxF per level.
+
+    Every epoch is a marker (a one-epoch run is a visible point, not an empty
+    panel) and the epoch axis has integer ticks. Returns the (closed) Figure.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     ep = [r["epoch"] for r in history]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
-    a.plot(ep, [r["loss"] for r in history], "k-", lw=2, label="total")
+    a.plot(ep, [r["loss"] for r in history], "k-", lw=2, marker="o", ms=4, label="total")
     for k in [k for k in history[0] if k.startswith("loss_y")]:
-        a.plot(ep, [r[k] for r in history], lw=1, label=k[5:].upper())
+        a.plot(ep, [r[k] for r in history], lw=1, marker=".", label=k[5:].upper())
     a.set_xlabel("epoch"), a.set_ylabel("training loss"), a.set_yscale("log"), a.legend(fontsize=7)
     for k in [k for k in history[0] if k.startswith("val_maxf_l")]:
         b.plot(ep, [100 * r[k] for r in history], marker=".", label=f"level {k[-1]}")
     b.set_xlabel("epoch"), b.set_ylabel("validation MaxF (%)"), b.legend(fontsize=7)
     b.grid(alpha=0.3), a.grid(alpha=0.3)
+    for ax in (a, b):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+        if len(ep) == 1:  # one point: half an epoch either side instead of a degenerate range
+            ax.set_xlim(ep[0] - 0.5, ep[0] + 0.5)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
     _atomic_bytes(path, buf.getvalue())
+    return fig
 
 
 # --------------------------------------------------------------------------- setup
@@ -318,6 +330,39 @@ def _average_bn_statistics(model: torch.nn.Module, world: int) -> None:
                 buf.div_(world)
 
 
+#: Files a run writes into its folder (their stale temporary copies are removed when a run starts).
+RUN_FILES = ("best.pt", "last.pt", "log.csv", "curves.png")
+#: Lock file of a run folder: one training writes into a folder at a time.
+LOCK_NAME = ".sneroadseg-train.lock"
+
+
+class TrainingDiverged(ValueError):
+    """The loss or the weights became NaN or infinite; nothing of that epoch was saved."""
+
+
+@contextlib.contextmanager
+def lock_run_dir(out: Path):
+    """Hold an exclusive ``flock`` on ``out/.sneroadseg-train.lock`` (the folder is created).
+
+    A second run into the same folder fails at once instead of mixing its
+    checkpoints and log with the first one's. The lock ends with the process,
+    so a killed run never leaves the folder locked.
+    """
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    fh = open(out / LOCK_NAME, "a+")
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"{out}: another training run is writing to this folder "
+                             f"(it holds {out / LOCK_NAME}); wait for it or choose another --out") from None
+        yield
+    finally:
+        fh.close()
+
+
 def _check_run_dir(out: Path, resume: bool) -> None:
     last = out / "last.pt"
     if resume and not last.is_file():
@@ -351,6 +396,10 @@ def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weigh
         logits = net(batch["rgb"].to(device), batch["normals"].to(device))
         total, heads = deep_supervision_loss(logits, batch["label"].to(device), batch["valid"].to(device),
                                              weights)
+        if not torch.isfinite(total.detach()).item():
+            raise TrainingDiverged(f"training diverged in {desc}: the loss is {total.item()} "
+                                   f"(learning rate {opt.param_groups[0]['lr']:g}); nothing of this epoch "
+                                   "was saved: lower --lr")
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()
@@ -363,7 +412,17 @@ def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weigh
 
 
 def train(cfg: TrainConfig) -> TrainResult:
-    """Run (or resume) a training as configured; see the module docstring."""
+    """Run (or resume) a training as configured; see the module docstring.
+
+    Rank 0 holds :func:`lock_run_dir` on ``cfg.out`` for the whole run.
+    Raises :class:`TrainingDiverged` (a ``ValueError``) when the loss or the
+    weights stop being finite.
+    """
+    with contextlib.ExitStack() as held:
+        return _train(cfg, held)
+
+
+def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     from .model import RoadSegPlus
     from .model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 
@@ -374,19 +433,30 @@ def train(cfg: TrainConfig) -> TrainResult:
     for name in ("epochs", "batch_size", "lr_step"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
+    numbers = {"lr": cfg.lr, "momentum": cfg.momentum, "weight_decay": cfg.weight_decay, "lr_gamma": cfg.lr_gamma}
+    for name, v in numbers.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{name} must be a finite number, got {v!r}")
     if not (cfg.lr > 0 and 0 <= cfg.momentum < 1 and cfg.weight_decay >= 0 and cfg.lr_gamma > 0):
         raise ValueError("need lr > 0, 0 <= momentum < 1, weight_decay >= 0, lr_gamma > 0")
     device = _resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
     rank, world = _init_distributed(device)
     out = Path(cfg.out)
     if rank == 0:
+        held.enter_context(lock_run_dir(out))  # before the check: two runs cannot both pass it
         _check_run_dir(out, cfg.resume)
+        remove_stale_temps(out, RUN_FILES)
     torch.manual_seed(cfg.seed)
     train_ds, val_ds = build_datasets(cfg)
 
     state = {"epoch": -1, "best_maxf": -1.0, "best_epoch": -1, "history": []}
     if cfg.resume:
         ckpt = load_checkpoint(out / "last.pt")
+        missing = [k for k in ("optimizer", "scheduler", "epoch") if k not in ckpt]
+        missing += [f"extra.{k}" for k in ("best_maxf", "best_epoch", "history") if k not in ckpt["extra"]]
+        if missing:
+            raise ValueError(f"{out / 'last.pt'}: holds no training state to resume ({', '.join(missing)} "
+                             "missing): a best.pt or an exported model, not the last.pt a run writes")
         model = model_from_checkpoint(ckpt)
         if (model.config["backbone"], model.levels) != (cfg.backbone, cfg.levels):
             raise ValueError(f"{out / 'last.pt'}: the run was started with backbone "
@@ -448,6 +518,9 @@ def train(cfg: TrainConfig) -> TrainResult:
             if improved:
                 state["best_maxf"], state["best_epoch"] = score, epoch
             state["epoch"] = epoch
+            if not all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point()):
+                raise TrainingDiverged(f"training diverged in epoch {epoch + 1}: the weights are not finite "
+                                       f"(learning rate {lr:g}); nothing of this epoch was saved: lower --lr")
             extra = _extra(cfg, train_ds.size, {k: state[k] for k in ("best_maxf", "best_epoch", "history")})
             # best.pt first: if the run dies between the two writes, last.pt
             # still describes the previous epoch and that epoch is redone.

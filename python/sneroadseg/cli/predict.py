@@ -6,7 +6,11 @@
 Maps are 8-bit PNGs named like the KITTI ground truth (um_road_000000.png) at
 each frame's own size; --bev also writes the 400x800 bird's-eye views to
 OUT/bev/ (a benchmark submission); overlays go to OUT/overlay/ where ground
-truth exists (true positives green, false positives blue, false negatives red).
+truth exists (true positives green, false positives blue, false negatives red;
+frames without ground truth show the predicted road in green). Overlays are
+drawn at the threshold that gives MaxF on the predicted frames (the KITTI
+benchmark's operating point), or at --overlay-threshold 0.5 or any other
+value; without ground truth the threshold is 0.5. The command prints which.
 """
 from __future__ import annotations
 
@@ -27,6 +31,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--bev", action="store_true", help="also write 400x800 BEV maps to OUT/bev/")
     p.add_argument("--no-overlays", action="store_true", help="skip the overlay images")
+    p.add_argument("--overlay-threshold", default="maxf", metavar="maxf|P",
+                   help="probability at which overlays count a pixel as road: maxf (default, the MaxF "
+                        "operating point on these frames) or a number in [0, 1] such as 0.5")
     p.add_argument("--size", type=parse_size, help="network input WxH (default: the checkpoint's)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     p.add_argument("--cache-dir", help="normals cache folder")
@@ -35,10 +42,15 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..predict import predict_dir
+    from ..predict import parse_overlay_threshold, predict_dir
 
+    threshold = parse_overlay_threshold(args.overlay_threshold)  # a bad value fails before any work
+    info: list[str] = []
     written = predict_dir(args.checkpoint, args.data, args.out, levels=args.levels, split=args.split,
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
-                          cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames)
+                          cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames,
+                          overlay_threshold=threshold, info=info)
     print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
+    for line in info:
+        print(line)
     return 0
