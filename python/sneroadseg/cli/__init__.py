@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_) in _available().items():
         mod = importlib.import_module(f"sneroadseg.cli.{module}")
         p = mod.add_parser(sub, name, help_)
+        if p.description:  # module docstrings are reST: no ``literal`` markup in --help
+            p.description = p.description.replace("``", "")
         p.set_defaults(_run=mod.run)
     return parser
 

@@ -16,7 +16,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="demo_report", help="report folder (default demo_report)")
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds, poor accuracy)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenes and the training (default 0)")
     p.add_argument("--epochs", type=int, help="override the number of training epochs")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -23,8 +23,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help, description=__doc__.split("\n\n")[0])
     p.add_argument("depth", help="16-bit depth PNG (KITTI depth_u16) or .npy float depth in metres")
     p.add_argument("--calib", required=True, help="KITTI calib file (intrinsics from P2)")
-    p.add_argument("--method", default="sne_plus", choices=METHODS)
-    p.add_argument("--kernel", default="central", choices=KERNELS)
+    p.add_argument("--method", default="sne_plus", choices=METHODS, help="normal estimator (default sne_plus)")
+    p.add_argument("--kernel", default="central", choices=KERNELS,
+                   help="derivative kernel of the depth gradient (default central)")
     p.add_argument("--radius", type=int, default=1, help="neighbour window radius (default 1: 8 neighbours)")
     p.add_argument("--depth-scale", type=float, default=DEPTH_U16_SCALE,
                    help="PNG value per metre (default 1000: millimetres)")
