@@ -29,6 +29,9 @@ target_compile_definitions(_core PRIVATE VERSION_INFO=${PROJECT_VERSION} EIGEN_D
 # -ffp-contract=off: no fused multiply-add either, so an opt-in -march=native
 # build (which has FMA) gives the same bits as the portable default.
 target_compile_options(_core PRIVATE $<$<CONFIG:Release>:-O3> -ffp-contract=off -Wall -Wextra)
+# The inverse-depth fit is written branch-free for the vectoriser, which needs
+# these two to vectorise sqrt and selects; neither changes any IEEE result.
+set_source_files_properties(cpp/normals_fit.cpp PROPERTIES COMPILE_OPTIONS "-fno-math-errno;-fno-trapping-math")
 if(SNEROADSEG_NATIVE)
   target_compile_options(_core PRIVATE -march=native)
 endif()

@@ -30,7 +30,7 @@ namespace detail {
 
 namespace {
 
-constexpr std::int64_t kRowBlock = 32;   // vertical restarts; the parallel unit
+constexpr std::int64_t kRowBlock = 64;   // vertical restarts; the parallel unit
 constexpr std::int64_t kColBlock = 64;   // horizontal restarts
 constexpr std::int64_t kTileCols = 128;  // a multiple of kColBlock; keeps a tile in L2
 
@@ -38,43 +38,63 @@ constexpr std::int64_t kTileCols = 128;  // a multiple of kColBlock; keeps a til
 enum H { HbM, HrM, HqM, HbW, HrW, HbWW, kH };
 enum M { N, SU, SUU, SV, SUV, SVV, SW, SWU, SWV, SWW, kM };
 
-// Horizontal sums over columns [c0, c1) of one padded row (x[c] is column c,
-// readable from c - r to c + r). Box S = sum x, ramp R = sum i x, quad
-// Q = sum i^2 x over i = -r..r; the updates are R' = R - S' + (r+1) x_in + r x_out
-// and Q' = Q - 2 R' - S' + (r+1)^2 x_in - r^2 x_out.
-void horizontal(const double* w, std::int64_t c0, std::int64_t c1, int r, double* const* h) {
+// Horizontal sums of kGroup rows at once, on a tile transposed to [column][row]
+// so that the rows are the vector lanes (the sums along a row are a chain of
+// dependent additions; independent rows hide its latency). x is the tile,
+// x[c * kGroup + j] = w of row j at column c0 - r + c. Columns [c0, c1) of the
+// image; h[j * kH + p][k] receives plane p of row j at column c0 + k.
+// Box S = sum x, ramp R = sum i x, quad Q = sum i^2 x over i = -r..r; the
+// updates are R' = R - S' + (r+1) x_in + r x_out and
+// Q' = Q - 2 R' - S' + (r+1)^2 x_in - r^2 x_out.
+constexpr int kGroup = 8;
+
+SNEROADSEG_CLONES
+void horizontal_group(const double* __restrict x, std::int64_t c0, std::int64_t c1, int r,
+                      double* const* h) {
   const double r1 = r + 1, rr = r, r1sq = double(r + 1) * (r + 1), rsq = double(r) * r;
-  double sm = 0, rm = 0, qm = 0, sw = 0, rw = 0, sww = 0;
+  double sm[kGroup], rm[kGroup], qm[kGroup], sw[kGroup], rw[kGroup], sww[kGroup];
   for (std::int64_t c = c0; c < c1; ++c) {
+    const std::int64_t k = c - c0;
+    const double* centre = x + (k + r) * kGroup;
     if (c % kColBlock == 0) {
-      sm = rm = qm = sw = rw = sww = 0.0;
+      for (int j = 0; j < kGroup; ++j) sm[j] = rm[j] = qm[j] = sw[j] = rw[j] = sww[j] = 0.0;
       for (int i = -r; i <= r; ++i) {
-        const double x = w[c + i];
-        const double m = x > 0 ? 1.0 : 0.0;
-        sm = sm + m;
-        rm = rm + double(i) * m;
-        qm = qm + double(i * i) * m;
-        sw = sw + x;
-        rw = rw + double(i) * x;
-        sww = sww + x * x;
+        const double di = i, dii = double(i * i);
+        const double* xs = centre + i * kGroup;
+        for (int j = 0; j < kGroup; ++j) {
+          const double xv = xs[j];
+          const double m = xv > 0 ? 1.0 : 0.0;
+          sm[j] = sm[j] + m;
+          rm[j] = rm[j] + di * m;
+          qm[j] = qm[j] + dii * m;
+          sw[j] = sw[j] + xv;
+          rw[j] = rw[j] + di * xv;
+          sww[j] = sww[j] + xv * xv;
+        }
       }
     } else {
-      const double xi = w[c + r], xo = w[c - r - 1];
-      const double mi = xi > 0 ? 1.0 : 0.0, mo = xo > 0 ? 1.0 : 0.0;
-      sm = (sm + mi) - mo;
-      rm = ((rm - sm) + r1 * mi) + rr * mo;
-      qm = (((qm - 2.0 * rm) - sm) + r1sq * mi) - rsq * mo;
-      sw = (sw + xi) - xo;
-      rw = ((rw - sw) + r1 * xi) + rr * xo;
-      sww = (sww + xi * xi) - xo * xo;
+      const double* xin = centre + r * kGroup;
+      const double* xout = centre - (r + 1) * kGroup;
+      for (int j = 0; j < kGroup; ++j) {
+        const double xi = xin[j], xo = xout[j];
+        const double mi = xi > 0 ? 1.0 : 0.0, mo = xo > 0 ? 1.0 : 0.0;
+        sm[j] = (sm[j] + mi) - mo;
+        rm[j] = ((rm[j] - sm[j]) + r1 * mi) + rr * mo;
+        qm[j] = (((qm[j] - 2.0 * rm[j]) - sm[j]) + r1sq * mi) - rsq * mo;
+        sw[j] = (sw[j] + xi) - xo;
+        rw[j] = ((rw[j] - sw[j]) + r1 * xi) + rr * xo;
+        sww[j] = (sww[j] + xi * xi) - xo * xo;
+      }
     }
-    const std::int64_t k = c - c0;
-    h[HbM][k] = sm;
-    h[HrM][k] = rm;
-    h[HqM][k] = qm;
-    h[HbW][k] = sw;
-    h[HrW][k] = rw;
-    h[HbWW][k] = sww;
+    for (int j = 0; j < kGroup; ++j) {
+      double* const* hj = h + j * kH;
+      hj[HbM][k] = sm[j];
+      hj[HrM][k] = rm[j];
+      hj[HqM][k] = qm[j];
+      hj[HbW][k] = sw[j];
+      hj[HrW][k] = rw[j];
+      hj[HbWW][k] = sww[j];
+    }
   }
 }
 
@@ -90,21 +110,37 @@ struct Vertical {
 
 SNEROADSEG_CLONES
 void vertical_direct(double* const* const* hrows, int r, std::int64_t n, double* const* s) {
+  double* __restrict sn = s[N];
+  double* __restrict su = s[SU];
+  double* __restrict suu = s[SUU];
+  double* __restrict sv = s[SV];
+  double* __restrict suv = s[SUV];
+  double* __restrict svv = s[SVV];
+  double* __restrict sw = s[SW];
+  double* __restrict swu = s[SWU];
+  double* __restrict swv = s[SWV];
+  double* __restrict sww = s[SWW];
   for (int p = 0; p < kM; ++p) std::fill(s[p], s[p] + n, 0.0);
   for (int i = -r; i <= r; ++i) {
     double* const* h = hrows[i + r];
+    const double* __restrict bm = h[HbM];
+    const double* __restrict rm = h[HrM];
+    const double* __restrict qm = h[HqM];
+    const double* __restrict bw = h[HbW];
+    const double* __restrict rw = h[HrW];
+    const double* __restrict bww = h[HbWW];
     const double di = i, dii = double(i * i);
     for (std::int64_t k = 0; k < n; ++k) {
-      s[N][k] = s[N][k] + h[HbM][k];
-      s[SU][k] = s[SU][k] + h[HrM][k];
-      s[SUU][k] = s[SUU][k] + h[HqM][k];
-      s[SV][k] = s[SV][k] + di * h[HbM][k];
-      s[SUV][k] = s[SUV][k] + di * h[HrM][k];
-      s[SVV][k] = s[SVV][k] + dii * h[HbM][k];
-      s[SW][k] = s[SW][k] + h[HbW][k];
-      s[SWU][k] = s[SWU][k] + h[HrW][k];
-      s[SWV][k] = s[SWV][k] + di * h[HbW][k];
-      s[SWW][k] = s[SWW][k] + h[HbWW][k];
+      sn[k] = sn[k] + bm[k];
+      su[k] = su[k] + rm[k];
+      suu[k] = suu[k] + qm[k];
+      sv[k] = sv[k] + di * bm[k];
+      suv[k] = suv[k] + di * rm[k];
+      svv[k] = svv[k] + dii * bm[k];
+      sw[k] = sw[k] + bw[k];
+      swu[k] = swu[k] + rw[k];
+      swv[k] = swv[k] + di * bw[k];
+      sww[k] = sww[k] + bww[k];
     }
   }
 }
@@ -113,60 +149,104 @@ SNEROADSEG_CLONES
 void vertical_slide(double* const* in, double* const* out, int r, std::int64_t n,
                     double* const* s) {
   const double r1 = r + 1, rr = r, r1sq = double(r + 1) * (r + 1), rsq = double(r) * r;
+  double* __restrict sn = s[N];
+  double* __restrict su = s[SU];
+  double* __restrict suu = s[SUU];
+  double* __restrict sv = s[SV];
+  double* __restrict suv = s[SUV];
+  double* __restrict svv = s[SVV];
+  double* __restrict sw = s[SW];
+  double* __restrict swu = s[SWU];
+  double* __restrict swv = s[SWV];
+  double* __restrict sww = s[SWW];
+  const double* __restrict bmi = in[HbM];
+  const double* __restrict bmo = out[HbM];
+  const double* __restrict rmi = in[HrM];
+  const double* __restrict rmo = out[HrM];
+  const double* __restrict qmi = in[HqM];
+  const double* __restrict qmo = out[HqM];
+  const double* __restrict bwi = in[HbW];
+  const double* __restrict bwo = out[HbW];
+  const double* __restrict rwi = in[HrW];
+  const double* __restrict rwo = out[HrW];
+  const double* __restrict bwwi = in[HbWW];
+  const double* __restrict bwwo = out[HbWW];
   for (std::int64_t k = 0; k < n; ++k) {
-    const double bi = in[HbM][k], bo = out[HbM][k];
-    s[N][k] = (s[N][k] + bi) - bo;
-    s[SU][k] = (s[SU][k] + in[HrM][k]) - out[HrM][k];
-    s[SUU][k] = (s[SUU][k] + in[HqM][k]) - out[HqM][k];
-    s[SV][k] = ((s[SV][k] - s[N][k]) + r1 * bi) + rr * bo;
-    s[SVV][k] = (((s[SVV][k] - 2.0 * s[SV][k]) - s[N][k]) + r1sq * bi) - rsq * bo;
-    s[SUV][k] = ((s[SUV][k] - s[SU][k]) + r1 * in[HrM][k]) + rr * out[HrM][k];
-    const double wi = in[HbW][k], wo = out[HbW][k];
-    s[SW][k] = (s[SW][k] + wi) - wo;
-    s[SWU][k] = (s[SWU][k] + in[HrW][k]) - out[HrW][k];
-    s[SWV][k] = ((s[SWV][k] - s[SW][k]) + r1 * wi) + rr * wo;
-    s[SWW][k] = (s[SWW][k] + in[HbWW][k]) - out[HbWW][k];
+    const double bi = bmi[k], bo = bmo[k];
+    const double nn = (sn[k] + bi) - bo;
+    const double uu = (su[k] + rmi[k]) - rmo[k];
+    sn[k] = nn;
+    su[k] = uu;
+    suu[k] = (suu[k] + qmi[k]) - qmo[k];
+    const double vv = ((sv[k] - nn) + r1 * bi) + rr * bo;
+    sv[k] = vv;
+    svv[k] = (((svv[k] - 2.0 * vv) - nn) + r1sq * bi) - rsq * bo;
+    suv[k] = ((suv[k] - uu) + r1 * rmi[k]) + rr * rmo[k];
+    const double wi = bwi[k], wo = bwo[k];
+    const double ww = (sw[k] + wi) - wo;
+    sw[k] = ww;
+    swu[k] = (swu[k] + rwi[k]) - rwo[k];
+    swv[k] = ((swv[k] - ww) + r1 * wi) + rr * wo;
+    sww[k] = (sww[k] + bwwi[k]) - bwwo[k];
   }
 }
 
-// The plane of one window: its unit normal (not yet oriented) and the
-// unbiased relative residual rho^2 = SSR / ((n - 3) wbar^2) (+inf for n = 3).
-// cu = c - u0 and rv = v - v0 of the window's centre. Returns false where
-// the valid pixels are collinear (or there are fewer than three).
-inline bool fit_window(const double* m, double cu, double rv, double fx, double fy, float* nrm,
-                       float* rho2) {
-  const double n = m[N], su = m[SU], sv = m[SV], sw = m[SW];
-  // The pixel moments are small integers: A, B, C and det are exact.
-  const double A = n * m[SUU] - su * su;
-  const double B = n * m[SUV] - su * sv;
-  const double C = n * m[SVV] - sv * sv;
-  const double det = A * C - B * B;
-  if (!(det > 0)) return false;
-  const double Fu = n * m[SWU] - su * sw;
-  const double Fv = n * m[SWV] - sv * sw;
-  const double a = (C * Fu - B * Fv) / det;
-  const double b = (A * Fv - B * Fu) / det;
-  const double nx = a * fx;
-  const double ny = b * fy;
-  const double nz = (sw / n - a * (cu + su / n)) - b * (rv + sv / n);
-  const double len = std::sqrt(nx * nx + ny * ny + nz * nz);
-  if (!(len > 0) || !(len <= std::numeric_limits<double>::max())) return false;
-  double x = nx / len, y = ny / len, z = nz / len;
-  // The sliding sums leave rounding residues of ~1e-16; a component below
-  // kSnap is such a residue (an exact wall gives an exact axis).
-  constexpr double kSnap = 1e-10;
-  if (std::fabs(x) < kSnap) x = 0.0;
-  if (std::fabs(y) < kSnap) y = 0.0;
-  if (std::fabs(z) < kSnap) z = 0.0;
-  nrm[0] = static_cast<float>(x);
-  nrm[1] = static_cast<float>(y);
-  nrm[2] = static_cast<float>(z);
-  const double nssr = (n * m[SWW] - sw * sw) - (a * Fu + b * Fv);
-  *rho2 = n > 3 ? static_cast<float>((nssr * n) / ((n - 3.0) * (sw * sw)))
-                : std::numeric_limits<float>::infinity();
-  if (std::isnan(*rho2)) *rho2 = std::numeric_limits<float>::infinity();
-  return true;
+// The planes of n windows of one row (moments s[p][k]): unit normals (not
+// yet oriented) into nrm[3k..3k+2] and the unbiased relative residual
+// rho^2 = SSR / ((n - 3) wbar^2) into rho2[k] (+inf for n = 3, NaN where the
+// valid pixels are collinear or fewer than three: no fit). cu[k] = c - u0 of
+// each window centre, rv = v - v0. Branch-free, so that it vectorises.
+SNEROADSEG_CLONES
+void fit_row(double* const* s, const double* __restrict cu, double rv, double fx, double fy,
+             std::int64_t count, float* __restrict nrm, float* __restrict rho2) {
+  constexpr double kSnap = 1e-10;  // sliding-sum residues (~1e-16): an exact wall gives an exact axis
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+  constexpr double kMax = std::numeric_limits<double>::max();
+  const double* __restrict mn = s[N];
+  const double* __restrict msu = s[SU];
+  const double* __restrict msv = s[SV];
+  const double* __restrict msw = s[SW];
+  const double* __restrict msuu = s[SUU];
+  const double* __restrict msuv = s[SUV];
+  const double* __restrict msvv = s[SVV];
+  const double* __restrict mswu = s[SWU];
+  const double* __restrict mswv = s[SWV];
+  const double* __restrict msww = s[SWW];
+  for (std::int64_t k = 0; k < count; ++k) {
+    const double n = mn[k], su = msu[k], sv = msv[k], sw = msw[k];
+    // The pixel moments are small integers: A, B, C and det are exact.
+    const double A = n * msuu[k] - su * su;
+    const double B = n * msuv[k] - su * sv;
+    const double C = n * msvv[k] - sv * sv;
+    const double det = A * C - B * B;
+    const double Fu = n * mswu[k] - su * sw;
+    const double Fv = n * mswv[k] - sv * sw;
+    const double a = (C * Fu - B * Fv) / det;
+    const double b = (A * Fv - B * Fu) / det;
+    const double nx = a * fx;
+    const double ny = b * fy;
+    const double nz = (sw / n - a * (cu[k] + su / n)) - b * (rv + sv / n);
+    const double len = std::sqrt(nx * nx + ny * ny + nz * nz);
+    const bool ok = det > 0 && len > 0 && len <= kMax;
+    double x = nx / len, y = ny / len, z = nz / len;
+    x = std::fabs(x) < kSnap ? 0.0 : x;
+    y = std::fabs(y) < kSnap ? 0.0 : y;
+    z = std::fabs(z) < kSnap ? 0.0 : z;
+    nrm[3 * k] = ok ? static_cast<float>(x) : 0.0f;
+    nrm[3 * k + 1] = ok ? static_cast<float>(y) : 0.0f;
+    nrm[3 * k + 2] = ok ? static_cast<float>(z) : 0.0f;
+    const double nssr = (n * msww[k] - sw * sw) - (a * Fu + b * Fv);
+    const float q = static_cast<float>((nssr * n) / ((n - 3.0) * (sw * sw)));
+    const float rho = n > 3 ? (q == q ? q : static_cast<float>(kInf)) : static_cast<float>(kInf);
+    rho2[k] = ok ? rho : static_cast<float>(kNaN);
+  }
 }
+
+struct FitBuffers {
+  std::vector<double> w;
+  std::vector<float> n, r;
+};
 
 }  // namespace
 
@@ -176,13 +256,24 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   const int r = radius;
   const int threads = resolve_threads(num_threads);
   const std::int64_t stride = cols + 2 * r;
-  // w = 1/z in a zero frame of r pixels; 0 = no depth.
-  std::vector<double> wimg(static_cast<std::size_t>((rows + 2 * r) * stride), 0.0);
-  auto wat = [&](std::int64_t v, std::int64_t c) { return wimg.data() + (v + r) * stride + (c + r); };
-  // Per window centre: unit normal (unoriented) and rho^2; NaN rho = no fit.
-  std::vector<float> fitn(static_cast<std::size_t>(rows * cols * 3), 0.0f);
-  std::vector<float> fitr(static_cast<std::size_t>(rows * cols),
-                          std::numeric_limits<float>::quiet_NaN());
+  // w = 1/z in a zero frame of r pixels (0 = no depth), and per window
+  // centre the unit normal (unoriented) and rho^2 (NaN = no fit). Every
+  // element is written before it is read. The buffers of images up to
+  // kKeepBytes stay with the calling thread: a fresh allocation costs more
+  // in page faults than the whole estimate.
+  const std::size_t nw = static_cast<std::size_t>((rows + 2 * r) * stride);
+  const std::size_t np = static_cast<std::size_t>(rows * cols);
+  constexpr std::size_t kKeepBytes = std::size_t(64) << 20;
+  thread_local FitBuffers kept;
+  FitBuffers local;
+  FitBuffers& buf = (nw * 8 + np * 16 <= kKeepBytes) ? kept : local;
+  buf.w.resize(nw);
+  buf.n.resize(3 * np);
+  buf.r.resize(np);
+  double* const wimg = buf.w.data();
+  float* const fitn = buf.n.data();
+  float* const fitr = buf.r.data();
+  auto wat = [&](std::int64_t v, std::int64_t c) { return wimg + (v + r) * stride + (c + r); };
   const std::int64_t row_blocks = (rows + kRowBlock - 1) / kRowBlock;
   const std::int64_t col_tiles = (cols + kTileCols - 1) / kTileCols;
   const double tau2 = kEdgeTolerance * kEdgeTolerance;
@@ -190,7 +281,14 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
 #pragma omp parallel num_threads(threads)
   {
 #pragma omp for schedule(static)
-    for (std::int64_t v = 0; v < rows; ++v) {
+    for (std::int64_t v = -r; v < rows + r; ++v) {
+      double* row = wat(v, -r);
+      if (v < 0 || v >= rows) {
+        std::fill(row, row + stride, 0.0);
+        continue;
+      }
+      std::fill(row, row + r, 0.0);
+      std::fill(row + r + cols, row + stride, 0.0);
       for (std::int64_t c = 0; c < cols; ++c) {
         const double z = static_cast<double>(depth[v * cols + c]);
         // Valid depth spans 1e-150 .. 1e150 m, so that w^2 stays finite and normal.
@@ -200,15 +298,17 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
 
     // Pass 1: moments and plane fits, per (row block, column tile).
     const std::int64_t hrows = kRowBlock + 2 * r;
-    std::vector<double> hbuf(static_cast<std::size_t>(hrows * kH * kTileCols));
-    std::vector<double*> hptr(static_cast<std::size_t>(hrows * kH));
-    for (std::int64_t j = 0; j < hrows; ++j)
+    const std::int64_t hrows_al = (hrows + kGroup - 1) / kGroup * kGroup;
+    std::vector<double> hbuf(static_cast<std::size_t>(hrows_al * kH * kTileCols));
+    std::vector<double*> hptr(static_cast<std::size_t>(hrows_al * kH));
+    for (std::int64_t j = 0; j < hrows_al; ++j)
       for (int p = 0; p < kH; ++p) hptr[j * kH + p] = hbuf.data() + (j * kH + p) * kTileCols;
+    std::vector<double> tile(static_cast<std::size_t>((kTileCols + 2 * r) * kGroup));
     std::vector<double> sbuf(static_cast<std::size_t>(kM * kTileCols));
     double* sp[kM];
     for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * kTileCols;
     std::vector<double* const*> window(static_cast<std::size_t>(2 * r + 1));
-    double mom[kM];
+    std::vector<double> cu(static_cast<std::size_t>(kTileCols));
 
 #pragma omp for schedule(static)
     for (std::int64_t unit = 0; unit < row_blocks * col_tiles; ++unit) {
@@ -217,10 +317,19 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       const std::int64_t c0 = (unit % col_tiles) * kTileCols;
       const std::int64_t c1 = std::min(cols, c0 + kTileCols);
       const std::int64_t n = c1 - c0;
-      // Horizontal sums of rows b0 - r .. b1 + r - 1 (zero rows outside the image).
-      for (std::int64_t j = 0; j < (b1 - b0) + 2 * r; ++j) {
-        horizontal(wat(b0 - r + j, 0), c0, c1, r, hptr.data() + j * kH);
+      // Horizontal sums of rows b0 - r .. b1 + r - 1 (zero rows outside the
+      // image), kGroup rows at a time; rows past the last are zeros.
+      const std::int64_t need = (b1 - b0) + 2 * r;
+      for (std::int64_t g = 0; g < need; g += kGroup) {
+        for (std::int64_t c = 0; c < n + 2 * r; ++c) {
+          for (int j = 0; j < kGroup; ++j) {
+            const std::int64_t v = b0 - r + g + j;
+            tile[c * kGroup + j] = (g + j < need) ? *wat(v, c0 - r + c) : 0.0;
+          }
+        }
+        horizontal_group(tile.data(), c0, c1, r, hptr.data() + g * kH);
       }
+      for (std::int64_t k = 0; k < n; ++k) cu[k] = static_cast<double>(c0 + k) - K.u0;
       for (std::int64_t v = b0; v < b1; ++v) {
         const std::int64_t j = v - b0;  // hrow index of row v - r
         if (v == b0) {
@@ -229,14 +338,9 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         } else {
           vertical_slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp);
         }
-        const double rv = static_cast<double>(v) - K.v0;
-        for (std::int64_t k = 0; k < n; ++k) {
-          for (int p = 0; p < kM; ++p) mom[p] = sp[p][k];
-          const std::int64_t idx = v * cols + c0 + k;
-          const double cu = static_cast<double>(c0 + k) - K.u0;
-          float rho2;
-          if (fit_window(mom, cu, rv, K.fx, K.fy, &fitn[3 * idx], &rho2)) fitr[idx] = rho2;
-        }
+        const std::int64_t idx = v * cols + c0;
+        fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 3 * idx,
+                fitr + idx);
       }
     }
 

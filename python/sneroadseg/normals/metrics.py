@@ -60,3 +60,59 @@ def angular_error(n, n_ref, *, folded: bool = False, mask=None) -> float:
     if folded:
         cos = np.abs(cos)
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+
+
+def road_plane_deviation(n, depth, K, mask, *, max_depth: float = 40.0, keep: float = 0.8) -> float:
+    """Mean angle (degrees) between normals and the plane fitted to the masked 3-D points.
+
+    A measure for real depth, which has no ground-truth normals: the road is
+    close to one plane, so the angle between each estimated normal on the
+    road (``mask``, depth below ``max_depth`` metres) and the least-squares
+    plane of those pixels' points says how well an estimator recovers it.
+    The plane is the total least-squares fit, refitted once on the ``keep``
+    fraction of points closest to the first fit (kerbs and ground-truth
+    slop out). The road's own camber and grade keep the value above zero.
+    Raises ``ValueError`` when fewer than 100 road pixels have depth.
+
+    >>> import numpy as np
+    >>> v, u = np.indices((60, 80), dtype=np.float64)
+    >>> z = np.where(v > 31, 1.65 * 100 / np.maximum(v - 30, 1), 0)    # road, level camera
+    >>> up = np.zeros((60, 80, 3), np.float32); up[..., 1] = -1
+    >>> round(road_plane_deviation(up, z, (100.0, 100.0, 40.0, 30.0), z > 0), 6)
+    0.0
+    """
+    from ._inputs import as_intrinsics
+
+    fx, fy, u0, v0 = as_intrinsics(K)
+    z = np.asarray(depth, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"depth must be H x W, got shape {z.shape}")
+    n, _, mask = _check(n, n, mask)
+    if n.shape[:2] != z.shape:
+        raise ValueError(f"n must be {z.shape} x 3 like depth, got {n.shape}")
+    if mask is None:
+        raise ValueError("mask (the road pixels) is required")
+    sel = mask & np.isfinite(z) & (z > 0) & (z < max_depth)
+    if sel.sum() < 100:
+        raise ValueError(f"only {int(sel.sum())} masked pixels with depth below {max_depth} m (need 100)")
+    v, u = np.nonzero(sel)
+    zz = z[sel]
+    pts = np.stack([(u - u0) * zz / fx, (v - v0) * zz / fy, zz], 1)
+
+    def fit(p):
+        c = p.mean(0)
+        return c, np.linalg.svd(p - c, full_matrices=False)[2][2]
+
+    c, normal = fit(pts)
+    dist = np.abs((pts - c) @ normal)
+    c, normal = fit(pts[dist <= np.quantile(dist, keep)])
+    if normal @ c > 0:                        # face the camera, like the estimates
+        normal = -normal
+    est = n[sel]
+    ln = np.linalg.norm(est, axis=1)
+    good = np.isfinite(ln) & (ln > 0)
+    if not good.any():
+        return float("nan")
+    cos = (est[good] @ normal) / ln[good]
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())

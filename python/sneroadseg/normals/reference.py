@@ -209,7 +209,7 @@ def _plane_pca(img, radius, fx, fy, u0, v0):
 # window centre, then per pixel the centred window unless it straddles a
 # depth edge.
 
-FIT_ROW_BLOCK, FIT_COL_BLOCK = 32, 64
+FIT_ROW_BLOCK, FIT_COL_BLOCK = 64, 64
 #: Relative RMS residual of inverse depth above which a window straddles an edge.
 EDGE_TOLERANCE = 0.01
 
