@@ -82,7 +82,8 @@ class TrainConfig:
     augment: bool = True
     cache_dir: str | None = None                # normals cache; None = <out>/normals_cache
     in_memory: bool = False                     # keep resized samples in RAM (small sets)
-    threads: int = 0                            # torch CPU threads; 0 = torch's default
+    threads: int | str = 0                      # torch CPU threads; 0 = torch's default; "auto" = the
+                                                # free cores, chosen again before every epoch (threads.py)
     progress: bool = True
     time_limit_s: float | None = None           # stop after the epoch that passes this wall time
 
@@ -109,6 +110,9 @@ class TrainResult:
     out: Path
     model: torch.nn.Module                      # the model after the last epoch (unwrapped)
     history: list[dict] = field(default_factory=list)
+    epochs_planned: int = 0                     # the configured number of epochs
+    time_limited: bool = False                  # True when time_limit_s ended training before epochs_planned
+    threads: list[int] = field(default_factory=list)  # torch threads of each epoch run here
 
 
 # --------------------------------------------------------------------------- loss
@@ -426,7 +430,10 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     from .model import RoadSegPlus
     from .model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 
-    if cfg.threads > 0:
+    auto_threads = cfg.threads == "auto"
+    if not auto_threads and (isinstance(cfg.threads, str) or cfg.threads < 0):
+        raise ValueError(f"threads must be 'auto' or a count >= 0, got {cfg.threads!r}")
+    if not auto_threads and cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     weights = cfg.resolved_weights()
     val_level = cfg.resolved_val_level()
@@ -493,9 +500,18 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     show = cfg.progress and rank == 0
     start = state["epoch"] + 1
     t_start = time.perf_counter()
+    time_limited = False
+    threads_used = []
     for epoch in range(start, cfg.epochs):
         if cfg.patience is not None and state["best_epoch"] >= 0 and epoch - state["best_epoch"] > cfg.patience:
             break  # a resumed run that had already stopped early
+        if auto_threads:
+            from .threads import auto_threads as free_thread_count
+
+            n = free_thread_count()  # sampled while this process is idle between epochs
+            if n != torch.get_num_threads():
+                torch.set_num_threads(n)
+        threads_used.append(torch.get_num_threads())
         t0 = time.perf_counter()
         lr = opt.param_groups[0]["lr"]
         loader = _train_loader(train_ds, cfg, epoch, world)
@@ -536,8 +552,11 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             if cfg.patience is not None and epoch - state["best_epoch"] >= cfg.patience:
                 stop[0] = 1
             if cfg.time_limit_s is not None and time.perf_counter() - t_start > cfg.time_limit_s:
-                if show and epoch + 1 < cfg.epochs:
-                    tqdm.write(f"time limit of {cfg.time_limit_s:.0f} s reached after epoch {epoch + 1}")
+                if epoch + 1 < cfg.epochs and not stop[0]:
+                    time_limited = True
+                    if show:
+                        tqdm.write(f"time limit of {cfg.time_limit_s:.0f} s reached: training stops after "
+                                   f"epoch {epoch + 1} of {cfg.epochs}")
                 stop[0] = 1
         if world > 1:
             dist.broadcast(stop, src=0)
@@ -545,4 +564,5 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             break
 
     return TrainResult(best_maxf=state["best_maxf"], best_epoch=state["best_epoch"] + 1,
-                       epochs_run=len(state["history"]), out=out, model=model, history=state["history"])
+                       epochs_run=len(state["history"]), out=out, model=model, history=state["history"],
+                       epochs_planned=cfg.epochs, time_limited=time_limited, threads=threads_used)
