@@ -14,7 +14,7 @@ def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     rows = [line for line in report.splitlines() if line.startswith("| ") and line[2].isdigit()]
-    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3", "4", "5"]
+    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3", "4"]  # the demo trains 4 levels
     summary = capsys.readouterr().out
     assert "level 3 validation MaxF" in summary and "report.md" in summary
     assert len(list((out / "data/train/training/image_2").glob("*.png"))) == 4

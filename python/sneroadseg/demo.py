@@ -36,6 +36,12 @@ class DemoConfig:
     The learning rate is higher than the paper's 1e-3 (which is for batch 2
     on full KITTI frames over hundreds of epochs): the demo has minutes, not
     hours, and a larger rate with the same schedule shape converges in time.
+
+    Four levels, not five: the fifth level holds 21 of the 28 M parameters
+    (a 5-level best.pt is 114 MB, last.pt 228 MB) and makes a training step
+    about 1.5x slower, while the paper's RoadSeg+ is the 3-level network and
+    level 4 shows what a deeper level adds. ``threads="auto"`` follows the
+    free cores (:mod:`sneroadseg.threads`).
     """
 
     n_train: int = 48
@@ -49,19 +55,22 @@ class DemoConfig:
     # Stop training after the epoch that passes this: with rendering (~10 s) and
     # evaluation (~20 s quiet, ~2 min on a busy machine) the demo stays under 10 minutes.
     train_time_limit_s: float | None = 400.0
-    levels: int = 5
+    levels: int = 4
     seed: int = 0
-    threads: int = 0
+    threads: int | str = "auto"
     progress: bool = True
     timing_runs: int = 3
     figure_frames: int = 4
     overlay_threshold: str | float = "maxf"   # "maxf" (the MaxF operating point) or a probability
+    # Level-3 validation MaxF of the default recipe when it runs all its epochs
+    # (bench/RESULTS.md); the summary quotes it when the time limit cut training short.
+    expected_maxf: float | None = 0.92
 
     @classmethod
     def quick(cls) -> "DemoConfig":
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
         return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
-                   train_time_limit_s=None)
+                   train_time_limit_s=None, expected_maxf=None)
 
 
 # --------------------------------------------------------------------------- steps
@@ -79,6 +88,10 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     write_dataset(train_root, cfg.n_train, cfg.seed, scene, split="training", progress=cfg.progress)
     # A distant seed keeps the validation scenes disjoint from the training ones.
     write_dataset(val_root, cfg.n_val, cfg.seed + 1_000_003, scene, split="training", progress=cfg.progress)
+    # The exact normals (normal_gt/, 40 % of the scenes' bytes) are for normal-accuracy
+    # studies; the demo trains and evaluates on SNE+ normals and never reads them.
+    for root in (train_root, val_root):
+        shutil.rmtree(root / "training" / "normal_gt", ignore_errors=True)
     return train_root, val_root
 
 
@@ -150,7 +163,8 @@ def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps a legend placed outside the axes
+    with sio.atomic_path(path, suffix=".png") as tmp:  # a full disk leaves no half-written figure
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")  # keeps a legend placed outside the axes
     plt.close(fig)
 
 
@@ -241,12 +255,44 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         "Files: `model/best.pt` (checkpoint), `model/log.csv` (per-epoch log), `data/` (the scenes).", "",
         "Level trade-off on this model: `bench/roadseg_levels.py --checkpoint " + str(out / "model/best.pt") +
         " --data " + str(out / "data/validation") + "`.", ""])
-    (out / "report.md").write_text(text)
     lv3 = min(3, len(times)) - 1
+    cut = cut_short_note(cfg, result)
+    threads = sorted(set(result.threads)) or [torch.get_num_threads()]
+    text = text.replace("# sneroadseg demo report\n\n", "# sneroadseg demo report\n\n" + (
+        f"**{cut[0].upper() + cut[1:]}.**\n\n" if cut else ""), 1)
+    how = (f"the free cores of {usable_cores()}, chosen before each epoch" if cfg.threads == "auto"
+           else "as set")
+    text += (f"Training used {'/'.join(map(str, threads))} torch threads ({how}). Disk: {folder_mb(out):.0f} MB in {out} "
+             "(`model/best.pt` weights, `model/last.pt` weights and optimizer state for "
+             "`sneroadseg train --resume`, the scenes).\n")
+    sio.write_text(out / "report.md", text)
     return (f"demo: level {lv3 + 1} validation MaxF {100 * ev['perspective'][lv3].maxf:.2f} % perspective, "
             f"{100 * ev['bev'][lv3].maxf:.2f} % BEV; levels 1..{len(times)} perspective MaxF " +
             " / ".join(f"{100 * m.maxf:.1f}" for m in ev["perspective"]) +
+            (f"; {cut}" if cut else f"; {result.epochs_run} epochs") +
             f"; total {sum(seconds.values()):.0f} s; report in {out / 'report.md'}")
+
+
+def cut_short_note(cfg: DemoConfig, result) -> str:
+    """'' for a complete training, else what the time limit cut and what a full run reaches."""
+    if not result.time_limited:
+        return ""
+    note = (f"training cut short by the {cfg.train_time_limit_s:.0f} s time limit: {result.epochs_run} of "
+            f"{result.epochs_planned} epochs ran (the CPU is slower or busier than the recipe assumes)")
+    if cfg.expected_maxf is not None:
+        note += f", so the scores are below the {100 * cfg.expected_maxf:.0f} % level-3 MaxF of a full run"
+    return note
+
+
+def folder_mb(path: Path) -> float:
+    """Size of the files under ``path`` in MB (10^6 bytes)."""
+    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file()) / 1e6
+
+
+def usable_cores() -> int:
+    from .threads import usable_cores as n
+
+    return n()
 
 
 #: Written into the report folder when a demo starts: a folder holding it is
@@ -278,7 +324,7 @@ def prepare_out(out: str | Path, overwrite: bool = False) -> Path:
             raise ValueError(f"{out}: holds {', '.join(n + '/' for n in mine)} that the demo did not create; "
                              "it would have to delete them: choose another --out")
     out.mkdir(parents=True, exist_ok=True)
-    (out / MARKER).write_text("sneroadseg demo output: data/ and model/ are replaced by the next demo run\n")
+    sio.write_text(out / MARKER, "sneroadseg demo output: data/ and model/ are replaced by the next demo run\n")
     return out
 
 
@@ -293,7 +339,7 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     from .model.checkpoint import model_from_checkpoint
 
     cfg = cfg or DemoConfig()
-    if cfg.threads > 0:
+    if cfg.threads != "auto" and cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     out = prepare_out(out, overwrite)
     seconds = {}
@@ -303,7 +349,14 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     t0 = time.perf_counter()
     result = train_model(out, train_root, val_root, cfg)
     seconds["training"] = time.perf_counter() - t0
+    # The normals cache only speeds up a second run on the same scenes, which the
+    # demo never makes (it renders afresh): 12 MB that nobody reads again.
+    shutil.rmtree(out / "model" / "normals_cache", ignore_errors=True)
     t0 = time.perf_counter()
+    if cfg.threads == "auto":
+        from .threads import auto_threads
+
+        torch.set_num_threads(auto_threads())
     model = model_from_checkpoint(out / "model" / "best.pt")
     ev = evaluate_levels(model, val_root, tuple(cfg.size))
     times = time_levels(model, tuple(cfg.size), cfg.timing_runs)

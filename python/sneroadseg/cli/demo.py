@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 
+from .train import parse_threads
+
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help, description=__doc__,
@@ -18,7 +20,12 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds, poor accuracy)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenes and the training (default 0)")
     p.add_argument("--epochs", type=int, help="override the number of training epochs")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
+    p.add_argument("--threads", type=parse_threads, default="auto", metavar="N|auto",
+                   help="torch CPU threads (default auto: the cores free before each epoch; "
+                        "0 = torch's default)")
+    p.add_argument("--overlay-threshold", default="maxf", metavar="maxf|P",
+                   help="probability at which overlays.png counts a pixel as road: maxf (default, the "
+                        "MaxF operating point) or a number in [0, 1] such as 0.5")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -33,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--epochs must be >= 1")
         cfg.epochs = args.epochs
     cfg.threads = args.threads
+    from ..predict import parse_overlay_threshold
+
+    cfg.overlay_threshold = parse_overlay_threshold(args.overlay_threshold)
     cfg.progress = not args.quiet
     summary = run_demo(args.out, cfg)
     print(summary)

@@ -24,6 +24,19 @@ def parse_size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"size must look like 320x96 (W x H), got {text!r}") from None
 
 
+def parse_threads(text: str) -> int | str:
+    """``"auto"`` (the free cores, see sneroadseg.threads) or a thread count >= 0."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        n = int(text)
+        if n < 0:
+            raise ValueError
+        return n
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"threads must be auto or a number >= 0, got {text!r}") from None
+
+
 def parse_floats(text: str) -> list[float]:
     try:
         return [float(t) for t in text.split(",") if t.strip()]
@@ -64,7 +77,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0)")
     p.add_argument("--no-augment", action="store_true", help="no flips or photometric jitter")
     p.add_argument("--cache-dir", help="normals cache folder (default OUT/normals_cache)")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
+    p.add_argument("--threads", type=parse_threads, default=0, metavar="N|auto",
+                   help="torch CPU threads: 0 = torch's default (all cores), auto = the cores free "
+                        "before each epoch (best on a shared machine)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
