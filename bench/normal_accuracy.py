@@ -1,13 +1,19 @@
 """Surface-normal accuracy, the paper's Table I for this project, and a Fig. 4-style picture.
 
-For every estimator (default kernel ``central``, radius 1) this prints the mean
-angular error e_A in degrees, directed and sign-folded, on
+For every estimator (default kernel ``central``, radius 1, and the
+inverse-depth fit also at the radii recommended for sensor depth) this prints
+the mean angular error e_A in degrees, directed and sign-folded, on
 
 * a fixed set of synthetic scenes (seeds 0..N-1 of ``sneroadseg.synth``) with
   exact depth (float32), depth rounded to 1 mm (what a ``depth_u16`` file
   keeps), and two levels of independent per-pixel noise with sigma = c z^2,
   c = 1e-4 and 1e-3 (1 cm and 10 cm at 10 m; a 0.54 m stereo rig at
-  f = 721 px has c = 2.6e-3 per pixel of disparity noise);
+  f = 721 px has c = 2.6e-3 per pixel of disparity noise); the simulated
+  64-beam LiDAR scan of the scene (2 cm range noise) densified by the
+  project's ``densify`` and rounded to 1 mm, scored on the road (freespace)
+  pixels it covers, as real LiDAR depth is made; and, on exact depth, only
+  the pixels within 3 px of a depth discontinuity (a relative jump of more
+  than 5 % between neighbours): how much an estimator smears across edges;
 * the three 3F2N frames in ``../shared/data/normal_gt`` (sign-folded is their
   convention);
 
@@ -34,7 +40,10 @@ from sneroadseg.normals import (METHODS, angular_error, angular_error_map, estim
                                 normals_to_rgb, read_normal_gt)
 from sneroadseg.synth import SceneConfig, apply_depth_noise, render, sample_scene  # noqa: E402
 
-LEVELS = {"exact": None, "1 mm": "mm", "c=1e-4": 1e-4, "c=1e-3": 1e-3}
+LEVELS = {"exact": None, "1 mm": "mm", "c=1e-4": 1e-4, "c=1e-3": 1e-3, "LiDAR road": "lidar",
+          "edges (exact)": "edges"}
+#: (method, radius) rows: every estimator at radius 1, the fit at larger radii too.
+CONFIGS = [(m, 1) for m in METHODS] + [("inverse_depth_fit", 5), ("inverse_depth_fit", 10)]
 INVERSE_DEPTH_FAMILY = ("sne_plus", "sne", "three_f2n_mean", "three_f2n_median")
 MAX_Z = 50.0
 
@@ -44,47 +53,97 @@ def _size(text: str) -> tuple[int, int]:
     return int(w), int(h)
 
 
+def label(config) -> str:
+    m, r = config
+    return m if r == 1 else f"{m} r={r}"
+
+
+def lidar_depth(scene, frame, seed: int) -> np.ndarray:
+    """The scene's simulated scan, densified like real LiDAR depth, in millimetres."""
+    from sneroadseg.depth.densify import MARGIN, densify
+    from sneroadseg.depth.velodyne import project_points
+    from sneroadseg.synth.lidar import simulate_scan
+
+    pts, tr = simulate_scan(scene, np.random.default_rng(seed))
+    shape = frame.depth.shape
+    p = project_points(pts, dict(frame.calib, Tr_velo_to_cam=tr), shape, margin=MARGIN)
+    d = densify(p.u, p.v, p.z, shape, margin=MARGIN)
+    return (np.rint(d.astype(np.float64) * 1000) / 1000).astype(np.float32)
+
+
+def near_edges(depth: np.ndarray, width: int = 3, jump: float = 0.05) -> np.ndarray:
+    """Pixels within ``width`` px of a relative depth jump above ``jump`` between neighbours."""
+    z = depth.astype(np.float64)
+    ok = z > 0
+    edge = np.zeros(z.shape, bool)
+    for a, b, sa, sb in ((z[:, 1:], z[:, :-1], np.s_[:, 1:], np.s_[:, :-1]),
+                         (z[1:], z[:-1], np.s_[1:], np.s_[:-1])):
+        both = (a > 0) & (b > 0)
+        big = both & (np.abs(a - b) > jump * np.minimum(a, b))
+        edge[sa] |= big
+        edge[sb] |= big
+    grown = np.zeros_like(edge)
+    padded = np.pad(edge, width)
+    h, w = z.shape
+    for dv in range(-width, width + 1):
+        for du in range(-width, width + 1):
+            grown |= padded[width + dv:width + dv + h, width + du:width + du + w]
+    return grown & ok
+
+
 def measured(depth: np.ndarray, level, seed: int) -> np.ndarray:
-    if level is None:
+    if level is None or level == "edges":
         return depth
     if level == "mm":
         return (np.rint(depth.astype(np.float64) * 1000) / 1000).astype(np.float32)
     return apply_depth_noise(depth, "stereo", np.random.default_rng(seed), coeff=level)
 
 
-def timed(depth, K, method, repeats: int) -> tuple[np.ndarray, float]:
+def timed(depth, K, config, repeats: int) -> tuple[np.ndarray, float]:
+    method, radius = config
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        n = estimate_normals(depth, K, method=method)
+        n = estimate_normals(depth, K, method=method, radius=radius)
         times.append(time.perf_counter() - t)
     return n, min(times)
 
 
 def run_synthetic(args):
     config = SceneConfig(size=args.size)
-    sums = {(m, lv): [0.0, 0.0, 0] for m in METHODS for lv in LEVELS}
-    times = {m: [] for m in METHODS}
+    sums = {(m, lv): [0.0, 0.0, 0] for m in CONFIGS for lv in LEVELS}
+    times = {m: [] for m in CONFIGS}
     figure = None
     from tqdm import tqdm
     for seed in tqdm(range(args.scenes), desc="scenes", disable=not sys.stderr.isatty()):
-        frame = render(sample_scene(seed, config))
-        mask = frame.valid & (frame.depth < MAX_Z)
+        scene = sample_scene(seed, config)
+        frame = render(scene)
+        base = frame.valid & (frame.depth < MAX_Z)
+        exact_normals = {}
         for lv, level in LEVELS.items():
-            z = measured(frame.depth, level, seed)
-            for m in METHODS:
-                n, dt = timed(z, frame.K, m, args.repeats if lv == "exact" else 1)
+            if level == "lidar":
+                z = lidar_depth(scene, frame, seed)
+                mask = base & frame.freespace & (z > 0)
+            else:
+                z = measured(frame.depth, level, seed)
+                mask = base & near_edges(frame.depth) if level == "edges" else base
+            for m in CONFIGS:
+                if level == "edges":      # the same depth as "exact": reuse its normals
+                    n = exact_normals[m]
+                else:
+                    n, dt = timed(z, frame.K, m, args.repeats if lv == "exact" else 1)
                 if lv == "exact":
                     times[m].append(dt)
+                    exact_normals[m] = n
                 both = mask & np.any(n != 0, axis=2)
                 k = int(both.sum())
                 acc = sums[(m, lv)]
                 acc[0] += angular_error(n, frame.normals, mask=both) * k
                 acc[1] += angular_error(n, frame.normals, mask=both, folded=True) * k
                 acc[2] += k
-                if seed == 0 and lv in ("exact", "c=1e-4"):
+                if seed == 0 and lv in ("exact", "c=1e-4") and m[1] == 1:
                     figure = figure or {"rgb": frame.rgb, "depth": frame.depth, "gt": frame.normals, "maps": {}}
-                    figure["maps"][(m, lv)] = angular_error_map(n, frame.normals, mask=mask)
+                    figure["maps"][(m[0], lv)] = angular_error_map(n, frame.normals, mask=mask)
     table = {key: (a / k, f / k) for key, (a, f, k) in sums.items()}
     return table, {m: statistics.median(t) for m, t in times.items()}, figure
 
@@ -93,7 +152,7 @@ def run_normal_gt(folder: Path, repeats: int):
     rows = {}
     for sub in sorted(p for p in folder.iterdir() if p.is_dir()):
         depth, K, gt = read_normal_gt(sub)
-        for m in METHODS:
+        for m in CONFIGS:
             n, dt = timed(depth, K, m, repeats)
             rows[(sub.name, m)] = (angular_error(n, gt), angular_error(n, gt, folded=True), dt)
     return rows
@@ -115,7 +174,7 @@ def save_figure(fig, path: Path, dpi: int) -> None:
                   vmax=MAX_Z if img.ndim == 2 else None)
         ax.set_title(title, fontsize=8)
     for row, lv in ((1, "exact"), (2, "c=1e-4")):
-        for ax, m in zip(axes[row], METHODS):
+        for ax, m in zip(axes[row], METHODS):  # radius 1
             e = fig["maps"][(m, lv)]
             im = ax.imshow(e, cmap="inferno", vmin=0, vmax=2 if lv == "exact" else 20)
             ax.set_title(f"{m}, {lv}: e_A {np.nanmean(e):.3f} deg", fontsize=7)
@@ -141,16 +200,17 @@ def main(argv=None) -> int:
     print("e_A in degrees, directed / sign-folded; C++ time per frame (default threads)\n")
     print("| method | " + " | ".join(LEVELS) + " | C++ ms/frame |")
     print("| --- |" + " --- |" * (len(LEVELS) + 1))
-    for m in METHODS:
+    for m in CONFIGS:
         cells = [f"{table[(m, lv)][0]:.4f} / {table[(m, lv)][1]:.4f}" for lv in LEVELS]
-        print(f"| {m} | " + " | ".join(cells) + f" | {times[m] * 1e3:.1f} |")
+        print(f"| {label(m)} | " + " | ".join(cells) + f" | {times[m] * 1e3:.1f} |")
     print()
+    family_configs = [(m, 1) for m in INVERSE_DEPTH_FAMILY]
     for lv in LEVELS:
-        family = sorted(INVERSE_DEPTH_FAMILY, key=lambda m: table[(m, lv)][0])
-        best_all = min(METHODS, key=lambda m: table[(m, lv)][0])
-        verdict = "holds" if family[0] == "sne_plus" else f"does NOT hold (best: {family[0]})"
+        family = sorted(family_configs, key=lambda m: table[(m, lv)][0])
+        best_all = min(CONFIGS, key=lambda m: table[(m, lv)][0])
+        verdict = "holds" if family[0][0] == "sne_plus" else f"does NOT hold (best: {family[0][0]})"
         print(f"- {lv}: SNE+ most accurate of the inverse-depth family: {verdict}; "
-              f"best overall: {best_all}")
+              f"best overall: {label(best_all)}")
 
     if args.normal_gt.is_dir():
         rows = run_normal_gt(args.normal_gt, args.repeats)
@@ -158,13 +218,13 @@ def main(argv=None) -> int:
         print("\n## 3F2N frames (../shared/data/normal_gt, 640x480), e_A directed / folded, C++ ms")
         print("\n| method | " + " | ".join(frames) + " |")
         print("| --- |" + " --- |" * len(frames))
-        for m in METHODS:
+        for m in CONFIGS:
             cells = [f"{rows[(f, m)][0]:.3f} / {rows[(f, m)][1]:.3f} ({rows[(f, m)][2] * 1e3:.1f} ms)"
                      for f in frames]
-            print(f"| {m} | " + " | ".join(cells) + " |")
+            print(f"| {label(m)} | " + " | ".join(cells) + " |")
         for f in frames:
-            directed = min(INVERSE_DEPTH_FAMILY, key=lambda m: rows[(f, m)][0])
-            folded = min(INVERSE_DEPTH_FAMILY, key=lambda m: rows[(f, m)][1])
+            directed = min(INVERSE_DEPTH_FAMILY, key=lambda m: rows[(f, (m, 1))][0])
+            folded = min(INVERSE_DEPTH_FAMILY, key=lambda m: rows[(f, (m, 1))][1])
             print(f"- {f}: best of the inverse-depth family: directed {directed}, folded {folded}")
     else:
         print(f"\n(no {args.normal_gt}: the 3F2N frames are skipped)")
