@@ -165,3 +165,279 @@ def test_curves_after_one_epoch_show_points_and_integer_epochs(tmp_path: Path) -
     for ax in fig.axes:
         lo, hi = ax.get_xlim()
         assert all(float(t).is_integer() for t in ax.get_xticks() if lo <= t <= hi)
+
+
+# --------------------------------------------------------------------------- --help
+
+
+def _command_parsers() -> dict:
+    import argparse
+
+    from sneroadseg.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {"": parser, **sub.choices}
+
+
+def test_every_option_of_every_command_has_help_and_no_markup() -> None:
+    import argparse
+
+    parsers = _command_parsers()
+    assert {"demo", "train", "predict", "evaluate", "bev", "depth", "normals", "synth", "export"} <= set(parsers)
+    missing, markup = [], []
+    for name, p in parsers.items():
+        text = p.format_help()
+        if "``" in text:
+            markup.append(name)
+        for action in p._actions:
+            if isinstance(action, (argparse._HelpAction, argparse._SubParsersAction)):
+                continue
+            if not (action.help or "").strip():
+                missing.append(f"{name} {'/'.join(action.option_strings) or action.dest}")
+    assert not markup, f"raw ``markup`` in --help of {markup}"
+    assert not missing, f"options without help text: {missing}"
+
+
+def test_the_demo_duration_is_the_same_everywhere() -> None:
+    import re
+
+    repo = Path(__file__).resolve().parents[1]
+    texts = {"README.md": (repo / "README.md").read_text(),
+             "docs/training.md": (repo / "docs/training.md").read_text(),
+             "demo --help": _command_parsers()["demo"].format_help()}
+    found = {k: set(re.findall(r"about (\d+) minutes", v)) for k, v in texts.items()}
+    assert all(len(v) == 1 for v in found.values()), found
+    assert len(set.union(*found.values())) == 1, found
+
+
+# --------------------------------------------------------------------------- disk, threads, time limit
+
+
+def _state_bytes(levels: int) -> int:
+    """fp32 bytes of a ResNet-18 RoadSeg+ state dict (parameters and buffers) with ``levels`` levels."""
+    m = RoadSegPlus("resnet18", levels=levels)
+    return 4 * sum(v.numel() for v in m.state_dict().values() if v.is_floating_point())
+
+
+@pytest.fixture(scope="module")
+def cut_short_demo(tmp_path_factory) -> dict:
+    """A quick demo whose 3 planned epochs are cut to 1 by a zero time limit."""
+    from dataclasses import replace
+
+    from sneroadseg.demo import DemoConfig, run_demo
+
+    out = tmp_path_factory.mktemp("demo") / "report"
+    cfg = replace(DemoConfig.quick(), epochs=3, train_time_limit_s=0.0, expected_maxf=0.92, progress=False)
+    return {"out": out, "cfg": cfg, "summary": run_demo(out, cfg)}
+
+
+def test_demo_disk_use_is_the_weights_once_plus_the_resumable_state(cut_short_demo) -> None:
+    from sneroadseg.demo import DemoConfig
+
+    out, cfg = cut_short_demo["out"], cut_short_demo["cfg"]
+    w = _state_bytes(cfg.levels)
+    best, last = (out / "model/best.pt").stat().st_size, (out / "model/last.pt").stat().st_size
+    assert w <= best <= w + 1_000_000            # weights only, fp32, once
+    assert 2 * w <= last <= 2 * w + 1_000_000    # weights + SGD momentum: what an exact resume needs
+    assert not (out / "model/normals_cache").exists() and not list(out.rglob("normal_gt"))
+    files = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    rest = files - best - last
+    assert rest < 3_000_000, rest
+    # The default demo: the same files with more and larger scenes, must stay within 100 MB.
+    d = DemoConfig()
+    scenes = (d.n_train + d.n_val) * d.size[0] * d.size[1] / ((cfg.n_train + cfg.n_val) * cfg.size[0] * cfg.size[1])
+    data = sum(p.stat().st_size for p in (out / "data").rglob("*") if p.is_file())
+    projected = 3 * _state_bytes(d.levels) + 2_000_000 + (rest - data) + data * scenes
+    assert projected <= 100e6, projected
+    assert f"Disk: {files / 1e6:.0f} MB" in (out / "report.md").read_text()
+
+
+def test_a_time_limited_demo_says_so_plainly(cut_short_demo) -> None:
+    summary, out = cut_short_demo["summary"], cut_short_demo["out"]
+    want = "training cut short by the 0 s time limit: 1 of 3 epochs ran"
+    assert want in summary and "below the 92 % level-3 MaxF of a full run" in summary
+    assert want[1:] in (out / "report.md").read_text()
+
+
+def test_auto_threads_follow_the_free_cores(monkeypatch) -> None:
+    from sneroadseg import threads
+
+    cpus = sorted(threads.os.sched_getaffinity(0))
+    samples = iter([{c: (0, 0) for c in cpus},
+                    {c: ((100 if i else 0), 100) for i, c in enumerate(cpus)}])   # cpu 0 busy, others idle
+    monkeypatch.setattr(threads, "_cpu_times", lambda _cpus: next(samples))
+    assert threads.free_cores(0.0) == len(cpus) - 1
+    assert threads.threads_for(len(cpus) - 1, len(cpus)) == max(1, len(cpus) - 1)
+    assert threads.threads_for(1.7, 2) == 1 and threads.threads_for(1.85, 2) == 2 and threads.threads_for(0, 4) == 1
+
+
+def test_training_with_auto_threads_rechooses_them_every_epoch(pred_setup, tmp_path: Path, monkeypatch) -> None:
+    from sneroadseg import threads
+    from sneroadseg.train import TrainConfig, train
+
+    counts = iter([1, 2, 1])
+    monkeypatch.setattr(threads, "auto_threads", lambda *a, **k: next(counts))
+    before = torch.get_num_threads()
+    try:
+        r = train(TrainConfig(data=str(pred_setup["data"]), val=str(pred_setup["data"]), size=INPUT, levels=1,
+                              epochs=3, out=str(tmp_path / "run"), threads="auto", progress=False, patience=None))
+    finally:
+        torch.set_num_threads(before)
+    assert r.threads == [1, 2, 1] and not r.time_limited and r.epochs_planned == 3
+    with pytest.raises(ValueError, match="threads"):
+        train(TrainConfig(data=str(pred_setup["data"]), out=str(tmp_path / "x"), threads="many"))
+
+
+# --------------------------------------------------------------------------- setup.sh
+
+
+def _fake_checkout(tmp_path: Path) -> tuple[Path, Path, dict]:
+    """A checkout with the real setup.sh and a stand-in .venv/bin/python and dpkg that log what they run."""
+    import os
+    import stat
+
+    repo = Path(__file__).resolve().parents[1]
+    root = tmp_path / "clone"
+    (root / "scripts").mkdir(parents=True)
+    shutil.copy(repo / "scripts/setup.sh", root / "scripts/setup.sh")
+    (root / "cpp").mkdir()
+    (root / "cpp/a.cpp").write_text("int a;\n")
+    (root / "python/sneroadseg").mkdir(parents=True)
+    (root / "python/sneroadseg/x.py").write_text("X = 1\n")
+    (root / "CMakeLists.txt").write_text("project(x)\n")
+    (root / "pyproject.toml").write_text("[project]\n")
+    log = tmp_path / "calls.log"
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = {"python": f'#!/bin/sh\necho "python $*" >> {log}\nexit 0\n', "dpkg": "#!/bin/sh\nexit 0\n"}
+    (root / ".venv/bin").mkdir(parents=True)
+    for path, text in ((root / ".venv/bin/python", fake["python"]), (bin_dir / "dpkg", fake["dpkg"])):
+        path.write_text(text)
+        path.chmod(path.stat().st_mode | stat.S_IXUSR)
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    return root, log, env
+
+
+def test_setup_rebuilds_only_when_the_sources_changed(tmp_path: Path) -> None:
+    import subprocess
+
+    root, log, env = _fake_checkout(tmp_path)
+
+    def setup() -> tuple[str, int]:
+        log.write_text("")
+        out = subprocess.run(["bash", "scripts/setup.sh"], cwd=root, env=env, capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 0, out.stderr
+        return out.stdout, log.read_text().count("install --no-build-isolation")
+
+    text, builds = setup()
+    assert builds == 1 and "building and installing sneroadseg" in text and "minutes" in text
+    assert (root / ".venv/sneroadseg-build.sha256").is_file()
+    text, builds = setup()
+    assert builds == 0 and "no rebuild" in text
+    for changed in ("python/sneroadseg/x.py", "cpp/a.cpp", "pyproject.toml", "CMakeLists.txt"):
+        (root / changed).write_text((root / changed).read_text() + "\n")
+        text, builds = setup()
+        assert builds == 1, changed
+        assert setup()[1] == 0
+    (root / "python/sneroadseg/new.py").write_text("")         # a new module counts too
+    assert setup()[1] == 1
+    (root / "python/sneroadseg/_core.so").write_text("")       # a dev build's output does not
+    assert setup()[1] == 0
+
+
+# --------------------------------------------------------------------------- small things
+
+
+def test_depth_names_a_missing_scan_before_anything_else(kitti_root: Path, tmp_path: Path, capsys) -> None:
+    calib = kitti_root / "training/calib/uu_000000.txt"
+    assert main(["depth", "--velodyne", str(tmp_path / "missing.bin"), "--calib", str(calib),
+                 "-o", str(tmp_path / "d.png")]) == 2
+    err = capsys.readouterr().err
+    assert "missing.bin: no such Velodyne scan" in err and "size" not in err
+    scan = kitti_root / "training/velodyne/um_000000.bin"
+    assert main(["depth", "--velodyne", str(scan), "--calib", str(tmp_path / "nope.txt"), "-o",
+                 str(tmp_path / "d.png")]) == 2
+    assert "nope.txt: no such calib file" in capsys.readouterr().err
+
+
+def test_a_png_writer_refuses_another_extension(kitti_root: Path, tmp_path: Path, capsys) -> None:
+    depth = kitti_root / "training/depth_u16/uu_000000.png"
+    calib = kitti_root / "training/calib/uu_000000.txt"
+    assert main(["normals", str(depth), "--calib", str(calib), "-o", str(tmp_path / "n.jpg")]) == 2
+    assert "give a .png name" in capsys.readouterr().err and not (tmp_path / "n.jpg").exists()
+    assert main(["normals", str(depth), "--calib", str(calib), "-o", str(tmp_path / "n.png"),
+                 "--npy", str(tmp_path / "n.bin")]) == 2
+    assert "give a .npy name" in capsys.readouterr().err
+    assert main(["depth", "--velodyne", str(kitti_root / "training/velodyne/uu_000000.bin"), "--calib",
+                 str(calib), "-o", str(tmp_path / "d.jpg")]) == 2
+    assert ".png" in capsys.readouterr().err and not (tmp_path / "d.jpg").exists()
+
+
+@pytest.fixture(scope="module")
+def kitti_predictions(kitti_root: Path, tmp_path_factory) -> dict:
+    """A 1-level model's predictions on the real root, where only some frames have depth."""
+    base = tmp_path_factory.mktemp("kp")
+    torch.manual_seed(0)
+    save_checkpoint(base / "ck.pt", RoadSegPlus("resnet18", levels=1), extra={"input_size": [320, 96]})
+    return {"ck": base / "ck.pt", "out": base / "pred",
+            "with_depth": sorted(p.stem for p in (kitti_root / "training/depth_u16").glob("*.png"))}
+
+
+def test_predict_skips_frames_without_depth_and_says_so(kitti_root: Path, kitti_predictions, capsys) -> None:
+    k = kitti_predictions
+    n_all = len(list((kitti_root / "training/image_2").glob("*.png")))
+    assert 0 < len(k["with_depth"]) < n_all
+    assert main(["predict", "--checkpoint", str(k["ck"]), "--data", str(kitti_root), "--levels", "1",
+                 "--out", str(k["out"]), "--quiet", "--no-overlays"]) == 0
+    out = capsys.readouterr().out
+    assert f"skipped {n_all - len(k['with_depth'])} frame(s) without a depth map" in out
+    assert sorted(p.name for p in k["out"].glob("*.png")) == [n.replace("_", "_road_") + ".png"
+                                                              for n in k["with_depth"]]
+    assert main(["predict", "--checkpoint", str(k["ck"]), "--data", str(kitti_root), "--levels", "1",
+                 "--out", str(k["out"].parent / "strict"), "--quiet", "--require-depth"]) == 2
+    assert "missing depth file for frame" in capsys.readouterr().err
+
+
+def test_evaluate_and_bev_score_a_subset_with_frames(kitti_root: Path, kitti_predictions, tmp_path: Path,
+                                                     capsys) -> None:
+    k = kitti_predictions
+    if not k["out"].is_dir():
+        assert main(["predict", "--checkpoint", str(k["ck"]), "--data", str(kitti_root), "--levels", "1",
+                     "--out", str(k["out"]), "--quiet", "--no-overlays"]) == 0
+    frames = ",".join(k["with_depth"])
+    base = ["evaluate", "--pred", str(k["out"]), "--kitti", str(kitti_root), "--space", "perspective"]
+    assert main(base) == 2                                  # every ground-truth frame needs a prediction
+    assert "prediction file(s) missing" in capsys.readouterr().err
+    assert main(base + ["--frames", frames, "--json", str(tmp_path / "r.json")]) == 0
+    import json
+
+    res = json.loads((tmp_path / "r.json").read_text())["categories"]
+    from sneroadseg.kitti import evaluate_frames, KittiRoad
+
+    ds = KittiRoad(kitti_root, "training")
+    chosen = [ds[n] for n in k["with_depth"]]
+    want = evaluate_frames(chosen, {f.name: k["out"] / f"{f.gt_name}.png" for f in chosen}, "perspective")
+    assert res["urban_road"]["maxf"] == pytest.approx(want["urban_road"].maxf, abs=1e-12)
+    assert main(base + ["--frames", "uu_999999"]) == 2
+    assert "uu_999999" in capsys.readouterr().err
+    assert main(["bev", "--pred", str(k["out"]), "--kitti", str(kitti_root), "--frames", frames,
+                 "--out", str(tmp_path / "bev"), "--quiet"]) == 0
+    assert sorted(p.stem for p in (tmp_path / "bev").glob("*.png")) == [n.replace("_", "_road_")
+                                                                        for n in k["with_depth"]]
+
+
+def test_train_skips_frames_without_depth_or_takes_frames(kitti_root: Path, kitti_predictions, tmp_path: Path,
+                                                          capsys) -> None:
+    k = kitti_predictions
+    common = ["train", "--data", str(kitti_root), "--levels", "1", "--epochs", "1", "--size", "320x96",
+              "--quiet", "--patience", "0"]
+    assert main(common + ["--out", str(tmp_path / "a")]) == 0
+    assert "frame(s) without a depth map" in capsys.readouterr().out
+    assert main(common + ["--out", str(tmp_path / "b"), "--frames", ",".join(k["with_depth"])]) == 0
+    assert "without a depth map" not in capsys.readouterr().out
+    assert main(common + ["--out", str(tmp_path / "c"), "--require-depth"]) == 2
+    assert "missing depth file for frame" in capsys.readouterr().err
+    assert main(common + ["--out", str(tmp_path / "d"), "--frames", "um_000000"]) == 2
+    assert "depth" in capsys.readouterr().err

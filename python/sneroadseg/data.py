@@ -118,7 +118,7 @@ class FrameFiles:
 
 
 def list_frames(root: str | os.PathLike, split: str = "training",
-                names: Sequence[str] | None = None) -> list[FrameFiles]:
+                names: Sequence[str] | None = None, skipped: list[str] | None = None) -> list[FrameFiles]:
     """The frames of ``root/split`` with their image, depth, calib and ground-truth paths.
 
     Uses :class:`sneroadseg.kitti.KittiRoad` for the layout and then checks
@@ -126,6 +126,11 @@ def list_frames(root: str | os.PathLike, split: str = "training",
     image. Raises ``ValueError`` for an empty root and ``FileNotFoundError``
     naming the first missing file. With ``names`` only those frames are
     returned and checked (e.g. the few real KITTI frames that have depth).
+
+    With a list as ``skipped``, frames without a depth map are left out and
+    their names appended to it instead (a KITTI root where only some frames
+    have depth); ``ValueError`` when no frame is left. A missing calib file
+    is always an error.
     """
     from .kitti import KittiRoad  # the KITTI engineer's layout reader
 
@@ -150,11 +155,17 @@ def list_frames(root: str | os.PathLike, split: str = "training",
             raise FileNotFoundError(f"{image_dir / (f.name + '.png')}: missing image for frame {f.name}")
         depth = Path(f.depth) if getattr(f, "depth", None) else root / split / "depth_u16" / f"{f.name}.png"
         calib = Path(f.calib) if getattr(f, "calib", None) else root / split / "calib" / f"{f.name}.txt"
+        if skipped is not None and not depth.is_file():
+            skipped.append(f.name)
+            continue
         for kind, p in (("depth", depth), ("calib", calib)):
             if not p.is_file():
                 raise FileNotFoundError(f"{p}: missing {kind} file for frame {f.name}")
         gt = Path(f.gt) if getattr(f, "gt", None) and Path(f.gt).is_file() else None
         out.append(FrameFiles(f.name, Path(f.image), depth, calib, gt))
+    if not out:
+        raise ValueError(f"{root / split}: none of the {len(skipped or [])} frames has a depth map "
+                         f"(depth_u16/), e.g. {(skipped or ['?'])[0]}")
     return out
 
 
@@ -295,6 +306,8 @@ class RoadDataset(torch.utils.data.Dataset):
             whatever the worker count.
         cache_dir: folder for cached normals (``.npy``), or ``None``.
         in_memory: keep decoded, resized samples in RAM (small sets, e.g. the demo).
+        skip_missing_depth: leave out frames without a depth map (their names
+            are in ``self.skipped``) instead of raising ``FileNotFoundError``.
 
     >>> ds = RoadDataset("demo_data", size=(320, 96))  # doctest: +SKIP
     >>> ds[0]["rgb"].shape                              # doctest: +SKIP
@@ -303,10 +316,12 @@ class RoadDataset(torch.utils.data.Dataset):
 
     def __init__(self, root: str | os.PathLike, split: str = "training", size: Sequence[int] | None = None,
                  frames: Sequence[str] | None = None, augment: bool | Augment = False,
-                 cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False):
+                 cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False,
+                 skip_missing_depth: bool = False):
         self.root = Path(root)
         self.split = split
-        self.frames = list_frames(root, split, frames)
+        self.skipped: list[str] = []
+        self.frames = list_frames(root, split, frames, self.skipped if skip_missing_depth else None)
         self.check_sizes()  # fail before training starts, not at epoch 7
         if size is None:
             size = nearest_valid_size(*_image_size(self.frames[0].image))

@@ -115,6 +115,13 @@ def overlay_threshold_index(spec, metrics=None) -> tuple[int, str]:
     return k, f"p >= {spec:.2f}"
 
 
+def skipped_note(names: list[str]) -> str:
+    """The line the commands print about frames left out for want of a depth map."""
+    more = f" ... (+{len(names) - 3} more)" if len(names) > 3 else ""
+    return (f"skipped {len(names)} frame(s) without a depth map (depth_u16/): {', '.join(names[:3])}{more}; "
+            "--require-depth makes this an error")
+
+
 def upsample_prob(prob: torch.Tensor, height: int, width: int) -> torch.Tensor:
     """h x w probability -> height x width, bilinear (the network's grid to the frame's)."""
     if prob.shape[-2:] == (height, width):
@@ -151,12 +158,14 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 overlays: bool = True, size: tuple[int, int] | None = None, device: str = "cpu",
                 cache_dir: str | os.PathLike | None = None, progress: bool = True,
                 frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
-                info: list | None = None) -> list[Path]:
+                info: list | None = None, skip_missing_depth: bool = False) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
     ``overlay_threshold``: ``"maxf"`` (default) or a probability, see the
     module docstring. When ``info`` is a list, a line describing the overlay
     threshold is appended to it.
+    ``skip_missing_depth``: frames without a depth map are left out (and
+    counted in ``info``) instead of raising ``FileNotFoundError``.
     """
     from .kitti import Accumulator, Calibration, to_bev, write_confidence
 
@@ -164,7 +173,10 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
 
     dev = torch.device(device if device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu"))
     model, ck_size = load_model(checkpoint, levels, dev)
-    ds = RoadDataset(data, split=split, size=size or ck_size, cache_dir=cache_dir, frames=frames)
+    ds = RoadDataset(data, split=split, size=size or ck_size, cache_dir=cache_dir, frames=frames,
+                     skip_missing_depth=skip_missing_depth)
+    if ds.skipped and info is not None:
+        info.append(skipped_note(ds.skipped))
     out = Path(out)
     written = []
     acc = Accumulator()

@@ -86,6 +86,8 @@ class TrainConfig:
                                                 # free cores, chosen again before every epoch (threads.py)
     progress: bool = True
     time_limit_s: float | None = None           # stop after the epoch that passes this wall time
+    frames: Sequence[str] | None = None         # only these frames of ``data`` (and ``val``); None = all
+    skip_missing_depth: bool = False            # leave out frames without depth (else an error)
 
     def resolved_weights(self) -> list[float]:
         w = [1.0] * self.levels if self.loss_weights is None else [float(a) for a in self.loss_weights]
@@ -113,6 +115,7 @@ class TrainResult:
     epochs_planned: int = 0                     # the configured number of epochs
     time_limited: bool = False                  # True when time_limit_s ended training before epochs_planned
     threads: list[int] = field(default_factory=list)  # torch threads of each epoch run here
+    skipped: list[str] = field(default_factory=list)  # frames left out for want of depth
 
 
 # --------------------------------------------------------------------------- loss
@@ -282,18 +285,22 @@ def _init_distributed(device: torch.device) -> tuple[int, int]:
 def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset, RoadDataset]:
     """Training and validation datasets: ``cfg.val`` if given, else a split of ``cfg.data``."""
     cache = cfg.cache_dir or str(Path(cfg.out) / "normals_cache")
-    common = dict(split=cfg.split, size=cfg.size, cache_dir=cache, seed=cfg.seed, in_memory=cfg.in_memory)
+    common = dict(split=cfg.split, size=cfg.size, cache_dir=cache, seed=cfg.seed, in_memory=cfg.in_memory,
+                  skip_missing_depth=cfg.skip_missing_depth)
+    frames = list(cfg.frames) if cfg.frames is not None else None
     if cfg.val:
-        train_ds = RoadDataset(cfg.data, augment=cfg.augment, **common)
+        train_ds = RoadDataset(cfg.data, augment=cfg.augment, frames=frames, **common)
         common["size"] = train_ds.size
         val_ds = RoadDataset(cfg.val, **common)
     else:
-        names = RoadDataset(cfg.data, **common).names
+        everything = RoadDataset(cfg.data, frames=frames, **common)
+        names = everything.names
         tr, va = split_frames(names, cfg.val_fraction, cfg.seed)
         if not tr or not va:
             raise ValueError(f"{cfg.data}: {len(names)} frames cannot be split into training and "
                              f"validation (val_fraction {cfg.val_fraction}); pass --val ROOT")
         train_ds = RoadDataset(cfg.data, frames=tr, augment=cfg.augment, **common)
+        train_ds.skipped = everything.skipped
         common["size"] = train_ds.size
         val_ds = RoadDataset(cfg.data, frames=va, **common)
     if not any(f.gt is not None for f in val_ds.frames):
@@ -455,6 +462,10 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         remove_stale_temps(out, RUN_FILES)
     torch.manual_seed(cfg.seed)
     train_ds, val_ds = build_datasets(cfg)
+    if rank == 0 and (train_ds.skipped or val_ds.skipped):
+        from .predict import skipped_note
+
+        print(skipped_note(train_ds.skipped + val_ds.skipped), flush=True)  # before the epochs start
 
     state = {"epoch": -1, "best_maxf": -1.0, "best_epoch": -1, "history": []}
     if cfg.resume:
@@ -565,4 +576,5 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
 
     return TrainResult(best_maxf=state["best_maxf"], best_epoch=state["best_epoch"] + 1,
                        epochs_run=len(state["history"]), out=out, model=model, history=state["history"],
-                       epochs_planned=cfg.epochs, time_limited=time_limited, threads=threads_used)
+                       epochs_planned=cfg.epochs, time_limited=time_limited, threads=threads_used,
+                       skipped=train_ds.skipped + val_ds.skipped)

@@ -26,9 +26,17 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--kitti", help="KITTI road root (folder form)")
     src.add_argument("--calib", help="calib file of a single prediction (single-file form)")
+    p.add_argument("--frames", type=_frames, help="folder form: only these frames, comma-separated, "
+                   "e.g. uu_000000,uu_000001 (default: every frame with a calib file)")
     p.add_argument("--split", default="training", help="split with the calib files (default: training)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+def _frames(text: str) -> list[str]:
+    from .train import parse_frames
+
+    return parse_frames(text)
 
 
 def _transform(pred_path: Path, calib_path: Path, image_path: Path | None = None):
@@ -65,8 +73,10 @@ def run(args: argparse.Namespace) -> int:
     from ..kitti import KittiRoad
     from ..kitti.evaluate import find_predictions
 
+    from ..kitti.evaluate import select_frames
+
     ds = KittiRoad(args.kitti, args.split)
-    frames = ds.require("calib")
+    frames = ds.require("calib", frames=select_frames(ds, args.frames) if args.frames else None)
     preds = find_predictions(args.pred, frames)
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():

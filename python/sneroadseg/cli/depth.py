@@ -104,6 +104,9 @@ def _single(args) -> int:
         depth = depth_from_disparity_file(Path(args.disparity), calib)
     else:
         scan = Path(args.velodyne)
+        for path, what in ((scan, "Velodyne scan"), (calib, "calib file")):  # before the image size
+            if not path.is_file():
+                raise CLIError(f"{path}: no such {what}")
         depth = _velodyne_depth(args, scan, calib, _scan_shape(args, scan))
     _write(out, depth)
     print(f"wrote {out} ({np.mean(depth > 0):.1%} of pixels with depth)")

@@ -23,6 +23,9 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p.add_argument("--pred", required=True, help="folder of 8-bit confidence PNGs (255 = road)")
     p.add_argument("--kitti", required=True, help="KITTI road root (with training/gt_image_2)")
     p.add_argument("--split", default="training", help="split folder (default: training)")
+    p.add_argument("--frames", type=_frames, help="only these frames, comma-separated, e.g. "
+                   "uu_000000,uu_000001: each needs ground truth and a prediction (default: every "
+                   "ground-truth frame)")
     p.add_argument("--space", choices=("bev", "perspective"), default="bev",
                    help="evaluate in the benchmark's bird's-eye view (default) or in the image")
     p.add_argument("--json", help="write the metrics (fractions, counts, curves) to this file")
@@ -30,6 +33,12 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=0, help="decoding threads (0 = one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+def _frames(text: str) -> list[str]:
+    from .train import parse_frames  # lazily: evaluate never imports torch
+
+    return parse_frames(text)
 
 
 def _write_json(path: Path, payload: dict) -> None:
@@ -46,8 +55,9 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--plot {args.plot}: must be a .png file")
     progress = not args.quiet and sys.stderr.isatty()
     results = evaluate_dir(args.pred, args.kitti, args.split, args.space,
-                           workers=args.workers or None, progress=progress)
-    print(f"KITTI road, {args.split}, {args.space}: {args.pred}")
+                           workers=args.workers or None, progress=progress, frames=args.frames)
+    subset = f" ({len(args.frames)} frames)" if args.frames else ""
+    print(f"KITTI road, {args.split}, {args.space}{subset}: {args.pred}")
     print(format_table(results))
     if args.json:
         _write_json(Path(args.json), {

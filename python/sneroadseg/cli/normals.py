@@ -56,6 +56,11 @@ def _save_npy(path: str, array: np.ndarray) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The writers write PNG and .npy bytes: a name that says otherwise is refused, not obeyed silently.
+    if Path(args.output).suffix.lower() != ".png":
+        raise CLIError(f"-o {args.output}: the normals picture is written as PNG; give a .png name")
+    if args.npy and Path(args.npy).suffix.lower() != ".npy":
+        raise CLIError(f"--npy {args.npy}: give a .npy name")
     depth, scale = _read_depth(args.depth, args.depth_scale)
     try:
         K = intrinsics_from_calib(args.calib)

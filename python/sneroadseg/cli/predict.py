@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from .train import parse_size
+from .train import FRAMES_HELP, REQUIRE_DEPTH_HELP, parse_frames, parse_size
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -25,8 +25,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", required=True, help="a RoadSeg+ checkpoint (best.pt)")
     p.add_argument("--data", required=True, help="KITTI-layout root")
     p.add_argument("--split", default="training", help="training or testing (default training)")
-    p.add_argument("--frames", type=lambda t: [n for n in t.split(",") if n],
-                   help="only these frames, e.g. uu_000000,uu_000001 (default: all)")
+    p.add_argument("--frames", type=parse_frames, help=FRAMES_HELP)
+    p.add_argument("--require-depth", action="store_true", help=REQUIRE_DEPTH_HELP)
     p.add_argument("--levels", type=int, default=3, help="network levels to run (1..5, default 3)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--bev", action="store_true", help="also write 400x800 BEV maps to OUT/bev/")
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     written = predict_dir(args.checkpoint, args.data, args.out, levels=args.levels, split=args.split,
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
                           cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames,
-                          overlay_threshold=threshold, info=info)
+                          overlay_threshold=threshold, info=info, skip_missing_depth=not args.require_depth)
     print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
     for line in info:
         print(line)

@@ -24,6 +24,19 @@ def parse_size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"size must look like 320x96 (W x H), got {text!r}") from None
 
 
+def parse_frames(text: str) -> list[str]:
+    """``"uu_000000,uu_000001"`` -> the names; an empty list is refused."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated frame names, got {text!r}")
+    return names
+
+
+FRAMES_HELP = "only these frames, comma-separated, e.g. uu_000000,uu_000001 (default: all)"
+REQUIRE_DEPTH_HELP = ("fail naming the frames that have no depth map (default: leave them out and "
+                      "print how many)")
+
+
 def parse_threads(text: str) -> int | str:
     """``"auto"`` (the free cores, see sneroadseg.threads) or a thread count >= 0."""
     if text.strip().lower() == "auto":
@@ -48,6 +61,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help, description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="KITTI-layout root to train on")
+    p.add_argument("--frames", type=parse_frames, help=FRAMES_HELP + "; of --data")
+    p.add_argument("--require-depth", action="store_true", help=REQUIRE_DEPTH_HELP)
     p.add_argument("--val", help="separate validation root (default: split --data by --val-fraction)")
     p.add_argument("--split", default="training", help="sub-folder of the roots (default: training)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="validation share without --val (0.2)")
@@ -98,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
         loss_weights=args.loss_weights, val_level=args.val_level,
         patience=args.patience or None, out=args.out, resume=args.resume, seed=args.seed,
         device=args.device, workers=args.workers, augment=not args.no_augment,
-        cache_dir=args.cache_dir, threads=args.threads, progress=not args.quiet)
+        cache_dir=args.cache_dir, threads=args.threads, progress=not args.quiet, frames=args.frames,
+        skip_missing_depth=not args.require_depth)
     result = train(cfg)
     import torch.distributed as dist
 

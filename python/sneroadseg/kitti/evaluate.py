@@ -151,14 +151,35 @@ def find_predictions(pred_dir: PathLike, frames: Sequence[Frame]) -> dict[str, P
     return found
 
 
+def select_frames(ds: KittiRoad, names: Sequence[str] | None) -> list[Frame]:
+    """The frames of ``ds`` named in ``names`` (all for None); ``ValueError`` naming unknown ones."""
+    if names is None:
+        return list(ds.frames)
+    by_name = {f.name: f for f in ds.frames}
+    unknown = [n for n in names if n not in by_name]
+    if unknown:
+        raise ValueError(f"{ds.dir}: no frame {', '.join(unknown[:5])}" + (" ..." if len(unknown) > 5 else ""))
+    if not names:
+        raise ValueError("frames is empty: nothing to evaluate")
+    return [by_name[n] for n in dict.fromkeys(names)]
+
+
 def evaluate_dir(pred_dir: PathLike, kitti_root: PathLike, split: str = "training",
                  space: str = "bev", *, workers: int | None = None,
-                 progress: bool = False) -> dict[str, Metrics]:
-    """Evaluate a folder of 8-bit confidence maps against ``kitti_root/<split>/gt_image_2``."""
+                 progress: bool = False, frames: Sequence[str] | None = None) -> dict[str, Metrics]:
+    """Evaluate a folder of 8-bit confidence maps against ``kitti_root/<split>/gt_image_2``.
+
+    ``frames``: only these frame names (``uu_000000``, ...); each must exist
+    and have ground truth, and only they need a prediction.
+    """
     if space not in SPACES:
         raise ValueError(f"space must be one of {SPACES}, got {space!r}")
     ds = KittiRoad(kitti_root, split)
-    frames = [f for f in ds.frames if f.gt is not None]
+    chosen = select_frames(ds, frames)
+    if frames is not None and any(f.gt is None for f in chosen):
+        raise ValueError(f"{ds.dir}: no ground truth for "
+                         f"{', '.join(f.name for f in chosen if f.gt is None)[:200]}")
+    frames = [f for f in chosen if f.gt is not None]
     if not frames:
         raise ValueError(f"{ds.dir}: no ground truth (gt_image_2/*_road_*.png) to evaluate against")
     if space == "bev":
