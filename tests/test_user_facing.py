@@ -441,3 +441,21 @@ def test_train_skips_frames_without_depth_or_takes_frames(kitti_root: Path, kitt
     assert "missing depth file for frame" in capsys.readouterr().err
     assert main(common + ["--out", str(tmp_path / "d"), "--frames", "um_000000"]) == 2
     assert "depth" in capsys.readouterr().err
+
+
+def test_time_limit_ahead_stops_before_an_epoch_that_would_overrun(pred_setup, tmp_path: Path, monkeypatch) -> None:
+    import itertools
+    import types
+
+    from sneroadseg import train as train_mod
+
+    def run(ahead: bool, out: str):
+        clock = itertools.count(0, 10)   # every reading of the clock is 10 s later
+        monkeypatch.setattr(train_mod, "time", types.SimpleNamespace(perf_counter=lambda: float(next(clock))))
+        return train_mod.train(train_mod.TrainConfig(
+            data=str(pred_setup["data"]), val=str(pred_setup["data"]), size=INPUT, levels=1, epochs=4,
+            out=str(tmp_path / out), progress=False, patience=None, time_limit_s=35.0, time_limit_ahead=ahead))
+
+    behind, ahead = run(False, "a"), run(True, "b")
+    assert behind.epochs_run == 2 and behind.time_limited      # the epoch that passed 35 s ran
+    assert ahead.epochs_run == 1 and ahead.time_limited        # 20 s + another 20 s would pass 35 s

@@ -52,9 +52,10 @@ class DemoConfig:
     lr: float = 0.02
     lr_step: int = 7
     lr_gamma: float = 0.5
-    # Stop training after the epoch that passes this: with rendering (~10 s) and
-    # evaluation (~20 s quiet, ~2 min on a busy machine) the demo stays under 10 minutes.
-    train_time_limit_s: float | None = 400.0
+    # Training stops before an epoch that would end after this (by the mean epoch
+    # time so far): with rendering (~10 s quiet, ~40 s busy) and evaluation (~20 s
+    # quiet, ~2 min on a busy machine) the demo stays under 10 minutes.
+    train_time_limit_s: float | None = 420.0
     levels: int = 4
     seed: int = 0
     threads: int | str = "auto"
@@ -105,7 +106,7 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
                        epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
                        lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
                        in_memory=True, threads=cfg.threads, progress=cfg.progress,
-                       time_limit_s=cfg.train_time_limit_s)
+                       time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True)
     return train(tcfg)
 
 

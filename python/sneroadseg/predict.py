@@ -158,12 +158,15 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 overlays: bool = True, size: tuple[int, int] | None = None, device: str = "cpu",
                 cache_dir: str | os.PathLike | None = None, progress: bool = True,
                 frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
-                info: list | None = None, skip_missing_depth: bool = False) -> list[Path]:
+                info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
+    ``engine``: ``"auto"`` (onnxruntime on the CPU when installed, else
+    torch), ``"torch"`` or ``"onnxruntime"``; see :mod:`sneroadseg.model.engine`
+    (the ONNX model is cached beside the checkpoint).
     ``overlay_threshold``: ``"maxf"`` (default) or a probability, see the
-    module docstring. When ``info`` is a list, a line describing the overlay
-    threshold is appended to it.
+    module docstring. When ``info`` is a list, a line naming the engine and
+    one describing the overlay threshold are appended to it.
     ``skip_missing_depth``: frames without a depth map are left out (and
     counted in ``info``) instead of raising ``FileNotFoundError``.
     """
@@ -172,11 +175,17 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     spec = parse_overlay_threshold(overlay_threshold)
 
     dev = torch.device(device if device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu"))
-    model, ck_size = load_model(checkpoint, levels, dev)
-    ds = RoadDataset(data, split=split, size=size or ck_size, cache_dir=cache_dir, frames=frames,
+    from .model.engine import load_predictor, resolve_engine
+
+    resolve_engine(engine, dev)  # a missing onnxruntime fails before the checkpoint is read
+    model = load_predictor(checkpoint, levels, dev, engine=engine, size=size, prepare=False)
+    ds = RoadDataset(data, split=split, size=model.size, cache_dir=cache_dir, frames=frames,
                      skip_missing_depth=skip_missing_depth)
     if ds.skipped and info is not None:
         info.append(skipped_note(ds.skipped))
+    model.prepare()  # the ONNX export (if any) once the data has been found
+    if info is not None:
+        info.append(model.describe())
     out = Path(out)
     written = []
     acc = Accumulator()

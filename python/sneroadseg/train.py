@@ -86,6 +86,8 @@ class TrainConfig:
                                                 # free cores, chosen again before every epoch (threads.py)
     progress: bool = True
     time_limit_s: float | None = None           # stop after the epoch that passes this wall time
+    time_limit_ahead: bool = False              # ... or before an epoch that would end past it (by the
+                                                # mean epoch time so far): the limit then bounds the run
     frames: Sequence[str] | None = None         # only these frames of ``data`` (and ``val``); None = all
     skip_missing_depth: bool = False            # leave out frames without depth (else an error)
 
@@ -562,12 +564,14 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
                            f"  (best L{val_level} {100 * state['best_maxf']:.2f} @ {state['best_epoch'] + 1})")
             if cfg.patience is not None and epoch - state["best_epoch"] >= cfg.patience:
                 stop[0] = 1
-            if cfg.time_limit_s is not None and time.perf_counter() - t_start > cfg.time_limit_s:
+            elapsed = time.perf_counter() - t_start
+            ahead = elapsed / (epoch + 1 - start) if cfg.time_limit_ahead else 0.0  # one more epoch
+            if cfg.time_limit_s is not None and elapsed + ahead > cfg.time_limit_s:
                 if epoch + 1 < cfg.epochs and not stop[0]:
                     time_limited = True
                     if show:
-                        tqdm.write(f"time limit of {cfg.time_limit_s:.0f} s reached: training stops after "
-                                   f"epoch {epoch + 1} of {cfg.epochs}")
+                        tqdm.write(f"time limit of {cfg.time_limit_s:.0f} s {'would be passed' if ahead else 'reached'}"
+                                   f": training stops after epoch {epoch + 1} of {cfg.epochs}")
                 stop[0] = 1
         if world > 1:
             dist.broadcast(stop, src=0)

@@ -11,6 +11,12 @@ frames without ground truth show the predicted road in green). Overlays are
 drawn at the threshold that gives MaxF on the predicted frames (the KITTI
 benchmark's operating point), or at --overlay-threshold 0.5 or any other
 value; without ground truth the threshold is 0.5. The command prints which.
+
+On the CPU the network runs through onnxruntime when it is installed (about
+half of PyTorch's time, same probabilities to 1e-4): the ONNX model is
+exported on the first run and cached beside the checkpoint
+(best.pt.L3-1248x384-<key>.onnx, keyed by the checkpoint's content, so a
+retrained checkpoint is exported again). --engine torch runs PyTorch instead.
 """
 from __future__ import annotations
 
@@ -36,6 +42,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                         "operating point on these frames) or a number in [0, 1] such as 0.5")
     p.add_argument("--size", type=parse_size, help="network input WxH (default: the checkpoint's)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    p.add_argument("--engine", default="auto", choices=("auto", "torch", "onnxruntime"),
+                   help="auto (default: onnxruntime on the CPU when installed, else torch), torch, or "
+                        "onnxruntime (the ONNX model is exported once and cached beside the checkpoint)")
     p.add_argument("--cache-dir", help="normals cache folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -49,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     written = predict_dir(args.checkpoint, args.data, args.out, levels=args.levels, split=args.split,
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
                           cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames,
-                          overlay_threshold=threshold, info=info, skip_missing_depth=not args.require_depth)
+                          overlay_threshold=threshold, info=info, engine=args.engine,
+                          skip_missing_depth=not args.require_depth)
     print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
     for line in info:
         print(line)

@@ -1,0 +1,328 @@
+"""Inference engines for a trained RoadSeg+: PyTorch, or ONNX Runtime on the CPU.
+
+``predict`` runs the pruned network through one of
+
+- ``"torch"``: PyTorch eager; on the CPU the model and inputs are in the
+  ``channels_last`` memory format (faster oneDNN convolutions, same values);
+- ``"onnxruntime"``: the pruned network exported to ONNX (the exporter of
+  :mod:`sneroadseg.model.export`) and run by ONNX Runtime's CPU provider with
+  all graph optimisations, about half of PyTorch eager's time on the CPU;
+- ``"auto"`` (the default): onnxruntime on the CPU when it is installed,
+  torch otherwise (and always on CUDA).
+
+The ONNX model is cached beside the checkpoint, in
+``<checkpoint>.L<levels>-<W>x<H>-<key>.onnx``, where ``key`` is a SHA-256 of
+the checkpoint's bytes and the export settings (levels, size, opset, torch
+version, cache format). A changed checkpoint has another key, so it is never
+served a stale model; the files of its earlier contents are removed when the
+new one is written. Files are written atomically, so two processes exporting
+at once both end with a complete file.
+
+Example:
+    >>> import os, tempfile, torch
+    >>> from sneroadseg.model import RoadSegPlus
+    >>> from sneroadseg.model.checkpoint import save_checkpoint
+    >>> ck = os.path.join(tempfile.mkdtemp(), "ck.pt")
+    >>> save_checkpoint(ck, RoadSegPlus("resnet18", levels=2), extra={"input_size": [64, 32]})
+    >>> p = load_predictor(ck, levels=2, engine="torch")
+    >>> p.engine, p.size, tuple(p(torch.rand(1, 3, 32, 64), torch.rand(1, 3, 32, 64)).shape)
+    ('torch', (64, 32), (1, 32, 64))
+"""
+from __future__ import annotations
+
+import glob
+import hashlib
+import io
+import json
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .roadseg import RoadSegPlus
+
+ENGINES = ("auto", "torch", "onnxruntime")
+#: Part of the cache key: bump when the exported graph changes for the same settings.
+CACHE_FORMAT = 1
+#: Largest max |onnxruntime - PyTorch| accepted when a cached model is written.
+PARITY_TOL = 1e-4
+
+
+def onnxruntime_available() -> bool:
+    """True when ``import onnxruntime`` works."""
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def import_onnxruntime():
+    """The onnxruntime module, or a one-line ValueError saying how to get it."""
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        raise ValueError("engine 'onnxruntime' needs the onnxruntime package, which is not installed "
+                         "(pip install onnxruntime, or sneroadseg[export]); use --engine torch or auto") from None
+    return ort
+
+
+def resolve_engine(engine: str, device: str | torch.device = "cpu") -> str:
+    """``"torch"`` or ``"onnxruntime"``: what ``engine`` means on ``device``.
+
+    ``auto`` is onnxruntime on the CPU when it is installed, else torch.
+    ``onnxruntime`` without the package, or on a non-CPU device, is a
+    ValueError.
+
+    >>> resolve_engine("torch", "cpu")
+    'torch'
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    dev = torch.device(device)
+    if engine == "auto":
+        return "onnxruntime" if dev.type == "cpu" and onnxruntime_available() else "torch"
+    if engine == "onnxruntime":
+        import_onnxruntime()
+        if dev.type != "cpu":
+            raise ValueError(f"engine 'onnxruntime' runs on the CPU; use --device cpu, or --engine torch on {dev}")
+    return engine
+
+
+# --------------------------------------------------------------------------- runners
+
+
+class TorchRunner:
+    """``(rgb, normals) -> prob`` through PyTorch (channels_last on the CPU)."""
+
+    engine = "torch"
+
+    def __init__(self, model: RoadSegPlus, device: torch.device, channels_last: bool | None = None) -> None:
+        self.device = torch.device(device)
+        self.channels_last = self.device.type == "cpu" if channels_last is None else bool(channels_last)
+        model = model.to(self.device).eval()
+        self.model = model.to(memory_format=torch.channels_last) if self.channels_last else model
+
+    @torch.no_grad()
+    def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        rgb, normals = rgb.to(self.device), normals.to(self.device)
+        if self.channels_last:
+            rgb = rgb.contiguous(memory_format=torch.channels_last)
+            normals = normals.contiguous(memory_format=torch.channels_last)
+        return self.model.predict(rgb, normals).float().cpu().contiguous()
+
+
+def ort_session(path: str | os.PathLike | bytes, threads: int | None = None, optimization: str = "all"):
+    """An onnxruntime CPU session: ``optimization`` none|basic|extended|all, ``threads`` intra-op (default: torch's)."""
+    ort = import_onnxruntime()
+    levels = {"none": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+              "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+              "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+              "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL}
+    if optimization not in levels:
+        raise ValueError(f"optimization must be one of {', '.join(levels)}, got {optimization!r}")
+    so = ort.SessionOptions()
+    so.graph_optimization_level = levels[optimization]
+    so.intra_op_num_threads = int(threads or torch.get_num_threads())
+    so.inter_op_num_threads = 1
+    so.log_severity_level = 3  # errors only: no per-node layout notices on stderr
+    model = path if isinstance(path, bytes) else os.fspath(path)
+    return ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
+
+
+class OnnxRuntimeRunner:
+    """``(rgb, normals) -> prob`` through an onnxruntime session of an exported model."""
+
+    engine = "onnxruntime"
+
+    def __init__(self, model: str | os.PathLike | bytes, threads: int | None = None) -> None:
+        self.session = ort_session(model, threads)
+
+    def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        feeds = {"rgb": np.ascontiguousarray(rgb.detach().cpu().numpy(), np.float32),
+                 "normals": np.ascontiguousarray(normals.detach().cpu().numpy(), np.float32)}
+        (prob,) = self.session.run(["prob"], feeds)
+        return torch.from_numpy(prob)
+
+
+def onnx_bytes(model: RoadSegPlus, levels: int, size: tuple[int, int]) -> bytes:
+    """The ``levels``-level network as an ONNX model in memory, exported at ``size = (W, H)``.
+
+    Uses :func:`sneroadseg.model.export.export_onnx` through a temporary
+    file; the export checks onnxruntime against PyTorch to :data:`PARITY_TOL`.
+    """
+    from .export import export_onnx
+
+    w, h = size
+    with tempfile.TemporaryDirectory(prefix="sneroadseg-onnx-") as tmp:
+        path = os.path.join(tmp, "model.onnx")
+        export_onnx(model, path, levels=levels, size=(h, w), check=True)
+        with open(path, "rb") as f:
+            return f.read()
+
+
+# --------------------------------------------------------------------------- cache
+
+
+def cache_key(checkpoint_bytes: bytes, levels: int, size: tuple[int, int]) -> str:
+    """SHA-256 (hex) of the checkpoint's bytes and the export settings."""
+    from .export import ONNX_OPSET
+
+    w, h = size
+    settings = {"format": CACHE_FORMAT, "levels": int(levels), "size": [int(w), int(h)],
+                "opset": ONNX_OPSET, "exporter": "torchscript", "torch": torch.__version__}
+    digest = hashlib.sha256(checkpoint_bytes)
+    digest.update(json.dumps(settings, sort_keys=True).encode())
+    return digest.hexdigest()
+
+
+def cache_path(checkpoint: str | os.PathLike, key: str, levels: int, size: tuple[int, int]) -> Path:
+    """Where the ONNX model of ``checkpoint`` at these settings is cached (beside it)."""
+    ck = Path(checkpoint)
+    w, h = size
+    return ck.with_name(f"{ck.name}.L{levels}-{w}x{h}-{key[:20]}.onnx")
+
+
+def _stale(checkpoint: Path, levels: int, size: tuple[int, int], keep: Path) -> list[Path]:
+    """Cached models of earlier contents of ``checkpoint`` at the same levels and size."""
+    w, h = size
+    pattern = f"{glob.escape(checkpoint.name)}.L{levels}-{w}x{h}-*.onnx"
+    return [p for p in checkpoint.parent.glob(pattern) if p != keep]
+
+
+def write_cached_onnx(checkpoint: str | os.PathLike, key: str, model: RoadSegPlus, levels: int,
+                      size: tuple[int, int]) -> tuple[Path | None, bytes]:
+    """Export and cache the model: (cache file, model bytes); the file is None where it cannot be written.
+
+    A folder that cannot be written (read-only, full) gives a warning and an
+    uncached model for this run. Cached models of earlier contents of the
+    checkpoint at the same levels and size are removed.
+    """
+    from ..io import atomic_path
+
+    ck = Path(checkpoint)
+    path = cache_path(ck, key, levels, size)
+    data = onnx_bytes(model, levels, size)
+    try:
+        with atomic_path(path, suffix=".onnx") as tmp, open(tmp, "wb") as f:
+            f.write(data)
+    except OSError as exc:
+        warnings.warn(f"{path.parent}: cannot cache the ONNX model there ({exc.strerror or exc}); "
+                      "exported for this run only", stacklevel=2)
+        return None, data
+    for old in _stale(ck, levels, size, path):
+        try:
+            old.unlink()
+        except OSError:  # gone already (another process), or not ours to remove
+            pass
+    return path, data
+
+
+# --------------------------------------------------------------------------- predictor
+
+
+class Predictor:
+    """A checkpoint's pruned network behind one engine: ``predictor(rgb, normals) -> prob`` (B x H x W).
+
+    Attributes: ``engine`` ("torch" or "onnxruntime"), ``levels``, ``size``
+    ((W, H) the engine is prepared for, or None), ``model`` (the pruned
+    PyTorch model, also used to check inputs), ``onnx_path`` (onnxruntime:
+    the cache file, None when it could not be written), ``exported`` (True
+    when this predictor exported the ONNX model rather than finding it).
+    The onnxruntime session is made by :meth:`prepare`, which the first call
+    runs when ``load_predictor(prepare=False)`` left it for later.
+    """
+
+    def __init__(self, model: RoadSegPlus, engine: str, size: tuple[int, int] | None, device: torch.device,
+                 checkpoint: str | os.PathLike | None = None, checkpoint_bytes: bytes | None = None,
+                 threads: int | None = None) -> None:
+        self.model, self.engine, self.size, self.levels = model, engine, size, model.levels
+        self.onnx_path: Path | None = None
+        self.exported = False
+        self._source = (checkpoint, checkpoint_bytes, threads) if engine == "onnxruntime" else None
+        self.runner = TorchRunner(model, device) if engine == "torch" else None
+
+    def prepare(self) -> "Predictor":
+        """Find or export the ONNX model and open its session (onnxruntime; nothing for torch)."""
+        if self.runner is not None:
+            return self
+        checkpoint, data, threads = self._source
+        export_size = self.size or (1248, 384)
+        key = cache_key(data, self.levels, export_size)
+        path = cache_path(checkpoint, key, self.levels, export_size)
+        if path.is_file():
+            try:
+                self.runner, self.onnx_path = OnnxRuntimeRunner(path, threads), path
+                self._source = None
+                return self
+            except Exception:  # a truncated or foreign file under the cache name: export again
+                pass
+        self.onnx_path, blob = write_cached_onnx(checkpoint, key, self.model, self.levels, export_size)
+        self.runner, self.exported, self._source = OnnxRuntimeRunner(blob, threads), True, None
+        return self
+
+    def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        self.model.check_inputs(rgb, normals)
+        return self.prepare().runner(rgb, normals)
+
+    predict = __call__
+
+    def describe(self) -> str:
+        """One line: the engine, and for onnxruntime the cached model."""
+        if self.engine == "torch":
+            return "engine: torch" + (" (channels_last)" if self.runner.channels_last else "")
+        self.prepare()
+        if self.onnx_path is None:
+            return "engine: onnxruntime (ONNX model exported for this run; the checkpoint's folder is not writable)"
+        how = "exported to" if self.exported else "cached in"
+        return f"engine: onnxruntime (ONNX model {how} {self.onnx_path})"
+
+
+def _load_checkpoint_bytes(checkpoint: str | os.PathLike) -> tuple[bytes, dict]:
+    """The checkpoint's bytes and the dict they hold (read once: the key is of what was loaded)."""
+    from .checkpoint import _check_layout
+
+    path = os.fspath(checkpoint)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such checkpoint file")
+    with open(path, "rb") as f:
+        data = f.read()
+    try:
+        ckpt = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt file, truncated file, pickled code, ...
+        raise ValueError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+    _check_layout(ckpt, path)
+    return data, ckpt
+
+
+def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, device: str | torch.device = "cpu",
+                   engine: str = "auto", size: tuple[int, int] | None = None,
+                   threads: int | None = None, prepare: bool = True) -> Predictor:
+    """The ``levels``-level network of ``checkpoint`` behind ``engine`` (see the module docstring).
+
+    ``size = (W, H)`` is the input the ONNX model is exported at (default:
+    the checkpoint's ``extra["input_size"]``, else 1248 x 384); the exported
+    graph keeps height and width dynamic, so other multiples of 32 also run.
+    ``threads``: onnxruntime's intra-op threads (default: torch's).
+    ``prepare=False`` leaves the ONNX export and session to the first call.
+    """
+    from ..data import check_size
+    from .checkpoint import model_from_checkpoint
+
+    device = torch.device(device)
+    engine = resolve_engine(engine, device)
+    data, ckpt = _load_checkpoint_bytes(checkpoint)
+    full = int(ckpt["config"]["levels"])
+    if levels is not None and (isinstance(levels, bool) or not isinstance(levels, int) or not 1 <= levels <= full):
+        raise ValueError(f"levels must be in 1..{full} for {checkpoint}, got {levels}")
+    model = model_from_checkpoint(ckpt, levels=levels).eval()
+    if size is not None:
+        size = check_size(size, "size")
+    else:
+        ck_size = (ckpt.get("extra") or {}).get("input_size")
+        size = check_size(ck_size, f"{checkpoint}: input_size") if ck_size is not None else None
+    predictor = Predictor(model, engine, size, device, checkpoint, data, threads)
+    return predictor.prepare() if prepare else predictor
