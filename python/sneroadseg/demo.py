@@ -55,7 +55,7 @@ class DemoConfig:
     # Training stops before an epoch that would end after this (by the mean epoch
     # time so far): with rendering (~10 s quiet, ~40 s busy) and evaluation (~20 s
     # quiet, ~2 min on a busy machine) the demo stays under 10 minutes.
-    train_time_limit_s: float | None = 420.0
+    train_time_limit_s: float | None = 450.0
     levels: int = 4
     seed: int = 0
     threads: int | str = "auto"
