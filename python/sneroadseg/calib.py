@@ -68,7 +68,18 @@ def require(calib: dict[str, np.ndarray], key: str, path: str | os.PathLike) -> 
 def intrinsics_from_calib(path: str | os.PathLike) -> tuple[float, float, float, float]:
     """``(fx, fy, u0, v0)`` of camera 2, from ``P2``."""
     p2 = require(parse_calib(path), "P2", path)
+    check_focal(p2, path)
     return float(p2[0, 0]), float(p2[1, 1]), float(p2[0, 2]), float(p2[1, 2])
+
+
+def check_focal(p2: np.ndarray, path: str | os.PathLike = "calib") -> None:
+    """``ValueError`` naming the file unless P2's focal lengths ``fx``, ``fy`` are positive.
+
+    A zero focal length projects nothing and a negative one mirrors the image.
+    """
+    fx, fy = float(p2[0, 0]), float(p2[1, 1])
+    if not (fx > 0 and fy > 0):
+        raise ValueError(f"{path}: P2 has focal lengths fx={fx:g}, fy={fy:g}; both must be positive")
 
 
 def format_calib(matrices: dict[str, np.ndarray]) -> str:

@@ -50,14 +50,32 @@ def nearest_valid_size(w: int, h: int) -> tuple[int, int]:
     return max(32, int(round(w / 32)) * 32), max(32, int(round(h / 32)) * 32)
 
 
+#: Largest network input (W x H pixels) that training, prediction and export accept:
+#: 2048 x 2048, 8.7 times a KITTI frame (1248 x 384). Checked before anything is allocated.
+MAX_INPUT_PIXELS = 2048 * 2048
+
+
 def check_size(size: Sequence[int], name: str = "size") -> tuple[int, int]:
-    """``size`` as ``(W, H)`` ints, or ``ValueError`` naming the nearest valid size."""
-    if len(size) != 2:
-        raise ValueError(f"{name} must be (W, H), got {size!r}")
-    w, h = (int(v) for v in size)
+    """``size`` as ``(W, H)`` ints, or ``ValueError`` naming the nearest valid size.
+
+    Sides must be whole numbers (``(1.5, 2.7)`` is refused, not truncated)
+    and ``W * H`` at most :data:`MAX_INPUT_PIXELS`.
+    """
+    try:
+        if isinstance(size, (str, bytes)) or len(size) != 2:
+            raise TypeError
+        vals = [v.item() if hasattr(v, "item") else v for v in size]
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v for v in vals):
+            raise TypeError
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be (W, H) whole numbers, got {size!r}") from None
+    w, h = (int(v) for v in vals)
     if w <= 0 or h <= 0 or w % 32 or h % 32:
         nw, nh = nearest_valid_size(max(w, 1), max(h, 1))
         raise ValueError(f"{name} {w}x{h} is not a multiple of 32; nearest valid size is {nw}x{nh}")
+    if w * h > MAX_INPUT_PIXELS:
+        raise ValueError(f"{name} {w}x{h} is more than the limit of {MAX_INPUT_PIXELS} pixels "
+                         "(sneroadseg.data.MAX_INPUT_PIXELS, e.g. 2048x2048)")
     return w, h
 
 
@@ -141,6 +159,7 @@ def list_frames(root: str | os.PathLike, split: str = "training",
     if not image_dir.is_dir() or not any(image_dir.glob("*.png")):
         raise ValueError(f"{image_dir}: no images, the data root is empty")
     frames = KittiRoad(root, split).frames
+    _check_scene_list(root / split, [f.name for f in frames])
     if names is not None:
         by_name = {f.name: f for f in frames}
         unknown = [n for n in names if n not in by_name]
@@ -167,6 +186,26 @@ def list_frames(root: str | os.PathLike, split: str = "training",
         raise ValueError(f"{root / split}: none of the {len(skipped or [])} frames has a depth map "
                          f"(depth_u16/), e.g. {(skipped or ['?'])[0]}")
     return out
+
+
+def _check_scene_list(split_dir: Path, names: list[str]) -> None:
+    """A rendered set (with ``scenes.json``) must hold exactly the frames its list names."""
+    import json
+
+    listing = split_dir / "scenes.json"
+    if not listing.is_file():
+        return
+    try:
+        listed = [str(f["name"]) for f in json.loads(listing.read_text())["frames"]]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{listing}: not a readable scene list ({type(exc).__name__}: {exc})") from None
+    extra, missing = sorted(set(names) - set(listed)), sorted(set(listed) - set(names))
+    if extra or missing:
+        detail = "; ".join(p for p in (f"{len(extra)} not listed (e.g. {extra[0]})" if extra else "",
+                                       f"{len(missing)} listed but missing (e.g. {missing[0]})" if missing else "")
+                           if p)
+        raise ValueError(f"{split_dir}: the frames on disk do not match {listing.name} ({detail}); "
+                         "the set is incomplete or mixed: render it again")
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -369,7 +408,7 @@ class RoadDataset(torch.utils.data.Dataset):
             if gt.shape != rgb.shape:
                 raise ValueError(f"{f.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]} but image "
                                  f"{f.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
-            road, valid = decode_gt(gt)
+            road, valid = decode_gt(gt, name=str(f.gt))
             road, valid = np.asarray(road, bool), np.asarray(valid, bool)
         return {"rgb": rgb, "depth": depth, "normals": normals, "K": K, "road": road, "valid": valid, "frame": f}
 

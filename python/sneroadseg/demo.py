@@ -129,7 +129,7 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int]) -> dict:
         probs = level_probabilities(model(s["rgb"][None], s["normals"][None]))
         calib = Calibration.from_file(nat["frame"].calib)
         gt_rgb = sio.read_rgb(nat["frame"].gt)
-        bev_road, bev_valid = decode_gt(np.asarray(to_bev(gt_rgb, calib), np.uint8))
+        bev_road, bev_valid = decode_gt(np.asarray(to_bev(gt_rgb, calib), np.uint8), name=str(nat["frame"].gt))
         confs = []
         for lv, p in enumerate(probs):
             conf = to_confidence_u8(upsample_prob(p[0], h, w))
@@ -340,7 +340,9 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     from .model.checkpoint import model_from_checkpoint
 
     cfg = cfg or DemoConfig()
-    if cfg.threads != "auto" and cfg.threads > 0:
+    from ._checks import check_threads
+
+    if cfg.threads != "auto" and check_threads(cfg.threads, "threads") > 0:
         torch.set_num_threads(cfg.threads)
     out = prepare_out(out, overwrite)
     seconds = {}

@@ -13,9 +13,13 @@ rename, so an interrupted run never leaves a half-written PNG behind.
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import os
+import re
+import struct
 import tempfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,14 +31,131 @@ PathLike = str | os.PathLike
 #: KITTI's depth_u16 maps hold millimetres.
 DEPTH_U16_SCALE = 1000.0
 
+#: Largest image (in pixels) any reader or size option accepts: 2**25, e.g.
+#: 8192 x 4096, 27 times a KITTI frame. Checked from the header, before decoding.
+MAX_IMAGE_PIXELS = 1 << 25
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # colour type -> samples per pixel
+
+
+class DiskFullError(OSError):
+    """Writing ``filename`` failed because its file system is full (nothing was left behind)."""
+
+    def __str__(self) -> str:
+        return f"{self.filename}: cannot write, the disk is full (nothing was written)"
+
+
+def check_pixels(width: int, height: int, where: str) -> None:
+    """``ValueError`` naming ``where`` unless ``1 <= width * height <= MAX_IMAGE_PIXELS``."""
+    if width < 1 or height < 1:
+        raise ValueError(f"{where}: image size {width} x {height} is empty")
+    if width * height > MAX_IMAGE_PIXELS:
+        raise ValueError(f"{where}: {width} x {height} pixels is more than the limit of "
+                         f"{MAX_IMAGE_PIXELS} pixels (sneroadseg.io.MAX_IMAGE_PIXELS)")
+
+
+def read_png_header(path: PathLike) -> tuple[int, int, int, int, int]:
+    """``(width, height, bit_depth, colour_type, interlace)`` from a PNG's IHDR, without decoding.
+
+    Raises ``ValueError`` naming the file when it is not a PNG or the IHDR is short or invalid.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(33)
+    if head[:8] != PNG_SIGNATURE:
+        raise ValueError(f"{path}: not a PNG file")
+    if len(head) < 33 or head[12:16] != b"IHDR" or struct.unpack(">I", head[8:12])[0] != 13:
+        raise ValueError(f"{path}: PNG header (IHDR) is missing or cut short")
+    w, h, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", head[16:29])
+    if colour not in _PNG_CHANNELS or depth not in (1, 2, 4, 8, 16) or interlace not in (0, 1):
+        raise ValueError(f"{path}: invalid PNG header (bit depth {depth}, colour type {colour}, "
+                         f"interlace {interlace})")
+    return w, h, depth, colour, interlace
+
+
+def _png_data_size(w: int, h: int, depth: int, colour: int, interlace: int) -> int:
+    """Bytes of filtered scanlines a complete image holds (filter byte + packed row per row)."""
+    bits = depth * _PNG_CHANNELS[colour]
+
+    def rows(pw: int, ph: int) -> int:
+        return 0 if pw == 0 or ph == 0 else ph * (1 + (pw * bits + 7) // 8)
+
+    if not interlace:
+        return rows(w, h)
+    # Adam7: (x0, y0, dx, dy) of the seven passes.
+    passes = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+    return sum(rows((w - x0 + dx - 1) // dx, (h - y0 + dy - 1) // dy) for x0, y0, dx, dy in passes)
+
+
+def check_png(path: PathLike, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[int, int, int, int, int]:
+    """The header of a PNG that is within ``max_pixels`` and whose image data is complete.
+
+    A PNG whose compressed data is a valid stream of fewer rows than the
+    header says would otherwise decode with the missing rows as 0. The data
+    is inflated in bounded pieces and only counted, so a compression bomb
+    costs no memory. Raises ``ValueError`` naming the file.
+    """
+    w, h, depth, colour, interlace = read_png_header(path)
+    if w * h > max_pixels:
+        check_pixels(w, h, str(path))
+        raise ValueError(f"{path}: {w} x {h} pixels is more than the limit of {max_pixels}")
+    expected = _png_data_size(w, h, depth, colour, interlace)
+    inflate, got = zlib.decompressobj(), 0
+    with open(path, "rb") as fh:
+        fh.seek(8)
+        while got < expected:
+            head = fh.read(8)
+            if len(head) < 8:
+                break
+            length, ctype = struct.unpack(">I4s", head)
+            if ctype == b"IEND":
+                break
+            if ctype != b"IDAT":
+                fh.seek(length + 4, os.SEEK_CUR)
+                continue
+            left = length
+            while left > 0 and got < expected:
+                block = fh.read(min(left, 1 << 16))
+                if not block:
+                    break
+                left -= len(block)
+                data = block
+                while data and got < expected:
+                    try:
+                        out = inflate.decompress(data, 1 << 20)
+                    except zlib.error as exc:
+                        raise ValueError(f"{path}: corrupt PNG image data ({exc})") from None
+                    got += len(out)
+                    data = inflate.unconsumed_tail
+                    if inflate.eof:
+                        break
+                if inflate.eof:
+                    break
+            if inflate.eof:
+                break
+            fh.seek(left + 4, os.SEEK_CUR)  # the rest of the chunk and its CRC
+    if got < expected:
+        row = expected // h if not interlace else 0
+        rows = f" ({got // row} of {h} rows)" if row else ""
+        raise ValueError(f"{path}: truncated PNG: its image data holds {got} of {expected} bytes{rows}")
+    return w, h, depth, colour, interlace
+
 
 def _open(path: PathLike) -> Image.Image:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    with open(path, "rb") as fh:
+        is_png = fh.read(8) == PNG_SIGNATURE
+    if is_png:
+        check_png(path)  # size limit and completeness, before decoding
     try:
         img = Image.open(path)
+        if not is_png:
+            check_pixels(img.size[0], img.size[1], str(path))
         img.load()
+    except ValueError:
+        raise
     except Exception as exc:  # PIL raises many types for broken files
         raise ValueError(f"{path}: not a readable image ({exc})") from exc
     return img
@@ -99,16 +220,79 @@ def atomic_path(path: PathLike, suffix: str = ".tmp") -> Iterator[str]:
     'done'
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}.", suffix=suffix, dir=path.parent)
+    except OSError as exc:
+        raise _disk_full(exc, path) from None
     os.close(fd)
     try:
         yield tmp
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) or _is_disk_full(exc):
+            raise _disk_full(exc, path) from None
         raise
+
+
+#: Every temporary name :func:`atomic_path` makes carries this mark, so a
+#: stale one left by a killed run is recognisable:
+#: ``.<name>.sneroadseg-tmp.<8 random characters><suffix>``.
+TEMP_MARK = ".sneroadseg-tmp"
+_TEMP_RE = re.compile(r"^\..+" + re.escape(TEMP_MARK) + r"\.[a-z0-9_]{8}[^/]*$")
+
+
+def _is_disk_full(exc: BaseException) -> bool:
+    """True for ENOSPC, also when a library wraps it (torch's writer raises RuntimeError)."""
+    if isinstance(exc, OSError):
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    return isinstance(exc, RuntimeError) and ("No space left on device" in str(exc)
+                                              or "errno 28" in str(exc).lower())
+
+
+def _disk_full(exc: BaseException, path: Path) -> BaseException:
+    """A :class:`DiskFullError` naming ``path`` for ENOSPC; other errors as they are."""
+    if _is_disk_full(exc):
+        return DiskFullError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    return exc
+
+
+def is_temp_name(name: str, outputs: tuple[str, ...] = ()) -> bool:
+    """Whether ``name`` is a temporary file name :func:`atomic_path` makes.
+
+    With ``outputs`` (file names a run writes), the unmarked names of older
+    versions (``.<output>.<8 random characters><suffix>``) count too.
+    """
+    if _TEMP_RE.match(name):
+        return True
+    return any(re.fullmatch(re.escape(f".{o}.") + r"[a-z0-9_]{8}(\.[A-Za-z0-9]+)?", name) for o in outputs)
+
+
+def remove_stale_temps(folder: PathLike, outputs: tuple[str, ...] = (), recursive: bool = False) -> list[Path]:
+    """Delete the temporary files :func:`atomic_path` left in ``folder`` when a run was killed.
+
+    Only names that :func:`is_temp_name` recognises are touched. Call it when
+    a run that owns ``folder`` starts (no other writer is active there).
+    Returns what was removed.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = folder.rglob(".*") if recursive else folder.glob(".*")
+    removed = []
+    for p in found:
+        if is_temp_name(p.name, outputs) and p.is_file() and not p.is_symlink():
+            p.unlink(missing_ok=True)
+            removed.append(p)
+    return removed
+
+
+def write_text(path: PathLike, text: str) -> None:
+    """Write a text file (UTF-8) atomically."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
 
 
 def _atomic_save(path: PathLike, img: Image.Image, **kwargs) -> None:

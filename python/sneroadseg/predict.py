@@ -139,7 +139,11 @@ def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.
         raise ValueError(f"levels must be in 1..{full_levels} for {checkpoint}, got {levels}")
     model = model_from_checkpoint(ckpt, levels=levels).to(device).eval()
     size = (ckpt.get("extra") or {}).get("input_size")
-    return model, (tuple(int(v) for v in size) if size else None)
+    if size is None:
+        return model, None
+    from .data import check_size  # limits a checkpoint's size before anything is allocated
+
+    return model, check_size(size, f"{checkpoint}: input_size")
 
 
 @torch.no_grad()
@@ -174,7 +178,9 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
 
     spec = parse_overlay_threshold(overlay_threshold)
 
-    dev = torch.device(device if device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu"))
+    from .train import _resolve_device
+
+    dev = _resolve_device(device, 0)
     from .model.engine import load_predictor, resolve_engine
 
     resolve_engine(engine, dev)  # a missing onnxruntime fails before the checkpoint is read

@@ -265,10 +265,17 @@ def plot_curves(path: Path, history: list[dict]):
 def _resolve_device(name: str, local_rank: int) -> torch.device:
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
-    dev = torch.device(name)
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        dev = None
+    if dev is None or dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be cpu, cuda, cuda:N or auto, got {name!r}")
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise ValueError("device cuda requested but no CUDA GPU is available")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {name}: there are only {torch.cuda.device_count()} CUDA GPUs")
         if dev.index is None:
             dev = torch.device("cuda", local_rank)
     return dev
@@ -439,10 +446,10 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     from .model import RoadSegPlus
     from .model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 
+    from ._checks import check_threads
+
     auto_threads = cfg.threads == "auto"
-    if not auto_threads and (isinstance(cfg.threads, str) or cfg.threads < 0):
-        raise ValueError(f"threads must be 'auto' or a count >= 0, got {cfg.threads!r}")
-    if not auto_threads and cfg.threads > 0:
+    if not auto_threads and check_threads(cfg.threads, "threads") > 0:
         torch.set_num_threads(cfg.threads)
     weights = cfg.resolved_weights()
     val_level = cfg.resolved_val_level()

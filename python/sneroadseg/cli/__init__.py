@@ -8,6 +8,7 @@ functions: ``add_parser(subparsers)`` (returns the argparse parser) and
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import importlib.util
 import sys
@@ -28,6 +29,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 class CLIError(Exception):
     """An error to show the user as one line, without a traceback."""
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of a user error on one line; OS errors as ``FILE: what went wrong``."""
+    from ..io import DiskFullError
+
+    if isinstance(exc, OSError) and not isinstance(exc, DiskFullError) and exc.strerror and exc.filename:
+        text = f"{exc.filename}: {exc.strerror}"
+    elif isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT) and not exc.filename:
+        text = f"the disk is full ({exc.strerror})"
+    else:
+        text = str(exc)
+    return " ".join(text.split()) or type(exc).__name__
 
 
 def _available() -> dict[str, tuple[str, str]]:
@@ -62,7 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except (CLIError, ValueError, FileNotFoundError) as exc:
-        print(f"sneroadseg {args.command}: error: {exc}", file=sys.stderr)
+        print(f"sneroadseg {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # disk full, a folder where a file goes, permissions, ...
+        print(f"sneroadseg {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"sneroadseg {args.command}: error: out of memory (try a smaller size or fewer frames)",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"sneroadseg {args.command}: interrupted", file=sys.stderr)

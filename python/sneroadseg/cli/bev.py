@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..io import write_png
+    from ._paths import check_output, folder_inputs, kitti_inputs
 
     if args.calib:
         pred, out = Path(args.pred), Path(args.out)
@@ -66,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
             raise CLIError(f"--pred {pred}: with --calib give one PNG, not a folder")
         if out.suffix.lower() != ".png":
             raise CLIError(f"--out {out}: with --calib give the output PNG file")
+        check_output(out, "--out", inputs=[("--pred", pred), ("--calib", args.calib)])
         write_png(out, _transform(pred, Path(args.calib)))
         print(f"wrote {out}")
         return 0
@@ -78,9 +80,8 @@ def run(args: argparse.Namespace) -> int:
     ds = KittiRoad(args.kitti, args.split)
     frames = ds.require("calib", frames=select_frames(ds, args.frames) if args.frames else None)
     preds = find_predictions(args.pred, frames)
-    out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise CLIError(f"--out {out_dir}: exists and is not a folder")
+    out_dir = check_output(args.out, "--out", kind="dir",
+                           inputs=folder_inputs("--pred", args.pred) + kitti_inputs("--kitti", args.kitti, args.split))
     progress = not args.quiet and sys.stderr.isatty()
     bevs = {f.gt_name: _transform(preds[f.name], f.calib, f.image)
             for f in tqdm(frames, desc="bev", unit="frame", disable=not progress, leave=False)}

@@ -2,9 +2,10 @@
 
 Renders a small synthetic train/validation set, trains RoadSeg+ (ResNet-18)
 on the CPU, evaluates every level in perspective and bird's-eye view, and
-writes a report folder (report.md, figures, the checkpoint). About 6 minutes
-on two quiet CPU cores (training stops at 400 s on a busy machine); --quick is
-a smoke run of well under a minute.
+writes a report folder (report.md, figures, the checkpoint). About 8 minutes
+at most: training stops within 450 s, and on a machine too slow or busy for
+all its epochs the summary says so. About 90 MB of disk. --quick is a smoke
+run of well under a minute.
 """
 from __future__ import annotations
 
@@ -17,6 +18,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help, description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="demo_report", help="report folder (default demo_report)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a non-empty folder that is not a previous demo output "
+                        "(its files stay; the demo's data/ and model/ must not exist there)")
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds, poor accuracy)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenes and the training (default 0)")
     p.add_argument("--epochs", type=int, help="override the number of training epochs")
@@ -44,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
 
     cfg.overlay_threshold = parse_overlay_threshold(args.overlay_threshold)
     cfg.progress = not args.quiet
-    summary = run_demo(args.out, cfg)
+    from ._paths import check_output
+
+    check_output(args.out, "--out", kind="dir")
+    summary = run_demo(args.out, cfg, overwrite=args.overwrite)
     print(summary)
     return 0

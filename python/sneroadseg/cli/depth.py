@@ -67,6 +67,9 @@ def _scan_shape(args, scan: Path) -> tuple[int, int]:
         w, h = args.size
         if w < 1 or h < 1:
             raise CLIError(f"--size {w} {h}: width and height must be positive")
+        from ..io import check_pixels
+
+        check_pixels(w, h, f"--size {w} {h}")
         return h, w
     if args.image:
         return _image_size(Path(args.image))
@@ -98,6 +101,10 @@ def _single(args) -> int:
     out, calib = Path(args.out), Path(args.calib)
     if out.suffix.lower() != ".png":
         raise CLIError(f"-o {out}: give a .png file")
+    from ._paths import check_output
+
+    check_output(out, "-o", inputs=[("--velodyne", args.velodyne), ("--disparity", args.disparity),
+                                    ("--calib", args.calib), ("--image", args.image)])
     if args.disparity:
         from ..depth import depth_from_disparity_file
 
@@ -143,8 +150,11 @@ def _folder(args) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .._checks import check_threads
+
     if args.threads < 0:
         raise CLIError(f"--threads {args.threads}: must be >= 0")
+    check_threads(args.threads, "--threads")
     if args.kitti:
         return _folder(args)
     if args.disparity and (args.max_edge is not None or args.no_top_clip):

@@ -53,6 +53,13 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--workers must be >= 0, got {args.workers}")
     if args.plot and Path(args.plot).suffix.lower() != ".png":
         raise CLIError(f"--plot {args.plot}: must be a .png file")
+    from ._paths import check_distinct, check_output, folder_inputs, kitti_inputs
+
+    inputs = folder_inputs("--pred", args.pred, files=True) + kitti_inputs("--kitti", args.kitti, args.split, True)
+    for flag, out in (("--json", args.json), ("--plot", args.plot)):
+        if out:
+            check_output(out, flag, inputs=inputs)
+    check_distinct([("--json", args.json), ("--plot", args.plot)])
     progress = not args.quiet and sys.stderr.isatty()
     results = evaluate_dir(args.pred, args.kitti, args.split, args.space,
                            workers=args.workers or None, progress=progress, frames=args.frames)

@@ -41,6 +41,18 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     if not args.onnx and not args.torchscript:
         raise CLIError("nothing to do: give --onnx FILE and/or --torchscript FILE")
+    from ._paths import check_distinct, check_output
+
+    for flag, out in (("--onnx", args.onnx), ("--torchscript", args.torchscript)):
+        if out:
+            check_output(out, flag, inputs=[("--checkpoint", args.checkpoint)])
+    check_distinct([("--onnx", args.onnx), ("--torchscript", args.torchscript)])
+    if args.onnx:
+        try:  # before any work: the exporter needs it
+            import onnx  # noqa: F401
+        except ImportError:
+            raise CLIError(f"--onnx {args.onnx}: the ONNX exporter needs the 'onnx' package "
+                           "(pip install 'sneroadseg[export]'); nothing was written") from None
     from ..model.checkpoint import load_checkpoint, model_from_checkpoint
     from ..model.export import export_onnx, export_torchscript
     from ..model.roadseg import check_input_shape
@@ -50,9 +62,15 @@ def run(args: argparse.Namespace) -> int:
     levels = available if args.levels is None else args.levels
     if not 1 <= levels <= available:
         raise CLIError(f"{args.checkpoint}: --levels must be in 1..{available} for this checkpoint, got {levels}")
-    size = args.size or tuple(ckpt["extra"].get("input_size", DEFAULT_SIZE))
-    w, h = int(size[0]), int(size[1])
+    from ..data import check_size
+
+    raw = args.size or ckpt["extra"].get("input_size", DEFAULT_SIZE)
+    where = "--size" if args.size else f"{args.checkpoint}: input_size"
+    if not (isinstance(raw, (list, tuple)) and len(raw) == 2 and all(type(v) is int for v in raw)):
+        raise CLIError(f"{where} must be two whole numbers (W, H), got {raw!r}")
+    w, h = raw
     check_input_shape(h, w)
+    check_size((w, h), where)  # the pixel limit, before the example input is allocated
     model = model_from_checkpoint(ckpt, levels=levels)
     check = not args.no_check
     if args.onnx:

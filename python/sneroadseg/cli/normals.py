@@ -45,6 +45,9 @@ def _read_depth(path: str, scale: float):
             raise CLIError(f"{path}: not a readable .npy file ({exc})") from None
         if z.ndim != 2 or z.dtype.kind != "f":
             raise CLIError(f"{path}: expected an H x W float array, got {z.dtype} {z.shape}")
+        from ..io import check_pixels
+
+        check_pixels(z.shape[1], z.shape[0], path)
         return z, None
     return read_u16(path), scale
 
@@ -61,6 +64,19 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"-o {args.output}: the normals picture is written as PNG; give a .png name")
     if args.npy and Path(args.npy).suffix.lower() != ".npy":
         raise CLIError(f"--npy {args.npy}: give a .npy name")
+    from ._paths import check_distinct, check_output
+
+    inputs = [("depth", args.depth), ("--calib", args.calib)]
+    check_output(args.output, "-o", inputs=inputs)
+    if args.npy:
+        check_output(args.npy, "--npy", inputs=inputs)
+    check_distinct([("-o", args.output), ("--npy", args.npy)])
+    from ..normals._inputs import check_options
+
+    try:  # option errors name the option, not the depth file
+        check_options(args.method, args.kernel, args.radius, args.threads)
+    except ValueError as exc:
+        raise CLIError(f"--{str(exc).split()[0]}: {exc}") from None
     depth, scale = _read_depth(args.depth, args.depth_scale)
     try:
         K = intrinsics_from_calib(args.calib)

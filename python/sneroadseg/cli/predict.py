@@ -54,6 +54,12 @@ def run(args: argparse.Namespace) -> int:
     from ..predict import parse_overlay_threshold, predict_dir
 
     threshold = parse_overlay_threshold(args.overlay_threshold)  # a bad value fails before any work
+    from ._paths import check_output, kitti_inputs
+
+    inputs = [("--checkpoint", args.checkpoint)] + kitti_inputs("--data", args.data, args.split)
+    check_output(args.out, "--out", kind="dir", inputs=inputs)
+    if args.cache_dir:
+        check_output(args.cache_dir, "--cache-dir", kind="dir", inputs=inputs)
     info: list[str] = []
     written = predict_dir(args.checkpoint, args.data, args.out, levels=args.levels, split=args.split,
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,

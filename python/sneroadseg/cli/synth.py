@@ -39,6 +39,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--lidar", action="store_true", help="also simulate a LiDAR scan per frame (velodyne/)")
     p.add_argument("--no-obstacles", action="store_true", help="no vehicles, pedestrians, poles or trees")
     p.add_argument("--clear", action="store_true", help="no haze or fog")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing scene set in OUT/SPLIT")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -58,7 +59,10 @@ def run(args: argparse.Namespace) -> int:
                              obstacles=not args.no_obstacles, weather=not args.clear)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
+    from ._paths import check_output
+
+    check_output(args.out, "--out", kind="dir")
     names = write_dataset(args.out, args.count, args.seed, config, split=args.split, lidar=args.lidar,
-                          progress=not args.quiet, workers=args.workers)
+                          progress=not args.quiet, workers=args.workers, overwrite=args.overwrite)
     print(f"wrote {len(names)} frames to {args.out}/{args.split}")
     return 0

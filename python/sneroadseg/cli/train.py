@@ -104,6 +104,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.patience is not None and args.patience < 0:
         raise CLIError("--patience must be >= 0")
+    from ._paths import check_output, kitti_inputs
+
+    inputs = [("--data", args.data), ("--val", args.val), ("--pretrained", args.pretrained)]
+    inputs += kitti_inputs("--data", args.data, args.split) + kitti_inputs("--val", args.val, args.split)
+    check_output(args.out, "--out", kind="dir", inputs=inputs)
+    if args.cache_dir:
+        check_output(args.cache_dir, "--cache-dir", kind="dir", inputs=inputs)
     cfg = TrainConfig(
         data=args.data, val=args.val, split=args.split, val_fraction=args.val_fraction,
         backbone=args.backbone, levels=args.levels, normalize=args.normalize, pretrained=args.pretrained,

@@ -82,10 +82,12 @@ def densify_stats(u, v, z, shape, method: str = "linear", *, max_edge: float | N
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if max_edge is not None and not (np.isfinite(max_edge) and max_edge > 0):
         raise ValueError(f"max_edge must be a positive number of pixels or None, got {max_edge}")
-    if top_window is not None and (int(top_window) != top_window or top_window < 0):
-        raise ValueError(f"top_window must be a non-negative integer or None, got {top_window}")
-    if int(margin) != margin or not 0 <= margin <= 1024:
-        raise ValueError(f"margin must be an integer number of pixels in [0, 1024], got {margin}")
+    from .._checks import check_int, check_threads
+
+    if top_window is not None:
+        top_window = check_int(top_window, "top_window", 0, 1 << 20)
+    margin = check_int(margin, "margin", 0, 1024)
+    num_threads = check_threads(num_threads)
     depth, stats = _core.densify_points(u, v, z, h, w, method,
                                         np.inf if max_edge is None else float(max_edge),
                                         -1 if top_window is None else int(top_window), int(margin),

@@ -129,8 +129,13 @@ def project_points(points: np.ndarray, calib: dict[str, np.ndarray], shape: tupl
     if not (np.isfinite(min_depth) and min_depth > 0):
         raise ValueError(f"min_depth must be a positive number of metres, got {min_depth}")
     p2 = np.asarray(require(calib, "P2", path), np.float64)
+    if p2.shape == (12,):  # a flat row-major list, as in the calib file
+        p2 = p2.reshape(3, 4)
     if p2.shape != (3, 4):
         raise ValueError(f"{path}: P2 must be 3 x 4, got {p2.shape}")
+    from ..calib import check_focal
+
+    check_focal(p2, path)
     xyz = pts[:, :3].astype(np.float64)
     finite = np.all(np.isfinite(xyz), axis=1)
     bad = int((~finite).sum())
@@ -159,9 +164,12 @@ def project_file(scan: PathLike, calib: PathLike, shape: tuple[int, int], *, min
 
 def _check_shape(shape) -> tuple[int, int]:
     try:
-        h, w = (int(s) for s in shape)
-    except (TypeError, ValueError):
-        raise ValueError(f"shape must be (H, W), got {shape!r}") from None
+        vals = [s.item() if hasattr(s, "item") else s for s in shape]
+        if len(vals) != 2 or any(isinstance(s, bool) or int(s) != s for s in vals):
+            raise TypeError
+        h, w = (int(s) for s in vals)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"shape must be (H, W) whole numbers, got {shape!r}") from None
     if h < 1 or w < 1 or h > 32768 or w > 32768:
         raise ValueError(f"shape must be (H, W) with 1 <= H, W <= 32768, got {shape!r}")
     return h, w

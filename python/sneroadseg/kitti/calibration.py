@@ -128,6 +128,11 @@ class Calibration:
         if self.Tr_cam_to_road is None:
             where = f"{self.source}: " if self.source else ""
             raise ValueError(f"{where}calibration has no Tr_cam_to_road; the bird's-eye view needs it")
-        road_to_cam = np.linalg.inv(_pad4(self.Tr_cam_to_road))
+        m = _pad4(self.Tr_cam_to_road)
+        if not np.isfinite(np.linalg.cond(m)) or np.linalg.cond(m) > 1e12:
+            where = f"{self.source}: " if self.source else ""
+            raise ValueError(f"{where}Tr_cam_to_road is singular (not a rigid transform); "
+                             "the bird's-eye view needs an invertible one")
+        road_to_cam = np.linalg.inv(m)
         tr = self.P2 @ _pad4(self.R0_rect) @ road_to_cam
         return np.ascontiguousarray(tr[:, [0, 2, 3]])

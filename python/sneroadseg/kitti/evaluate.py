@@ -57,6 +57,8 @@ def frame_counts(frame: Frame, pred: PathLike | np.ndarray, space: str = "bev",
     In BEV a prediction may be given in perspective (the ground truth's size)
     or already in BEV (800 x 400); any other size is an error naming both.
     """
+    if space not in ("bev", "perspective"):
+        raise ValueError(f"space must be 'bev' or 'perspective', got {space!r}")
     if frame.gt is None:
         raise FileNotFoundError(f"frame {frame.name} has no ground truth")
     rgb = read_rgb(frame.gt)

@@ -35,8 +35,12 @@ def _unwrap(model: nn.Module) -> nn.Module:
 
 
 def _check_plain(value, where: str) -> None:
-    """Only what ``weights_only=True`` can load back: tensors, numbers, strings, containers."""
-    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+    """Only what ``weights_only=True`` can load back: tensors, numbers, strings, containers.
+
+    Exact types: a NumPy scalar (``np.float64`` is a float subclass) would be
+    pickled as a NumPy object that the safe loader refuses.
+    """
+    if value is None or type(value) in (bool, int, float, str) or isinstance(value, torch.Tensor):
         return
     if isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
@@ -44,7 +48,7 @@ def _check_plain(value, where: str) -> None:
         return
     if isinstance(value, Mapping):
         for k, v in value.items():
-            if not isinstance(k, (str, int)):
+            if type(k) not in (str, int):
                 raise ValueError(f"{where} has a key of type {type(k).__name__}; use str or int keys")
             _check_plain(v, f"{where}[{k!r}]")
         return
@@ -82,10 +86,71 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module, *, extra: dict | 
         _check_plain(ckpt["scheduler"], "scheduler.state_dict()")
     if epoch is not None:
         ckpt["epoch"] = int(epoch)
-    with atomic_path(path, suffix=".pt") as tmp, open(tmp, "wb") as f:
-        torch.save(ckpt, f)
-        f.flush()
-        os.fsync(f.fileno())  # on disk before the rename makes it the checkpoint
+    ckpt[HASH_KEY] = content_hash(ckpt)
+    with atomic_path(path, suffix=".pt") as tmp, open(tmp, "wb") as raw:
+        f = _WriteErrors(raw)
+        try:
+            torch.save(ckpt, f)
+        except RuntimeError:
+            if f.error is not None:  # torch wraps the file's OSError (e.g. a full disk) in a RuntimeError
+                raise f.error from None
+            raise
+        raw.flush()
+        os.fsync(raw.fileno())  # on disk before the rename makes it the checkpoint
+
+
+class _WriteErrors:
+    """A binary file that remembers the OSError its write raised (torch.save hides it)."""
+
+    def __init__(self, fh) -> None:
+        self._fh, self.error = fh, None
+
+    def write(self, data) -> int:
+        try:
+            return self._fh.write(data)
+        except OSError as exc:
+            self.error = exc
+            raise
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+
+#: Key of the content hash (hex SHA-256 over every value but itself, see :func:`content_hash`).
+HASH_KEY = "content_sha256"
+
+
+def _feed(h, value) -> None:
+    """Hash ``value`` with its type and structure, tensors by dtype, shape and bytes."""
+    if isinstance(value, torch.Tensor):
+        t = value.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    elif isinstance(value, Mapping):
+        h.update(f"D{len(value)}".encode())
+        for k in sorted(value, key=lambda k: (type(k).__name__, str(k))):
+            _feed(h, k)
+            _feed(h, value[k])
+    elif isinstance(value, (list, tuple)):
+        h.update(f"L{len(value)}".encode())
+        for v in value:
+            _feed(h, v)
+    else:
+        h.update(f"{type(value).__name__}:{value!r};".encode())
+
+
+def content_hash(ckpt: Mapping) -> str:
+    """Hex SHA-256 of a checkpoint dict (all entries except :data:`HASH_KEY`).
+
+    :func:`load_checkpoint` recomputes it, so a flipped byte in the tensor
+    data (which still unpickles) is an error rather than a silently different model.
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in ckpt.items() if k != HASH_KEY})
+    return h.hexdigest()
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
@@ -97,12 +162,47 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: no such checkpoint file")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # corrupt file, truncated file, pickled code, ...
-        raise ValueError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+    ckpt = safe_load(path, "checkpoint", map_location)
     _check_layout(ckpt, path)
+    stored = ckpt.get(HASH_KEY)
+    if stored is not None and stored != content_hash(ckpt):  # files of older versions have no hash
+        raise ValueError(f"{path}: the checkpoint's contents do not match its stored hash (the file "
+                         "is corrupt: a changed byte); use another copy")
     return ckpt
+
+
+def safe_load(path: str | os.PathLike, what: str = "checkpoint", map_location="cpu"):
+    """``torch.load(path, weights_only=True)``; a file it cannot read is a one-line ``ValueError``.
+
+    The message says what is wrong with the file (empty, truncated, not a
+    PyTorch file, pickled objects) and never advises the unsafe full load.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such {what} file")
+    if os.path.getsize(path) == 0:
+        raise ValueError(f"{path}: empty file, not a {what}")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # corrupt file, truncated file, pickled code, ...
+        raise ValueError(f"{path}: not a loadable {what}: {_load_failure(exc)}") from None
+
+
+def _load_failure(exc: Exception) -> str:
+    """Why torch.load failed, in words; never torch's advice to load with ``weights_only=False``."""
+    import pickle
+    import zipfile
+
+    text = str(exc)
+    if "weights_only" in text or "Unsupported global" in text or "GLOBAL" in text:
+        return ("it holds Python objects other than tensors, numbers, strings, lists and dicts "
+                "(a pickled model, not a sneroadseg checkpoint); it is not loaded, as that could run code")
+    if isinstance(exc, (EOFError, zipfile.BadZipFile)) or "central directory" in text or "truncat" in text:
+        return "the file is truncated or corrupt"
+    if isinstance(exc, pickle.UnpicklingError) or "invalid load key" in text:
+        return "not a PyTorch file (unreadable data)"
+    first = text.splitlines()[0][:160] if text else ""
+    return f"the file is corrupt ({type(exc).__name__}{': ' + first if first else ''})"
 
 
 def _check_layout(ckpt, where: str) -> None:
@@ -113,9 +213,18 @@ def _check_layout(ckpt, where: str) -> None:
     config = ckpt.get("config")
     if not isinstance(config, dict) or any(k not in config for k in _CONFIG_KEYS):
         raise ValueError(f"{where}: checkpoint config must have keys {_CONFIG_KEYS}, got {config!r}")
-    if not isinstance(ckpt.get("state_dict"), dict):
-        raise ValueError(f"{where}: checkpoint has no state_dict")
-    ckpt.setdefault("extra", {})
+    state = ckpt.get("state_dict")
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ValueError(f"{where}: checkpoint has no state_dict of tensors")
+    other = sorted({str(v.dtype) for v in state.values() if v.is_floating_point() and v.dtype != torch.float32})
+    if other:
+        raise ValueError(f"{where}: weights are {', '.join(other)}; RoadSeg+ checkpoints hold float32 weights")
+    bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise ValueError(f"{where}: {len(bad)} weight tensors hold NaN or infinite values (e.g. {bad[0]}); "
+                         "the training that wrote it diverged")
+    if not isinstance(ckpt.setdefault("extra", {}), dict):
+        raise ValueError(f"{where}: checkpoint extra must be a dict")
 
 
 def describe_mismatch(expected: Mapping[str, torch.Tensor], got: Mapping[str, torch.Tensor],

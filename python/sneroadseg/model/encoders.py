@@ -100,12 +100,12 @@ def load_pretrained(encoder: ResNetEncoder, path: str | os.PathLike) -> ResNetEn
         >>> load_pretrained(build_encoder("resnet18"), p).num_levels
         5
     """
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: no such weights file")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    from .checkpoint import safe_load  # local import: checkpoint imports the model
+
+    state = safe_load(path, "weights")
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
-    if not isinstance(state, dict):
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError(f"{path}: expected a state dict (name -> tensor), got {type(state).__name__}")
     state = adapt_state_dict(encoder, state)
     from .checkpoint import describe_mismatch  # local import: checkpoint imports the model

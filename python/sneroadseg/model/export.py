@@ -13,6 +13,7 @@ fragile across torch versions; see docs/decisions.md.
 """
 from __future__ import annotations
 
+import io
 import os
 import warnings
 
@@ -24,6 +25,8 @@ from ..io import atomic_path
 from .roadseg import RoadSegPlus, check_input_shape, check_levels
 
 ONNX_OPSET = 17
+#: Largest max |reloaded TorchScript - PyTorch| the export accepts (BatchNorm folding changes the rounding).
+TORCHSCRIPT_TOL = 1e-4
 
 
 class ProbabilityModel(nn.Module):
@@ -107,7 +110,7 @@ def check_onnx(reference: nn.Module, path: str, rgb: torch.Tensor, normals: torc
     if got.shape != want.shape:
         raise RuntimeError(f"{path}: ONNX output shape {got.shape} differs from PyTorch {want.shape}")
     err = float(np.max(np.abs(got - want)))
-    if err > tol:
+    if not err <= tol:  # NaN-safe: a NaN difference fails the check
         raise RuntimeError(f"{path}: ONNX output differs from PyTorch by {err:.3g} > {tol}")
     return err
 
@@ -129,14 +132,23 @@ def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int 
     """
     wrapper = ProbabilityModel(model, levels)
     rgb, normals = _example_inputs(model, size)
-    with atomic_path(path, suffix=_suffix(path)) as tmp, warnings.catch_warnings(), torch.no_grad():
+    with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # torch.jit deprecation notices
         traced = torch.jit.trace(wrapper, (rgb, normals), check_trace=False)
-        traced.save(tmp)
+        # Serialised in memory, written by Python: torch's own file writer
+        # aborts the interpreter when the disk fills up (an error in a destructor).
+        buf = io.BytesIO()
+        torch.jit.save(traced, buf)
+    with atomic_path(path, suffix=_suffix(path)) as tmp, open(tmp, "wb") as fh:
+        fh.write(buf.getbuffer())
+    del buf
     if not check:
         return None
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         loaded = torch.jit.load(os.fspath(path))
         reference = ProbabilityModel(model, levels, fold=False)
-        return float((loaded(rgb, normals) - reference(rgb, normals)).abs().max())
+        err = float((loaded(rgb, normals) - reference(rgb, normals)).abs().max())
+    if not err <= TORCHSCRIPT_TOL:  # NaN-safe
+        raise RuntimeError(f"{path}: the reloaded TorchScript differs from PyTorch by {err:.3g} > {TORCHSCRIPT_TOL}")
+    return err

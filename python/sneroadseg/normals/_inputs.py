@@ -88,4 +88,6 @@ def check_options(method: str, kernel: str, radius: int, threads: int | None) ->
         return 0
     if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 0:
         raise ValueError(f"threads must be None or an integer >= 0, got {threads!r}")
-    return int(threads)
+    from .._checks import check_threads
+
+    return check_threads(threads, "threads")

@@ -58,11 +58,30 @@ def _unfilter(raw: bytes, height: int, stride: int, bpp: int) -> np.ndarray:
     return out
 
 
-def read_png_rgb16(path: str | os.PathLike) -> np.ndarray:
-    """A 16-bit RGB, non-interlaced PNG as ``H x W x 3`` uint16 in R, G, B order."""
+def read_png_rgb16(path: str | os.PathLike, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """A 16-bit RGB, non-interlaced PNG as ``H x W x 3`` uint16 in R, G, B order.
+
+    The header is read and checked first (``shape`` = the required ``(H, W)``,
+    else the size limit of :func:`sneroadseg.io.check_png`), then the image
+    data's completeness in bounded pieces: decoding only starts on a file of
+    known, acceptable size. Pillow cannot read 16-bit RGB (it keeps 8 bits),
+    hence the decoder here.
+    """
+    from ..io import check_png, read_png_header
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        width, height, depth, colour, interlace = read_png_header(path)
+    except struct.error:
+        raise ValueError(f"{path}: PNG header (IHDR) is cut short") from None
+    if depth != 16 or colour != 2 or interlace != 0:
+        raise ValueError(f"{path}: expected a 16-bit RGB non-interlaced PNG "
+                         f"(got bit depth {depth}, colour type {colour}, interlace {interlace})")
+    if shape is not None and (height, width) != tuple(shape):
+        raise ValueError(f"{path}: expected {shape[1]} x {shape[0]} pixels, the header says {width} x {height}")
+    check_png(path)
     data = Path(path).read_bytes()
-    if data[:8] != b"\x89PNG\r\n\x1a\n":
-        raise ValueError(f"{path}: not a PNG file")
     pos, idat, header = 8, [], None
     while pos + 8 <= len(data):
         length, ctype = struct.unpack(">I4s", data[pos:pos + 8])
@@ -80,13 +99,14 @@ def read_png_rgb16(path: str | os.PathLike) -> np.ndarray:
     if depth != 16 or colour != 2 or interlace != 0:
         raise ValueError(f"{path}: expected a 16-bit RGB non-interlaced PNG "
                          f"(got bit depth {depth}, colour type {colour}, interlace {interlace})")
-    try:
-        raw = zlib.decompress(b"".join(idat))
+    stride = width * 6
+    try:  # at most one byte more than a complete image: a bomb cannot inflate further
+        raw = zlib.decompressobj().decompress(b"".join(idat), height * (stride + 1) + 1)
     except zlib.error as exc:
         raise ValueError(f"{path}: corrupt PNG data ({exc})") from None
-    stride = width * 6
-    if len(raw) != height * (stride + 1):
+    if len(raw) < height * (stride + 1):
         raise ValueError(f"{path}: PNG data has the wrong size")
+    raw = raw[:height * (stride + 1)]
     rows = _unfilter(raw, height, stride, bpp=6)
     return rows.view(">u2").reshape(height, width, 3).astype(np.uint16)
 
@@ -119,7 +139,7 @@ def read_normal_gt(folder: str | os.PathLike):
         raise ValueError(f"{folder / 'params.txt'}: expected 'fx fy u0 v0 ...'")
     fx, fy, u0, v0 = (float(p) for p in params[:4])
     K = (fx, fy, u0 - 1.0, v0 - 1.0)  # MATLAB 1-based principal point
-    rgb = read_png_rgb16(folder / "normal.png")
+    rgb = read_png_rgb16(folder / "normal.png", GT_SHAPE)
     if rgb.shape[:2] != GT_SHAPE:
         raise ValueError(f"{folder / 'normal.png'}: expected {GT_SHAPE}, got {rgb.shape[:2]}")
     n = 1.0 - 2.0 * rgb.astype(np.float64) / 65535.0

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
+import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
@@ -33,7 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..calib import write_calib
-from ..io import DEPTH_U16_SCALE, atomic_path, write_depth_u16, write_png
+from ..io import DEPTH_U16_SCALE, TEMP_MARK, _disk_full, _umask, atomic_path, write_depth_u16, write_png
 from .noise import apply_depth_noise
 from .render import render
 from .scene import SceneConfig, sample_scene
@@ -105,10 +107,17 @@ def _work(args):
 
 def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: SceneConfig | None = None, *,
                   split: str = "training", lidar: bool = False, progress: bool = True,
-                  workers: int = 1) -> list[str]:
+                  workers: int = 1, overwrite: bool = False) -> list[str]:
     """Render ``count`` scenes into ``out_dir/split`` (see the module docstring); returns the frame names.
 
     ``workers > 1`` renders in that many processes; the files are the same.
+
+    The set is written into a hidden sibling folder and renamed to
+    ``out_dir/split`` only when complete, so a reader never sees a partial
+    or mixed set (a run cut short leaves the previous state). An existing
+    ``out_dir/split`` is refused unless it is empty, or it is a previous set
+    (it has ``scenes.json``) and ``overwrite`` is given: then it is replaced
+    as a whole, so no stale frame of a larger set survives.
     """
     config = config or SceneConfig()
     if not isinstance(config, SceneConfig):
@@ -121,7 +130,55 @@ def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: Sce
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     if not split or "/" in split or split in (".", ".."):
         raise ValueError(f"split must be a plain folder name, got {split!r}")
-    split_dir = Path(out_dir) / split
+    final_dir = Path(out_dir) / split
+    if final_dir.exists() and not final_dir.is_dir():
+        raise ValueError(f"{final_dir}: exists and is not a folder")
+    if final_dir.is_dir() and any(final_dir.iterdir()):
+        if not (final_dir / "scenes.json").is_file():
+            raise ValueError(f"{final_dir}: the folder is not empty and is not a synth set "
+                             "(no scenes.json); choose another --out or --split")
+        if not overwrite:
+            raise ValueError(f"{final_dir}: already holds a scene set; pass --overwrite to replace it")
+    final_dir.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_sets(final_dir.parent, split)
+    try:
+        split_dir = Path(tempfile.mkdtemp(prefix=f".{split}{TEMP_MARK}.", dir=final_dir.parent))
+    except OSError as exc:
+        raise _disk_full(exc, final_dir) from None
+    try:
+        os.chmod(split_dir, 0o777 & ~_umask())  # mkdtemp makes 0700; the set gets the usual mode
+        metas = _render_all(split_dir, count, seed, config, lidar, progress, workers)
+        summary = {"config": asdict(config), "seed": int(seed), "count": int(count), "frames": metas}
+        _write_text(split_dir / "scenes.json", _json(summary))
+        _move_into_place(split_dir, final_dir)
+    except BaseException as exc:
+        shutil.rmtree(split_dir, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise _disk_full(exc, final_dir) from None  # name the set, not the hidden folder
+        raise
+    return [m["name"] for m in metas]
+
+
+def remove_stale_sets(parent: Path, split: str) -> None:
+    """Delete the hidden folders that an interrupted :func:`write_dataset` of ``split`` left."""
+    for p in parent.glob(f".{split}{TEMP_MARK}.*"):
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _move_into_place(new: Path, final: Path) -> None:
+    """Rename ``new`` to ``final``; an existing ``final`` is first moved aside, then deleted."""
+    old = None
+    if final.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{final.name}{TEMP_MARK}.", dir=final.parent))
+        os.replace(final, old / final.name)
+    os.replace(new, final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _render_all(split_dir: Path, count: int, seed: int, config: SceneConfig, lidar: bool, progress: bool,
+                workers: int) -> list[dict]:
     for sub in SUBDIRS:
         (split_dir / sub).mkdir(parents=True, exist_ok=True)
     jobs = [(split_dir, i, int(seed), config, lidar) for i in range(int(count))]
@@ -140,6 +197,4 @@ def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: Sce
                 metas.append(meta)
                 bar.update()
     bar.close()
-    summary = {"config": asdict(config), "seed": int(seed), "count": int(count), "frames": metas}
-    _write_text(split_dir / "scenes.json", _json(summary))
-    return [m["name"] for m in metas]
+    return metas

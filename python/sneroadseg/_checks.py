@@ -1,0 +1,28 @@
+"""Checks of integer options before they reach the C++ bindings.
+
+pybind11 turns an integer that does not fit the C++ type into a TypeError
+that prints every argument (whole arrays); these checks raise a
+``ValueError`` naming the option first.
+"""
+from __future__ import annotations
+
+import numbers
+
+#: Most threads any kernel accepts (far above any machine's core count).
+MAX_THREADS = 1024
+
+
+def check_int(value, name: str, lo: int, hi: int) -> int:
+    """``value`` as an int in ``[lo, hi]``, else ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must be between {lo} and {hi}, got {value}")
+    return int(value)
+
+
+def check_threads(value, name: str = "num_threads") -> int:
+    """A thread count: ``None`` or 0 = the default, else 1..:data:`MAX_THREADS`."""
+    if value is None:
+        return 0
+    return check_int(value, name, 0, MAX_THREADS)
