@@ -206,7 +206,7 @@ def test_the_demo_duration_is_the_same_everywhere() -> None:
     texts = {"README.md": (repo / "README.md").read_text(),
              "docs/training.md": (repo / "docs/training.md").read_text(),
              "demo --help": _command_parsers()["demo"].format_help()}
-    found = {k: set(re.findall(r"about (\d+) minutes", v)) for k, v in texts.items()}
+    found = {k: set(re.findall(r"about (\d+)\s+minutes", v, re.I)) for k, v in texts.items()}
     assert all(len(v) == 1 for v in found.values()), found
     assert len(set.union(*found.values())) == 1, found
 

@@ -263,7 +263,7 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         f"**{cut[0].upper() + cut[1:]}.**\n\n" if cut else ""), 1)
     how = (f"the free cores of {usable_cores()}, chosen before each epoch" if cfg.threads == "auto"
            else "as set")
-    text += (f"Training used {'/'.join(map(str, threads))} torch threads ({how}). Disk: {folder_mb(out):.0f} MB in {out} "
+    text += (f"Torch threads per training epoch: {'/'.join(map(str, threads))} ({how}). Disk: {folder_mb(out):.0f} MB in {out} "
              "(`model/best.pt` weights, `model/last.pt` weights and optimizer state for "
              "`sneroadseg train --resume`, the scenes).\n")
     sio.write_text(out / "report.md", text)
