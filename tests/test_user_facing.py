@@ -256,7 +256,7 @@ def test_demo_disk_use_is_the_weights_once_plus_the_resumable_state(cut_short_de
 def test_a_time_limited_demo_says_so_plainly(cut_short_demo) -> None:
     summary, out = cut_short_demo["summary"], cut_short_demo["out"]
     want = "training cut short by the 0 s time limit: 1 of 3 epochs ran"
-    assert want in summary and "below the 92 % level-3 MaxF of a full run" in summary
+    assert want in summary and "a full run reaches about 92 % level-3 MaxF" in summary
     assert want[1:] in (out / "report.md").read_text()
 
 

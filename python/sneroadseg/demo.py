@@ -263,9 +263,9 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         f"**{cut[0].upper() + cut[1:]}.**\n\n" if cut else ""), 1)
     how = (f"the free cores of {usable_cores()}, chosen before each epoch" if cfg.threads == "auto"
            else "as set")
-    text += (f"Torch threads per training epoch: {'/'.join(map(str, threads))} ({how}). Disk: {folder_mb(out):.0f} MB in {out} "
-             "(`model/best.pt` weights, `model/last.pt` weights and optimizer state for "
-             "`sneroadseg train --resume`, the scenes).\n")
+    text += (f"Torch threads per training epoch: {'/'.join(map(str, threads))} ({how}). "
+             f"Disk: {folder_mb(out):.0f} MB in {out} (`model/best.pt` weights, `model/last.pt` weights "
+             "and optimizer state for `sneroadseg train --resume`, the scenes).\n")
     sio.write_text(out / "report.md", text)
     return (f"demo: level {lv3 + 1} validation MaxF {100 * ev['perspective'][lv3].maxf:.2f} % perspective, "
             f"{100 * ev['bev'][lv3].maxf:.2f} % BEV; levels 1..{len(times)} perspective MaxF " +
@@ -281,7 +281,7 @@ def cut_short_note(cfg: DemoConfig, result) -> str:
     note = (f"training cut short by the {cfg.train_time_limit_s:.0f} s time limit: {result.epochs_run} of "
             f"{result.epochs_planned} epochs ran (the CPU is slower or busier than the recipe assumes)")
     if cfg.expected_maxf is not None:
-        note += f", so the scores are below the {100 * cfg.expected_maxf:.0f} % level-3 MaxF of a full run"
+        note += f"; a full run reaches about {100 * cfg.expected_maxf:.0f} % level-3 MaxF"
     return note
 
 
