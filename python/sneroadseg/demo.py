@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import shutil
-import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -140,21 +139,15 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int]) -> dict:
     return {"perspective": [a.result() for a in persp], "bev": [a.result() for a in bev], "frames": keep}
 
 
-def time_levels(model, size: tuple[int, int], runs: int) -> list[float]:
-    """Median seconds of one batch-1 forward per pruned level, at ``size`` (W, H)."""
-    w, h = size
-    rgb, nrm = torch.rand(1, 3, h, w), torch.rand(1, 3, h, w) * 2 - 1
-    out = []
-    for lv in range(1, model.levels + 1):
-        small = model.prune(lv).eval()
-        small.predict(rgb, nrm)  # warm-up: allocator and oneDNN primitive caches
-        ts = []
-        for _ in range(runs):
-            t0 = time.perf_counter()
-            small.predict(rgb, nrm)
-            ts.append(time.perf_counter() - t0)
-        out.append(statistics.median(ts))
-    return out
+def time_levels(model, size: tuple[int, int], runs: int, engines: list | None = None) -> list[float]:
+    """Median seconds of one batch-1 forward per pruned level, at ``size`` (W, H), through the faster
+    of predict's CPU engines (torch or onnxruntime); ``engines``, a list, receives which per level."""
+    from .model.engine import time_levels_fastest
+
+    timed = time_levels_fastest(model, size, runs)
+    if engines is not None:
+        engines.extend(e for _, e in timed)
+    return [t for t, _ in timed]
 
 
 # --------------------------------------------------------------------------- figures
@@ -232,13 +225,14 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
 
 
 def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float], params: list[int],
-                 macs: list[int], seconds: dict) -> str:
+                 macs: list[int], seconds: dict, engines: list[str] | None = None) -> str:
     w, h = cfg.size
     rows = []
     for lv in range(len(times)):
         p, b = ev["perspective"][lv], ev["bev"][lv]
         rows.append(f"| {lv + 1} | {params[lv] / 1e6:.2f} | {macs[lv] / 1e9:.2f} | {100 * p.maxf:.2f} | "
-                    f"{100 * p.ap:.2f} | {100 * b.maxf:.2f} | {100 * b.ap:.2f} | {1000 * times[lv]:.1f} |")
+                    f"{100 * p.ap:.2f} | {100 * b.maxf:.2f} | {100 * b.ap:.2f} | {1000 * times[lv]:.1f} | "
+                    f"{engines[lv] if engines else 'torch'} |")
     text = "\n".join([
         "# sneroadseg demo report", "",
         f"RoadSeg+ (ResNet-18, {cfg.levels} levels, deep supervision) trained on {cfg.n_train} synthetic "
@@ -247,9 +241,10 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         f"{cfg.batch_size}; best level-{min(3, cfg.levels)} validation MaxF at epoch {result.best_epoch}.", "",
         "Each level is the pruned network (the mean of its first L heads). MaxF and AP in %, pixels pooled "
         "over the validation scenes; BEV is the KITTI bird's-eye view (0.05 m cells). Time: median CPU "
-        f"forward pass, batch 1, {w} x {h}, {torch.get_num_threads()} threads.", "",
-        "| level | params (M) | MACs (G) | MaxF persp. | AP persp. | MaxF BEV | AP BEV | time (ms) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |", *rows, "",
+        f"forward pass, batch 1, {w} x {h}, {torch.get_num_threads()} threads, through the faster of "
+        "`predict`'s engines (PyTorch or onnxruntime), named per level.", "",
+        "| level | params (M) | MACs (G) | MaxF persp. | AP persp. | MaxF BEV | AP BEV | time (ms) | engine |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |", *rows, "",
         "Wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",
         "![normals](normals.png)", "", "![overlays](overlays.png)", "", "![pr](pr_curves.png)", "",
         "![levels](levels.png)", "", "![training](model/curves.png)", "",
@@ -362,10 +357,11 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
         torch.set_num_threads(auto_threads())
     model = model_from_checkpoint(out / "model" / "best.pt")
     ev = evaluate_levels(model, val_root, tuple(cfg.size))
-    times = time_levels(model, tuple(cfg.size), cfg.timing_runs)
+    engines: list[str] = []
+    times = time_levels(model, tuple(cfg.size), cfg.timing_runs, engines)
     w, h = cfg.size
     params = [count_parameters(model, levels=lv) for lv in range(1, model.levels + 1)]
     macs = [count_macs(model, levels=lv, size=(h, w)) for lv in range(1, model.levels + 1)]
     figures(out, ev, times, cfg.figure_frames, min(3, model.levels), cfg.overlay_threshold)
     seconds["evaluation"] = time.perf_counter() - t0
-    return write_report(out, cfg, result, ev, times, params, macs, seconds)
+    return write_report(out, cfg, result, ev, times, params, macs, seconds, engines)

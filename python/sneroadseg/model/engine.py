@@ -35,7 +35,9 @@ import hashlib
 import io
 import json
 import os
+import statistics
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -326,3 +328,32 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
         size = check_size(ck_size, f"{checkpoint}: input_size") if ck_size is not None else None
     predictor = Predictor(model, engine, size, device, checkpoint, data, threads)
     return predictor.prepare() if prepare else predictor
+
+
+def time_levels_fastest(model: RoadSegPlus, size: tuple[int, int], runs: int,
+                        levels: list[int] | None = None) -> list[tuple[float, str]]:
+    """Per level: (median seconds of a batch-1 forward, engine) of the faster of predict's CPU engines.
+
+    Times the torch engine (channels_last) and, when installed, onnxruntime
+    (the pruned network exported at ``size = (W, H)``), alternating them
+    ``runs`` times after a warm-up each.
+    """
+    w, h = size
+    g = torch.Generator().manual_seed(0)
+    rgb = torch.rand(1, 3, h, w, generator=g)
+    nrm = torch.rand(1, model.normal_channels, h, w, generator=g) * 2 - 1
+    out = []
+    for lv in levels or range(1, model.levels + 1):
+        runners = {"torch": TorchRunner(model.prune(lv), torch.device("cpu"))}
+        if onnxruntime_available():
+            runners["onnxruntime"] = OnnxRuntimeRunner(onnx_bytes(model, lv, size))
+        times: dict[str, list[float]] = {k: [] for k in runners}
+        for r in range(runs + 1):  # round 0 warms up allocators and kernel caches
+            for name, run in runners.items():
+                t0 = time.perf_counter()
+                run(rgb, nrm)
+                if r:
+                    times[name].append(time.perf_counter() - t0)
+        best = min(times, key=lambda k: statistics.median(times[k]))
+        out.append((statistics.median(times[best]), best))
+    return out
