@@ -16,8 +16,15 @@ enum class Kernel { Central, Sobel, Scharr };
 constexpr int kMaxRadius = 10;
 
 // inverse_depth_fit: a window whose plane leaves a relative RMS residual of
-// inverse depth above this (about 1 % of the depth) straddles a depth edge.
+// inverse depth above kEdgeTolerance (about 1 % of the depth) straddles a
+// depth edge. A window of radius r > 1 is used where its residual is within
+// kNoiseFactor of the smallest of the nine windows around the pixel (plus
+// kNoiseFloor, for exact depth) and the pixel lies on its plane (within
+// kInlierFactor of its residual, plus kNoiseFloor); elsewhere the 3 x 3 fit.
 constexpr double kEdgeTolerance = 0.01;
+constexpr double kNoiseFactor = 2.0;
+constexpr double kNoiseFloor = 1e-4;
+constexpr double kInlierFactor = 2.0;
 
 struct Intrinsics {
   double fx, fy, u0, v0;  // pixels; u0, v0 zero-based

@@ -192,7 +192,8 @@ void vertical_slide(double* const* in, double* const* out, int r, std::int64_t n
 }
 
 // The planes of n windows of one row (moments s[p][k]): unit normals (not
-// yet oriented) into nrm[3k..3k+2] and the unbiased relative residual
+// yet oriented) into nrm[4k..4k+2], the length of (a fx, b fy, c + a u0 +
+// b v0) into nrm[4k+3] (the plane predicts w = len * n . (rx, ry, 1)), and the unbiased relative residual
 // rho^2 = SSR / ((n - 3) wbar^2) into rho2[k] (+inf for n = 3, NaN where the
 // valid pixels are collinear or fewer than three: no fit). cu[k] = c - u0 of
 // each window centre, rv = v - v0. Branch-free, so that it vectorises.
@@ -233,9 +234,10 @@ void fit_row(double* const* s, const double* __restrict cu, double rv, double fx
     x = std::fabs(x) < kSnap ? 0.0 : x;
     y = std::fabs(y) < kSnap ? 0.0 : y;
     z = std::fabs(z) < kSnap ? 0.0 : z;
-    nrm[3 * k] = ok ? static_cast<float>(x) : 0.0f;
-    nrm[3 * k + 1] = ok ? static_cast<float>(y) : 0.0f;
-    nrm[3 * k + 2] = ok ? static_cast<float>(z) : 0.0f;
+    nrm[4 * k] = ok ? static_cast<float>(x) : 0.0f;
+    nrm[4 * k + 1] = ok ? static_cast<float>(y) : 0.0f;
+    nrm[4 * k + 2] = ok ? static_cast<float>(z) : 0.0f;
+    nrm[4 * k + 3] = ok ? static_cast<float>(len) : 0.0f;
     const double nssr = (n * msww[k] - sw * sw) - (a * Fu + b * Fv);
     const float q = static_cast<float>((nssr * n) / ((n - 3.0) * (sw * sw)));
     const float rho = n > 3 ? (q == q ? q : static_cast<float>(kInf)) : static_cast<float>(kInf);
@@ -245,138 +247,215 @@ void fit_row(double* const* s, const double* __restrict cu, double rv, double fx
 
 struct FitBuffers {
   std::vector<double> w;
-  std::vector<float> n, r;
+  std::vector<float> n, r, n1, r1;
 };
+
+// w = 1/z of the image in a zero frame of `pad` pixels.
+struct Inverse {
+  const double* w;
+  std::int64_t stride, pad;
+  const double* at(std::int64_t v, std::int64_t c) const { return w + (v + pad) * stride + (c + pad); }
+};
+
+// Pass 1 for one radius, inside the caller's parallel region: the moments
+// of every window of radius r and its plane, per (row block, column tile).
+void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
+                 int r, float* fitn, float* fitr) {
+  const std::int64_t row_blocks = (rows + kRowBlock - 1) / kRowBlock;
+  const std::int64_t col_tiles = (cols + kTileCols - 1) / kTileCols;
+  const std::int64_t hrows = kRowBlock + 2 * r;
+  const std::int64_t hrows_al = (hrows + kGroup - 1) / kGroup * kGroup;
+  std::vector<double> hbuf(static_cast<std::size_t>(hrows_al * kH * kTileCols));
+  std::vector<double*> hptr(static_cast<std::size_t>(hrows_al * kH));
+  for (std::int64_t j = 0; j < hrows_al; ++j)
+    for (int p = 0; p < kH; ++p) hptr[j * kH + p] = hbuf.data() + (j * kH + p) * kTileCols;
+  std::vector<double> tile(static_cast<std::size_t>((kTileCols + 2 * r) * kGroup));
+  std::vector<double> sbuf(static_cast<std::size_t>(kM * kTileCols));
+  double* sp[kM];
+  for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * kTileCols;
+  std::vector<double* const*> window(static_cast<std::size_t>(2 * r + 1));
+  std::vector<double> cu(static_cast<std::size_t>(kTileCols));
+
+#pragma omp for schedule(static)
+  for (std::int64_t unit = 0; unit < row_blocks * col_tiles; ++unit) {
+    const std::int64_t b0 = (unit / col_tiles) * kRowBlock;
+    const std::int64_t b1 = std::min(rows, b0 + kRowBlock);
+    const std::int64_t c0 = (unit % col_tiles) * kTileCols;
+    const std::int64_t c1 = std::min(cols, c0 + kTileCols);
+    const std::int64_t n = c1 - c0;
+    // Horizontal sums of rows b0 - r .. b1 + r - 1 (zero rows outside the
+    // image), kGroup rows at a time; rows past the last are zeros.
+    const std::int64_t need = (b1 - b0) + 2 * r;
+    for (std::int64_t g = 0; g < need; g += kGroup) {
+      for (std::int64_t c = 0; c < n + 2 * r; ++c) {
+        for (int j = 0; j < kGroup; ++j) {
+          tile[c * kGroup + j] = (g + j < need) ? *W.at(b0 - r + g + j, c0 - r + c) : 0.0;
+        }
+      }
+      horizontal_group(tile.data(), c0, c1, r, hptr.data() + g * kH);
+    }
+    for (std::int64_t k = 0; k < n; ++k) cu[k] = static_cast<double>(c0 + k) - K.u0;
+    for (std::int64_t v = b0; v < b1; ++v) {
+      const std::int64_t j = v - b0;  // hrow index of row v - r
+      if (v == b0) {
+        for (int i = 0; i <= 2 * r; ++i) window[i] = hptr.data() + (j + i) * kH;
+        vertical_direct(window.data(), r, n, sp);
+      } else {
+        vertical_slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp);
+      }
+      const std::int64_t idx = v * cols + c0;
+      fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 4 * idx,
+              fitr + idx);
+    }
+  }
+}
+
+// Among the windows of radius r centred at the pixel (v, c) and at the eight
+// offsets of r from it: the centred one if it is good (rho^2 <= thr, and
+// with `strict` the pixel an inlier of its plane), else the smallest rho^2
+// of the shifted ones; with `strict`, only good windows count at all.
+// Returns the flat index of the window or -1.
+std::int64_t choose(const float* fitn, const float* fitr, std::int64_t rows, std::int64_t cols,
+                    std::int64_t v, std::int64_t c, int r, double thr, bool strict, double wp,
+                    double rx, double ry) {
+  // The pixel lies on the window's plane: |w_pred / w - 1| <= kInlier rho + floor.
+  auto inlier = [&](std::int64_t i, float rho2) {
+    const float* q = fitn + 4 * i;
+    const double pred = static_cast<double>(q[3]) *
+                        ((static_cast<double>(q[0]) * rx + static_cast<double>(q[1]) * ry) +
+                         static_cast<double>(q[2]));
+    const double dev = std::fabs(std::fabs(pred) / wp - 1.0);
+    return dev <= kInlierFactor * std::sqrt(static_cast<double>(rho2)) + kNoiseFloor;
+  };
+  auto good = [&](std::int64_t i, float rho2) {
+    return static_cast<double>(rho2) <= thr && (!strict || inlier(i, rho2));
+  };
+  const std::int64_t centre = v * cols + c;
+  std::int64_t best = -1;
+  float best_rho = 0;
+  const float rc = fitr[centre];
+  if (!std::isnan(rc)) {
+    const bool g = good(centre, rc);
+    if (g) return centre;
+    if (!strict) {
+      best = centre;
+      best_rho = rc;
+    }
+  }
+  for (int dv = -r; dv <= r; dv += r) {
+    for (int du = -r; du <= r; du += r) {
+      const std::int64_t vv = v + dv, cc = c + du;
+      if ((dv == 0 && du == 0) || vv < 0 || vv >= rows || cc < 0 || cc >= cols) continue;
+      const std::int64_t i = vv * cols + cc;
+      const float rho = fitr[i];
+      if (std::isnan(rho) || (strict && !good(i, rho))) continue;
+      if (best < 0 || rho < best_rho) {
+        best = i;
+        best_rho = rho;
+      }
+    }
+  }
+  return best;
+}
+
+// The smallest rho^2 of the nine windows of radius r around the pixel.
+float min_level(const float* fit, std::int64_t rows, std::int64_t cols, std::int64_t v,
+                std::int64_t c, int r) {
+  float m = std::numeric_limits<float>::infinity();
+  for (int dv = -r; dv <= r; dv += r) {
+    for (int du = -r; du <= r; du += r) {
+      const std::int64_t vv = v + dv, cc = c + du;
+      if (vv < 0 || vv >= rows || cc < 0 || cc >= cols) continue;
+      const float f = fit[vv * cols + cc];
+      if (f < m) m = f;
+    }
+  }
+  return m;
+}
 
 }  // namespace
 
 template <typename T>
 void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                        int radius, int num_threads, float* out) {
-  const int r = radius;
+  const int R = radius;
   const int threads = resolve_threads(num_threads);
-  const std::int64_t stride = cols + 2 * r;
-  // w = 1/z in a zero frame of r pixels (0 = no depth), and per window
-  // centre the unit normal (unoriented) and rho^2 (NaN = no fit). Every
-  // element is written before it is read. The buffers of images up to
-  // kKeepBytes stay with the calling thread: a fresh allocation costs more
-  // in page faults than the whole estimate.
-  const std::size_t nw = static_cast<std::size_t>((rows + 2 * r) * stride);
+  const std::int64_t stride = cols + 2 * R;
+  // w = 1/z in a zero frame of R pixels (0 = no depth); per window centre
+  // and radius (R, and 1 where R > 1) the unit normal (unoriented) and
+  // rho^2 (NaN = no fit). Every element is written before it is read. The
+  // buffers of images up to kKeepBytes stay with the calling thread: a
+  // fresh allocation costs more in page faults than the whole estimate.
+  const std::size_t nw = static_cast<std::size_t>((rows + 2 * R) * stride);
   const std::size_t np = static_cast<std::size_t>(rows * cols);
-  constexpr std::size_t kKeepBytes = std::size_t(64) << 20;
+  constexpr std::size_t kKeepBytes = std::size_t(96) << 20;
   thread_local FitBuffers kept;
   FitBuffers local;
-  FitBuffers& buf = (nw * 8 + np * 16 <= kKeepBytes) ? kept : local;
+  FitBuffers& buf = (nw * 8 + np * 40 <= kKeepBytes) ? kept : local;
   buf.w.resize(nw);
-  buf.n.resize(3 * np);
+  buf.n.resize(4 * np);
   buf.r.resize(np);
-  double* const wimg = buf.w.data();
+  const bool two = R > 1;
+  if (two) {
+    buf.n1.resize(4 * np);
+    buf.r1.resize(np);
+  }
+  const Inverse W{buf.w.data(), stride, R};
   float* const fitn = buf.n.data();
   float* const fitr = buf.r.data();
-  auto wat = [&](std::int64_t v, std::int64_t c) { return wimg + (v + r) * stride + (c + r); };
-  const std::int64_t row_blocks = (rows + kRowBlock - 1) / kRowBlock;
-  const std::int64_t col_tiles = (cols + kTileCols - 1) / kTileCols;
+  float* const fitn1 = two ? buf.n1.data() : fitn;
+  float* const fitr1 = two ? buf.r1.data() : fitr;
   const double tau2 = kEdgeTolerance * kEdgeTolerance;
+  const double floor2 = kNoiseFloor * kNoiseFloor;
+  const double kappa2 = kNoiseFactor * kNoiseFactor;
 
 #pragma omp parallel num_threads(threads)
   {
 #pragma omp for schedule(static)
-    for (std::int64_t v = -r; v < rows + r; ++v) {
-      double* row = wat(v, -r);
+    for (std::int64_t v = -R; v < rows + R; ++v) {
+      double* row = buf.w.data() + (v + R) * stride;
       if (v < 0 || v >= rows) {
         std::fill(row, row + stride, 0.0);
         continue;
       }
-      std::fill(row, row + r, 0.0);
-      std::fill(row + r + cols, row + stride, 0.0);
+      std::fill(row, row + R, 0.0);
+      std::fill(row + R + cols, row + stride, 0.0);
       for (std::int64_t c = 0; c < cols; ++c) {
         const double z = static_cast<double>(depth[v * cols + c]);
         // Valid depth spans 1e-150 .. 1e150 m, so that w^2 stays finite and normal.
-        *wat(v, c) = (z >= 1e-150 && z <= 1e150) ? 1.0 / z : 0.0;
+        row[R + c] = (z >= 1e-150 && z <= 1e150) ? 1.0 / z : 0.0;
       }
     }
+    fit_windows(W, rows, cols, K, R, fitn, fitr);
+    if (two) fit_windows(W, rows, cols, K, 1, fitn1, fitr1);
 
-    // Pass 1: moments and plane fits, per (row block, column tile).
-    const std::int64_t hrows = kRowBlock + 2 * r;
-    const std::int64_t hrows_al = (hrows + kGroup - 1) / kGroup * kGroup;
-    std::vector<double> hbuf(static_cast<std::size_t>(hrows_al * kH * kTileCols));
-    std::vector<double*> hptr(static_cast<std::size_t>(hrows_al * kH));
-    for (std::int64_t j = 0; j < hrows_al; ++j)
-      for (int p = 0; p < kH; ++p) hptr[j * kH + p] = hbuf.data() + (j * kH + p) * kTileCols;
-    std::vector<double> tile(static_cast<std::size_t>((kTileCols + 2 * r) * kGroup));
-    std::vector<double> sbuf(static_cast<std::size_t>(kM * kTileCols));
-    double* sp[kM];
-    for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * kTileCols;
-    std::vector<double* const*> window(static_cast<std::size_t>(2 * r + 1));
-    std::vector<double> cu(static_cast<std::size_t>(kTileCols));
-
-#pragma omp for schedule(static)
-    for (std::int64_t unit = 0; unit < row_blocks * col_tiles; ++unit) {
-      const std::int64_t b0 = (unit / col_tiles) * kRowBlock;
-      const std::int64_t b1 = std::min(rows, b0 + kRowBlock);
-      const std::int64_t c0 = (unit % col_tiles) * kTileCols;
-      const std::int64_t c1 = std::min(cols, c0 + kTileCols);
-      const std::int64_t n = c1 - c0;
-      // Horizontal sums of rows b0 - r .. b1 + r - 1 (zero rows outside the
-      // image), kGroup rows at a time; rows past the last are zeros.
-      const std::int64_t need = (b1 - b0) + 2 * r;
-      for (std::int64_t g = 0; g < need; g += kGroup) {
-        for (std::int64_t c = 0; c < n + 2 * r; ++c) {
-          for (int j = 0; j < kGroup; ++j) {
-            const std::int64_t v = b0 - r + g + j;
-            tile[c * kGroup + j] = (g + j < need) ? *wat(v, c0 - r + c) : 0.0;
-          }
-        }
-        horizontal_group(tile.data(), c0, c1, r, hptr.data() + g * kH);
-      }
-      for (std::int64_t k = 0; k < n; ++k) cu[k] = static_cast<double>(c0 + k) - K.u0;
-      for (std::int64_t v = b0; v < b1; ++v) {
-        const std::int64_t j = v - b0;  // hrow index of row v - r
-        if (v == b0) {
-          for (int i = 0; i <= 2 * r; ++i) window[i] = hptr.data() + (j + i) * kH;
-          vertical_direct(window.data(), r, n, sp);
-        } else {
-          vertical_slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp);
-        }
-        const std::int64_t idx = v * cols + c0;
-        fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 3 * idx,
-                fitr + idx);
-      }
-    }
-
-    // Pass 2: per pixel, the centred window unless it straddles an edge
-    // (rho > tolerance); then the best of the nine windows that hold the pixel.
+    // Pass 2, per pixel. With R > 1: a window of radius R that holds no
+    // structure beyond the local noise (rho^2 <= kappa^2 min rho^2 of the
+    // nine + floor^2, never above the edge tolerance) and whose plane the
+    // pixel lies on, the centred one first. Else, as for R = 1: the centred
+    // 3 x 3 window unless it straddles an edge (rho > tolerance), then the
+    // best of the nine 3 x 3 windows that hold the pixel.
 #pragma omp for schedule(static)
     for (std::int64_t v = 0; v < rows; ++v) {
       const double ry = (static_cast<double>(v) - K.v0) / K.fy;
       for (std::int64_t c = 0; c < cols; ++c) {
         float* px = out + 3 * (v * cols + c);
         px[0] = px[1] = px[2] = 0.0f;
-        if (!(*wat(v, c) > 0)) continue;
+        const double wp = *W.at(v, c);
+        if (!(wp > 0)) continue;
+        const double rx = (static_cast<double>(c) - K.u0) / K.fx;
+        const float* fn = fitn;
         std::int64_t best = -1;
-        float best_rho = 0;
-        const std::int64_t centre = v * cols + c;
-        if (!std::isnan(fitr[centre])) {
-          best = centre;
-          best_rho = fitr[centre];
+        if (two) {
+          const double noise = static_cast<double>(min_level(fitr, rows, cols, v, c, R));
+          best = choose(fitn, fitr, rows, cols, v, c, R, std::min(tau2, kappa2 * noise + floor2),
+                        true, wp, rx, ry);
+          if (best < 0) fn = fitn1;
         }
-        if (best < 0 || !(static_cast<double>(best_rho) <= tau2)) {
-          for (int dv = -r; dv <= r; dv += r) {
-            for (int du = -r; du <= r; du += r) {
-              const std::int64_t vv = v + dv, cc = c + du;
-              if ((dv == 0 && du == 0) || vv < 0 || vv >= rows || cc < 0 || cc >= cols) continue;
-              const float rho = fitr[vv * cols + cc];
-              if (std::isnan(rho)) continue;
-              if (best < 0 || rho < best_rho) {
-                best = vv * cols + cc;
-                best_rho = rho;
-              }
-            }
-          }
-        }
+        if (best < 0) best = choose(fitn1, fitr1, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
         if (best < 0) continue;
-        double nx = fitn[3 * best], ny = fitn[3 * best + 1], nz = fitn[3 * best + 2];
-        orient(nx, ny, nz, (static_cast<double>(c) - K.u0) / K.fx, ry);
+        double nx = fn[4 * best], ny = fn[4 * best + 1], nz = fn[4 * best + 2];
+        orient(nx, ny, nz, rx, ry);
         px[0] = static_cast<float>(nx) + 0.0f;
         px[1] = static_cast<float>(ny) + 0.0f;
         px[2] = static_cast<float>(nz) + 0.0f;

@@ -212,6 +212,10 @@ def _plane_pca(img, radius, fx, fy, u0, v0):
 FIT_ROW_BLOCK, FIT_COL_BLOCK = 64, 64
 #: Relative RMS residual of inverse depth above which a window straddles an edge.
 EDGE_TOLERANCE = 0.01
+#: A window of radius > 1 is used where its rho is within NOISE_FACTOR of the
+#: smallest of the nine windows around the pixel (plus NOISE_FLOOR, for exact
+#: depth) and the pixel lies on its plane (within INLIER_FACTOR rho + NOISE_FLOOR).
+NOISE_FACTOR, NOISE_FLOOR, INLIER_FACTOR = 2.0, 1e-4, 2.0
 
 
 def _sliding(x: np.ndarray, r: int, axis: int, block: int, ramp_of=None):
@@ -265,7 +269,9 @@ def _fit_moments(w: np.ndarray, r: int):
 
 
 def _fit_planes(moments, fx, fy, u0, v0):
-    """Unit normal (unoriented, float32) and rho^2 (float32, NaN = no fit) per window."""
+    """Per window: unit normal (unoriented) and the length of (a fx, b fy, c + a u0 + b v0)
+    as float32 H x W x 4 (the plane predicts w = len * n . (rx, ry, 1)), and rho^2
+    (float32, NaN = no fit)."""
     n, su, suu, sv, suv, svv, sw, swu, swv, sww = moments
     h, w = n.shape
     v, u = np.indices((h, w), dtype=np.float64)
@@ -286,6 +292,7 @@ def _fit_planes(moments, fx, fy, u0, v0):
         ok = (det > 0) & (length > 0) & (length <= np.finfo(np.float64).max)
         unit = np.stack([nx / length, ny / length, nz / length], -1)
         unit = np.where(np.abs(unit) < 1e-10, 0.0, unit)
+        unit = np.concatenate([unit, length[..., None]], -1)   # + the plane's scale
         nssr = (n * sww - sw * sw) - (a * Fu + b * Fv)
         rho2 = np.where(n > 3, ((nssr * n) / ((n - 3.0) * (sw * sw))).astype(np.float32),
                         np.float32(np.inf))
@@ -294,40 +301,90 @@ def _fit_planes(moments, fx, fy, u0, v0):
             np.where(ok, rho2, np.float32(np.nan)).astype(np.float32))
 
 
+def _shifted(a: np.ndarray, dv: int, du: int, fill) -> np.ndarray:
+    """``a`` at (v + dv, u + du) for every pixel, ``fill`` outside the image."""
+    h, w = a.shape[:2]
+    p = max(abs(dv), abs(du))
+    pad = ((p, p), (p, p)) + ((0, 0),) * (a.ndim - 2)
+    return np.pad(a, pad, constant_values=fill)[p + dv: p + dv + h, p + du: p + du + w]
+
+
+def _choose(fit, r: int, thr, strict: bool, wp, rx, ry):
+    """Per pixel, the window of radius r to use among the centred one and the eight
+    shifted by r: the centred one if good (rho^2 <= thr and, when ``strict``, the
+    pixel lies on its plane), else the smallest rho^2 of the shifted ones (only
+    good ones when ``strict``). Returns (have, dv, du of the chosen window)."""
+    fitn, fitr = fit
+
+    def good(n4, rho):
+        ok = rho.astype(np.float64) <= thr
+        if strict:
+            q = n4.astype(np.float64)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                pred = q[..., 3] * ((q[..., 0] * rx + q[..., 1] * ry) + q[..., 2])
+                dev = np.abs(np.abs(pred) / wp - 1.0)
+                ok = ok & (dev <= INLIER_FACTOR * np.sqrt(rho.astype(np.float64)) + NOISE_FLOOR)
+        return ok
+
+    valid = ~np.isnan(fitr)
+    done = valid & good(fitn, fitr)
+    have = done | (valid & ~strict)
+    best_r = np.where(have, fitr, np.float32(0))
+    odv = np.zeros(fitr.shape, np.int64); odu = np.zeros(fitr.shape, np.int64)
+    for dv in (-r, 0, r):
+        for du in (-r, 0, r):
+            if dv == 0 and du == 0:
+                continue
+            cand = _shifted(fitr, dv, du, np.float32(np.nan))
+            ok = ~np.isnan(cand)
+            if strict:
+                ok = ok & good(_shifted(fitn, dv, du, np.float32(0)), cand)
+            take = ~done & ok & (~have | (cand < best_r))
+            best_r = np.where(take, cand, best_r)
+            odv = np.where(take, dv, odv); odu = np.where(take, du, odu)
+            have = have | take
+    return have, odv, odu
+
+
+def _gather(fitn: np.ndarray, odv, odu) -> np.ndarray:
+    h, w = odv.shape
+    v, u = np.indices((h, w))
+    return fitn[np.clip(v + odv, 0, h - 1), np.clip(u + odu, 0, w - 1)]
+
+
 def _inverse_depth_fit(z: np.ndarray, radius: int, fx, fy, u0, v0) -> np.ndarray:
     """Oriented float32 normals of the inverse-depth plane fit (0 where invalid)."""
-    r = radius
+    R = radius
     h, w_ = z.shape
     zd = z.astype(np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         good = (zd >= 1e-150) & (zd <= 1e150)
         w = np.where(good, 1.0 / np.where(good, zd, 1.0), 0.0)
-    fitn, fitr = _fit_planes(_fit_moments(np.pad(w, r), r), fx, fy, u0, v0)
-    # Candidates in the C++ order: the centre, then the eight shifted windows.
-    best_n = fitn.copy()
-    best_r = fitr.copy()
-    have = ~np.isnan(fitr)
-    search = ~have | ~(best_r.astype(np.float64) <= EDGE_TOLERANCE * EDGE_TOLERANCE)
-    pad_n = np.pad(fitn, ((r, r), (r, r), (0, 0)))
-    pad_r = np.pad(fitr, r, constant_values=np.nan)
-    for dv in (-r, 0, r):
-        for du in (-r, 0, r):
-            if dv == 0 and du == 0:
-                continue
-            cand_r = pad_r[r + dv: r + dv + h, r + du: r + du + w_]
-            cand_n = pad_n[r + dv: r + dv + h, r + du: r + du + w_]
-            take = search & ~np.isnan(cand_r) & (~have | (cand_r < best_r))
-            best_r = np.where(take, cand_r, best_r)
-            best_n = np.where(take[..., None], cand_n, best_n)
-            have = have | take
-    ok = have & (w > 0)
-    n = best_n.astype(np.float64)
+    tau2 = EDGE_TOLERANCE * EDGE_TOLERANCE
     v, u = np.indices((h, w_), dtype=np.float64)
-    s = (n[..., 0] * ((u - u0) / fx) + n[..., 1] * ((v - v0) / fy)) + n[..., 2]
+    rx, ry = (u - u0) / fx, (v - v0) / fy
+    fit1 = _fit_planes(_fit_moments(np.pad(w, 1), 1), fx, fy, u0, v0)
+    n = np.zeros((h, w_, 4), np.float32)
+    have = np.zeros((h, w_), bool)
+    if R > 1:
+        # A large window with no structure beyond the local noise level: the
+        # smallest rho^2 of the nine windows of radius R around the pixel.
+        fitR = _fit_planes(_fit_moments(np.pad(w, R), R), fx, fy, u0, v0)
+        stack = np.stack([_shifted(fitR[1], dv, du, np.float32(np.nan))
+                          for dv in (-R, 0, R) for du in (-R, 0, R)])
+        noise = np.where(np.isnan(stack), np.float32(np.inf), stack).min(0).astype(np.float64)
+        thr = np.minimum(tau2, (NOISE_FACTOR * NOISE_FACTOR) * noise + NOISE_FLOOR * NOISE_FLOOR)
+        have, odv, odu = _choose(fitR, R, thr, True, w, rx, ry)
+        n = np.where(have[..., None], _gather(fitR[0], odv, odu), n)
+    have1, odv, odu = _choose(fit1, 1, tau2, False, w, rx, ry)
+    n = np.where((~have & have1)[..., None], _gather(fit1[0], odv, odu), n)
+    n = n[..., :3]
+    ok = (have | have1) & (w > 0)
+    n = n.astype(np.float64)
+    s = (n[..., 0] * rx + n[..., 1] * ry) + n[..., 2]
     flip = (s > 0) | ((s == 0) & (n[..., 2] > 0))
     n = np.where(flip[..., None], -n, n)
     return (np.where(ok[..., None], n, 0.0).astype(np.float32) + np.float32(0.0))
-
 
 def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central", radius: int = 1,
                      *, depth_scale: float | None = None, threads: int | None = None) -> np.ndarray:
