@@ -19,6 +19,9 @@
 #include <cmath>
 #include <limits>
 #include <vector>
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 #include "clones.hpp"
 #include "normals_common.hpp"
@@ -32,7 +35,7 @@ namespace {
 
 constexpr std::int64_t kRowBlock = 64;   // vertical restarts; the parallel unit
 constexpr std::int64_t kColBlock = 64;   // horizontal restarts
-constexpr std::int64_t kTileCols = 128;  // a multiple of kColBlock; keeps a tile in L2
+constexpr std::int64_t kTileCols = 64;   // a multiple of kColBlock; keeps a tile in L2
 
 // The six horizontal window sums of one row and the ten 2-D moments.
 enum H { HbM, HrM, HqM, HbW, HrW, HbWW, kH };
@@ -96,6 +99,100 @@ void horizontal_group(const double* __restrict x, std::int64_t c0, std::int64_t 
       hj[HbWW][k] = sww[j];
     }
   }
+}
+
+#if defined(SNEROADSEG_AVX2_PATHS)
+// horizontal_group for four rows (lanes j0 .. j0 + 3 of the tile) in AVX2:
+// the same operations in the same order, so the same bits. Four columns of
+// results are transposed in registers (4 x 4 blocks) so that each output row
+// gets whole-vector stores instead of one scalar store per value.
+__attribute__((target("avx2"))) inline void flush_quad(const double (*buf)[4][4],
+                                                      double* const* h, std::int64_t k0,
+                                                      int cols) {
+  for (int p = 0; p < kH; ++p) {
+    const __m256d a = _mm256_load_pd(buf[p][0]), b = _mm256_load_pd(buf[p][1]);
+    const __m256d c = _mm256_load_pd(buf[p][2]), d = _mm256_load_pd(buf[p][3]);
+    const __m256d t0 = _mm256_unpacklo_pd(a, b), t1 = _mm256_unpackhi_pd(a, b);
+    const __m256d t2 = _mm256_unpacklo_pd(c, d), t3 = _mm256_unpackhi_pd(c, d);
+    const __m256d o[4] = {_mm256_permute2f128_pd(t0, t2, 0x20), _mm256_permute2f128_pd(t1, t3, 0x20),
+                          _mm256_permute2f128_pd(t0, t2, 0x31), _mm256_permute2f128_pd(t1, t3, 0x31)};
+    for (int j = 0; j < 4; ++j) {
+      double* dst = h[j * kH + p] + k0;
+      if (cols == 4) {
+        _mm256_storeu_pd(dst, o[j]);
+      } else {
+        alignas(32) double tmp[4];
+        _mm256_store_pd(tmp, o[j]);
+        for (int q = 0; q < cols; ++q) dst[q] = tmp[q];
+      }
+    }
+  }
+}
+
+__attribute__((target("avx2"))) void horizontal_quad_avx2(const double* __restrict x,
+                                                          std::int64_t c0, std::int64_t c1, int r,
+                                                          int j0, double* const* h) {
+  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
+  const __m256d r1 = _mm256_set1_pd(r + 1), rr = _mm256_set1_pd(r);
+  const __m256d r1sq = _mm256_set1_pd(double(r + 1) * (r + 1)), rsq = _mm256_set1_pd(double(r) * r);
+  const __m256d two = _mm256_set1_pd(2.0);
+  __m256d sm = zero, rm = zero, qm = zero, sw = zero, rw = zero, sww = zero;
+  alignas(32) double buf[kH][4][4];  // [plane][column in the quad][row]
+  for (std::int64_t c = c0; c < c1; ++c) {
+    const std::int64_t k = c - c0;
+    const double* centre = x + (k + r) * kGroup + j0;
+    if (c % kColBlock == 0) {
+      sm = rm = qm = sw = rw = sww = zero;
+      for (int i = -r; i <= r; ++i) {
+        const __m256d di = _mm256_set1_pd(i), dii = _mm256_set1_pd(double(i * i));
+        const __m256d xv = _mm256_loadu_pd(centre + i * kGroup);
+        const __m256d m = _mm256_and_pd(_mm256_cmp_pd(xv, zero, _CMP_GT_OQ), one);
+        sm = _mm256_add_pd(sm, m);
+        rm = _mm256_add_pd(rm, _mm256_mul_pd(di, m));
+        qm = _mm256_add_pd(qm, _mm256_mul_pd(dii, m));
+        sw = _mm256_add_pd(sw, xv);
+        rw = _mm256_add_pd(rw, _mm256_mul_pd(di, xv));
+        sww = _mm256_add_pd(sww, _mm256_mul_pd(xv, xv));
+      }
+    } else {
+      const __m256d xi = _mm256_loadu_pd(centre + r * kGroup);
+      const __m256d xo = _mm256_loadu_pd(centre - (r + 1) * kGroup);
+      const __m256d mi = _mm256_and_pd(_mm256_cmp_pd(xi, zero, _CMP_GT_OQ), one);
+      const __m256d mo = _mm256_and_pd(_mm256_cmp_pd(xo, zero, _CMP_GT_OQ), one);
+      sm = _mm256_sub_pd(_mm256_add_pd(sm, mi), mo);
+      rm = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(rm, sm), _mm256_mul_pd(r1, mi)), _mm256_mul_pd(rr, mo));
+      qm = _mm256_sub_pd(_mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(qm, _mm256_mul_pd(two, rm)), sm),
+                                       _mm256_mul_pd(r1sq, mi)),
+                         _mm256_mul_pd(rsq, mo));
+      sw = _mm256_sub_pd(_mm256_add_pd(sw, xi), xo);
+      rw = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(rw, sw), _mm256_mul_pd(r1, xi)), _mm256_mul_pd(rr, xo));
+      sww = _mm256_sub_pd(_mm256_add_pd(sww, _mm256_mul_pd(xi, xi)), _mm256_mul_pd(xo, xo));
+    }
+    const int q = static_cast<int>(k & 3);
+    _mm256_store_pd(buf[HbM][q], sm);
+    _mm256_store_pd(buf[HrM][q], rm);
+    _mm256_store_pd(buf[HqM][q], qm);
+    _mm256_store_pd(buf[HbW][q], sw);
+    _mm256_store_pd(buf[HrW][q], rw);
+    _mm256_store_pd(buf[HbWW][q], sww);
+    if (q == 3) flush_quad(buf, h, k - 3, 4);
+  }
+  const std::int64_t n = c1 - c0;
+  if (n & 3) flush_quad(buf, h, n & ~std::int64_t(3), static_cast<int>(n & 3));
+}
+#endif
+
+// Horizontal sums of one group of tile rows: AVX2 where the CPU has it.
+void horizontal(const double* x, std::int64_t c0, std::int64_t c1, int r, double* const* h) {
+#if defined(SNEROADSEG_AVX2_PATHS)
+  if (cpu_has_avx2()) {
+    static_assert(kGroup == 8, "two quads of rows per group");
+    horizontal_quad_avx2(x, c0, c1, r, 0, h);
+    horizontal_quad_avx2(x, c0, c1, r, 4, h + 4 * kH);
+    return;
+  }
+#endif
+  horizontal_group(x, c0, c1, r, h);
 }
 
 // Vertical sums of the horizontal sums: row j of plane p is hrow(j)[p]. The
@@ -191,6 +288,69 @@ void vertical_slide(double* const* in, double* const* out, int r, std::int64_t n
   }
 }
 
+#if defined(SNEROADSEG_AVX2_PATHS)
+__attribute__((target("avx2"))) inline __m256d L(const double* p) { return _mm256_loadu_pd(p); }
+
+// vertical_slide in AVX2, four columns at a time: the same operations in
+// the same order (GCC does not vectorise the plain loop: 22 streams).
+__attribute__((target("avx2"))) void vertical_slide_avx2(double* const* in, double* const* out,
+                                                         int r, std::int64_t n, double* const* s) {
+  const __m256d r1 = _mm256_set1_pd(r + 1), rr = _mm256_set1_pd(r);
+  const __m256d r1sq = _mm256_set1_pd(double(r + 1) * (r + 1)), rsq = _mm256_set1_pd(double(r) * r);
+  const __m256d two = _mm256_set1_pd(2.0);
+  std::int64_t k = 0;
+  for (; k + 4 <= n; k += 4) {
+    const __m256d bi = L(in[HbM] + k), bo = L(out[HbM] + k);
+    const __m256d rmi = L(in[HrM] + k), rmo = L(out[HrM] + k);
+    const __m256d nn = _mm256_sub_pd(_mm256_add_pd(L(s[N] + k), bi), bo);
+    const __m256d uu = _mm256_sub_pd(_mm256_add_pd(L(s[SU] + k), rmi), rmo);
+    _mm256_storeu_pd(s[N] + k, nn);
+    _mm256_storeu_pd(s[SU] + k, uu);
+    _mm256_storeu_pd(s[SUU] + k, _mm256_sub_pd(_mm256_add_pd(L(s[SUU] + k), L(in[HqM] + k)), L(out[HqM] + k)));
+    const __m256d vv = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(L(s[SV] + k), nn), _mm256_mul_pd(r1, bi)),
+                                     _mm256_mul_pd(rr, bo));
+    _mm256_storeu_pd(s[SV] + k, vv);
+    _mm256_storeu_pd(s[SVV] + k,
+                     _mm256_sub_pd(_mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(L(s[SVV] + k), _mm256_mul_pd(two, vv)), nn),
+                                                 _mm256_mul_pd(r1sq, bi)),
+                                   _mm256_mul_pd(rsq, bo)));
+    _mm256_storeu_pd(s[SUV] + k, _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(L(s[SUV] + k), uu), _mm256_mul_pd(r1, rmi)),
+                                               _mm256_mul_pd(rr, rmo)));
+    const __m256d wi = L(in[HbW] + k), wo = L(out[HbW] + k);
+    const __m256d ww = _mm256_sub_pd(_mm256_add_pd(L(s[SW] + k), wi), wo);
+    _mm256_storeu_pd(s[SW] + k, ww);
+    _mm256_storeu_pd(s[SWU] + k, _mm256_sub_pd(_mm256_add_pd(L(s[SWU] + k), L(in[HrW] + k)), L(out[HrW] + k)));
+    _mm256_storeu_pd(s[SWV] + k, _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(L(s[SWV] + k), ww), _mm256_mul_pd(r1, wi)),
+                                               _mm256_mul_pd(rr, wo)));
+    _mm256_storeu_pd(s[SWW] + k, _mm256_sub_pd(_mm256_add_pd(L(s[SWW] + k), L(in[HbWW] + k)), L(out[HbWW] + k)));
+  }
+  if (k < n) {
+    double* tail_s[kM];
+    double* const* tin = in;
+    double* const* tout = out;
+    double* ti[kH];
+    double* to[kH];
+    for (int p = 0; p < kM; ++p) tail_s[p] = s[p] + k;
+    for (int p = 0; p < kH; ++p) {
+      ti[p] = tin[p] + k;
+      to[p] = tout[p] + k;
+    }
+    vertical_slide(ti, to, r, n - k, tail_s);
+  }
+}
+#endif
+
+// One row down: AVX2 where the CPU has it.
+void slide(double* const* in, double* const* out, int r, std::int64_t n, double* const* s) {
+#if defined(SNEROADSEG_AVX2_PATHS)
+  if (cpu_has_avx2()) {
+    vertical_slide_avx2(in, out, r, n, s);
+    return;
+  }
+#endif
+  vertical_slide(in, out, r, n, s);
+}
+
 // The planes of n windows of one row (moments s[p][k]): unit normals (not
 // yet oriented) into nrm[4k..4k+2], the length of (a fx, b fy, c + a u0 +
 // b v0) into nrm[4k+3] (the plane predicts w = len * n . (rx, ry, 1)), and the unbiased relative residual
@@ -223,14 +383,17 @@ void fit_row(double* const* s, const double* __restrict cu, double rv, double fx
     const double det = A * C - B * B;
     const double Fu = n * mswu[k] - su * sw;
     const double Fv = n * mswv[k] - sv * sw;
-    const double a = (C * Fu - B * Fv) / det;
-    const double b = (A * Fv - B * Fu) / det;
+    // Reciprocals, then products: four divisions instead of nine.
+    const double idet = 1.0 / det, in = 1.0 / n;
+    const double a = (C * Fu - B * Fv) * idet;
+    const double b = (A * Fv - B * Fu) * idet;
     const double nx = a * fx;
     const double ny = b * fy;
-    const double nz = (sw / n - a * (cu[k] + su / n)) - b * (rv + sv / n);
+    const double nz = (sw * in - a * (cu[k] + su * in)) - b * (rv + sv * in);
     const double len = std::sqrt(nx * nx + ny * ny + nz * nz);
     const bool ok = det > 0 && len > 0 && len <= kMax;
-    double x = nx / len, y = ny / len, z = nz / len;
+    const double il = 1.0 / len;
+    double x = nx * il, y = ny * il, z = nz * il;
     x = std::fabs(x) < kSnap ? 0.0 : x;
     y = std::fabs(y) < kSnap ? 0.0 : y;
     z = std::fabs(z) < kSnap ? 0.0 : z;
@@ -292,7 +455,7 @@ void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const I
           tile[c * kGroup + j] = (g + j < need) ? *W.at(b0 - r + g + j, c0 - r + c) : 0.0;
         }
       }
-      horizontal_group(tile.data(), c0, c1, r, hptr.data() + g * kH);
+      horizontal(tile.data(), c0, c1, r, hptr.data() + g * kH);
     }
     for (std::int64_t k = 0; k < n; ++k) cu[k] = static_cast<double>(c0 + k) - K.u0;
     for (std::int64_t v = b0; v < b1; ++v) {
@@ -301,7 +464,7 @@ void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const I
         for (int i = 0; i <= 2 * r; ++i) window[i] = hptr.data() + (j + i) * kH;
         vertical_direct(window.data(), r, n, sp);
       } else {
-        vertical_slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp);
+        slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp);
       }
       const std::int64_t idx = v * cols + c0;
       fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 4 * idx,

@@ -283,14 +283,16 @@ def _fit_planes(moments, fx, fy, u0, v0):
         det = A * C - B * B
         Fu = n * swu - su * sw
         Fv = n * swv - sv * sw
-        a = (C * Fu - B * Fv) / det
-        b = (A * Fv - B * Fu) / det
+        idet, inv_n = 1.0 / det, 1.0 / n
+        a = (C * Fu - B * Fv) * idet
+        b = (A * Fv - B * Fu) * idet
         nx = a * fx
         ny = b * fy
-        nz = (sw / n - a * (cu + su / n)) - b * (rv + sv / n)
+        nz = (sw * inv_n - a * (cu + su * inv_n)) - b * (rv + sv * inv_n)
         length = np.sqrt(nx * nx + ny * ny + nz * nz)
         ok = (det > 0) & (length > 0) & (length <= np.finfo(np.float64).max)
-        unit = np.stack([nx / length, ny / length, nz / length], -1)
+        il = 1.0 / length
+        unit = np.stack([nx * il, ny * il, nz * il], -1)
         unit = np.where(np.abs(unit) < 1e-10, 0.0, unit)
         unit = np.concatenate([unit, length[..., None]], -1)   # + the plane's scale
         nssr = (n * sww - sw * sw) - (a * Fu + b * Fv)
