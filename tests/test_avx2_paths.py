@@ -1,4 +1,5 @@
-"""The hand-written AVX2 paths (BEV projection, LiDAR rasterisation) give the same bits as the plain code.
+"""The hand-written AVX2 paths (BEV projection, LiDAR rasterisation, the
+inverse-depth fit's window sums) give the same bits as the plain code.
 
 Each side runs in a fresh interpreter: SNEROADSEG_NO_AVX2=1 turns the AVX2
 paths off when the module loads. On a CPU without AVX2 both runs take the
@@ -33,6 +34,11 @@ u, v = rng.uniform(-10, 410, 9000), rng.uniform(20, 130, 9000)
 z = 2000.0 / (v + 60.0) + 0.5 * np.sin(u / 17.0) + rng.normal(0, 0.1, u.size)
 for threads in (1, 2):
     h.update(densify(u, v, z, shape, num_threads=threads).tobytes())
+from sneroadseg.normals import estimate_normals
+d = 3.0 + 0.4 * np.sin(np.arange(150 * 263).reshape(150, 263) / 37.0) + rng.normal(0, 0.01, (150, 263))
+d[rng.random(d.shape) < 0.1] = 0
+for r in (1, 2, 10):
+    h.update(estimate_normals(d, (200.0, 200.0, 130.0, 70.0), "inverse_depth_fit", radius=r).tobytes())
 print(h.hexdigest())
 '''
 
