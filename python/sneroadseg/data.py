@@ -1,4 +1,4 @@
-"""RoadSeg+ training data: RGB, SNE+ normals and road labels from a KITTI-layout root.
+"""RoadSeg+ training data: RGB, surface normals (SNE+ by default) and road labels from a KITTI-layout root.
 
 :class:`RoadDataset` works on any folder in the KITTI road layout, real or
 rendered by :mod:`sneroadseg.synth`::
@@ -40,6 +40,8 @@ import torch.nn.functional as F
 from PIL import Image
 
 from . import io as sio
+from .normals.choice import DEFAULT as DEFAULT_NORMALS
+from .normals.choice import NormalChoice
 
 #: Bump when the cached normals would change (method, orientation, dtype).
 NORMALS_CACHE_VERSION = "sne_plus-v1"
@@ -219,31 +221,31 @@ def _image_size(path: Path) -> tuple[int, int]:
 # --------------------------------------------------------------------------- normals
 
 
-def _file_digest(*paths: Path) -> str:
+def _file_digest(*paths: Path, choice: NormalChoice = DEFAULT_NORMALS) -> str:
     h = hashlib.sha1(NORMALS_CACHE_VERSION.encode())
+    h.update(choice.label.encode())
     for p in paths:
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
 
 
-def compute_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """SNE+ normals (H x W x 3 float32) with invalid pixels set to 0 instead of NaN."""
-    from .normals import sne_plus
-
-    n = np.asarray(sne_plus(depth, K), dtype=np.float32)
-    return np.nan_to_num(n, nan=0.0, posinf=0.0, neginf=0.0)
+def compute_normals(depth: np.ndarray, K: np.ndarray, choice: NormalChoice = DEFAULT_NORMALS) -> np.ndarray:
+    """Normals (H x W x 3 float32) of ``choice`` (SNE+ by default), invalid pixels 0."""
+    return choice.compute(depth, K)
 
 
 def frame_normals(frame: FrameFiles, depth: np.ndarray, K: np.ndarray,
-                  cache_dir: str | os.PathLike | None) -> np.ndarray:
+                  cache_dir: str | os.PathLike | None,
+                  choice: NormalChoice = DEFAULT_NORMALS) -> np.ndarray:
     """Normals of a frame, read from or written to ``cache_dir`` when given.
 
-    The cache key hashes the depth and calib file contents and the method
-    version, so an edited depth map or calibration never serves stale normals.
+    The cache key hashes the depth and calib file contents, the estimator
+    and radius and the method version, so an edited depth map or calibration
+    never serves stale normals, nor one estimator another's.
     """
     if cache_dir is None:
-        return compute_normals(depth, K)
-    cache = Path(cache_dir) / f"{frame.name}.{_file_digest(frame.depth, frame.calib)}.npy"
+        return compute_normals(depth, K, choice)
+    cache = Path(cache_dir) / f"{frame.name}.{_file_digest(frame.depth, frame.calib, choice=choice)}.npy"
     if cache.is_file():
         try:
             n = np.load(cache)
@@ -251,7 +253,7 @@ def frame_normals(frame: FrameFiles, depth: np.ndarray, K: np.ndarray,
                 return n
         except (OSError, ValueError):
             pass  # a corrupt cache entry is recomputed below
-    n = compute_normals(depth, K)
+    n = compute_normals(depth, K, choice)
     with sio.atomic_path(cache) as tmp, open(tmp, "wb") as fh:
         np.save(fh, n)
     return n
@@ -347,6 +349,8 @@ class RoadDataset(torch.utils.data.Dataset):
         in_memory: keep decoded, resized samples in RAM (small sets, e.g. the demo).
         skip_missing_depth: leave out frames without a depth map (their names
             are in ``self.skipped``) instead of raising ``FileNotFoundError``.
+        normals: the estimator of the normal input
+            (:class:`~sneroadseg.normals.NormalChoice`; ``None`` = SNE+, radius 1).
 
     >>> ds = RoadDataset("demo_data", size=(320, 96))  # doctest: +SKIP
     >>> ds[0]["rgb"].shape                              # doctest: +SKIP
@@ -356,8 +360,9 @@ class RoadDataset(torch.utils.data.Dataset):
     def __init__(self, root: str | os.PathLike, split: str = "training", size: Sequence[int] | None = None,
                  frames: Sequence[str] | None = None, augment: bool | Augment = False,
                  cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False,
-                 skip_missing_depth: bool = False):
+                 skip_missing_depth: bool = False, normals: NormalChoice | None = None):
         self.root = Path(root)
+        self.normals = normals or DEFAULT_NORMALS
         self.split = split
         self.skipped: list[str] = []
         self.frames = list_frames(root, split, frames, self.skipped if skip_missing_depth else None)
@@ -399,7 +404,7 @@ class RoadDataset(torch.utils.data.Dataset):
                              f"{f.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
         fx, fy, u0, v0 = intrinsics_from_calib(f.calib)
         K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
-        normals = frame_normals(f, depth, K, self.cache_dir)
+        normals = frame_normals(f, depth, K, self.cache_dir, self.normals)
         road = valid = None
         if f.gt is not None:
             from .kitti import decode_gt

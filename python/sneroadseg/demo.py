@@ -62,6 +62,8 @@ class DemoConfig:
     timing_runs: int = 3
     figure_frames: int = 4
     overlay_threshold: str | float = "maxf"   # "maxf" (the MaxF operating point) or a probability
+    normal_method: str = "sne_plus"          # estimator of the network's normal input
+    normal_radius: int = 1
     # Level-3 validation MaxF of the default recipe when it runs all its epochs
     # (bench/RESULTS.md); the summary quotes it when the time limit cut training short.
     expected_maxf: float | None = 0.92
@@ -105,19 +107,22 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
                        epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
                        lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
                        in_memory=True, threads=cfg.threads, progress=cfg.progress,
+                       normal_method=cfg.normal_method, normal_radius=cfg.normal_radius,
                        time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True)
     return train(tcfg)
 
 
 @torch.no_grad()
-def evaluate_levels(model, val_root: Path, size: tuple[int, int]) -> dict:
-    """Per level: perspective and BEV metrics on the validation root, plus what the figures need."""
+def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None) -> dict:
+    """Per level: perspective and BEV metrics on the validation root, plus what the figures need.
+
+    ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+)."""
     from .data import RoadDataset
     from .kitti import Accumulator, Calibration, decode_gt, to_bev
     from .predict import upsample_prob
     from .train import level_probabilities, to_confidence_u8
 
-    ds = RoadDataset(val_root, size=size)
+    ds = RoadDataset(val_root, size=size, normals=normals)
     model.eval()
     persp = [Accumulator() for _ in range(model.levels)]
     bev = [Accumulator() for _ in range(model.levels)]
@@ -136,7 +141,8 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int]) -> dict:
             bev[lv].add(np.asarray(to_bev(conf, calib), np.uint8), bev_road, bev_valid)
             confs.append(conf)
         keep.append({"nat": nat, "confs": confs})
-    return {"perspective": [a.result() for a in persp], "bev": [a.result() for a in bev], "frames": keep}
+    return {"perspective": [a.result() for a in persp], "bev": [a.result() for a in bev], "frames": keep,
+            "normals": ds.normals.label}
 
 
 def time_levels(model, size: tuple[int, int], runs: int, engines: list | None = None) -> list[float]:
@@ -178,7 +184,7 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
     fig, axes = plt.subplots(len(frames), 2, figsize=(9, 1.6 * len(frames) + 0.4), squeeze=False)
     for row, f in zip(axes, frames):
         row[0].imshow(f["nat"]["rgb"]), row[1].imshow(np.asarray(normals_to_rgb(f["nat"]["normals"])))
-    axes[0][0].set_title("RGB"), axes[0][1].set_title("SNE+ normals")
+    axes[0][0].set_title("RGB"), axes[0][1].set_title(f"normals ({ev.get('normals', 'sne_plus r=1')})")
     for a in axes.ravel():
         a.axis("off")
     _save(fig, out / "normals.png")
@@ -356,7 +362,9 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
 
         torch.set_num_threads(auto_threads())
     model = model_from_checkpoint(out / "model" / "best.pt")
-    ev = evaluate_levels(model, val_root, tuple(cfg.size))
+    from .normals import NormalChoice
+
+    ev = evaluate_levels(model, val_root, tuple(cfg.size), NormalChoice(cfg.normal_method, cfg.normal_radius))
     engines: list[str] = []
     times = time_levels(model, tuple(cfg.size), cfg.timing_runs, engines)
     w, h = cfg.size

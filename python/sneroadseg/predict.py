@@ -26,6 +26,7 @@ ground truth on any frame there is no MaxF, and the threshold is 0.5.
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -162,7 +163,8 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 overlays: bool = True, size: tuple[int, int] | None = None, device: str = "cpu",
                 cache_dir: str | os.PathLike | None = None, progress: bool = True,
                 frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
-                info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False) -> list[Path]:
+                info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False,
+                normals: "NormalChoice | None" = None) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
     ``engine``: ``"auto"`` (onnxruntime on the CPU when installed, else
@@ -173,6 +175,10 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     one describing the overlay threshold are appended to it.
     ``skip_missing_depth``: frames without a depth map are left out (and
     counted in ``info``) instead of raising ``FileNotFoundError``.
+    ``normals``: the estimator of the normal input; ``None`` = the one the
+    checkpoint was trained on (``extra["normals"]``, SNE+ for older
+    checkpoints). Another choice is used as asked, with a warning line in
+    ``info`` (on stderr without ``info``): the network never saw such normals.
     """
     from .kitti import Accumulator, Calibration, to_bev, write_confidence
 
@@ -185,8 +191,16 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
 
     resolve_engine(engine, dev)  # a missing onnxruntime fails before the checkpoint is read
     model = load_predictor(checkpoint, levels, dev, engine=engine, size=size, prepare=False)
+    trained = model.normals
+    if normals is not None and normals != trained:
+        warning = (f"warning: {checkpoint} was trained on {trained.label} normals; "
+                   f"predicting with {normals.label} as asked")
+        if info is not None:
+            info.append(warning)
+        else:
+            print(warning, file=sys.stderr)
     ds = RoadDataset(data, split=split, size=model.size, cache_dir=cache_dir, frames=frames,
-                     skip_missing_depth=skip_missing_depth)
+                     skip_missing_depth=skip_missing_depth, normals=normals or trained)
     if ds.skipped and info is not None:
         info.append(skipped_note(ds.skipped))
     model.prepare()  # the ONNX export (if any) once the data has been found

@@ -48,6 +48,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from .data import RoadDataset, split_frames
+from .normals.choice import NormalChoice
 from .io import atomic_path, remove_stale_temps
 
 
@@ -90,6 +91,8 @@ class TrainConfig:
                                                 # mean epoch time so far): the limit then bounds the run
     frames: Sequence[str] | None = None         # only these frames of ``data`` (and ``val``); None = all
     skip_missing_depth: bool = False            # leave out frames without depth (else an error)
+    normal_method: str = "sne_plus"             # estimator of the normal input (recorded in checkpoints)
+    normal_radius: int = 1
 
     def resolved_weights(self) -> list[float]:
         w = [1.0] * self.levels if self.loss_weights is None else [float(a) for a in self.loss_weights]
@@ -295,7 +298,8 @@ def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset, RoadDataset]:
     """Training and validation datasets: ``cfg.val`` if given, else a split of ``cfg.data``."""
     cache = cfg.cache_dir or str(Path(cfg.out) / "normals_cache")
     common = dict(split=cfg.split, size=cfg.size, cache_dir=cache, seed=cfg.seed, in_memory=cfg.in_memory,
-                  skip_missing_depth=cfg.skip_missing_depth)
+                  skip_missing_depth=cfg.skip_missing_depth,
+                  normals=NormalChoice(cfg.normal_method, cfg.normal_radius))
     frames = list(cfg.frames) if cfg.frames is not None else None
     if cfg.val:
         train_ds = RoadDataset(cfg.data, augment=cfg.augment, frames=frames, **common)
@@ -401,6 +405,7 @@ def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict) -> dict:
         "seed": cfg.seed,
         "val_level": cfg.resolved_val_level(),
         "train_config": cfg_dict,
+        "normals": NormalChoice(cfg.normal_method, cfg.normal_radius).to_record(),
         "torch_rng": torch.get_rng_state(),
         **state,
     }
@@ -493,6 +498,10 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         if list(extra.get("input_size", train_ds.size)) != list(train_ds.size):
             raise ValueError(f"{out / 'last.pt'}: the run used input size {extra['input_size']}, "
                              f"not {list(train_ds.size)}")
+        was = NormalChoice.from_record(extra.get("normals"), str(out / "last.pt"))
+        if was != train_ds.normals:
+            raise ValueError(f"{out / 'last.pt'}: the run was trained on {was.label} normals, "
+                             f"not {train_ds.normals.label}")
         state = {k: extra[k] for k in ("best_maxf", "best_epoch", "history")}
         state["epoch"] = int(ckpt["epoch"])
         if "torch_rng" in extra:

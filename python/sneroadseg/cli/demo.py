@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from .train import parse_threads
+from .train import add_normal_options, normal_choice, parse_threads
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -30,6 +30,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--overlay-threshold", default="maxf", metavar="maxf|P",
                    help="probability at which overlays.png counts a pixel as road: maxf (default, the "
                         "MaxF operating point) or a number in [0, 1] such as 0.5")
+    add_normal_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -48,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
 
     cfg.overlay_threshold = parse_overlay_threshold(args.overlay_threshold)
     cfg.progress = not args.quiet
+    choice = normal_choice(args)
+    cfg.normal_method, cfg.normal_radius = choice.method, choice.radius
     from ._paths import check_output
 
     check_output(args.out, "--out", kind="dir")

@@ -17,12 +17,16 @@ half of PyTorch's time, same probabilities to 1e-4): the ONNX model is
 exported on the first run and cached beside the checkpoint
 (best.pt.L3-1248x384-<key>.onnx, keyed by the checkpoint's content, so a
 retrained checkpoint is exported again). --engine torch runs PyTorch instead.
+
+The normal input is made with the estimator the checkpoint was trained on
+(recorded in it; SNE+ for older checkpoints). --normals / --normal-radius
+override it, with a warning: the network never saw such normals.
 """
 from __future__ import annotations
 
 import argparse
 
-from .train import FRAMES_HELP, REQUIRE_DEPTH_HELP, parse_frames, parse_size
+from .train import FRAMES_HELP, REQUIRE_DEPTH_HELP, add_normal_options, normal_choice, parse_frames, parse_size
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -46,8 +50,21 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                    help="auto (default: onnxruntime on the CPU when installed, else torch), torch, or "
                         "onnxruntime (the ONNX model is exported once and cached beside the checkpoint)")
     p.add_argument("--cache-dir", help="normals cache folder")
+    add_normal_options(p, from_checkpoint=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+def _normals(args: argparse.Namespace):
+    """--normals/--normal-radius; a half given alone keeps the checkpoint's other half."""
+    if args.normals is None and args.normal_radius is None:
+        return None
+    from ..model.checkpoint import load_checkpoint
+    from ..normals import NormalChoice
+
+    trained = NormalChoice.from_record(load_checkpoint(args.checkpoint)["extra"].get("normals"),
+                                       args.checkpoint)
+    return normal_choice(args, trained)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
                           cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames,
                           overlay_threshold=threshold, info=info, engine=args.engine,
-                          skip_missing_depth=not args.require_depth)
+                          skip_missing_depth=not args.require_depth, normals=_normals(args))
     print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
     for line in info:
         print(line)

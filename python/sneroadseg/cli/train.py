@@ -50,6 +50,34 @@ def parse_threads(text: str) -> int | str:
         raise argparse.ArgumentTypeError(f"threads must be auto or a number >= 0, got {text!r}") from None
 
 
+def add_normal_options(p: argparse.ArgumentParser, *, from_checkpoint: bool = False) -> None:
+    """``--normals METHOD`` and ``--normal-radius R``: the estimator of the network's normal input."""
+    from ..normals import MAX_RADIUS, METHODS
+
+    default = "the checkpoint's" if from_checkpoint else "sne_plus"
+    p.add_argument("--normals", choices=METHODS, default=None if from_checkpoint else "sne_plus",
+                   metavar="METHOD", help=f"normal estimator of the network input, one of {', '.join(METHODS)} "
+                   f"(default: {default}; inverse_depth_fit with --normal-radius 10 for LiDAR or stereo depth)")
+    p.add_argument("--normal-radius", type=int, default=None if from_checkpoint else 1, metavar="R",
+                   help=f"window radius of --normals, 1..{MAX_RADIUS} (default: "
+                        f"{'the checkpoint' + chr(39) + 's' if from_checkpoint else '1'})")
+
+
+def normal_choice(args: argparse.Namespace, trained=None):
+    """The NormalChoice of ``--normals``/``--normal-radius``; ``None`` where neither is given
+    (prediction: the checkpoint's). A missing half comes from ``trained`` (or the default)."""
+    from ..normals import NormalChoice
+
+    if args.normals is None and args.normal_radius is None:
+        return None
+    base = trained or NormalChoice()
+    try:
+        return NormalChoice(args.normals or base.method,
+                            base.radius if args.normal_radius is None else args.normal_radius)
+    except ValueError as exc:
+        raise CLIError(f"--normals/--normal-radius: {exc}") from None
+
+
 def parse_floats(text: str) -> list[float]:
     try:
         return [float(t) for t in text.split(",") if t.strip()]
@@ -92,6 +120,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0)")
     p.add_argument("--no-augment", action="store_true", help="no flips or photometric jitter")
     p.add_argument("--cache-dir", help="normals cache folder (default OUT/normals_cache)")
+    add_normal_options(p)
     p.add_argument("--threads", type=parse_threads, default=0, metavar="N|auto",
                    help="torch CPU threads: 0 = torch's default (all cores), auto = the cores free "
                         "before each epoch (best on a shared machine)")
@@ -122,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
         device=args.device, workers=args.workers, augment=not args.no_augment,
         cache_dir=args.cache_dir, threads=args.threads, progress=not args.quiet, frames=args.frames,
         skip_missing_depth=not args.require_depth)
+    choice = normal_choice(args)
+    cfg.normal_method, cfg.normal_radius = choice.method, choice.radius
     result = train(cfg)
     import torch.distributed as dist
 

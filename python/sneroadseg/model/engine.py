@@ -327,6 +327,10 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
         ck_size = (ckpt.get("extra") or {}).get("input_size")
         size = check_size(ck_size, f"{checkpoint}: input_size") if ck_size is not None else None
     predictor = Predictor(model, engine, size, device, checkpoint, data, threads)
+    from ..normals.choice import NormalChoice
+
+    # The estimator the network was trained on (an older checkpoint: SNE+).
+    predictor.normals = NormalChoice.from_record((ckpt.get("extra") or {}).get("normals"), str(checkpoint))
     return predictor.prepare() if prepare else predictor
 
 

@@ -23,13 +23,14 @@ from __future__ import annotations
 import numpy as np
 
 from ._inputs import KERNELS, MAX_RADIUS, METHODS, as_depth, as_intrinsics, check_options
+from .choice import NormalChoice
 from .metrics import angular_error, angular_error_map
 from .normal_gt import read_normal_gt
 from .visualize import normals_to_rgb
 
 __all__ = [
     "METHODS", "KERNELS", "MAX_RADIUS", "estimate_normals", "sne_plus", "angular_error",
-    "angular_error_map", "normals_to_rgb", "read_normal_gt",
+    "angular_error_map", "normals_to_rgb", "read_normal_gt", "NormalChoice",
 ]
 
 
