@@ -61,7 +61,11 @@ def run(args: argparse.Namespace) -> int:
     from ..io import write_png
     from ._paths import check_output, folder_inputs, kitti_inputs
 
-    if args.calib:
+    for flag, value in (("--kitti", args.kitti), ("--calib", args.calib), ("--pred", args.pred),
+                        ("--out", args.out)):
+        if value is not None and not value.strip():
+            raise CLIError(f"{flag}: the path is empty")
+    if args.calib is not None:
         pred, out = Path(args.pred), Path(args.out)
         if pred.is_dir():
             raise CLIError(f"--pred {pred}: with --calib give one PNG, not a folder")
