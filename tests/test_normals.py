@@ -346,10 +346,13 @@ def test_kitti_road_normals_point_up(kitti_root):
     assert (road[m][:, 1] < -0.9).mean() > 0.9  # up is -y in the camera frame
 
 
-def test_docs_example_runs():
-    """The Python example of docs/normals.md runs as written."""
+def test_docs_examples_run():
+    """The Python examples of docs/normals.md run as written."""
+    import re
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "normals.md").read_text()
-    code = text.split("```python", 1)[1].split("```", 1)[0]
-    exec(compile(code, "docs/normals.md", "exec"), {})
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) == 2
+    for i, code in enumerate(blocks):
+        exec(compile(code, f"docs/normals.md block {i}", "exec"), {})
