@@ -106,7 +106,7 @@ def _fake_evaluation(levels: int = 5) -> dict:
     frames = [{"nat": nat, "confs": [conf] * levels} for _ in range(2)]
     # perspective and BEV MaxF per level like a demo run's (BEV well below perspective)
     persp = [m] * levels
-    bev_values = [0.62, 0.71, 0.76, 0.77, 0.75][:levels]
+    bev_values = [0.66, 0.71, 0.76, 0.77, 0.62][:levels]   # level 5 lowest: bottom right
     from dataclasses import replace
 
     bev = [replace(m, maxf=v) for v in bev_values]
