@@ -64,8 +64,10 @@ class DemoConfig:
     overlay_threshold: str | float = "maxf"   # "maxf" (the MaxF operating point) or a probability
     normal_method: str = "sne_plus"          # estimator of the network's normal input
     normal_radius: int = 1
-    # Level-3 validation MaxF of the default recipe when it runs all its epochs
-    # (bench/RESULTS.md); the summary quotes it when the time limit cut training short.
+    # Level-3 validation MaxF of a complete 20-epoch run, quoted when the time limit
+    # cut training short: 92.45 % for the same recipe with five levels on a quiet
+    # machine (bench/RESULTS.md, roadseg_levels); levels 1-3 and the schedule are the
+    # same with four. A complete four-level run is still to be measured.
     expected_maxf: float | None = 0.92
 
     @classmethod
