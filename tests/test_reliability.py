@@ -595,10 +595,14 @@ def test_a_run_removes_its_stale_temp_files(data, tmp_path):
     for n in stale:
         (out / n).write_bytes(b"partial")
     (out / ".keep-me").write_text("user file")
+    (out / "normals_cache").mkdir()
+    cache_tmp = out / "normals_cache" / ".uu_000000.0123456789abcdef.npy.sneroadseg-tmp.abcd1234.tmp"
+    cache_tmp.write_bytes(b"partial")
     result = train(TrainConfig(data=str(data), out=str(out), epochs=1, size=(64, 32), levels=1, device="cpu",
                                progress=False, val_fraction=0.34))
     assert result.epochs_run == 1
     assert not any((out / n).exists() for n in stale) and (out / ".keep-me").exists()
+    assert not cache_tmp.exists()
     assert HASH_KEY in load_checkpoint(out / "last.pt")
     (out / stale[0]).write_bytes(b"partial")
     assert remove_stale_temps(out, RUN_FILES) == [out / stale[0]]

@@ -474,6 +474,8 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         held.enter_context(lock_run_dir(out))  # before the check: two runs cannot both pass it
         _check_run_dir(out, cfg.resume)
         remove_stale_temps(out, RUN_FILES)
+        if cfg.cache_dir is None:  # the run's own cache (a shared --cache-dir may have other writers)
+            remove_stale_temps(out / "normals_cache")
     torch.manual_seed(cfg.seed)
     train_ds, val_ds = build_datasets(cfg)
     if rank == 0 and (train_ds.skipped or val_ds.skipped):
