@@ -410,7 +410,7 @@ void fit_row(double* const* s, const double* __restrict cu, double rv, double fx
 
 struct FitBuffers {
   std::vector<double> w;
-  std::vector<float> n, r, n1, r1;
+  std::vector<float> n, r, n1, r1, m;
 };
 
 // w = 1/z of the image in a zero frame of `pad` pixels.
@@ -420,10 +420,100 @@ struct Inverse {
   const double* at(std::int64_t v, std::int64_t c) const { return w + (v + pad) * stride + (c + pad); }
 };
 
+// Radius 1: every sum is a direct sum (the restart rule with blocks of one
+// pixel), computed across whole rows so that it vectorises in the image's
+// own layout. x points at column 0 of a padded row (x[-1], x[cols] readable).
+// One sum per loop: GCC 12 vectorises none of these loops once a second
+// store joins the body (with the pointers taken from arrays), one store each
+// it vectorises; the data of a row stays in L1/L2 between the loops.
+SNEROADSEG_CLONES
+void direct3(const double* __restrict a, const double* __restrict b, const double* __restrict d,
+             double ca, double cb, double cd, std::int64_t n, double* __restrict out) {
+  for (std::int64_t k = 0; k < n; ++k) out[k] = ((0.0 + ca * a[k]) + cb * b[k]) + cd * d[k];
+}
+
+SNEROADSEG_CLONES
+void direct3_mask(const double* __restrict x, double ca, double cb, double cd, std::int64_t n,
+                  double* __restrict out) {
+  for (std::int64_t k = 0; k < n; ++k) {
+    const double ma = x[k - 1] > 0 ? 1.0 : 0.0, mb = x[k] > 0 ? 1.0 : 0.0, md = x[k + 1] > 0 ? 1.0 : 0.0;
+    out[k] = ((0.0 + ca * ma) + cb * mb) + cd * md;
+  }
+}
+
+SNEROADSEG_CLONES
+void direct3_square(const double* __restrict x, std::int64_t n, double* __restrict out) {
+  for (std::int64_t k = 0; k < n; ++k) out[k] = ((0.0 + x[k - 1] * x[k - 1]) + x[k] * x[k]) + x[k + 1] * x[k + 1];
+}
+
+// Radius 1: every sum is a direct sum (the restart rule with blocks of one
+// pixel, written out: 0 + c_-1 x_-1 + c_0 x_0 + c_1 x_1), over whole rows in
+// the image's own layout. x points at column 0 of a padded row.
+void horizontal_r1(const double* x, std::int64_t cols, double* const* h) {
+  direct3_mask(x, 1.0, 1.0, 1.0, cols, h[HbM]);
+  direct3_mask(x, -1.0, 0.0, 1.0, cols, h[HrM]);
+  direct3_mask(x, 1.0, 0.0, 1.0, cols, h[HqM]);
+  direct3(x - 1, x, x + 1, 1.0, 1.0, 1.0, cols, h[HbW]);
+  direct3(x - 1, x, x + 1, -1.0, 0.0, 1.0, cols, h[HrW]);
+  direct3_square(x, cols, h[HbWW]);
+}
+
+void vertical_r1(double* const* h0, double* const* h1, double* const* h2, std::int64_t n,
+                 double* const* s) {
+  direct3(h0[HbM], h1[HbM], h2[HbM], 1.0, 1.0, 1.0, n, s[N]);
+  direct3(h0[HrM], h1[HrM], h2[HrM], 1.0, 1.0, 1.0, n, s[SU]);
+  direct3(h0[HqM], h1[HqM], h2[HqM], 1.0, 1.0, 1.0, n, s[SUU]);
+  direct3(h0[HbM], h1[HbM], h2[HbM], -1.0, 0.0, 1.0, n, s[SV]);
+  direct3(h0[HrM], h1[HrM], h2[HrM], -1.0, 0.0, 1.0, n, s[SUV]);
+  direct3(h0[HbM], h1[HbM], h2[HbM], 1.0, 0.0, 1.0, n, s[SVV]);
+  direct3(h0[HbW], h1[HbW], h2[HbW], 1.0, 1.0, 1.0, n, s[SW]);
+  direct3(h0[HrW], h1[HrW], h2[HrW], 1.0, 1.0, 1.0, n, s[SWU]);
+  direct3(h0[HbW], h1[HbW], h2[HbW], -1.0, 0.0, 1.0, n, s[SWV]);
+  direct3(h0[HbWW], h1[HbWW], h2[HbWW], 1.0, 1.0, 1.0, n, s[SWW]);
+}
+
+// Pass 1 at radius 1, per row, inside the caller's parallel region.
+void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
+                    float* fitn, float* fitr) {
+  std::vector<double> hbuf(static_cast<std::size_t>(3 * kH * cols));
+  std::vector<double*> hp(3 * kH);
+  for (int j = 0; j < 3; ++j)
+    for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
+  std::vector<double> sbuf(static_cast<std::size_t>(kM * cols));
+  double* sp[kM];
+  for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols;
+  std::vector<double> cu(static_cast<std::size_t>(cols));
+  for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
+  // The horizontal sums of a row serve three output rows: a ring of three,
+  // slot = row mod 3 (each thread gets contiguous rows).
+  std::int64_t cached[3] = {-2, -2, -2};
+  auto hrow = [&](std::int64_t row) {
+    const int slot = static_cast<int>(((row % 3) + 3) % 3);
+    if (cached[slot] != row) {
+      horizontal_r1(W.at(row, 0), cols, hp.data() + slot * kH);
+      cached[slot] = row;
+    }
+    return hp.data() + slot * kH;
+  };
+#pragma omp for schedule(static)
+  for (std::int64_t v = 0; v < rows; ++v) {
+    double* const* h0 = hrow(v - 1);
+    double* const* h1 = hrow(v);
+    double* const* h2 = hrow(v + 1);
+    vertical_r1(h0, h1, h2, cols, sp);
+    fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, cols, fitn + 4 * v * cols,
+            fitr + v * cols);
+  }
+}
+
 // Pass 1 for one radius, inside the caller's parallel region: the moments
 // of every window of radius r and its plane, per (row block, column tile).
 void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                  int r, float* fitn, float* fitr) {
+  if (r == 1) {
+    fit_windows_r1(W, rows, cols, K, fitn, fitr);
+    return;
+  }
   const std::int64_t row_blocks = (rows + kRowBlock - 1) / kRowBlock;
   const std::int64_t col_tiles = (cols + kTileCols - 1) / kTileCols;
   const std::int64_t hrows = kRowBlock + 2 * r;
@@ -478,7 +568,7 @@ void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const I
 // with `strict` the pixel an inlier of its plane), else the smallest rho^2
 // of the shifted ones; with `strict`, only good windows count at all.
 // Returns the flat index of the window or -1.
-std::int64_t choose(const float* fitn, const float* fitr, std::int64_t rows, std::int64_t cols,
+__attribute__((always_inline)) inline std::int64_t choose(const float* fitn, const float* fitr, std::int64_t rows, std::int64_t cols,
                     std::int64_t v, std::int64_t c, int r, double thr, bool strict, double wp,
                     double rx, double ry) {
   // The pixel lies on the window's plane: |w_pred / w - 1| <= kInlier rho + floor.
@@ -521,19 +611,25 @@ std::int64_t choose(const float* fitn, const float* fitr, std::int64_t rows, std
   return best;
 }
 
-// The smallest rho^2 of the nine windows of radius r around the pixel.
-float min_level(const float* fit, std::int64_t rows, std::int64_t cols, std::int64_t v,
-                std::int64_t c, int r) {
-  float m = std::numeric_limits<float>::infinity();
-  for (int dv = -r; dv <= r; dv += r) {
-    for (int du = -r; du <= r; du += r) {
-      const std::int64_t vv = v + dv, cc = c + du;
-      if (vv < 0 || vv >= rows || cc < 0 || cc >= cols) continue;
-      const float f = fit[vv * cols + cc];
-      if (f < m) m = f;
-    }
+// hmin[c] = the smallest rho^2 of the windows centred at columns c - r, c and
+// c + r of one row (NaN and outside the image ignored; none: +inf).
+SNEROADSEG_CLONES
+void min3_row(const float* __restrict f, std::int64_t cols, int r, float* __restrict hmin) {
+  const float inf = std::numeric_limits<float>::infinity();
+  for (std::int64_t c = 0; c < cols; ++c) {
+    float m = inf;
+    const float a = f[c];
+    m = a < m ? a : m;
+    hmin[c] = m;
   }
-  return m;
+  for (std::int64_t c = r; c < cols; ++c) {
+    const float a = f[c - r];
+    hmin[c] = a < hmin[c] ? a : hmin[c];
+  }
+  for (std::int64_t c = 0; c + r < cols; ++c) {
+    const float a = f[c + r];
+    hmin[c] = a < hmin[c] ? a : hmin[c];
+  }
 }
 
 }  // namespace
@@ -554,7 +650,7 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   constexpr std::size_t kKeepBytes = std::size_t(96) << 20;
   thread_local FitBuffers kept;
   FitBuffers local;
-  FitBuffers& buf = (nw * 8 + np * 40 <= kKeepBytes) ? kept : local;
+  FitBuffers& buf = (nw * 8 + np * 44 <= kKeepBytes) ? kept : local;
   buf.w.resize(nw);
   buf.n.resize(4 * np);
   buf.r.resize(np);
@@ -562,12 +658,16 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   if (two) {
     buf.n1.resize(4 * np);
     buf.r1.resize(np);
+    buf.m.resize(np);
   }
+  float* const hmin = two ? buf.m.data() : nullptr;
   const Inverse W{buf.w.data(), stride, R};
   float* const fitn = buf.n.data();
   float* const fitr = buf.r.data();
   float* const fitn1 = two ? buf.n1.data() : fitn;
   float* const fitr1 = two ? buf.r1.data() : fitr;
+  std::vector<double> rxs(static_cast<std::size_t>(cols));
+  for (std::int64_t c = 0; c < cols; ++c) rxs[c] = (static_cast<double>(c) - K.u0) / K.fx;
   const double tau2 = kEdgeTolerance * kEdgeTolerance;
   const double floor2 = kNoiseFloor * kNoiseFloor;
   const double kappa2 = kNoiseFactor * kNoiseFactor;
@@ -590,7 +690,11 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       }
     }
     fit_windows(W, rows, cols, K, R, fitn, fitr);
-    if (two) fit_windows(W, rows, cols, K, 1, fitn1, fitr1);
+    if (two) {
+      fit_windows(W, rows, cols, K, 1, fitn1, fitr1);
+#pragma omp for schedule(static)
+      for (std::int64_t v = 0; v < rows; ++v) min3_row(fitr + v * cols, cols, R, hmin + v * cols);
+    }
 
     // Pass 2, per pixel. With R > 1: a window of radius R that holds no
     // structure beyond the local noise (rho^2 <= kappa^2 min rho^2 of the
@@ -606,11 +710,14 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         px[0] = px[1] = px[2] = 0.0f;
         const double wp = *W.at(v, c);
         if (!(wp > 0)) continue;
-        const double rx = (static_cast<double>(c) - K.u0) / K.fx;
+        const double rx = rxs[c];
         const float* fn = fitn;
         std::int64_t best = -1;
         if (two) {
-          const double noise = static_cast<double>(min_level(fitr, rows, cols, v, c, R));
+          float m = hmin[v * cols + c];
+          if (v - R >= 0 && hmin[(v - R) * cols + c] < m) m = hmin[(v - R) * cols + c];
+          if (v + R < rows && hmin[(v + R) * cols + c] < m) m = hmin[(v + R) * cols + c];
+          const double noise = static_cast<double>(m);
           best = choose(fitn, fitr, rows, cols, v, c, R, std::min(tau2, kappa2 * noise + floor2),
                         true, wp, rx, ry);
           if (best < 0) fn = fitn1;

@@ -253,18 +253,20 @@ def _box(x, r, axis, block):
 
 def _fit_moments(w: np.ndarray, r: int):
     """The ten window moments (n, su, suu, sv, suv, svv, sw, swu, swv, sww) of every
-    window centre; offsets u, v relative to the centre; w padded by r on every side."""
+    window centre; offsets u, v relative to the centre; w padded by r on every side.
+    At radius 1 every sum is a direct sum (blocks of one pixel)."""
+    rows, cols = (1, 1) if r == 1 else (FIT_ROW_BLOCK, FIT_COL_BLOCK)
     m = (w > 0).astype(np.float64)
-    hb_m, hr_m, hq_m = _sliding(m, r, 1, FIT_COL_BLOCK)
-    hb_w, hr_w, _ = _sliding(w, r, 1, FIT_COL_BLOCK)
+    hb_m, hr_m, hq_m = _sliding(m, r, 1, cols)
+    hb_w, hr_w, _ = _sliding(w, r, 1, cols)
     # The C++ sums w*w box-wise in the same order: box of x*x.
-    hb_ww = _box(w * w, r, 1, FIT_COL_BLOCK)
-    n, sv, svv = _sliding(hb_m, r, 0, FIT_ROW_BLOCK)
-    su, suv, _ = _sliding(hr_m, r, 0, FIT_ROW_BLOCK)
-    suu = _box(hq_m, r, 0, FIT_ROW_BLOCK)
-    sw, swv, _ = _sliding(hb_w, r, 0, FIT_ROW_BLOCK)
-    swu = _box(hr_w, r, 0, FIT_ROW_BLOCK)
-    sww = _box(hb_ww, r, 0, FIT_ROW_BLOCK)
+    hb_ww = _box(w * w, r, 1, cols)
+    n, sv, svv = _sliding(hb_m, r, 0, rows)
+    su, suv, _ = _sliding(hr_m, r, 0, rows)
+    suu = _box(hq_m, r, 0, rows)
+    sw, swv, _ = _sliding(hb_w, r, 0, rows)
+    swu = _box(hr_w, r, 0, rows)
+    sww = _box(hb_ww, r, 0, rows)
     return n, su, suu, sv, suv, svv, sw, swu, swv, sww
 
 
