@@ -16,8 +16,10 @@ def estimate_normals(depth: npt.NDArray[np.float32] | npt.NDArray[np.float64],
 
     depth: H x W float32 or float64 metres (computed in that precision; any
     layout). K: 3x3 (no skew) or (fx, fy, u0, v0). method: sne_plus, sne,
-    three_f2n_mean, three_f2n_median, plane_pca. kernel: central, sobel,
-    scharr. 1 <= radius <= 10. Use sneroadseg.normals.estimate_normals."""
+    three_f2n_mean, three_f2n_median, plane_pca, inverse_depth_fit (always in
+    float64; its cost does not depend on the radius). kernel: central, sobel,
+    scharr (the inverse-depth fit and PlanePCA ignore it). 1 <= radius <= 10.
+    Use sneroadseg.normals.estimate_normals."""
 
 # --- kitti (cpp/bind_kitti.cpp) ---
 # BEV grid: 800 rows (Z 46 -> 6 m) x 400 columns (X -10 -> 10 m), 0.05 m cells.
