@@ -151,12 +151,13 @@ def _open(path: PathLike) -> Image.Image:
         check_png(path)  # size limit and completeness, before decoding
     try:
         img = Image.open(path)
-        if not is_png:
-            check_pixels(img.size[0], img.size[1], str(path))
-        img.load()
-    except ValueError:
-        raise
     except Exception as exc:  # PIL raises many types for broken files
+        raise ValueError(f"{path}: not a readable image ({exc})") from exc
+    if not is_png:
+        check_pixels(img.size[0], img.size[1], str(path))  # from the header, before decoding
+    try:
+        img.load()
+    except Exception as exc:
         raise ValueError(f"{path}: not a readable image ({exc})") from exc
     return img
 
