@@ -606,3 +606,26 @@ def test_a_run_removes_its_stale_temp_files(data, tmp_path):
     assert HASH_KEY in load_checkpoint(out / "last.pt")
     (out / stale[0]).write_bytes(b"partial")
     assert remove_stale_temps(out, RUN_FILES) == [out / stale[0]]
+
+
+def test_two_train_processes_into_one_new_folder(data, tmp_path):
+    """Started together, one run trains and the other is refused: the files are all of one run."""
+    import subprocess
+    import sys
+
+    from sneroadseg.model.checkpoint import load_checkpoint
+
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "python"))
+    procs = [subprocess.Popen([sys.executable, "-m", "sneroadseg", "train", "--data", str(data), "--out", str(out),
+                               "--epochs", "1", "--levels", "1", "--size", "64x32", "--device", "cpu", "--quiet",
+                               "--val-fraction", "0.34", "--seed", str(seed)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for seed in (1, 2)]
+    results = [(p.wait(timeout=600), p.stderr.read()) for p in procs]
+    assert sorted(rc for rc, _ in results) == [0, 2], results
+    err = next(e for rc, e in results if rc == 2)
+    assert "another training run" in err or "already holds a run" in err, err
+    winner = 1 + [rc for rc, _ in results].index(0)
+    seeds = {load_checkpoint(out / n)["extra"]["seed"] for n in ("best.pt", "last.pt")}
+    assert seeds == {winner}
