@@ -432,7 +432,9 @@ def test_export_torchscript_on_a_full_disk_does_not_abort(tmp_path, checkpoint, 
     with full_filesystem(tmp_path / "full", monkeypatch) as full:
         if not os.path.ismount(full):
             pytest.skip("needs a tmpfs for a child process (the in-process case is tested above)")
-        env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "python"))
+        import sneroadseg
+
+        env = dict(os.environ, PYTHONPATH=str(Path(sneroadseg.__file__).resolve().parents[1]))
         r = subprocess.run([sys.executable, "-m", "sneroadseg", "export", "--checkpoint", str(checkpoint),
                             "--torchscript", str(full / "m.pt"), "--size", "64x64"],
                            capture_output=True, text=True, env=env, timeout=300)
@@ -616,7 +618,10 @@ def test_two_train_processes_into_one_new_folder(data, tmp_path):
     from sneroadseg.model.checkpoint import load_checkpoint
 
     out = tmp_path / "run"
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "python"))
+    import sneroadseg
+
+    # The package the tests import (the installed one in CI, python/ in a dev tree).
+    env = dict(os.environ, PYTHONPATH=str(Path(sneroadseg.__file__).resolve().parents[1]))
     procs = [subprocess.Popen([sys.executable, "-m", "sneroadseg", "train", "--data", str(data), "--out", str(out),
                                "--epochs", "1", "--levels", "1", "--size", "64x32", "--device", "cpu", "--quiet",
                                "--val-fraction", "0.34", "--seed", str(seed)],
