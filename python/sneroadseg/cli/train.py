@@ -54,13 +54,12 @@ def add_normal_options(p: argparse.ArgumentParser, *, from_checkpoint: bool = Fa
     """``--normals METHOD`` and ``--normal-radius R``: the estimator of the network's normal input."""
     from ..normals import MAX_RADIUS, METHODS
 
-    default = "the checkpoint's" if from_checkpoint else "sne_plus"
+    method_default, radius_default = ("the checkpoint's", "the checkpoint's") if from_checkpoint else ("sne_plus", "1")
     p.add_argument("--normals", choices=METHODS, default=None if from_checkpoint else "sne_plus",
                    metavar="METHOD", help=f"normal estimator of the network input, one of {', '.join(METHODS)} "
-                   f"(default: {default}; inverse_depth_fit with --normal-radius 10 for LiDAR or stereo depth)")
+                   f"(default: {method_default}; inverse_depth_fit with --normal-radius 10 for LiDAR depth)")
     p.add_argument("--normal-radius", type=int, default=None if from_checkpoint else 1, metavar="R",
-                   help=f"window radius of --normals, 1..{MAX_RADIUS} (default: "
-                        f"{'the checkpoint' + chr(39) + 's' if from_checkpoint else '1'})")
+                   help=f"window radius of --normals, 1..{MAX_RADIUS} (default: {radius_default})")
 
 
 def normal_choice(args: argparse.Namespace, trained=None):
