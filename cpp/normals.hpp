@@ -1,6 +1,6 @@
 // Surface normals from a depth image: SNE+ and its baselines (SNE, 3F2N
 // mean/median, PlanePCA). Plain C++ (Eigen + OpenMP), no Python here; the
-// contract is ../shared/spec/surface_normals.md and docs/normals.md.
+// contract is docs/normals.md.
 #pragma once
 #include <cstdint>
 #include <string>

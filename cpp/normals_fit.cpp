@@ -205,6 +205,8 @@ struct Vertical {
   }
 };
 
+// The ten moment rows are taken into named __restrict locals on purpose: with
+// pointers read from an array inside the loop GCC 12 vectorises nothing.
 SNEROADSEG_CLONES
 void vertical_direct(double* const* const* hrows, int r, std::int64_t n, double* const* s) {
   double* __restrict sn = s[N];

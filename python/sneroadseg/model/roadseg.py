@@ -1,6 +1,6 @@
 """RoadSeg+: two ResNet streams fused by summation, a nested decoder, five heads.
 
-See ``../shared/spec/roadseg_plus.md``. The one idea that shapes this file:
+See ``docs/model.md``. The one idea that shapes this file:
 network level ``L`` needs encoder levels ``0..L-1``, decoder nodes with
 ``i + j <= L - 1`` and heads ``Y_1..Y_L`` -- so every computation below takes
 ``levels`` and runs nothing deeper, and :func:`level_of` tells, for any

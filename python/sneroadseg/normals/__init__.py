@@ -2,8 +2,7 @@
 
 Every estimator runs in C++ (``sneroadseg._core``, OpenMP, GIL released);
 :mod:`sneroadseg.normals.reference` is the NumPy twin the tests compare with.
-The maths and conventions are those of ``../shared/spec/surface_normals.md``;
-``docs/normals.md`` is the user guide.
+``docs/normals.md`` states the maths and conventions and is the user guide.
 
 >>> import numpy as np
 >>> from sneroadseg.normals import sne_plus, normals_to_rgb

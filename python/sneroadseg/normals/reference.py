@@ -1,6 +1,6 @@
 """Pure-NumPy reference of every normal estimator, written for clarity.
 
-This follows ``../shared/spec/surface_normals.md`` line by line, in float64,
+This follows the mathematics of ``docs/normals.md`` line by line, in float64,
 over whole images at once (one array operation per neighbour offset). The
 C++ kernels compute the same quantities in a different, faster form; the
 parity tests hold the two together.
