@@ -37,7 +37,6 @@ from typing import Sequence
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
 
 from . import io as sio
 from .normals.choice import DEFAULT as DEFAULT_NORMALS
@@ -211,11 +210,9 @@ def _check_scene_list(split_dir: Path, names: list[str]) -> None:
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    try:
-        with Image.open(path) as img:  # reads the header only
-            return img.size
-    except Exception as exc:
-        raise ValueError(f"{path}: not a readable image ({exc})") from exc
+    """``(width, height)`` from a PNG's header."""
+    h, w = sio.png_size(path)
+    return w, h
 
 
 # --------------------------------------------------------------------------- normals

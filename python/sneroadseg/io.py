@@ -23,8 +23,8 @@ import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
 import numpy as np
-from PIL import Image
 
 PathLike = str | os.PathLike
 
@@ -37,6 +37,7 @@ MAX_IMAGE_PIXELS = 1 << 25
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # colour type -> samples per pixel
+_PNG_DEPTHS = {0: (1, 2, 4, 8, 16), 2: (8, 16), 3: (1, 2, 4, 8), 4: (8, 16), 6: (8, 16)}  # allowed bit depths
 
 
 class DiskFullError(OSError):
@@ -55,6 +56,18 @@ def check_pixels(width: int, height: int, where: str) -> None:
                          f"{MAX_IMAGE_PIXELS} pixels (sneroadseg.io.MAX_IMAGE_PIXELS)")
 
 
+def _parse_header(path: PathLike, head: bytes) -> tuple[int, int, int, int, int]:
+    if head[:8] != PNG_SIGNATURE:
+        raise ValueError(f"{path}: not a PNG file")
+    if len(head) < 33 or head[12:16] != b"IHDR" or struct.unpack(">I", head[8:12])[0] != 13:
+        raise ValueError(f"{path}: PNG header (IHDR) is missing or cut short")
+    w, h, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", head[16:29])
+    if colour not in _PNG_CHANNELS or depth not in _PNG_DEPTHS[colour] or interlace not in (0, 1):
+        raise ValueError(f"{path}: invalid PNG header (bit depth {depth}, colour type {colour}, "
+                         f"interlace {interlace})")
+    return w, h, depth, colour, interlace
+
+
 def read_png_header(path: PathLike) -> tuple[int, int, int, int, int]:
     """``(width, height, bit_depth, colour_type, interlace)`` from a PNG's IHDR, without decoding.
 
@@ -62,15 +75,15 @@ def read_png_header(path: PathLike) -> tuple[int, int, int, int, int]:
     """
     with open(path, "rb") as fh:
         head = fh.read(33)
-    if head[:8] != PNG_SIGNATURE:
-        raise ValueError(f"{path}: not a PNG file")
-    if len(head) < 33 or head[12:16] != b"IHDR" or struct.unpack(">I", head[8:12])[0] != 13:
-        raise ValueError(f"{path}: PNG header (IHDR) is missing or cut short")
-    w, h, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", head[16:29])
-    if colour not in _PNG_CHANNELS or depth not in (1, 2, 4, 8, 16) or interlace not in (0, 1):
-        raise ValueError(f"{path}: invalid PNG header (bit depth {depth}, colour type {colour}, "
-                         f"interlace {interlace})")
-    return w, h, depth, colour, interlace
+    return _parse_header(path, head)
+
+
+def png_size(path: PathLike) -> tuple[int, int]:
+    """``(height, width)`` of a PNG from its header; ``FileNotFoundError`` / ``ValueError`` naming the file."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    w, h, *_ = read_png_header(path)
+    return h, w
 
 
 def _png_data_size(w: int, h: int, depth: int, colour: int, interlace: int) -> int:
@@ -141,54 +154,107 @@ def check_png(path: PathLike, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[int, 
     return w, h, depth, colour, interlace
 
 
-def _open(path: PathLike) -> Image.Image:
+#: What a PNG decodes to, by IHDR colour type (for messages).
+_PNG_KINDS = {0: "grey", 2: "RGB", 3: "palette", 4: "grey + alpha", 6: "RGBA"}
+
+
+def _describe(depth: int, colour: int) -> str:
+    return f"a {depth}-bit {_PNG_KINDS[colour]} PNG"
+
+
+def _check_chunks(path: PathLike, data: bytes) -> None:
+    """Every chunk complete with its CRC correct, up to IEND; ``ValueError`` otherwise.
+
+    Costs a CRC pass over the file, no inflating. A file cut short (no IEND,
+    a chunk running past the end) or with a damaged byte is refused here,
+    before the decoder sees it (libpng would report it on stderr).
+    """
+    view, pos, n = memoryview(data), 8, len(data)
+    while True:
+        if pos + 12 > n:
+            raise ValueError(f"{path}: PNG cut short (no IEND chunk)")
+        length, ctype = struct.unpack_from(">I4s", data, pos)
+        end = pos + 12 + length
+        if end > n:
+            raise ValueError(f"{path}: PNG cut short (the {ctype.decode('latin-1')!r} chunk runs past the end)")
+        if zlib.crc32(view[pos + 4:end - 4]) != struct.unpack_from(">I", data, end - 4)[0]:
+            raise ValueError(f"{path}: damaged PNG (CRC mismatch in the {ctype.decode('latin-1')!r} chunk)")
+        if ctype == b"IEND":
+            return
+        pos = end
+
+
+def _decode(path: PathLike, refuse=None) -> tuple[np.ndarray, int, int]:
+    """``(array, bit_depth, colour_type)`` of a PNG, decoded by OpenCV as stored.
+
+    ``refuse(bit_depth, colour_type)`` returns why the caller cannot use
+    such a PNG (an error message), or None; it is asked before decoding.
+
+    ``cv2.imdecode(..., IMREAD_UNCHANGED)`` of the checked bytes: grey is
+    ``H x W``, colour is BGR or BGRA (palette and tRNS expanded), 16-bit
+    stays uint16. Before decoding: the header (size limit), the file size
+    (at most what the header's image could take, so no huge read) and every
+    chunk's CRC. ``ValueError`` naming the file for anything else than a
+    complete PNG; the truncation messages of :func:`check_png`.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     with open(path, "rb") as fh:
-        is_png = fh.read(8) == PNG_SIGNATURE
-    if is_png:
-        check_png(path)  # size limit and completeness, before decoding
-    try:
-        img = Image.open(path)
-    except Exception as exc:  # PIL raises many types for broken files
-        raise ValueError(f"{path}: not a readable image ({exc})") from exc
-    if not is_png:
-        check_pixels(img.size[0], img.size[1], str(path))  # from the header, before decoding
-    try:
-        img.load()
-    except Exception as exc:
-        raise ValueError(f"{path}: not a readable image ({exc})") from exc
-    return img
+        head = fh.read(33)
+        if head[:8] != PNG_SIGNATURE:
+            raise ValueError(f"{path}: not a PNG file (sneroadseg reads PNG images only)")
+        w, h, depth, colour, _ = _parse_header(path, head)
+        why = refuse(depth, colour) if refuse is not None else None
+        if why:
+            raise ValueError(f"{path}: {why}, got {_describe(depth, colour)}")
+        check_pixels(w, h, str(path))
+        raw = _png_data_size(w, h, depth, colour, 0)
+        size = os.fstat(fh.fileno()).st_size
+        if size > 2 * raw + (64 << 20):  # zlib never doubles data; 64 MiB of metadata is plenty
+            raise ValueError(f"{path}: {size} bytes is far more than a {w} x {h} PNG can need")
+        fh.seek(0)
+        data = fh.read()
+    _check_chunks(path, data)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        check_png(path)  # the exact message for image data with missing rows
+        raise ValueError(f"{path}: corrupt PNG image data (the decoder refused it)")
+    return img, depth, colour
 
 
 def read_rgb(path: PathLike) -> np.ndarray:
-    """An 8-bit image as ``H x W x 3`` uint8 RGB (grey and RGBA are converted)."""
-    img = _open(path)
-    if img.mode != "RGB":
-        img = img.convert("RGB")
-    return np.asarray(img, dtype=np.uint8)
+    """An 8-bit PNG as ``H x W x 3`` uint8 RGB (grey, palette and alpha ones converted)."""
+    img, _, _ = _decode(path, lambda depth, colour: "expected an 8-bit image" if depth == 16 else None)
+    code = {2: cv2.COLOR_GRAY2RGB, 3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGB}[img.ndim if img.ndim == 2 else img.shape[2]]
+    return cv2.cvtColor(img, code)
+
+
+def read_rgb16(path: PathLike) -> np.ndarray:
+    """A 16-bit RGB PNG as ``H x W x 3`` uint16 in R, G, B order."""
+    img, _, _ = _decode(path, lambda depth, colour: None if colour == 2 and depth == 16
+                        else "expected a 16-bit RGB PNG")
+    return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+
+
+def _luminance(bgr: np.ndarray) -> np.ndarray:
+    """ITU-R 601 luma in 16-bit fixed point, rounded: ``(19595 R + 38470 G + 7471 B + 2**15) >> 16``."""
+    b, g, r = (bgr[..., i].astype(np.uint32) for i in range(3))
+    return ((19595 * r + 38470 * g + 7471 * b + 0x8000) >> 16).astype(np.uint8)
 
 
 def read_gray8(path: PathLike) -> np.ndarray:
-    """An 8-bit single-channel image as ``H x W`` uint8."""
-    img = _open(path)
-    if img.mode not in ("L", "P"):
-        raise ValueError(f"{path}: expected an 8-bit grey PNG, got mode {img.mode}")
-    return np.asarray(img.convert("L"), dtype=np.uint8)
+    """An 8-bit (or fewer bits) grey PNG as ``H x W`` uint8; a palette one as its colours' luma."""
+    img, _, colour = _decode(path, lambda depth, colour: None if colour == 3 or (colour == 0 and depth <= 8)
+                             else "expected an 8-bit grey PNG")
+    return _luminance(img) if colour == 3 else img
 
 
 def read_u16(path: PathLike) -> np.ndarray:
     """A 16-bit single-channel PNG as ``H x W`` uint16."""
-    img = _open(path)
-    if img.mode not in ("I;16", "I;16B", "I;16L", "I"):
-        raise ValueError(f"{path}: expected a 16-bit single-channel PNG, got mode {img.mode}")
-    arr = np.asarray(img)
-    if arr.dtype != np.uint16:
-        if arr.min(initial=0) < 0 or arr.max(initial=0) > 65535:
-            raise ValueError(f"{path}: values outside the 16-bit range")
-        arr = arr.astype(np.uint16)
-    return arr
+    img, _, _ = _decode(path, lambda depth, colour: None if colour == 0 and depth == 16
+                        else "expected a 16-bit single-channel PNG")
+    return img
 
 
 def read_depth_u16(path: PathLike, scale: float = DEPTH_U16_SCALE) -> np.ndarray:
@@ -296,21 +362,32 @@ def write_text(path: PathLike, text: str) -> None:
         fh.write(text)
 
 
-def _atomic_save(path: PathLike, img: Image.Image, **kwargs) -> None:
-    with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG", **kwargs)
+#: zlib level of written PNGs (6, zlib's default: the sizes Pillow wrote).
+PNG_COMPRESSION = 6
 
 
 def write_png(path: PathLike, array: np.ndarray) -> None:
-    """Write uint8 (``H x W`` or ``H x W x 3|4``) or uint16 ``H x W`` as PNG, atomically."""
-    a = np.ascontiguousarray(array)
-    if a.dtype == np.uint16 and a.ndim == 2:
-        img = Image.fromarray(a)  # 16-bit grey
-    elif a.dtype == np.uint8 and (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))):
-        img = Image.fromarray(a)
+    """Write uint8 (``H x W`` grey or ``H x W x 3|4`` RGB/RGBA) or uint16 ``H x W`` as PNG, atomically.
+
+    ``path`` must end in ``.png``: a name of another format is refused, not
+    written as PNG under it.
+    """
+    if Path(path).suffix.lower() != ".png":
+        raise ValueError(f"{path}: give a .png name (images are written as PNG)")
+    a = np.asarray(array)
+    if a.dtype == np.uint16 and a.ndim == 2 or a.dtype == np.uint8 and a.ndim == 2:
+        out = a
+    elif a.dtype == np.uint8 and a.ndim == 3 and a.shape[2] in (3, 4):
+        out = cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2BGR if a.shape[2] == 3 else cv2.COLOR_RGBA2BGRA)
     else:
         raise ValueError(f"write_png: unsupported array {a.dtype} of shape {a.shape}")
-    _atomic_save(path, img)
+    if 0 in a.shape[:2]:
+        raise ValueError(f"write_png: an empty image ({a.shape}) cannot be written")
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(out), [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+    if not ok:
+        raise ValueError(f"{path}: the PNG encoder failed")
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(buf.tobytes())
 
 
 def write_depth_u16(path: PathLike, depth: np.ndarray, scale: float = DEPTH_U16_SCALE) -> None:

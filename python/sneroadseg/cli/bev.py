@@ -40,14 +40,12 @@ def _frames(text: str) -> list[str]:
 
 
 def _transform(pred_path: Path, calib_path: Path, image_path: Path | None = None):
-    from PIL import Image
-
+    from ..io import png_size
     from ..kitti import Calibration, read_confidence, to_bev
 
     conf = read_confidence(pred_path)
     if image_path is not None:  # the lookup depends on the image size: a mismatch would be garbage
-        with Image.open(image_path) as im:
-            w, h = im.size
+        h, w = png_size(image_path)
         if conf.shape != (h, w):
             raise CLIError(f"{pred_path}: prediction is {conf.shape[1]} x {conf.shape[0]}, "
                            f"image {image_path} is {w} x {h}")

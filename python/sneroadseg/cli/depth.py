@@ -49,17 +49,12 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    """``(H, W)`` of an image file, from its header."""
-    from PIL import Image
+    """``(H, W)`` of a PNG, from its header."""
+    from ..io import png_size
 
     if not path.is_file():
         raise CLIError(f"{path}: no such image")
-    try:
-        with Image.open(path) as img:
-            w, h = img.size
-    except Exception as exc:  # PIL raises many types for broken files
-        raise CLIError(f"{path}: not a readable image ({exc})") from exc
-    return h, w
+    return png_size(path)
 
 
 def _scan_shape(args, scan: Path) -> tuple[int, int]:
