@@ -15,29 +15,43 @@ find_package(pybind11 CONFIG REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
-# Every .cpp in cpp/ belongs to the one extension module: the math files
-# (no Python) and the bind_<area>.cpp files that expose them.
+# The C++ math (every cpp/*.cpp but the bindings) is a static library that
+# never sees pybind11 or Python's headers: "the math knows nothing of Python"
+# is enforced by the build. The bind_<area>.cpp files and module.cpp wrap it
+# into the one extension module, _core.
 file(GLOB SNEROADSEG_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/*.cpp)
+file(GLOB SNEROADSEG_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind_*.cpp)
+list(APPEND SNEROADSEG_BINDINGS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/module.cpp)
+set(SNEROADSEG_MATH ${SNEROADSEG_SOURCES})
+list(REMOVE_ITEM SNEROADSEG_MATH ${SNEROADSEG_BINDINGS})
 
-python_add_library(_core MODULE ${SNEROADSEG_SOURCES} WITH_SOABI)
-target_include_directories(_core PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cpp)
-target_link_libraries(_core PRIVATE pybind11::headers Eigen3::Eigen OpenMP::OpenMP_CXX)
-target_compile_definitions(_core PRIVATE VERSION_INFO=${PROJECT_VERSION} EIGEN_DONT_PARALLELIZE)
+add_library(sneroadseg_math STATIC ${SNEROADSEG_MATH})
+set_target_properties(sneroadseg_math PROPERTIES POSITION_INDEPENDENT_CODE ON)
+target_include_directories(sneroadseg_math PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp)
+target_link_libraries(sneroadseg_math PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
+target_compile_definitions(sneroadseg_math PUBLIC EIGEN_DONT_PARALLELIZE)
+
+python_add_library(_core MODULE ${SNEROADSEG_BINDINGS} WITH_SOABI)
+target_link_libraries(_core PRIVATE sneroadseg_math pybind11::headers)
+target_compile_definitions(_core PRIVATE VERSION_INFO=${PROJECT_VERSION})
 
 # -O3 without -ffast-math: results must be bit-identical across thread counts
 # and close to the NumPy references, so no reassociation of floating point.
 # -ffp-contract=off: no fused multiply-add either, so an opt-in -march=native
 # build (which has FMA) gives the same bits as the portable default.
-target_compile_options(_core PRIVATE $<$<CONFIG:Release>:-O3> -ffp-contract=off -Wall -Wextra)
+foreach(t sneroadseg_math _core)
+  target_compile_options(${t} PRIVATE $<$<CONFIG:Release>:-O3> -ffp-contract=off -Wall -Wextra)
+endforeach()
 # The inverse-depth fit is written branch-free for the vectoriser, which needs
 # these two to vectorise sqrt and selects; neither changes any IEEE result.
 set_source_files_properties(cpp/normals_fit.cpp PROPERTIES COMPILE_OPTIONS "-fno-math-errno;-fno-trapping-math")
 if(SNEROADSEG_NATIVE)
+  target_compile_options(sneroadseg_math PRIVATE -march=native)
   target_compile_options(_core PRIVATE -march=native)
 endif()
 if(SNEROADSEG_SANITIZE)
-  target_compile_options(_core PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
-  target_link_options(_core PRIVATE -fsanitize=address,undefined)
+  target_compile_options(sneroadseg_math PUBLIC -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  target_link_options(sneroadseg_math PUBLIC -fsanitize=address,undefined)
 endif()
 
 install(TARGETS _core DESTINATION sneroadseg)

@@ -47,21 +47,6 @@ struct DensifyStats {
   std::int64_t triangles_kept = 0; // after the max_edge filter
 };
 
-// Triangulation of n points with integer coordinates: 3 vertex ids per
-// triangle, counter-clockwise (orient > 0 in (x, y)). Points that could not be
-// inserted (exact duplicates, or all points collinear) are counted in skipped.
-struct Triangulation {
-  std::vector<std::int32_t> tri;   // 3 * ntri vertex ids
-  std::vector<std::int32_t> opp;   // twin half-edge of each half-edge, -1 on the hull
-  std::int64_t skipped = 0;
-};
-
-// Delaunay triangulation of the points (x[i], y[i]); 0 <= x, y < 2^25. Runs
-// on two threads when num_threads allows (0 = OpenMP default), with the same
-// result as on one.
-Triangulation delaunay(const std::vector<std::int64_t>& x, const std::vector<std::int64_t>& y,
-                       int num_threads = 1);
-
 // Dense depth (H x W floats, row-major, 0 = invalid) from n points.
 DensifyStats densify(const double* u, const double* v, const double* z, std::size_t n,
                      int height, int width, const DensifyOptions& opt, float* out);
