@@ -90,9 +90,9 @@ def main() -> int:
         one, two, ref, cpu, ref_cpu = [], [], [], [], []
         every = max(1, args.reps // max(args.numpy_reps, 1))
         for i in range(args.reps):
-            one.append(timed(lambda: estimate_normals(z, K, method, threads=1)))
-            cpu.append(cpu_timed(lambda: estimate_normals(z, K, method, threads=1)))
-            two.append(timed(lambda: estimate_normals(z, K, method, threads=2)))
+            one.append(timed(lambda: estimate_normals(z, K, method, num_threads=1)))
+            cpu.append(cpu_timed(lambda: estimate_normals(z, K, method, num_threads=1)))
+            two.append(timed(lambda: estimate_normals(z, K, method, num_threads=2)))
             if i % every == 0 and len(ref) < args.numpy_reps:
                 c = time.thread_time()
                 ref.append(timed(lambda: reference.estimate_normals(z, K, method)))

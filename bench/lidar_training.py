@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         shutil.rmtree(run, ignore_errors=True)
         cfg = TrainConfig(data=str(tr), val=str(va), size=(w, h), levels=4, epochs=args.epochs, batch_size=2,
                           lr=0.02, lr_step=max(1, args.epochs // 3), lr_gamma=0.5, patience=None,
-                          out=str(run), seed=args.seed, device="cpu", in_memory=True, threads="auto",
+                          out=str(run), seed=args.seed, device="cpu", in_memory=True, num_threads="auto",
                           progress=False, normal_method=method, normal_radius=radius)
         t = time.perf_counter()
         result = train(cfg)

@@ -64,7 +64,7 @@ def timings(z, K, configs, threads: int, repeats: int) -> dict:
                 continue
             m, r = c
             t = time.perf_counter()
-            estimate_normals(z, K, m, radius=r, threads=threads)
+            estimate_normals(z, K, m, radius=r, num_threads=threads)
             times[c].append(time.perf_counter() - t)
     return {c: statistics.median(t) for c, t in times.items()}
 
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     dev = {(c, f): road_plane_deviation(estimate_normals(z, K, c[0], radius=c[1]), z, K, road)
            for c in configs for f, (z, K, road) in frames.items()}
     z, K, _ = frames["um_000000"]
-    estimate_normals(z, K, threads=args.threads)       # warm the threads
+    estimate_normals(z, K, num_threads=args.threads)       # warm the threads
     t_many = timings(z, K, configs, args.threads, args.repeats)
     t_one = timings(z, K, configs, 1, args.repeats)
 

@@ -27,7 +27,7 @@ def _worker(rank: int, world: int, port: int, data: str, out: str, hashes: str) 
 
     torch.set_num_threads(1)
     r = train(TrainConfig(data=data, val_fraction=0.25, size=(64, 32), levels=2, epochs=2, batch_size=2,
-                          lr=0.02, patience=None, out=out, device="cpu", threads=1, progress=False,
+                          lr=0.02, patience=None, out=out, device="cpu", num_threads=1, progress=False,
                           in_memory=True))
     h = hashlib.sha256()
     for k, v in sorted(r.model.state_dict().items()):

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies
 
 from sneroadseg import _core
-from sneroadseg.calib import write_calib
+from sneroadseg.calib import Calibration, write_calib
 from sneroadseg.depth import (baseline_from_calib, densify, densify_stats, depth_from_velodyne,
                               disparity_to_depth, project_points, read_velodyne, velo_to_rect,
                               write_velodyne)
@@ -69,7 +69,7 @@ def test_projection_drops_nan_with_warning():
 
 def test_projection_needs_tr_velo_to_cam(tmp_path):
     with pytest.raises(ValueError, match="Tr_velo_to_cam"):
-        project_points(np.zeros((1, 4)), {"P2": P2}, SHAPE, path="c.txt")
+        project_points(np.zeros((1, 4)), Calibration.from_entries({"P2": P2}, source="c.txt"), SHAPE)
     scan, calib = tmp_path / "s.bin", tmp_path / "c.txt"
     write_velodyne(scan, np.array([[10.0, 1.0, -1.0, 0.5]]))
     write_calib(calib, {"P2": P2, "R0_rect": np.eye(3)})
@@ -368,10 +368,8 @@ def test_binding_fuzz_never_crashes():
 # --- disparity ---------------------------------------------------------------
 
 def test_baseline_from_the_real_kitti_calib(kitti_root):
-    from sneroadseg.calib import parse_calib
-
     path = kitti_root / "training" / "calib" / "um_000000.txt"
-    fx, b = baseline_from_calib(parse_calib(path), path)
+    fx, b = baseline_from_calib(Calibration.from_file(path))
     assert fx == pytest.approx(721.5377)
     assert b == pytest.approx((44.85728 + 339.5242) / 721.5377, rel=1e-6)
     assert 0.53 < b < 0.54                            # KITTI's stereo rig: 0.54 m between cameras 0 and 1
@@ -397,9 +395,9 @@ def test_disparity_png_roundtrip(tmp_path):
 
 def test_disparity_bad_input(tmp_path):
     with pytest.raises(ValueError, match="P3"):
-        baseline_from_calib({"P2": P2}, "c.txt")
+        baseline_from_calib(Calibration.from_entries({"P2": P2}, source="c.txt"))
     with pytest.raises(ValueError, match="baseline"):
-        baseline_from_calib({"P2": P2, "P3": P2 + np.array([[0, 0, 0, 350.0], [0] * 4, [0] * 4])}, "c.txt")
+        baseline_from_calib({"P2": P2, "P3": P2 + np.array([[0, 0, 0, 350.0], [0] * 4, [0] * 4])})
     with pytest.raises(ValueError, match="disparity"):
         disparity_to_depth(np.zeros(5), 700.0, 0.5)
     with pytest.raises(ValueError, match="fx and baseline"):
@@ -409,15 +407,13 @@ def test_disparity_bad_input(tmp_path):
 def test_projection_with_a_real_kitti_calib(kitti_root):
     """Points placed in camera 2's rectified frame, carried into the Velodyne frame with the
     inverse of the real R0_rect @ Tr_velo_to_cam, must project where P2 puts them."""
-    from sneroadseg.calib import parse_calib
-
     path = kitti_root / "training" / "calib" / "umm_000010.txt"
-    calib = parse_calib(path)
+    calib = Calibration.from_file(path)
     rng = np.random.default_rng(8)
     rect = np.column_stack([rng.uniform(-8, 8, 200), rng.uniform(-1, 1.7, 200), rng.uniform(4, 60, 200)])
-    velo = (np.linalg.inv(velo_to_rect(calib, path)) @ np.c_[rect, np.ones(200)].T).T[:, :3]
+    velo = (np.linalg.inv(velo_to_rect(calib)) @ np.c_[rect, np.ones(200)].T).T[:, :3]
     p = project_points(velo, calib, SHAPE, min_depth=0.1)
-    hom = rect @ calib["P2"][:, :3].T + calib["P2"][:, 3]
+    hom = rect @ calib.P2[:, :3].T + calib.P2[:, 3]
     u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
     inside = (u >= -0.5) & (u < SHAPE[1] - 0.5) & (v >= -0.5) & (v < SHAPE[0] - 0.5)
     assert inside.sum() > 50 and p.index.tolist() == np.nonzero(inside)[0].tolist()
@@ -425,7 +421,7 @@ def test_projection_with_a_real_kitti_calib(kitti_root):
     np.testing.assert_allclose(p.v, v[inside], atol=1e-6)
     np.testing.assert_allclose(p.z, hom[inside, 2], atol=1e-9)
     # The rectified z is the depth up to camera 2's small offset along z (P2[2, 3]).
-    np.testing.assert_allclose(p.z, rect[inside, 2] + calib["P2"][2, 3], atol=1e-9)
+    np.testing.assert_allclose(p.z, rect[inside, 2] + calib.P2[2, 3], atol=1e-9)
 
 
 def test_densify_in_a_forked_child():

@@ -119,10 +119,10 @@ def test_fronto_parallel_wall_is_minus_z():
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_bit_identical_across_thread_counts(method, dtype):
     z = punch_holes(smooth_depth(3, (97, 61)), 9, 0.1).astype(dtype)
-    one = estimate_normals(z, K_SMALL, method, "sobel", 2, threads=1)
+    one = estimate_normals(z, K_SMALL, method, "sobel", 2, num_threads=1)
     for t in (2, 3, 0):
         assert np.array_equal(one.view(np.uint32), estimate_normals(z, K_SMALL, method, "sobel", 2,
-                                                                    threads=t).view(np.uint32))
+                                                                    num_threads=t).view(np.uint32))
 
 
 # --- bad input -------------------------------------------------------------
@@ -156,7 +156,7 @@ GOOD_Z = np.full((5, 5), 2.0, np.float32)
     (dict(radius=0), "radius"),
     (dict(radius=11), "radius"),
     (dict(radius=1.5), "radius"),
-    (dict(threads=-1), "threads"),
+    (dict(num_threads=-1), "num_threads"),
 ])
 def test_bad_input_raises_value_error_naming_argument(kwargs, word):
     args = dict(depth=GOOD_Z, K=(5.0, 5.0, 2.0, 2.0))
@@ -194,7 +194,7 @@ GIL_K = (700.0, 700.0, 750.0, 500.0)
 
 
 def _call(out=None):
-    n = sne_plus(GIL_Z, GIL_K, threads=1)
+    n = sne_plus(GIL_Z, GIL_K, num_threads=1)
     if out is not None:
         out.append(n)
 
@@ -248,7 +248,7 @@ def test_two_threads_run_at_the_same_time():
 def test_two_threads_finish_faster_together():
     """Two Python threads in sne_plus at once beat one after the other.
     Minimum times over interleaved repeats resist load from other jobs."""
-    expected = sne_plus(GIL_Z, GIL_K, threads=1)
+    expected = sne_plus(GIL_Z, GIL_K, num_threads=1)
     seq, con = [], []
     for _ in range(20):  # stops at the first clear win; more tries ride out bursts of load
         t = time.perf_counter(); _call(); _call()
@@ -356,3 +356,14 @@ def test_docs_examples_run():
     assert len(blocks) == 2
     for i, code in enumerate(blocks):
         exec(compile(code, f"docs/normals.md block {i}", "exec"), {})
+
+
+def test_threads_is_the_older_name_of_num_threads():
+    z = np.full((6, 7), 2.0, np.float32)
+    with pytest.warns(DeprecationWarning, match="num_threads"):
+        old = estimate_normals(z, K_SMALL, threads=1)
+    np.testing.assert_array_equal(old, estimate_normals(z, K_SMALL, num_threads=1))
+    with pytest.raises(ValueError, match="num_threads only"):
+        estimate_normals(z, K_SMALL, threads=1, num_threads=1)
+    with pytest.raises(TypeError, match="radiuss"):
+        estimate_normals(z, K_SMALL, radiuss=2)

@@ -62,9 +62,9 @@ def test_same_bits_as_reference(radius):
 def test_same_bits_for_any_thread_count(radius):
     # Several row blocks (64 rows) and column tiles (128 columns).
     z = punch_holes(smooth_depth(5, (200, 300)), 2, 0.1)
-    one = estimate_normals(z, K_SMALL, METHOD, radius=radius, threads=1)
+    one = estimate_normals(z, K_SMALL, METHOD, radius=radius, num_threads=1)
     for t in (2, 3, 8):
-        other = estimate_normals(z, K_SMALL, METHOD, radius=radius, threads=t)
+        other = estimate_normals(z, K_SMALL, METHOD, radius=radius, num_threads=t)
         assert np.array_equal(one.view(np.uint32), other.view(np.uint32))
 
 

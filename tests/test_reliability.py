@@ -495,7 +495,7 @@ def test_integer_overflow_arguments(data, tmp_path, capsys):
     with pytest.raises(ValueError, match="radius"):
         estimate_normals(z, (10, 10, 4, 4), radius=2 ** 40)
     with pytest.raises(ValueError, match="threads"):
-        estimate_normals(z, (10, 10, 4, 4), threads=2 ** 31)
+        estimate_normals(z, (10, 10, 4, 4), num_threads=2 ** 31)
     u = v = np.arange(3.0)
     with pytest.raises(ValueError, match="num_threads"):
         densify(u, v, np.ones(3), (8, 8), num_threads=2 ** 31)

@@ -33,7 +33,7 @@ def scenes(tmp_path_factory) -> dict[str, Path]:
 
 def _fast(scenes, out: Path, **kw) -> TrainConfig:
     base = dict(data=str(scenes["train"]), val=str(scenes["val"]), size=SIZE, levels=3, epochs=1,
-                batch_size=4, lr=0.02, patience=None, out=str(out), threads=2, progress=False,
+                batch_size=4, lr=0.02, patience=None, out=str(out), num_threads=2, progress=False,
                 in_memory=True, seed=0)
     base.update(kw)
     return TrainConfig(**base)

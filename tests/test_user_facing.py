@@ -281,12 +281,12 @@ def test_training_with_auto_threads_rechooses_them_every_epoch(pred_setup, tmp_p
     before = torch.get_num_threads()
     try:
         r = train(TrainConfig(data=str(pred_setup["data"]), val=str(pred_setup["data"]), size=INPUT, levels=1,
-                              epochs=3, out=str(tmp_path / "run"), threads="auto", progress=False, patience=None))
+                              epochs=3, out=str(tmp_path / "run"), num_threads="auto", progress=False, patience=None))
     finally:
         torch.set_num_threads(before)
     assert r.threads == [1, 2, 1] and not r.time_limited and r.epochs_planned == 3
     with pytest.raises(ValueError, match="threads"):
-        train(TrainConfig(data=str(pred_setup["data"]), out=str(tmp_path / "x"), threads="many"))
+        train(TrainConfig(data=str(pred_setup["data"]), out=str(tmp_path / "x"), num_threads="many"))
 
 
 # --------------------------------------------------------------------------- setup.sh

@@ -39,7 +39,7 @@ class DemoConfig:
     Four levels, not five: the fifth level holds 21 of the 28 M parameters
     (a 5-level best.pt is 114 MB, last.pt 228 MB) and makes a training step
     about 1.5x slower, while the paper's RoadSeg+ is the 3-level network and
-    level 4 shows what a deeper level adds. ``threads="auto"`` follows the
+    level 4 shows what a deeper level adds. ``num_threads="auto"`` follows the
     free cores (:mod:`sneroadseg.threads`).
     """
 
@@ -57,7 +57,7 @@ class DemoConfig:
     train_time_limit_s: float | None = 450.0
     levels: int = 4
     seed: int = 0
-    threads: int | str = "auto"
+    num_threads: int | str = "auto"
     progress: bool = True
     timing_runs: int = 3
     figure_frames: int = 4
@@ -108,7 +108,7 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=tuple(cfg.size), levels=cfg.levels,
                        epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
                        lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
-                       in_memory=True, threads=cfg.threads, progress=cfg.progress,
+                       in_memory=True, num_threads=cfg.num_threads, progress=cfg.progress,
                        normal_method=cfg.normal_method, normal_radius=cfg.normal_radius,
                        time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True)
     return train(tcfg)
@@ -264,7 +264,7 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
     threads = sorted(set(result.threads)) or [torch.get_num_threads()]
     text = text.replace("# sneroadseg demo report\n\n", "# sneroadseg demo report\n\n" + (
         f"**{cut[0].upper() + cut[1:]}.**\n\n" if cut else ""), 1)
-    how = (f"the free cores of {usable_cores()}, chosen before each epoch" if cfg.threads == "auto"
+    how = (f"the free cores of {usable_cores()}, chosen before each epoch" if cfg.num_threads == "auto"
            else "as set")
     text += (f"Torch threads per training epoch: {'/'.join(map(str, threads))} ({how}). "
              f"Disk: {folder_mb(out):.0f} MB in {out} (`model/best.pt` weights, `model/last.pt` weights "
@@ -345,8 +345,8 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     cfg = cfg or DemoConfig()
     from ._checks import check_threads
 
-    if cfg.threads != "auto" and check_threads(cfg.threads, "threads") > 0:
-        torch.set_num_threads(cfg.threads)
+    if cfg.num_threads != "auto" and check_threads(cfg.num_threads, "num_threads") > 0:
+        torch.set_num_threads(cfg.num_threads)
     out = prepare_out(out, overwrite)
     seconds = {}
     t0 = time.perf_counter()
@@ -359,7 +359,7 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     # demo never makes (it renders afresh): 12 MB that nobody reads again.
     shutil.rmtree(out / "model" / "normals_cache", ignore_errors=True)
     t0 = time.perf_counter()
-    if cfg.threads == "auto":
+    if cfg.num_threads == "auto":
         from .threads import auto_threads
 
         torch.set_num_threads(auto_threads())

@@ -83,7 +83,7 @@ class TrainConfig:
     augment: bool = True
     cache_dir: str | None = None                # normals cache; None = <out>/normals_cache
     in_memory: bool = False                     # keep resized samples in RAM (small sets)
-    threads: int | str = 0                      # torch CPU threads; 0 = torch's default; "auto" = the
+    num_threads: int | str = 0                  # torch CPU threads; 0 = torch's default; "auto" = the
                                                 # free cores, chosen again before every epoch (threads.py)
     progress: bool = True
     time_limit_s: float | None = None           # stop after the epoch that passes this wall time
@@ -453,9 +453,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
 
     from ._checks import check_threads
 
-    auto_threads = cfg.threads == "auto"
-    if not auto_threads and check_threads(cfg.threads, "threads") > 0:
-        torch.set_num_threads(cfg.threads)
+    auto_threads = cfg.num_threads == "auto"
+    if not auto_threads and check_threads(cfg.num_threads, "num_threads") > 0:
+        torch.set_num_threads(cfg.num_threads)
     weights = cfg.resolved_weights()
     val_level = cfg.resolved_val_level()
     for name in ("epochs", "batch_size", "lr_step"):

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         if args.epochs < 1:
             raise ValueError("--epochs must be >= 1")
         cfg.epochs = args.epochs
-    cfg.threads = args.threads
+    cfg.num_threads = args.threads
     from ..predict import parse_overlay_threshold
 
     cfg.overlay_threshold = parse_overlay_threshold(args.overlay_threshold)

@@ -76,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     try:  # option errors name the option, not the depth file
         check_options(args.method, args.kernel, args.radius, args.threads)
     except ValueError as exc:
-        raise CLIError(f"--{str(exc).split()[0]}: {exc}") from None
+        option = {"num_threads": "threads"}.get(str(exc).split()[0], str(exc).split()[0])
+        raise CLIError(f"--{option}: {exc}") from None
     depth, scale = _read_depth(args.depth, args.depth_scale)
     try:
         K = intrinsics_from_calib(args.calib)
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(str(exc)) from None
     try:
         n = estimate_normals(depth, K, method=args.method, kernel=args.kernel, radius=args.radius,
-                             depth_scale=scale, threads=args.threads)
+                             depth_scale=scale, num_threads=args.threads)
     except ValueError as exc:
         raise CLIError(f"{args.depth}: {exc}") from None
     write_png(args.output, normals_to_rgb(n))

@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         loss_weights=args.loss_weights, val_level=args.val_level,
         patience=args.patience or None, out=args.out, resume=args.resume, seed=args.seed,
         device=args.device, workers=args.workers, augment=not args.no_augment,
-        cache_dir=args.cache_dir, threads=args.threads, progress=not args.quiet, frames=args.frames,
+        cache_dir=args.cache_dir, num_threads=args.threads, progress=not args.quiet, frames=args.frames,
         skip_missing_depth=not args.require_depth)
     choice = normal_choice(args)
     cfg.normal_method, cfg.normal_radius = choice.method, choice.radius

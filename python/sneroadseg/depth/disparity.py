@@ -14,29 +14,20 @@ non-finite disparities give depth 0 (invalid).
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 import numpy as np
 
-from ..calib import parse_calib, require
+from ..calib import Calibration
 from ..io import read_u16
 
 #: KITTI's 16-bit disparity PNGs hold ``256 * d``.
 DISPARITY_U16_SCALE = 256.0
 
 
-def baseline_from_calib(calib: dict[str, np.ndarray], path: str | os.PathLike = "calib") -> tuple[float, float]:
-    """``(fx, B)`` of the rectified stereo pair (camera 2, camera 3) from ``P2`` and ``P3``."""
-    p2 = np.asarray(require(calib, "P2", path), np.float64)
-    p3 = np.asarray(require(calib, "P3", path), np.float64)
-    fx = float(p2[0, 0])
-    if not fx > 0:
-        raise ValueError(f"{path}: P2 has a non-positive focal length {fx}")
-    if not np.isclose(p3[0, 0], fx, rtol=1e-6):
-        raise ValueError(f"{path}: P2 and P3 have different focal lengths ({fx} vs {p3[0, 0]}): not rectified")
-    b = float((p2[0, 3] - p3[0, 3]) / fx)
-    if not b > 0:
-        raise ValueError(f"{path}: stereo baseline from P2/P3 is {b:.4f} m; expected camera 3 right of camera 2")
-    return fx, b
+def baseline_from_calib(calib: Calibration | Mapping[str, np.ndarray] | str | os.PathLike) -> tuple[float, float]:
+    """``(fx, B)`` of the rectified stereo pair (camera 2, camera 3): :attr:`Calibration.baseline`."""
+    return Calibration.of(calib).baseline
 
 
 def disparity_to_depth(disparity: np.ndarray, fx: float, baseline: float) -> np.ndarray:
@@ -62,7 +53,7 @@ def read_disparity_u16(path: str | os.PathLike) -> np.ndarray:
 
 def depth_from_disparity_file(disparity: str | os.PathLike, calib: str | os.PathLike) -> np.ndarray:
     """Depth from a KITTI disparity PNG and the calib file's ``P2``/``P3``."""
-    fx, b = baseline_from_calib(parse_calib(calib), calib)
+    fx, b = Calibration.from_file(calib).baseline
     return disparity_to_depth(read_disparity_u16(disparity), fx, b)
 
 

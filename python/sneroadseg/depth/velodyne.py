@@ -27,12 +27,13 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..calib import parse_calib, require
+from ..calib import Calibration
 from ..io import atomic_path
 
 PathLike = str | os.PathLike
@@ -70,20 +71,9 @@ def write_velodyne(path: PathLike, points: np.ndarray) -> None:
         fh.write(data)
 
 
-def _pad4(m: np.ndarray) -> np.ndarray:
-    """A 3 x 3 or 3 x 4 matrix as 4 x 4 (the devkit's padding)."""
-    out = np.eye(4)
-    out[: m.shape[0], : m.shape[1]] = m
-    return out
-
-
-def velo_to_rect(calib: dict[str, np.ndarray], path: PathLike = "calib") -> np.ndarray:
+def velo_to_rect(calib: Calibration | Mapping[str, np.ndarray] | PathLike) -> np.ndarray:
     """``R0_rect @ Tr_velo_to_cam`` as a 4 x 4 matrix (``R0_rect`` = I when absent)."""
-    tr = np.asarray(require(calib, "Tr_velo_to_cam", path), np.float64)
-    r0 = np.asarray(calib.get("R0_rect", np.eye(3)), np.float64)
-    if tr.shape != (3, 4) or r0.shape != (3, 3):
-        raise ValueError(f"{path}: Tr_velo_to_cam must be 3 x 4 and R0_rect 3 x 3")
-    return _pad4(r0) @ _pad4(tr)
+    return Calibration.of(calib).velo_to_rect
 
 
 @dataclass
@@ -107,15 +97,16 @@ class Projection:
         return np.floor(self.u + 0.5).astype(np.int64)
 
 
-def project_points(points: np.ndarray, calib: dict[str, np.ndarray], shape: tuple[int, int], *,
-                   min_depth: float = 0.1, margin: int = 0, path: PathLike = "calib") -> Projection:
+def project_points(points: np.ndarray, calib: Calibration | Mapping[str, np.ndarray] | PathLike,
+                   shape: tuple[int, int], *, min_depth: float = 0.1, margin: int = 0) -> Projection:
     """Project LiDAR points into camera 2; keep those in front (depth > ``min_depth``) and in the image.
 
     ``margin`` > 0 also keeps points up to that many pixels outside the image
     (the densification uses them to cover the border).
 
-    ``points``: ``N x 3`` or ``N x 4`` (reflectance ignored); ``calib`` needs
-    ``P2`` and ``Tr_velo_to_cam`` (``R0_rect`` defaults to I); ``shape`` is
+    ``points``: ``N x 3`` or ``N x 4`` (reflectance ignored); ``calib`` (a
+    :class:`~sneroadseg.calib.Calibration`, a ``KEY -> matrix`` mapping or a
+    calib file) needs ``P2`` and ``Tr_velo_to_cam`` (``R0_rect`` defaults to I); ``shape`` is
     ``(H, W)``. Points with NaN/inf coordinates are dropped with a
     ``RuntimeWarning`` giving their count. See the module docstring for the
     pixel convention.
@@ -128,21 +119,15 @@ def project_points(points: np.ndarray, calib: dict[str, np.ndarray], shape: tupl
     h, w = _check_shape(shape)
     if not (np.isfinite(min_depth) and min_depth > 0):
         raise ValueError(f"min_depth must be a positive number of metres, got {min_depth}")
-    p2 = np.asarray(require(calib, "P2", path), np.float64)
-    if p2.shape == (12,):  # a flat row-major list, as in the calib file
-        p2 = p2.reshape(3, 4)
-    if p2.shape != (3, 4):
-        raise ValueError(f"{path}: P2 must be 3 x 4, got {p2.shape}")
-    from ..calib import check_focal
-
-    check_focal(p2, path)
+    calib = Calibration.of(calib)
+    _ = calib.intrinsics  # refuses non-positive focal lengths, naming the file
     xyz = pts[:, :3].astype(np.float64)
     finite = np.all(np.isfinite(xyz), axis=1)
     bad = int((~finite).sum())
     if bad:
         warnings.warn(f"{bad} scan points with NaN/inf coordinates dropped", RuntimeWarning, stacklevel=2)
     idx = np.nonzero(finite)[0]
-    cam = p2 @ velo_to_rect(calib, path)          # 3 x 4: LiDAR -> image (homogeneous)
+    cam = calib.P2 @ calib.velo_to_rect          # 3 x 4: LiDAR -> image (homogeneous)
     hom = xyz[idx] @ cam[:, :3].T + cam[:, 3]
     z = hom[:, 2]
     front = z > min_depth
@@ -158,8 +143,8 @@ def project_points(points: np.ndarray, calib: dict[str, np.ndarray], shape: tupl
 def project_file(scan: PathLike, calib: PathLike, shape: tuple[int, int], *, min_depth: float = 0.1,
                  margin: int = 0) -> Projection:
     """:func:`project_points` on a ``.bin`` scan and a KITTI calib file."""
-    return project_points(read_velodyne(scan), parse_calib(calib), shape, min_depth=min_depth, margin=margin,
-                          path=calib)
+    return project_points(read_velodyne(scan), Calibration.from_file(calib), shape, min_depth=min_depth,
+                          margin=margin)
 
 
 def _check_shape(shape) -> tuple[int, int]:

@@ -5,7 +5,7 @@
 ['um_road', 'umm_road', 'urban_road', 'uu_road']
 """
 from .bev import BEV_HEIGHT, BEV_WIDTH, BevLookup, bev_lookup, to_bev
-from .calibration import Calibration
+from ..calib import Calibration
 from .dataset import Frame, KittiRoad
 from .evaluate import evaluate_dir, evaluate_frames
 from .groundtruth import decode_gt, encode_gt, read_confidence, read_gt, write_confidence

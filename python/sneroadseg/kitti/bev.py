@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 
 from .. import _core
-from .calibration import Calibration
+from ..calib import Calibration
 from .reference import BEV_HEIGHT, BEV_WIDTH
 
 __all__ = ["BEV_HEIGHT", "BEV_WIDTH", "BevLookup", "bev_lookup", "to_bev"]

@@ -28,7 +28,7 @@ import numpy as np
 from .. import _core
 from ..io import read_rgb
 from .bev import BEV_HEIGHT, BEV_WIDTH
-from .calibration import Calibration
+from ..calib import Calibration
 from .dataset import Frame, KittiRoad
 from .groundtruth import colour_error, read_confidence
 from .metrics import Accumulator, Metrics

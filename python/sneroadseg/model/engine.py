@@ -117,8 +117,8 @@ class TorchRunner:
         return self.model.predict(rgb, normals).float().cpu().contiguous()
 
 
-def ort_session(path: str | os.PathLike | bytes, threads: int | None = None, optimization: str = "all"):
-    """An onnxruntime CPU session: ``optimization`` none|basic|extended|all, ``threads`` intra-op (default: torch's)."""
+def ort_session(path: str | os.PathLike | bytes, num_threads: int | None = None, optimization: str = "all"):
+    """An onnxruntime CPU session: ``optimization`` none|basic|extended|all, ``num_threads`` intra-op (default: torch's)."""
     ort = import_onnxruntime()
     levels = {"none": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
               "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
@@ -128,7 +128,7 @@ def ort_session(path: str | os.PathLike | bytes, threads: int | None = None, opt
         raise ValueError(f"optimization must be one of {', '.join(levels)}, got {optimization!r}")
     so = ort.SessionOptions()
     so.graph_optimization_level = levels[optimization]
-    so.intra_op_num_threads = int(threads or torch.get_num_threads())
+    so.intra_op_num_threads = int(num_threads or torch.get_num_threads())
     so.inter_op_num_threads = 1
     so.log_severity_level = 3  # errors only: no per-node layout notices on stderr
     model = path if isinstance(path, bytes) else os.fspath(path)
@@ -140,8 +140,8 @@ class OnnxRuntimeRunner:
 
     engine = "onnxruntime"
 
-    def __init__(self, model: str | os.PathLike | bytes, threads: int | None = None) -> None:
-        self.session = ort_session(model, threads)
+    def __init__(self, model: str | os.PathLike | bytes, num_threads: int | None = None) -> None:
+        self.session = ort_session(model, num_threads)
 
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
         feeds = {"rgb": np.ascontiguousarray(rgb.detach().cpu().numpy(), np.float32),
@@ -240,30 +240,30 @@ class Predictor:
 
     def __init__(self, model: RoadSegPlus, engine: str, size: tuple[int, int] | None, device: torch.device,
                  checkpoint: str | os.PathLike | None = None, checkpoint_bytes: bytes | None = None,
-                 threads: int | None = None) -> None:
+                 num_threads: int | None = None) -> None:
         self.model, self.engine, self.size, self.levels = model, engine, size, model.levels
         self.onnx_path: Path | None = None
         self.exported = False
-        self._source = (checkpoint, checkpoint_bytes, threads) if engine == "onnxruntime" else None
+        self._source = (checkpoint, checkpoint_bytes, num_threads) if engine == "onnxruntime" else None
         self.runner = TorchRunner(model, device) if engine == "torch" else None
 
     def prepare(self) -> "Predictor":
         """Find or export the ONNX model and open its session (onnxruntime; nothing for torch)."""
         if self.runner is not None:
             return self
-        checkpoint, data, threads = self._source
+        checkpoint, data, num_threads = self._source
         export_size = self.size or (1248, 384)
         key = cache_key(data, self.levels, export_size)
         path = cache_path(checkpoint, key, self.levels, export_size)
         if path.is_file():
             try:
-                self.runner, self.onnx_path = OnnxRuntimeRunner(path, threads), path
+                self.runner, self.onnx_path = OnnxRuntimeRunner(path, num_threads), path
                 self._source = None
                 return self
             except Exception:  # a truncated or foreign file under the cache name: export again
                 pass
         self.onnx_path, blob = write_cached_onnx(checkpoint, key, self.model, self.levels, export_size)
-        self.runner, self.exported, self._source = OnnxRuntimeRunner(blob, threads), True, None
+        self.runner, self.exported, self._source = OnnxRuntimeRunner(blob, num_threads), True, None
         return self
 
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
@@ -302,13 +302,13 @@ def _load_checkpoint_bytes(checkpoint: str | os.PathLike) -> tuple[bytes, dict]:
 
 def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, device: str | torch.device = "cpu",
                    engine: str = "auto", size: tuple[int, int] | None = None,
-                   threads: int | None = None, prepare: bool = True) -> Predictor:
+                   num_threads: int | None = None, prepare: bool = True) -> Predictor:
     """The ``levels``-level network of ``checkpoint`` behind ``engine`` (see the module docstring).
 
     ``size = (W, H)`` is the input the ONNX model is exported at (default:
     the checkpoint's ``extra["input_size"]``, else 1248 x 384); the exported
     graph keeps height and width dynamic, so other multiples of 32 also run.
-    ``threads``: onnxruntime's intra-op threads (default: torch's).
+    ``num_threads``: onnxruntime's intra-op threads (default: torch's).
     ``prepare=False`` leaves the ONNX export and session to the first call.
     """
     from ..data import check_size
@@ -326,7 +326,7 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
     else:
         ck_size = (ckpt.get("extra") or {}).get("input_size")
         size = check_size(ck_size, f"{checkpoint}: input_size") if ck_size is not None else None
-    predictor = Predictor(model, engine, size, device, checkpoint, data, threads)
+    predictor = Predictor(model, engine, size, device, checkpoint, data, num_threads)
     from ..normals.choice import NormalChoice
 
     # The estimator the network was trained on (an older checkpoint: SNE+).

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._inputs import KERNELS, MAX_RADIUS, METHODS, as_depth, as_intrinsics, check_options
+from ._inputs import KERNELS, MAX_RADIUS, METHODS, as_depth, as_intrinsics, check_options, renamed_threads
 from .choice import NormalChoice
 from .metrics import angular_error, angular_error_map
 from .normal_gt import read_normal_gt
@@ -34,7 +34,8 @@ __all__ = [
 
 
 def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central", radius: int = 1,
-                     *, depth_scale: float | None = None, threads: int | None = None) -> np.ndarray:
+                     *, depth_scale: float | None = None, num_threads: int | None = None,
+                     **deprecated) -> np.ndarray:
     """Unit surface normals of a depth image, ``H x W x 3`` float32.
 
     Args:
@@ -45,7 +46,8 @@ def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central"
         method: one of :data:`METHODS`.
         kernel: inverse-depth gradient kernel, one of :data:`KERNELS`.
         radius: neighbour window radius (1 = the paper's 8 neighbours).
-        threads: OpenMP threads (None or 0 = OpenMP's default).
+        num_threads: threads (None or 0 = the default). ``threads=`` is the
+            older spelling, still accepted with a DeprecationWarning.
 
     Returns:
         Normals facing the camera (``n . q <= 0``), ``(0, 0, 0)`` where invalid.
@@ -57,7 +59,7 @@ def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central"
     """
     from .. import _core
 
-    num_threads = check_options(method, kernel, radius, threads)
+    num_threads = check_options(method, kernel, radius, renamed_threads(num_threads, deprecated))
     z = as_depth(depth, depth_scale)
     fx, fy, u0, v0 = as_intrinsics(K)
     return _core.estimate_normals(z, (fx, fy, u0, v0), method, kernel, int(radius), num_threads)

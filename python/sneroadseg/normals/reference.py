@@ -391,9 +391,9 @@ def _inverse_depth_fit(z: np.ndarray, radius: int, fx, fy, u0, v0) -> np.ndarray
     return (np.where(ok[..., None], n, 0.0).astype(np.float32) + np.float32(0.0))
 
 def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central", radius: int = 1,
-                     *, depth_scale: float | None = None, threads: int | None = None) -> np.ndarray:
-    """NumPy twin of :func:`sneroadseg.normals.estimate_normals` (``threads`` is ignored)."""
-    check_options(method, kernel, radius, threads)
+                     *, depth_scale: float | None = None, num_threads: int | None = None) -> np.ndarray:
+    """NumPy twin of :func:`sneroadseg.normals.estimate_normals` (``num_threads`` is ignored)."""
+    check_options(method, kernel, radius, num_threads)
     z = as_depth(depth, depth_scale)
     fx, fy, u0, v0 = as_intrinsics(K)
     if method == "inverse_depth_fit":

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..calib import write_calib
+from ..calib import Calibration
 from ..io import DEPTH_U16_SCALE, TEMP_MARK, _disk_full, _umask, atomic_path, write_depth_u16, write_png
 from .noise import apply_depth_noise
 from .render import render
@@ -94,7 +94,7 @@ def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lid
         with atomic_path(split_dir / "velodyne" / f"{name}.bin") as tmp:
             np.asarray(points, "<f4").tofile(tmp)
         calib["Tr_velo_to_cam"] = np.asarray(tr_velo_to_cam, np.float64)
-    write_calib(split_dir / "calib" / f"{name}.txt", calib)
+    Calibration.from_entries(calib).write(split_dir / "calib" / f"{name}.txt")
     _write_npy(split_dir / "normal_gt" / f"{name}.npy", frame.normals)
     meta = dict(frame.meta, name=name, index=index, seed=[seed, index])
     _write_text(split_dir / "meta" / f"{name}.json", _json(meta))
