@@ -419,7 +419,7 @@ class RoadDataset(torch.utils.data.Dataset):
             return self._memory[i]
         nat = self.load_native(i)
         w, h = self.size
-        rgb = torch.tensor(nat["rgb"]).permute(2, 0, 1).float().div_(255.0)  # copies: PIL arrays are read-only
+        rgb = torch.tensor(nat["rgb"]).permute(2, 0, 1).float().div_(255.0)  # copies
         normals = torch.tensor(nat["normals"]).permute(2, 0, 1).contiguous()
         hh, ww = nat["rgb"].shape[:2]
         road = torch.zeros(hh, ww, dtype=torch.bool) if nat["road"] is None else torch.tensor(nat["road"])

@@ -1,14 +1,18 @@
-"""``sneroadseg depth``: dense ``depth_u16`` maps from Velodyne scans or stereo disparity.
+"""``sneroadseg depth``: dense ``depth_u16`` maps from Velodyne scans, stereo disparity or a stereo pair.
 
     sneroadseg depth --velodyne SCAN.bin --calib CALIB.txt -o depth_u16.png [--method linear|nearest]
     sneroadseg depth --disparity DISP.png --calib CALIB.txt -o depth_u16.png
+    sneroadseg depth --stereo LEFT.png RIGHT.png --calib CALIB.txt -o depth_u16.png [--num-disparities N]
     sneroadseg depth --kitti ROOT [--split training] [--method linear|nearest] [--overwrite]
 
 The image size of a scan comes from --size W H, or --image, or the frame's
 ``image_2/<name>.png`` beside the scan's ``velodyne/`` folder. The folder
 form fills ``<split>/depth_u16/<name>.png`` for every ``<split>/velodyne/<name>.bin``
 (existing maps are kept unless --overwrite). Depth beyond 65.535 m saturates
-at 65535, as in the SNE-RoadSeg maps; 0 means no depth.
+at 65535, as in the SNE-RoadSeg maps; 0 means no depth. A stereo pair
+(camera 2 left, camera 3 right, rectified, baseline from P2/P3) is matched by
+OpenCV's semi-global matching with a left-right consistency check; pixels
+without a consistent match get 0 (docs/depth.md).
 """
 from __future__ import annotations
 
@@ -30,8 +34,10 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--velodyne", metavar="SCAN.bin", help="one KITTI Velodyne scan")
     src.add_argument("--disparity", metavar="DISP.png", help="one KITTI 16-bit disparity PNG (value / 256)")
+    src.add_argument("--stereo", nargs=2, metavar=("LEFT.png", "RIGHT.png"),
+                     help="a rectified stereo pair (camera 2, camera 3)")
     src.add_argument("--kitti", metavar="ROOT", help="KITTI root: every <split>/velodyne/*.bin")
-    p.add_argument("--calib", help="calib file (P2, R0_rect, Tr_velo_to_cam; P3 for disparity)")
+    p.add_argument("--calib", help="calib file (P2, R0_rect, Tr_velo_to_cam; P3 for disparity and stereo)")
     p.add_argument("-o", "--out", help="output depth_u16 PNG (single-file forms)")
     p.add_argument("--split", default="training", help="split of the folder form (default: training)")
     p.add_argument("--method", choices=("linear", "nearest"), default="linear",
@@ -42,6 +48,8 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
                    help="drop triangles with an edge longer than PX pixels (default: keep all)")
     p.add_argument("--no-top-clip", action="store_true",
                    help="keep hull-interpolated depth above the topmost scan points (griddata's coverage)")
+    p.add_argument("--num-disparities", type=int, default=None, metavar="N",
+                   help="stereo search range in pixels, a multiple of 16 (default: 128 at KITTI's width, scaled)")
     p.add_argument("--threads", type=int, default=0, help="threads (default: OpenMP's)")
     p.add_argument("--overwrite", action="store_true", help="folder form: replace existing maps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -90,17 +98,27 @@ def _write(out: Path, depth: np.ndarray) -> None:
 
 def _single(args) -> int:
     if not args.calib:
-        raise CLIError("--calib is required with --velodyne and --disparity")
+        raise CLIError("--calib is required with --velodyne, --disparity and --stereo")
     if not args.out:
-        raise CLIError("-o/--out is required with --velodyne and --disparity")
+        raise CLIError("-o/--out is required with --velodyne, --disparity and --stereo")
     out, calib = Path(args.out), Path(args.calib)
     if out.suffix.lower() != ".png":
         raise CLIError(f"-o {out}: give a .png file")
     from ._paths import check_output
 
+    stereo = args.stereo or (None, None)
     check_output(out, "-o", inputs=[("--velodyne", args.velodyne), ("--disparity", args.disparity),
+                                    ("--stereo", stereo[0]), ("--stereo", stereo[1]),
                                     ("--calib", args.calib), ("--image", args.image)])
-    if args.disparity:
+    if args.stereo:
+        from ..depth import StereoParams, depth_from_stereo_files
+
+        try:
+            params = StereoParams(num_disparities=args.num_disparities)
+        except ValueError as exc:
+            raise CLIError(f"--num-disparities: {exc}") from None
+        depth = depth_from_stereo_files(Path(stereo[0]), Path(stereo[1]), calib, params)
+    elif args.disparity:
         from ..depth import depth_from_disparity_file
 
         depth = depth_from_disparity_file(Path(args.disparity), calib)
@@ -152,6 +170,10 @@ def run(args: argparse.Namespace) -> int:
     check_threads(args.threads, "--threads")
     if args.kitti:
         return _folder(args)
-    if args.disparity and (args.max_edge is not None or args.no_top_clip):
-        raise CLIError("--max-edge and --no-top-clip apply to scans, not to disparity")
+    if (args.disparity or args.stereo) and (args.max_edge is not None or args.no_top_clip):
+        raise CLIError("--max-edge and --no-top-clip apply to scans, not to disparity or stereo")
+    if args.num_disparities is not None and not args.stereo:
+        raise CLIError("--num-disparities applies to --stereo only")
+    if args.stereo and (args.size or args.image):
+        raise CLIError("--size and --image apply to scans; a stereo pair has its own size")
     return _single(args)

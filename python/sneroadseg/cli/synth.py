@@ -1,9 +1,10 @@
 """``sneroadseg synth``: render a synthetic RGB-D road scene set in the KITTI road layout.
 
-    sneroadseg synth --out DIR --count N --seed S [--size WxH] [--depth-noise stereo] [--workers K] [--lidar]
+    sneroadseg synth --out DIR --count N --seed S [--size WxH] [--depth-noise stereo] [--workers K] [--lidar] [--stereo]
 
 Writes DIR/<split>/{image_2, depth_u16, gt_image_2, calib, normal_gt, meta}
-and DIR/<split>/scenes.json; the same seed gives the same files.
+and DIR/<split>/scenes.json (--stereo: also image_3, the right camera of a
+0.54 m rig); the same seed gives the same files.
 """
 from __future__ import annotations
 
@@ -37,6 +38,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--split", default="training", help="split folder name (default training)")
     p.add_argument("--workers", type=int, default=1, help="render in this many processes")
     p.add_argument("--lidar", action="store_true", help="also simulate a LiDAR scan per frame (velodyne/)")
+    p.add_argument("--stereo", action="store_true",
+                   help="also render the right camera (image_3, 0.54 m to the right, as P3 says)")
     p.add_argument("--no-obstacles", action="store_true", help="no vehicles, pedestrians, poles or trees")
     p.add_argument("--clear", action="store_true", help="no haze or fog")
     p.add_argument("--overwrite", action="store_true", help="replace an existing scene set in OUT/SPLIT")
@@ -63,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_output(args.out, "--out", kind="dir")
     names = write_dataset(args.out, args.count, args.seed, config, split=args.split, lidar=args.lidar,
+                          stereo=args.stereo,
                           progress=not args.quiet, workers=args.workers, overwrite=args.overwrite)
     print(f"wrote {len(names)} frames to {args.out}/{args.split}")
     return 0

@@ -11,7 +11,7 @@ freespace label; sets are written in the KITTI road layout.
 """
 from .noise import apply_depth_noise
 from .raycast import Hits
-from .render import Frame, calib_of, pixel_rays, render
+from .render import STEREO_BASELINE, Frame, calib_of, pixel_rays, render, render_right
 from .scene import DEPTH_NOISE_MODELS, Scene, SceneConfig, sample_scene
 
 
@@ -22,4 +22,4 @@ def write_dataset(*args, **kwargs):
 
 
 __all__ = ["SceneConfig", "Scene", "sample_scene", "render", "Frame", "Hits", "apply_depth_noise",
-           "write_dataset", "pixel_rays", "calib_of", "DEPTH_NOISE_MODELS"]
+           "write_dataset", "pixel_rays", "calib_of", "DEPTH_NOISE_MODELS", "render_right", "STEREO_BASELINE"]

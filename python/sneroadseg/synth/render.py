@@ -9,6 +9,11 @@ projecting ``depth`` with ``K`` (surface_normals.md) lands on the surface hit.
 >>> f = render(sample_scene(0, SceneConfig(size=(104, 32))))
 >>> f.rgb.shape, f.depth.dtype, bool(f.freespace.any())
 ((32, 104, 3), dtype('float32'), True)
+
+A stereo rig as KITTI's: camera 3 sits :data:`STEREO_BASELINE` to the right
+of camera 2 (the rendered frame), same intrinsics and orientation (a
+rectified pair); :func:`render_right` renders its image of the same scene,
+so a left pixel's disparity is exactly ``fx * B / depth``.
 """
 from __future__ import annotations
 
@@ -19,6 +24,9 @@ import numpy as np
 from .scene import Scene
 from .shading import shade, to_srgb8
 from .textures import albedo
+
+#: Baseline of the synthetic stereo rig (m): KITTI's colour cameras 2 and 3 sit about 0.54 m apart.
+STEREO_BASELINE = 0.54
 
 
 @dataclass
@@ -32,7 +40,7 @@ class Frame:
     valid: np.ndarray      # bool, pixels that see a surface
     material: np.ndarray   # int8 material ids (see synth.geometry)
     K: np.ndarray          # 3 x 3 float64
-    calib: dict            # P2 (3x4), R0_rect (3x3), Tr_cam_to_road (3x4)
+    calib: dict            # P2, P3 (3x4), R0_rect (3x3), Tr_cam_to_road (3x4)
     meta: dict
 
 
@@ -49,9 +57,28 @@ def pixel_rays(K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def calib_of(scene: Scene) -> dict[str, np.ndarray]:
-    """KITTI calib matrices: ``P2 = [K | 0]``, ``R0_rect = I``, ``Tr_cam_to_road = [R | T]``."""
-    return {"P2": np.hstack([scene.K, np.zeros((3, 1))]), "R0_rect": np.eye(3),
-            "Tr_cam_to_road": scene.tr_cam_to_road}
+    """KITTI calib matrices: ``P2 = [K | 0]``, ``P3 = K [I | -B e_x]``, ``R0_rect = I``, ``Tr_cam_to_road = [R | T]``.
+
+    ``P3[0, 3] = -fx B``: camera 3 is :data:`STEREO_BASELINE` to the right (as in KITTI's files).
+    """
+    return {"P2": np.hstack([scene.K, np.zeros((3, 1))]),
+            "P3": scene.K @ np.hstack([np.eye(3), [[-STEREO_BASELINE], [0.0], [0.0]]]),
+            "R0_rect": np.eye(3), "Tr_cam_to_road": scene.tr_cam_to_road}
+
+
+def _image(scene: Scene, origin: np.ndarray, noise_seed) -> tuple[np.ndarray, np.ndarray, object]:
+    """``(rgb, rays, hits)`` of the camera at ``origin`` (camera-2 frame, same orientation and K)."""
+    w, h = scene.config.size
+    d = pixel_rays(scene.K, (w, h))
+    hits = scene.cast(origin, d)
+    idx = np.nonzero(hits.hit)[0]
+    alb = np.zeros((len(d), 3), np.float32)
+    if idx.size:
+        alb[idx] = albedo(hits.local_point[idx], hits.material[idx], hits.tint[idx], scene)
+    radiance = shade(scene, hits, d, alb)
+    rng = np.random.default_rng(noise_seed)
+    radiance += rng.standard_normal(radiance.shape, np.float32) * np.float32(0.004)
+    return to_srgb8(radiance).reshape(h, w, 3), d, hits
 
 
 def render(scene: Scene) -> Frame:
@@ -63,17 +90,8 @@ def render(scene: Scene) -> Frame:
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a synth.Scene, got {type(scene).__name__}")
     w, h = scene.config.size
-    d = pixel_rays(scene.K, (w, h))
-    hits = scene.cast(np.zeros(3), d)
+    rgb, d, hits = _image(scene, np.zeros(3), scene.looks["sensor_seed"])
     valid = hits.hit
-    idx = np.nonzero(valid)[0]
-    alb = np.zeros((len(d), 3), np.float32)
-    if idx.size:
-        alb[idx] = albedo(hits.local_point[idx], hits.material[idx], hits.tint[idx], scene)
-    radiance = shade(scene, hits, d, alb)
-    rng = np.random.default_rng(scene.looks["sensor_seed"])
-    radiance += rng.standard_normal(radiance.shape, np.float32) * np.float32(0.004)
-    rgb = to_srgb8(radiance).reshape(h, w, 3)
     depth = np.where(valid, hits.point[:, 2], 0.0).astype(np.float32).reshape(h, w)
     normals = hits.normal.astype(np.float32).reshape(h, w, 3)
     material = hits.material.reshape(h, w)
@@ -85,4 +103,21 @@ def render(scene: Scene) -> Frame:
                  calib=calib_of(scene), meta=meta)
 
 
-__all__ = ["Frame", "render", "pixel_rays", "calib_of"]
+def render_right(scene: Scene) -> np.ndarray:
+    """The image (``H x W x 3`` uint8) of the right camera of the stereo rig (camera 3).
+
+    Same scene, light and sensor model as :func:`render`, the camera moved
+    :data:`STEREO_BASELINE` along +x; its sensor noise is drawn independently
+    (from the scene's seed).
+
+    >>> from sneroadseg.synth import SceneConfig, sample_scene
+    >>> render_right(sample_scene(0, SceneConfig(size=(104, 32)))).shape
+    (32, 104, 3)
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a synth.Scene, got {type(scene).__name__}")
+    rgb, _, _ = _image(scene, np.array([STEREO_BASELINE, 0.0, 0.0]), [scene.looks["sensor_seed"], 3])
+    return rgb
+
+
+__all__ = ["Frame", "render", "render_right", "pixel_rays", "calib_of", "STEREO_BASELINE"]

@@ -1,9 +1,10 @@
 """Write a rendered scene set in the KITTI road layout.
 
     <out>/<split>/image_2/<cat>_<id>.png          8-bit RGB
+    <out>/<split>/image_3/<cat>_<id>.png          with stereo=True: the right camera's image
     <out>/<split>/depth_u16/<cat>_<id>.png        measured depth, mm (0 = none)
     <out>/<split>/gt_image_2/<cat>_road_<id>.png  magenta road, red everything else
-    <out>/<split>/calib/<cat>_<id>.txt            P2, R0_rect, Tr_cam_to_road (+ Tr_velo_to_cam)
+    <out>/<split>/calib/<cat>_<id>.txt            P2, P3, R0_rect, Tr_cam_to_road (+ Tr_velo_to_cam)
     <out>/<split>/normal_gt/<cat>_<id>.npy        exact normals, H x W x 3 float32
     <out>/<split>/meta/<cat>_<id>.json            the scene's description
     <out>/<split>/velodyne/<cat>_<id>.bin         with lidar=True: N x 4 float32 scan
@@ -37,7 +38,7 @@ from tqdm import tqdm
 from ..calib import Calibration
 from ..io import DEPTH_U16_SCALE, TEMP_MARK, _disk_full, _umask, atomic_path, write_depth_u16, write_png
 from .noise import apply_depth_noise
-from .render import render
+from .render import render, render_right
 from .scene import SceneConfig, sample_scene
 
 #: depth_u16 cannot hold more than 65.535 m; farther surfaces are written as "no depth".
@@ -71,7 +72,8 @@ def encode_gt(road: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return kitti_encode(road, valid)
 
 
-def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lidar: bool = False) -> dict:
+def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lidar: bool = False,
+                stereo: bool = False) -> dict:
     """Render and write frame ``index`` of the set; returns its meta (with ``name``)."""
     scene = sample_scene((seed, index), config)
     frame = render(scene)
@@ -81,6 +83,8 @@ def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lid
                                  hole_fraction=config.hole_fraction, max_range=config.max_range)
     measured[measured > U16_MAX_DEPTH] = 0.0
     write_png(split_dir / "image_2" / f"{name}.png", frame.rgb)
+    if stereo:
+        write_png(split_dir / "image_3" / f"{name}.png", render_right(scene))
     write_depth_u16(split_dir / "depth_u16" / f"{name}.png", measured)
     # Every pixel is evaluated: freespace is road, the rest (sky included) is not.
     gt = encode_gt(frame.freespace, np.ones_like(frame.freespace))
@@ -106,11 +110,13 @@ def _work(args):
 
 
 def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: SceneConfig | None = None, *,
-                  split: str = "training", lidar: bool = False, progress: bool = True,
+                  split: str = "training", lidar: bool = False, stereo: bool = False, progress: bool = True,
                   workers: int = 1, overwrite: bool = False) -> list[str]:
     """Render ``count`` scenes into ``out_dir/split`` (see the module docstring); returns the frame names.
 
     ``workers > 1`` renders in that many processes; the files are the same.
+    ``stereo`` also renders the right camera (``image_3``, baseline
+    :data:`sneroadseg.synth.render.STEREO_BASELINE`, as ``P3`` says).
 
     The set is written into a hidden sibling folder and renamed to
     ``out_dir/split`` only when complete, so a reader never sees a partial
@@ -147,7 +153,7 @@ def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: Sce
         raise _disk_full(exc, final_dir) from None
     try:
         os.chmod(split_dir, 0o777 & ~_umask())  # mkdtemp makes 0700; the set gets the usual mode
-        metas = _render_all(split_dir, count, seed, config, lidar, progress, workers)
+        metas = _render_all(split_dir, count, seed, config, lidar, progress, workers, stereo)
         summary = {"config": asdict(config), "seed": int(seed), "count": int(count), "frames": metas}
         _write_text(split_dir / "scenes.json", _json(summary))
         _move_into_place(split_dir, final_dir)
@@ -178,10 +184,10 @@ def _move_into_place(new: Path, final: Path) -> None:
 
 
 def _render_all(split_dir: Path, count: int, seed: int, config: SceneConfig, lidar: bool, progress: bool,
-                workers: int) -> list[dict]:
-    for sub in SUBDIRS:
+                workers: int, stereo: bool = False) -> list[dict]:
+    for sub in SUBDIRS + (("image_3",) if stereo else ()):
         (split_dir / sub).mkdir(parents=True, exist_ok=True)
-    jobs = [(split_dir, i, int(seed), config, lidar) for i in range(int(count))]
+    jobs = [(split_dir, i, int(seed), config, lidar, stereo) for i in range(int(count))]
     bar = tqdm(total=len(jobs), desc="synth", unit="frame",
                disable=not progress or not sys.stderr.isatty())
     metas = []
