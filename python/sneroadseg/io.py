@@ -215,7 +215,11 @@ def _decode(path: PathLike, refuse=None) -> tuple[np.ndarray, int, int]:
             raise ValueError(f"{path}: {size} bytes is far more than a {w} x {h} PNG can need")
         fh.seek(0)
         data = fh.read()
-    _check_chunks(path, data)
+    try:
+        _check_chunks(path, data)
+    except ValueError:
+        check_png(path)  # missing rows are named as such ("truncated PNG ... (5 of 10 rows)")
+        raise
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         check_png(path)  # the exact message for image data with missing rows
