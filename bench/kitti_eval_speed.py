@@ -5,7 +5,7 @@ predictions made from the ground truth (box-blurred, 8-bit), and prints time
 per frame and the ratio, side by side in one run:
 
 * "in memory": ground truth and predictions already decoded (the kernels only);
-* "with PNG decoding": every frame read from its PNG files (Pillow);
+* "with PNG decoding": every frame read from its PNG files (``sneroadseg.io``: OpenCV);
 * the whole ``sneroadseg evaluate`` command (a fresh interpreter, files in, table out).
 
     PYTHONPATH=python .venv/bin/python bench/kitti_eval_speed.py [--repeats 3]

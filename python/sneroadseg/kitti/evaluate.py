@@ -1,7 +1,7 @@
 """Evaluate confidence maps against KITTI road ground truth, per category.
 
 Each frame is read (PNG decoding dominates the cost, so frames are decoded
-in a thread pool: Pillow and the C++ kernels release the GIL), optionally
+in a thread pool: OpenCV's decoder and the C++ kernels release the GIL), optionally
 transformed to BEV, and reduced to its threshold counts; the counts are pooled
 per category and into ``urban_road``.
 
