@@ -69,7 +69,7 @@ def test_sample_shapes_labels_and_normals(root: Path) -> None:
     # sky has no depth: its normals are 0, not NaN
     assert torch.isfinite(s["normals"]).all() and (s["normals"][:, :8] == 0).all()
     nat = ds.load_native(0)
-    assert nat["rgb"].shape == (48, 128, 3) and nat["road"].shape == (48, 128)
+    assert nat.rgb.shape == (48, 128, 3) and nat.road.shape == (48, 128)
 
 
 def test_default_size_is_the_first_frame_rounded_to_32(root: Path) -> None:
@@ -139,7 +139,7 @@ def test_split_is_deterministic_disjoint_stratified_and_order_free() -> None:
 
 def test_frames_subset_and_gt_names(root: Path) -> None:
     ds = RoadDataset(root, size=(64, 32), frames=["uu_000001"])
-    assert ds.names == ["uu_000001"] and ds.frames[0].gt_name == "uu_road_000001.png"
+    assert ds.names == ["uu_000001"] and ds.frames[0].gt_file == "uu_road_000001.png"
     with pytest.raises(ValueError, match="unknown frames"):
         RoadDataset(root, frames=["um_999999"])
 
@@ -210,10 +210,10 @@ def test_real_kitti_rgbd_frames(kitti_root: Path) -> None:
     for i, name in enumerate(names):
         nat = ds.load_native(i)
         road, valid = read_gt(kitti_root / f"training/gt_image_2/uu_road_{name[3:]}.png")
-        assert (nat["road"] == road).all() and (nat["valid"] == valid).all()
-        n = nat["normals"]
+        assert (nat.road == road).all() and (nat.valid == valid).all()
+        n = nat.normals
         norm = np.linalg.norm(n, axis=2)
-        has = nat["depth"] > 0
+        has = nat.depth > 0
         assert np.isfinite(n).all() and np.allclose(norm[has & (norm > 0)], 1, atol=1e-4)
         # the road faces up: most road pixels with depth have a normal with y < -0.8
         on_road = road & valid & has & (norm > 0)

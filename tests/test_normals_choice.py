@@ -54,11 +54,11 @@ def test_dataset_uses_the_choice_and_caches_each_apart(data, tmp_path):
     sne = RoadDataset(data, size=INPUT, cache_dir=tmp_path)
     fit = RoadDataset(data, size=INPUT, cache_dir=tmp_path, normals=FIT)
     a, b = sne.load_native(0), fit.load_native(0)
-    assert np.array_equal(a["normals"], estimate_normals(a["depth"], a["K"]))
-    assert np.array_equal(b["normals"], estimate_normals(b["depth"], b["K"], FIT.method, radius=FIT.radius))
-    assert not np.array_equal(a["normals"], b["normals"])
-    assert len(list(tmp_path.glob(f"{a['frame'].name}.*.npy"))) == 2     # one cache entry per choice
-    assert np.array_equal(fit.load_native(0)["normals"], b["normals"])  # served from the cache
+    assert np.array_equal(a.normals, estimate_normals(a.depth, a.K))
+    assert np.array_equal(b.normals, estimate_normals(b.depth, b.K, FIT.method, radius=FIT.radius))
+    assert not np.array_equal(a.normals, b.normals)
+    assert len(list(tmp_path.glob(f"{a.frame.name}.*.npy"))) == 2     # one cache entry per choice
+    assert np.array_equal(fit.load_native(0).normals, b.normals)  # served from the cache
 
 
 def test_training_records_the_choice_and_resume_checks_it(data, tmp_path):

@@ -12,7 +12,8 @@ from sneroadseg.cli import main
 from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
-from sneroadseg.predict import FN_COLOUR, FP_COLOUR, TP_COLOUR, overlay, upsample_prob
+from sneroadseg.model.inference import upsample_prob
+from sneroadseg.predict import FN_COLOUR, FP_COLOUR, TP_COLOUR, overlay
 
 NATIVE = (100, 40)    # deliberately not a multiple of 32: predict must resize and upsample back
 INPUT = (96, 32)

@@ -12,7 +12,8 @@ import torch.nn.functional as F
 from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import load_checkpoint, model_from_checkpoint
-from sneroadseg.train import (TrainConfig, deep_supervision_loss, level_probabilities, train,
+from sneroadseg.model.inference import level_probabilities
+from sneroadseg.train import (TrainConfig, deep_supervision_loss, train,
                               validate)
 from sneroadseg.data import RoadDataset
 

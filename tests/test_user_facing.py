@@ -101,8 +101,10 @@ def _fake_evaluation(levels: int = 5) -> dict:
     acc = Accumulator()
     acc.add(conf, road, valid)
     m = acc.result()
-    nat = {"rgb": np.full((h, w, 3), 90, np.uint8), "normals": np.dstack([np.zeros((h, w, 2)), -np.ones((h, w))]),
-           "road": road, "valid": valid}
+    from sneroadseg.data import NativeSample
+
+    nat = NativeSample(frame=None, rgb=np.full((h, w, 3), 90, np.uint8), depth=np.ones((h, w), np.float32),
+                       K=np.eye(3), normals=np.dstack([np.zeros((h, w, 2)), -np.ones((h, w))]), road=road, valid=valid)
     frames = [{"nat": nat, "confs": [conf] * levels} for _ in range(2)]
     # perspective and BEV MaxF per level like a demo run's (BEV well below perspective)
     persp = [m] * levels
@@ -125,7 +127,7 @@ def test_demo_overlays_use_the_maxf_threshold_and_say_so(tmp_path: Path) -> None
     assert f"p >= {m.threshold_index / 255:.2f} (the MaxF threshold)" in title
     drawn = figs["overlays.png"].axes[0].get_images()[0].get_array()
     nat = ev["frames"][0]["nat"]
-    assert np.array_equal(np.asarray(drawn), overlay(nat["rgb"], conf >= m.threshold_index, nat["road"], nat["valid"]))
+    assert np.array_equal(np.asarray(drawn), overlay(nat.rgb, conf >= m.threshold_index, nat.road, nat.valid))
     figs = figures(tmp_path, ev, [0.01] * 5, 2, 3, overlay_threshold=0.5)
     assert "p >= 0.50" in figs["overlays.png"].axes[0].get_title()
 

@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from PIL import Image
 
 from . import io as sio
+from .kitti.dataset import Frame
 from .normals.choice import DEFAULT as DEFAULT_NORMALS
 from .normals.choice import NormalChoice
 
@@ -118,41 +119,23 @@ def split_frames(names: Sequence[str], val_fraction: float, seed: int = 0) -> tu
 # --------------------------------------------------------------------------- frames
 
 
-@dataclass(frozen=True)
-class FrameFiles:
-    """The files of one frame; ``gt`` is None where there is no ground truth."""
-
-    name: str
-    image: Path
-    depth: Path
-    calib: Path
-    gt: Path | None
-
-    @property
-    def gt_name(self) -> str:
-        """The KITTI ground-truth file name (``um_road_000000.png``), also used for predictions."""
-        if self.gt is not None:
-            return self.gt.name
-        cat, _, fid = self.name.rpartition("_")
-        return f"{cat}_road_{fid}.png" if cat else f"{self.name}_road.png"
-
-
 def list_frames(root: str | os.PathLike, split: str = "training",
-                names: Sequence[str] | None = None, skipped: list[str] | None = None) -> list[FrameFiles]:
-    """The frames of ``root/split`` with their image, depth, calib and ground-truth paths.
+                names: Sequence[str] | None = None, skipped: list[str] | None = None) -> list[Frame]:
+    """The frames of ``root/split`` (:class:`sneroadseg.kitti.Frame`) that RoadSeg+ can read.
 
-    Uses :class:`sneroadseg.kitti.KittiRoad` for the layout and then checks
-    what RoadSeg+ needs beyond it: a depth map and a calib file for every
-    image. Raises ``ValueError`` for an empty root and ``FileNotFoundError``
-    naming the first missing file. With ``names`` only those frames are
-    returned and checked (e.g. the few real KITTI frames that have depth).
+    :class:`sneroadseg.kitti.KittiRoad` finds the files; this checks what
+    RoadSeg+ needs beyond the benchmark's layout: an image, a depth map and a
+    calib file for every frame (ground truth is optional). Raises
+    ``ValueError`` for an empty root and ``FileNotFoundError`` naming the
+    first missing file. With ``names`` only those frames are returned and
+    checked (e.g. the few real KITTI frames that have depth).
 
     With a list as ``skipped``, frames without a depth map are left out and
     their names appended to it instead (a KITTI root where only some frames
     have depth); ``ValueError`` when no frame is left. A missing calib file
     is always an error.
     """
-    from .kitti import KittiRoad  # the KITTI engineer's layout reader
+    from .kitti import KittiRoad
 
     root = Path(root)
     if not (root / split).is_dir():
@@ -160,32 +143,27 @@ def list_frames(root: str | os.PathLike, split: str = "training",
     image_dir = root / split / "image_2"
     if not image_dir.is_dir() or not any(image_dir.glob("*.png")):
         raise ValueError(f"{image_dir}: no images, the data root is empty")
-    frames = KittiRoad(root, split).frames
-    _check_scene_list(root / split, [f.name for f in frames])
+    ds = KittiRoad(root, split)
+    frames = ds.frames
+    _check_scene_list(ds.dir, [f.name for f in frames])
     if names is not None:
-        by_name = {f.name: f for f in frames}
-        unknown = [n for n in names if n not in by_name]
+        unknown = [n for n in names if n not in {f.name for f in frames}]
         if unknown:
-            raise ValueError(f"{root / split}: unknown frames {unknown[:5]}")
+            raise ValueError(f"{ds.dir}: unknown frames {unknown[:5]}")
         if not names:
             raise ValueError("frames is empty: nothing to load")
-        frames = [by_name[n] for n in names]
+        frames = [ds[n] for n in names]
     out = []
     for f in frames:
-        if f.image is None:
-            raise FileNotFoundError(f"{image_dir / (f.name + '.png')}: missing image for frame {f.name}")
-        depth = Path(f.depth) if getattr(f, "depth", None) else root / split / "depth_u16" / f"{f.name}.png"
-        calib = Path(f.calib) if getattr(f, "calib", None) else root / split / "calib" / f"{f.name}.txt"
-        if skipped is not None and not depth.is_file():
-            skipped.append(f.name)
+        for kind in ("image", "depth", "calib"):
+            if getattr(f, kind) is None and not (kind == "depth" and skipped is not None):
+                raise FileNotFoundError(f"{ds.path_of(f, kind)}: missing {kind} file for frame {f.name}")
+        if f.depth is None:
+            skipped.append(f.name)  # type: ignore[union-attr]  # (None only raises above)
             continue
-        for kind, p in (("depth", depth), ("calib", calib)):
-            if not p.is_file():
-                raise FileNotFoundError(f"{p}: missing {kind} file for frame {f.name}")
-        gt = Path(f.gt) if getattr(f, "gt", None) and Path(f.gt).is_file() else None
-        out.append(FrameFiles(f.name, Path(f.image), depth, calib, gt))
+        out.append(f)
     if not out:
-        raise ValueError(f"{root / split}: none of the {len(skipped or [])} frames has a depth map "
+        raise ValueError(f"{ds.dir}: none of the {len(skipped or [])} frames has a depth map "
                          f"(depth_u16/), e.g. {(skipped or ['?'])[0]}")
     return out
 
@@ -234,7 +212,7 @@ def compute_normals(depth: np.ndarray, K: np.ndarray, choice: NormalChoice = DEF
     return choice.compute(depth, K)
 
 
-def frame_normals(frame: FrameFiles, depth: np.ndarray, K: np.ndarray,
+def frame_normals(frame: Frame, depth: np.ndarray, K: np.ndarray,
                   cache_dir: str | os.PathLike | None,
                   choice: NormalChoice = DEFAULT_NORMALS) -> np.ndarray:
     """Normals of a frame, read from or written to ``cache_dir`` when given.
@@ -331,6 +309,67 @@ class Augment:
 # --------------------------------------------------------------------------- dataset
 
 
+@dataclass
+class NativeSample:
+    """One frame decoded at its native resolution (H x W), before any resizing or augmentation."""
+
+    frame: Frame
+    rgb: np.ndarray            # H x W x 3 uint8
+    depth: np.ndarray          # H x W float32 metres, 0 = none
+    K: np.ndarray              # 3 x 3 intrinsics of the image
+    normals: np.ndarray        # H x W x 3 float32, 0 where invalid
+    road: np.ndarray | None    # H x W bool ground-truth road, None without ground truth
+    valid: np.ndarray | None   # H x W bool evaluated pixels
+
+
+def load_frame(frame: Frame, normals: NormalChoice = DEFAULT_NORMALS,
+               cache_dir: str | os.PathLike | None = None) -> NativeSample:
+    """Decode a frame's image, depth and ground truth, and compute (or read cached) normals.
+
+    Each file is read once; ``ValueError`` names the file whose size does
+    not match the image.
+    """
+    from .calib import intrinsics_from_calib
+
+    rgb = sio.read_rgb(frame.image)
+    depth = sio.read_depth_u16(frame.depth)
+    if depth.shape != rgb.shape[:2]:
+        raise ValueError(f"{frame.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but image "
+                         f"{frame.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+    fx, fy, u0, v0 = intrinsics_from_calib(frame.calib)
+    K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
+    n = frame_normals(frame, depth, K, cache_dir, normals)
+    road = valid = None
+    if frame.gt is not None:
+        from .kitti import decode_gt
+
+        gt = sio.read_rgb(frame.gt)
+        if gt.shape != rgb.shape:
+            raise ValueError(f"{frame.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]} but image "
+                             f"{frame.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+        road, valid = decode_gt(gt, name=str(frame.gt))
+        road, valid = np.asarray(road, bool), np.asarray(valid, bool)
+    return NativeSample(frame, rgb, depth, K, n, road, valid)
+
+
+def to_network_sample(nat: NativeSample, size: tuple[int, int], index: int = 0) -> dict:
+    """The network's sample (tensors at ``size`` = (W, H)) of a native one; see the module docstring."""
+    w, h = size
+    rgb = torch.tensor(nat.rgb).permute(2, 0, 1).float().div_(255.0)  # copies: decoded arrays may be read-only
+    normals = torch.tensor(nat.normals).permute(2, 0, 1).contiguous()
+    hh, ww = nat.rgb.shape[:2]
+    road = torch.zeros(hh, ww, dtype=torch.bool) if nat.road is None else torch.tensor(nat.road)
+    valid = torch.zeros(hh, ww, dtype=torch.bool) if nat.valid is None else torch.tensor(nat.valid)
+    return {
+        "rgb": resize_rgb(rgb, w, h),
+        "normals": resize_normals(normals, w, h),
+        "label": resize_mask(road & valid, w, h).long(),
+        "valid": resize_mask(valid, w, h),
+        "index": index,
+        "name": nat.frame.name,
+    }
+
+
 class RoadDataset(torch.utils.data.Dataset):
     """RGB + SNE+ normals + road labels of a KITTI-layout root, at a network input size.
 
@@ -387,54 +426,14 @@ class RoadDataset(torch.utils.data.Dataset):
     def names(self) -> list[str]:
         return [f.name for f in self.frames]
 
-    def load_native(self, i: int) -> dict:
-        """Frame ``i`` at its native resolution as NumPy arrays (no resizing, no augmentation).
-
-        Keys: ``rgb`` (H x W x 3 uint8), ``depth`` (H x W float32 m),
-        ``normals`` (H x W x 3 float32), ``K`` (3 x 3), ``road``/``valid``
-        (H x W bool or None), ``frame`` (:class:`FrameFiles`).
-        """
-        from .calib import intrinsics_from_calib
-
-        f = self.frames[i]
-        rgb = sio.read_rgb(f.image)
-        depth = sio.read_depth_u16(f.depth)
-        if depth.shape != rgb.shape[:2]:
-            raise ValueError(f"{f.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but image "
-                             f"{f.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
-        fx, fy, u0, v0 = intrinsics_from_calib(f.calib)
-        K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
-        normals = frame_normals(f, depth, K, self.cache_dir, self.normals)
-        road = valid = None
-        if f.gt is not None:
-            from .kitti import decode_gt
-
-            gt = sio.read_rgb(f.gt)
-            if gt.shape != rgb.shape:
-                raise ValueError(f"{f.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]} but image "
-                                 f"{f.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
-            road, valid = decode_gt(gt, name=str(f.gt))
-            road, valid = np.asarray(road, bool), np.asarray(valid, bool)
-        return {"rgb": rgb, "depth": depth, "normals": normals, "K": K, "road": road, "valid": valid, "frame": f}
+    def load_native(self, i: int) -> NativeSample:
+        """Frame ``i`` decoded at its native resolution, with its normals (:func:`load_frame`)."""
+        return load_frame(self.frames[i], self.normals, self.cache_dir)
 
     def _base(self, i: int) -> dict:
         if self._memory is not None and i in self._memory:
             return self._memory[i]
-        nat = self.load_native(i)
-        w, h = self.size
-        rgb = torch.tensor(nat["rgb"]).permute(2, 0, 1).float().div_(255.0)  # copies: PIL arrays are read-only
-        normals = torch.tensor(nat["normals"]).permute(2, 0, 1).contiguous()
-        hh, ww = nat["rgb"].shape[:2]
-        road = torch.zeros(hh, ww, dtype=torch.bool) if nat["road"] is None else torch.tensor(nat["road"])
-        valid = torch.zeros(hh, ww, dtype=torch.bool) if nat["valid"] is None else torch.tensor(nat["valid"])
-        sample = {
-            "rgb": resize_rgb(rgb, w, h),
-            "normals": resize_normals(normals, w, h),
-            "label": resize_mask(road & valid, w, h).long(),
-            "valid": resize_mask(valid, w, h),
-            "index": i,
-            "name": nat["frame"].name,
-        }
+        sample = to_network_sample(self.load_native(i), self.size, i)
         if self._memory is not None:
             self._memory[i] = sample
         return sample

@@ -119,10 +119,9 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None) 
     """Per level: perspective and BEV metrics on the validation root, plus what the figures need.
 
     ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+)."""
-    from .data import RoadDataset
-    from .kitti import Accumulator, Calibration, decode_gt, to_bev
-    from .predict import upsample_prob
-    from .train import level_probabilities, to_confidence_u8
+    from .data import RoadDataset, to_network_sample
+    from .kitti import Accumulator, Calibration, to_bev
+    from .model.inference import confidence_map, level_probabilities
 
     ds = RoadDataset(val_root, size=size, normals=normals)
     model.eval()
@@ -130,16 +129,18 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None) 
     bev = [Accumulator() for _ in range(model.levels)]
     keep = []
     for i in range(len(ds)):
-        nat, s = ds.load_native(i), ds[i]
-        h, w = nat["rgb"].shape[:2]
+        nat = ds.load_native(i)  # each frame decoded once, its normals computed once
+        s = to_network_sample(nat, ds.size, i)
+        h, w = nat.rgb.shape[:2]
         probs = level_probabilities(model(s["rgb"][None], s["normals"][None]))
-        calib = Calibration.from_file(nat["frame"].calib)
-        gt_rgb = sio.read_rgb(nat["frame"].gt)
-        bev_road, bev_valid = decode_gt(np.asarray(to_bev(gt_rgb, calib), np.uint8), name=str(nat["frame"].gt))
+        calib = Calibration.from_file(nat.frame.calib)
+        # BEV cells copy one image pixel each, so the BEV of the decoded masks is
+        # the decoded BEV of the colour ground truth (cells outside the image: invalid).
+        bev_road, bev_valid = to_bev(nat.road, calib), to_bev(nat.valid, calib)
         confs = []
         for lv, p in enumerate(probs):
-            conf = to_confidence_u8(upsample_prob(p[0], h, w))
-            persp[lv].add(conf, nat["road"], nat["valid"])
+            conf = confidence_map(p[0], h, w)
+            persp[lv].add(conf, nat.road, nat.valid)
             bev[lv].add(np.asarray(to_bev(conf, calib), np.uint8), bev_road, bev_valid)
             confs.append(conf)
         keep.append({"nat": nat, "confs": confs})
@@ -185,7 +186,7 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
     frames = ev["frames"][:n]
     fig, axes = plt.subplots(len(frames), 2, figsize=(9, 1.6 * len(frames) + 0.4), squeeze=False)
     for row, f in zip(axes, frames):
-        row[0].imshow(f["nat"]["rgb"]), row[1].imshow(np.asarray(normals_to_rgb(f["nat"]["normals"])))
+        row[0].imshow(f["nat"].rgb), row[1].imshow(np.asarray(normals_to_rgb(f["nat"].normals)))
     axes[0][0].set_title("RGB"), axes[0][1].set_title(f"normals ({ev.get('normals', 'sne_plus r=1')})")
     for a in axes.ravel():
         a.axis("off")
@@ -196,7 +197,7 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
     k, how = overlay_threshold_index(overlay_threshold, ev["perspective"][level - 1])
     for a, f in zip(axes[:, 0], frames):
         nat = f["nat"]
-        a.imshow(overlay(nat["rgb"], f["confs"][level - 1] >= k, nat["road"], nat["valid"]))
+        a.imshow(overlay(nat.rgb, f["confs"][level - 1] >= k, nat.road, nat.valid))
         a.axis("off")
     axes[0][0].set_title(f"level {level} at {how}: TP green, FP blue, FN red", fontsize=9)
     _save(fig, out / "overlays.png")

@@ -35,7 +35,8 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from . import io as sio
-from .data import RoadDataset
+from .data import NativeSample, RoadDataset, to_network_sample
+from .model.inference import confidence_map
 
 #: The paper's overlay colours (RGB).
 TP_COLOUR = (0, 255, 0)
@@ -123,13 +124,6 @@ def skipped_note(names: list[str]) -> str:
             "--require-depth makes this an error")
 
 
-def upsample_prob(prob: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """h x w probability -> height x width, bilinear (the network's grid to the frame's)."""
-    if prob.shape[-2:] == (height, width):
-        return prob
-    return F.interpolate(prob[None, None], size=(height, width), mode="bilinear", align_corners=False)[0, 0]
-
-
 def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.device):
     """(model pruned to ``levels``, input size (W, H) or None) from a checkpoint file."""
     from .model.checkpoint import load_checkpoint, model_from_checkpoint
@@ -148,14 +142,13 @@ def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.
 
 
 @torch.no_grad()
-def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device) -> tuple[np.ndarray, dict]:
-    """(native-size uint8 confidence, native sample) of frame ``i``."""
+def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device) -> tuple[np.ndarray, NativeSample]:
+    """(native-size uint8 confidence, native sample) of frame ``i``; the frame is decoded once."""
     nat = dataset.load_native(i)
-    s = dataset[i]
-    prob = model.predict(s["rgb"][None].to(device), s["normals"][None].to(device))[0].float().cpu()
-    h, w = nat["rgb"].shape[:2]
-    conf = torch.round(upsample_prob(prob, h, w).clamp(0, 1) * 255).to(torch.uint8).numpy()
-    return conf, nat
+    s = to_network_sample(nat, dataset.size, i)
+    prob = model.predict(s["rgb"][None].to(device), s["normals"][None].to(device))[0]
+    h, w = nat.rgb.shape[:2]
+    return confidence_map(prob, h, w), nat
 
 
 def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str | os.PathLike,
@@ -209,33 +202,69 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     out = Path(out)
     written = []
     acc = Accumulator()
-    drawn = []  # (frame, map path) for the overlays, drawn once the threshold is known
+    drawn = _OverlayQueue(out / "overlay")
+    fixed = None if spec == "maxf" else overlay_threshold_index(spec)
     for i in tqdm(range(len(ds)), desc="predict", disable=None if progress else True):
         conf, nat = predict_frame(model, ds, i, dev)
-        frame = nat["frame"]
-        path = out / frame.gt_name
+        frame = nat.frame
+        path = out / frame.gt_file
         write_confidence(path, conf)
         written.append(path)
         if bev:
             bev_conf = to_bev(conf, Calibration.from_file(frame.calib))
-            sio.write_png(out / "bev" / frame.gt_name, np.asarray(bev_conf, np.uint8))
-        if nat["road"] is not None:
-            acc.add(conf, nat["road"], nat["valid"])
+            sio.write_png(out / "bev" / frame.gt_file, np.asarray(bev_conf, np.uint8))
+        if nat.road is not None:
+            acc.add(conf, nat.road, nat.valid)
         if overlays:
-            drawn.append((frame, path))
-    if overlays and drawn:
-        from .kitti import read_confidence, read_gt
-
-        metrics = acc.result() if acc.pos > 0 else None
-        k, how = overlay_threshold_index(spec, metrics)
-        for frame, path in drawn:
-            rgb, conf = sio.read_rgb(frame.image), read_confidence(path)
-            if frame.gt is not None:
-                road, valid = read_gt(frame.gt)
-                img = overlay(rgb, conf >= k, np.asarray(road, bool), np.asarray(valid, bool))
-            else:
-                img = overlay_prediction(rgb, conf >= k)
-            sio.write_png(out / "overlay" / f"{frame.name}.png", img)
+            drawn.add(nat, conf, fixed[0] if fixed else None)
+    if overlays and len(drawn):
+        k, how = fixed or overlay_threshold_index(spec, acc.result() if acc.pos > 0 else None)
+        drawn.flush(k)
         if info is not None:
             info.append(f"overlays in {out / 'overlay'} at {how}")
     return written
+
+
+class _OverlayQueue:
+    """Overlays of the frames predicted. With a fixed threshold each is drawn at once; at the
+    MaxF threshold, known only after the last frame, they wait in memory (image, masks and map,
+    about 2.4 MB per KITTI frame) up to :data:`OVERLAY_MEMORY_BYTES`, and past that the later
+    frames keep only their map and read image and ground truth again when drawn."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.waiting, self.bytes, self.drawn = folder, [], 0, 0
+
+    def __len__(self) -> int:
+        return len(self.waiting) + self.drawn
+
+    def add(self, nat: NativeSample, conf: np.ndarray, k: int | None) -> None:
+        if k is not None:
+            self._draw(nat.frame, nat.rgb, conf, nat.road, nat.valid, k)
+            self.drawn += 1
+            return
+        size = nat.rgb.nbytes + conf.nbytes + 2 * conf.size
+        if self.bytes + size <= OVERLAY_MEMORY_BYTES:
+            self.bytes += size
+            self.waiting.append((nat.frame, nat.rgb, conf, nat.road, nat.valid))
+        else:
+            self.waiting.append((nat.frame, None, conf, None, None))
+
+    def flush(self, k: int) -> None:
+        from .kitti import read_gt
+
+        for frame, rgb, conf, road, valid in self.waiting:
+            if rgb is None:  # past the memory budget: read again
+                rgb = sio.read_rgb(frame.image)
+                if frame.gt is not None:
+                    road, valid = (np.asarray(m, bool) for m in read_gt(frame.gt))
+            self._draw(frame, rgb, conf, road, valid, k)
+        self.waiting = []
+
+    def _draw(self, frame, rgb, conf, road, valid, k: int) -> None:
+        img = overlay(rgb, conf >= k, road, valid) if road is not None else overlay_prediction(rgb, conf >= k)
+        sio.write_png(self.folder / f"{frame.name}.png", img)
+
+
+#: Memory the overlays drawn at the MaxF threshold may hold while they wait for it (1 GiB:
+#: about 400 KITTI frames).
+OVERLAY_MEMORY_BYTES = 1 << 30

@@ -50,6 +50,7 @@ from tqdm import tqdm
 from .data import RoadDataset, split_frames
 from .normals.choice import NormalChoice
 from .io import atomic_path, remove_stale_temps
+from .model.inference import level_probabilities, to_confidence_u8
 
 
 @dataclass
@@ -161,25 +162,6 @@ def deep_supervision_loss(logits: Sequence[torch.Tensor], label: torch.Tensor, v
 
 
 # --------------------------------------------------------------------------- validation
-
-
-def level_probabilities(logits: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-    """Per level L the mean of the first L heads' road softmax (B x H x W each).
-
-    This is what the L-level pruned network returns, computed from one full
-    forward pass instead of L pruned ones.
-    """
-    out, acc = [], None
-    for i, y in enumerate(logits, start=1):
-        p = torch.softmax(y.float(), dim=1)[:, 1]
-        acc = p if acc is None else acc + p
-        out.append(acc / i)
-    return out
-
-
-def to_confidence_u8(prob: torch.Tensor) -> np.ndarray:
-    """Probabilities in [0, 1] to the 8-bit confidence a PNG would hold."""
-    return torch.round(prob.clamp(0, 1) * 255).to(torch.uint8).cpu().numpy()
 
 
 @torch.no_grad()

@@ -54,6 +54,11 @@ class Frame:
         cat, idx = self.name.rsplit("_", 1)
         return f"{cat}_road_{idx}"
 
+    @property
+    def gt_file(self) -> str:
+        """The file name of the ground truth and of a prediction, ``um_road_000000.png``."""
+        return self.gt_name + KINDS["gt"][1]
+
 
 def frame_name(stem: str) -> str | None:
     """``um_000000`` for ``um_000000`` or ``um_road_000000``; ``None`` for anything else."""
@@ -115,6 +120,13 @@ class KittiRoad:
             raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
         return [f.name for f in self.frames if getattr(f, kind) is None]
 
+    def path_of(self, frame: Frame, kind: str) -> Path:
+        """Where the file of ``kind`` for ``frame`` is, or would be (for messages about a missing one)."""
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        sub, suffix = KINDS[kind]
+        return self.dir / sub / f"{frame.gt_name if kind == 'gt' else frame.name}{suffix}"
+
     def require(self, *kinds: str, frames: list[Frame] | None = None) -> list[Frame]:
         """``frames`` (default: all), after checking each has every file of ``kinds``.
 
@@ -125,11 +137,9 @@ class KittiRoad:
         for kind in kinds:
             if kind not in KINDS:
                 raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
-            sub, suffix = KINDS[kind]
             for f in frames:
                 if getattr(f, kind) is None:
-                    stem = f.gt_name if kind == "gt" else f.name
-                    problems.append(f"{sub}/{stem}{suffix}")
+                    problems.append(self.path_of(f, kind).relative_to(self.dir).as_posix())
         if problems:
             raise FileNotFoundError(f"{self.dir}: {len(problems)} file(s) missing: "
                                     + ", ".join(problems[:5]) + (" ..." if len(problems) > 5 else ""))

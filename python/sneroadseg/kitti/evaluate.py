@@ -137,7 +137,7 @@ def find_predictions(pred_dir: PathLike, frames: Sequence[Frame]) -> dict[str, P
         raise ValueError(f"{pred_dir}: no PNG confidence maps in the folder")
     found, missing, both = {}, [], []
     for f in frames:
-        gt_style, image_style = f"{f.gt_name}.png", f"{f.name}.png"
+        gt_style, image_style = f.gt_file, f"{f.name}.png"
         if gt_style in names and image_style in names:
             both.append(f.name)
         elif gt_style in names or image_style in names:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 
 from .resnet import BasicBlock, Bottleneck, ResNetEncoder
+from .weights import describe_mismatch, safe_load
 
 
 @dataclass(frozen=True)
@@ -100,16 +101,12 @@ def load_pretrained(encoder: ResNetEncoder, path: str | os.PathLike) -> ResNetEn
         >>> load_pretrained(build_encoder("resnet18"), p).num_levels
         5
     """
-    from .checkpoint import safe_load  # local import: checkpoint imports the model
-
     state = safe_load(path, "weights")
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError(f"{path}: expected a state dict (name -> tensor), got {type(state).__name__}")
     state = adapt_state_dict(encoder, state)
-    from .checkpoint import describe_mismatch  # local import: checkpoint imports the model
-
     problem = describe_mismatch(encoder.state_dict(), state)
     if problem:
         raise ValueError(f"{path}: does not fit this encoder: {problem}")

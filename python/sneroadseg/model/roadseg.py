@@ -16,6 +16,7 @@ from torch import nn
 
 from .decoder import Head, NestedDecoder
 from .encoders import build_encoder, encoder_spec
+from .inference import road_probability
 
 MAX_LEVELS = 5
 NORMALIZATIONS = ("none", "imagenet")
@@ -188,11 +189,7 @@ class RoadSegPlus(nn.Module):
 
     def _probability(self, rgb: torch.Tensor, normals: torch.Tensor, levels: int) -> torch.Tensor:
         """Mean over heads 1..levels of softmax(Y_i)[:, 1] (no input checks; used by export)."""
-        logits = self._logits(rgb, normals, levels)
-        prob = torch.softmax(logits[0], dim=1)[:, 1]
-        for y in logits[1:]:
-            prob = prob + torch.softmax(y, dim=1)[:, 1]
-        return prob / levels
+        return road_probability(self._logits(rgb, normals, levels))
 
     def forward(self, rgb: torch.Tensor, normals: torch.Tensor, levels: int | None = None) -> list[torch.Tensor]:
         """Logits ``[Y_1, ..., Y_levels]``, each B x 2 x H x W (for the deep-supervision loss)."""
