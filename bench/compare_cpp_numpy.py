@@ -27,14 +27,18 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
-import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
 from sneroadseg.calib import intrinsics_from_calib  # noqa: E402
 from sneroadseg.io import read_depth_u16  # noqa: E402
-from sneroadseg.normals import METHODS, angular_error, estimate_normals, read_normal_gt  # noqa: E402
-from sneroadseg.normals import reference  # noqa: E402
+from sneroadseg.normals import (  # noqa: E402
+    METHODS,
+    angular_error,
+    estimate_normals,
+    read_normal_gt,
+    reference,  # noqa: E402
+)
 
 DATA = Path(os.environ.get("SNEROADSEG_SHARED", REPO.parent / "shared")) / "data"
 
@@ -81,8 +85,8 @@ def main() -> int:
           f"median of {args.reps} (C++) / {args.numpy_reps} (NumPy) interleaved runs")
     names = [name.replace("easy_", "").replace("_3f2nrepo", " (3F2N)").replace("_d2ntrepo", " (D2NT)")
              for name, _ in gts]
-    head = (f"| estimator | C++ 1 thread ms | C++ 2 threads ms | C++ 1T CPU ms | NumPy ms | "
-            f"speed-up 1T | speed-up 2T | speed-up CPU | "
+    head = ("| estimator | C++ 1 thread ms | C++ 2 threads ms | C++ 1T CPU ms | NumPy ms | "
+            "speed-up 1T | speed-up 2T | speed-up CPU | "
             + " | ".join(f"e_A {n}" for n in names) + " |")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))

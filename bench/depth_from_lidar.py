@@ -28,13 +28,11 @@ import os
 import statistics
 import sys
 import time
-from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import numpy as np  # noqa: E402
-
 
 from sneroadseg import _core  # noqa: E402
 from sneroadseg.depth import MARGIN, densify, project_points  # noqa: E402

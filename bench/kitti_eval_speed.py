@@ -32,8 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 from sneroadseg import _core  # noqa: E402
 from sneroadseg.io import read_gray8, read_rgb  # noqa: E402
-from sneroadseg.kitti import (Accumulator, Calibration, KittiRoad, decode_gt,  # noqa: E402
-                              evaluate_dir, write_confidence)
+from sneroadseg.kitti import Accumulator, Calibration, KittiRoad, decode_gt, evaluate_dir, write_confidence  # noqa: E402
 from sneroadseg.kitti import reference as ref  # noqa: E402
 
 

@@ -36,8 +36,14 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
-from sneroadseg.normals import (METHODS, angular_error, angular_error_map, estimate_normals,  # noqa: E402
-                                normals_to_rgb, read_normal_gt)
+from sneroadseg.normals import (  # noqa: E402
+    METHODS,
+    angular_error,
+    angular_error_map,
+    estimate_normals,
+    normals_to_rgb,
+    read_normal_gt,
+)
 from sneroadseg.synth import SceneConfig, apply_depth_noise, render, sample_scene  # noqa: E402
 
 LEVELS = {"exact": None, "1 mm": "mm", "c=1e-4": 1e-4, "c=1e-3": 1e-3, "LiDAR road": "lidar",

@@ -78,8 +78,13 @@ def quantize(fp32: bytes, kind: str, calib: list[dict]) -> bytes:
     """int8 ONNX model bytes from fp32 ones: ``static`` (QDQ, per-channel, MinMax) or ``dynamic``."""
     import tempfile
 
-    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType, quantize_dynamic,
-                                          quantize_static)
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        QuantFormat,
+        QuantType,
+        quantize_dynamic,
+        quantize_static,
+    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     class Reader(CalibrationDataReader):

@@ -27,8 +27,13 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
-from sneroadseg.synth import SceneConfig, pixel_rays, render, sample_scene  # noqa: E402
-from sneroadseg.synth import raycast  # noqa: E402
+from sneroadseg.synth import (  # noqa: E402
+    SceneConfig,
+    pixel_rays,
+    raycast,  # noqa: E402
+    render,
+    sample_scene,
+)
 
 TARGET_S = 0.5
 

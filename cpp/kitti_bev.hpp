@@ -1,4 +1,4 @@
-// Perspective -> bird's-eye view of the KITTI road benchmark (spec/kitti_road.md).
+// Perspective -> bird's-eye view of the KITTI road benchmark (docs/kitti.md).
 // Plain C++: no Python here. The lookup maps each BEV cell to one source pixel
 // (nearest, no interpolation); the gathers copy through it for any dtype.
 #pragma once

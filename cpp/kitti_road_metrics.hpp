@@ -1,4 +1,4 @@
-// KITTI road metrics (spec/kitti_road.md): ground-truth decoding, per-frame
+// KITTI road metrics (docs/kitti.md): ground-truth decoding, per-frame
 // counts at the 256 thresholds t_k = k / 255, their pooling, and MaxF / AP /
 // PRE / REC / FPR / FNR / accuracy. Plain C++: no Python here.
 #pragma once

@@ -2,8 +2,15 @@
 # Runs the whole test suite on a fresh or set-up machine: installs what is
 # missing (scripts/setup.sh, which rebuilds the package only when cpp/,
 # python/, CMakeLists.txt or pyproject.toml changed since the last install),
-# then pytest. Extra arguments go to pytest.
+# then the lint (ruff), the type check (mypy), and pytest over tests/ and the
+# docstring examples of the installed package. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec .venv/bin/python -m pytest -q -p no:cacheprovider "$@"
+echo "[test] ruff check (lint)"
+.venv/bin/python -m ruff check python tests bench
+echo "[test] mypy (types of python/sneroadseg)"
+.venv/bin/python -m mypy
+echo "[test] pytest: tests/ and the docstring examples of the installed package"
+PKG=$(cd / && "$PWD/.venv/bin/python" -c 'import os, sneroadseg; print(os.path.dirname(sneroadseg.__file__))')
+exec .venv/bin/python -m pytest -q -p no:cacheprovider --doctest-modules tests "$PKG" "$@"

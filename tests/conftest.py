@@ -40,3 +40,24 @@ def kitti_root(shared_data: Path) -> Path:
 @pytest.fixture(scope="session")
 def normal_gt_dir(shared_data: Path) -> Path:
     return _require(shared_data / "normal_gt")
+
+
+# --- factories shared by the test modules ---------------------------------------------
+
+
+def model_inputs(batch: int, height: int, width: int, *, normal_channels: int = 3, seed: int = 0):
+    """Seeded network inputs: RGB in [0, 1) and normals in [-1, 1), ``batch x C x height x width``."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(batch, 3, height, width, generator=g),
+            torch.rand(batch, normal_channels, height, width, generator=g) * 2 - 1)
+
+
+def synth_root(root: Path, count: int, seed: int, size: tuple[int, int], *, lidar: bool = False,
+               split: str = "training") -> Path:
+    """A synthetic KITTI-layout root of ``count`` rendered frames at ``size`` (W, H); returns ``root``."""
+    from sneroadseg.synth import SceneConfig, write_dataset
+
+    write_dataset(root, count, seed, SceneConfig(size=size), split=split, progress=False, lidar=lidar)
+    return root

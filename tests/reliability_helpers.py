@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from conftest import synth_root
+
 
 def _chunk(ctype: bytes, body: bytes) -> bytes:
     return struct.pack(">I", len(body)) + ctype + body + struct.pack(">I", zlib.crc32(ctype + body) & 0xFFFFFFFF)
@@ -107,9 +109,7 @@ def _inject_enospc(where: Path, monkeypatch) -> None:
 
 def make_dataset(root: Path, count: int = 3, size=(64, 32), seed: int = 0, lidar: bool = False) -> Path:
     """A tiny rendered KITTI-layout root (``root/training/...``)."""
-    from sneroadseg.synth import SceneConfig, write_dataset
-
-    write_dataset(root, count, seed, SceneConfig(size=size), progress=False, lidar=lidar)
+    synth_root(root, count, seed, size, lidar=lidar)
     return root
 
 

@@ -7,7 +7,6 @@ plain path and the test still holds.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import subprocess
 import sys

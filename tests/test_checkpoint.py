@@ -3,19 +3,23 @@ from __future__ import annotations
 
 import pytest
 
+from conftest import model_inputs
+
 torch = pytest.importorskip("torch")
 
 from sneroadseg.model import RoadSegPlus  # noqa: E402
 from sneroadseg.model.checkpoint import (  # noqa: E402
-    load_checkpoint, load_weights, model_from_checkpoint, save_checkpoint,
+    load_checkpoint,
+    load_weights,
+    model_from_checkpoint,
+    save_checkpoint,
 )
 
 torch.set_num_threads(1)  # 2 spin-waiting threads cost more than they save on a shared machine
 
 
 def _inputs(seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(2, 3, 32, 32, generator=g), torch.rand(2, 3, 32, 32, generator=g) * 2 - 1
+    return model_inputs(2, 32, 32, seed=seed)
 
 
 @pytest.fixture(scope="module")

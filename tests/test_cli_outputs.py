@@ -6,8 +6,6 @@ goes), a path under a file, one of the command's own inputs, and a full disk
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
 

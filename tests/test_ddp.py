@@ -9,6 +9,8 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
+from conftest import synth_root
+
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -39,9 +41,7 @@ def _worker(rank: int, world: int, port: int, data: str, out: str, hashes: str) 
 
 @pytest.mark.slow
 def test_two_gloo_ranks_end_with_identical_weights(tmp_path: Path) -> None:
-    from sneroadseg.synth import SceneConfig, write_dataset
-
-    write_dataset(tmp_path / "data", 8, 3, SceneConfig(size=(64, 32)), split="training", progress=False)
+    synth_root(tmp_path / "data", 8, 3, (64, 32))
     mp.spawn(_worker, args=(2, _free_port(), str(tmp_path / "data"), str(tmp_path / "run"), str(tmp_path)),
              nprocs=2, join=True)
     h0, h1 = (tmp_path / "rank0.txt").read_text(), (tmp_path / "rank1.txt").read_text()

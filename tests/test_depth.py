@@ -3,14 +3,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies
+from hypothesis import given, settings, strategies
 
 from sneroadseg import _core
 from sneroadseg.calib import Calibration, write_calib
-from sneroadseg.depth import (baseline_from_calib, densify, densify_stats, depth_from_velodyne,
-                              disparity_to_depth, project_points, read_velodyne, velo_to_rect,
-                              write_velodyne)
+from sneroadseg.depth import (
+    baseline_from_calib,
+    densify,
+    densify_stats,
+    depth_from_velodyne,
+    disparity_to_depth,
+    project_points,
+    read_velodyne,
+    velo_to_rect,
+    write_velodyne,
+)
 from sneroadseg.depth.reference import densify_reference, griddata_reference, reduce_points
 
 # Camera 2 with a KITTI-like offset column, the Velodyne axes, a mount offset.

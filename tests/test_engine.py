@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import model_inputs, synth_root
 from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
@@ -31,8 +32,7 @@ def _model(seed: int = 0, levels: int = 5, normalize: str = "none") -> RoadSegPl
 
 def _inputs(size: tuple[int, int], seed: int = 5) -> tuple[torch.Tensor, torch.Tensor]:
     w, h = size
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(1, 3, h, w, generator=g), torch.rand(1, 3, h, w, generator=g) * 2 - 1
+    return model_inputs(1, h, w, seed=seed)
 
 
 @pytest.fixture(scope="module")
@@ -134,10 +134,8 @@ def test_engine_choice(monkeypatch) -> None:
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory) -> Path:
-    from sneroadseg.synth import SceneConfig, write_dataset
-
     root = tmp_path_factory.mktemp("scenes") / "data"
-    write_dataset(root, 2, 7, SceneConfig(size=(130, 70)), split="training", progress=False)
+    synth_root(root, 2, 7, (130, 70))
     return root
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import model_inputs
+
 torch = pytest.importorskip("torch")
 
 from sneroadseg.cli import main  # noqa: E402
@@ -25,8 +27,7 @@ def model():
 
 
 def _inputs(h, w, seed=3):
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(2, 3, h, w, generator=g), torch.rand(2, 3, h, w, generator=g) * 2 - 1
+    return model_inputs(2, h, w, seed=seed)
 
 
 def test_onnx_matches_pytorch(model, tmp_path):

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from sneroadseg.io import read_rgb, write_png
-from sneroadseg.kitti import (Calibration, KittiRoad, decode_gt, encode_gt, read_confidence,
-                              read_gt, write_confidence)
+from sneroadseg.kitti import Calibration, KittiRoad, decode_gt, encode_gt, read_confidence, read_gt, write_confidence
 from sneroadseg.kitti import reference as ref
 
 

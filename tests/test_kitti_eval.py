@@ -10,8 +10,17 @@ from scipy.ndimage import uniform_filter
 
 from sneroadseg.cli import main
 from sneroadseg.io import read_rgb, write_png
-from sneroadseg.kitti import (Accumulator, Calibration, KittiRoad, bev_lookup, decode_gt,
-                              evaluate_dir, read_confidence, to_bev, write_confidence)
+from sneroadseg.kitti import (
+    Accumulator,
+    Calibration,
+    KittiRoad,
+    bev_lookup,
+    decode_gt,
+    evaluate_dir,
+    read_confidence,
+    to_bev,
+    write_confidence,
+)
 from sneroadseg.kitti import reference as ref
 
 BLURS = (3, 15, 61)      # box sizes in pixels

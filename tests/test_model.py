@@ -6,8 +6,13 @@ import pytest
 torch = pytest.importorskip("torch")
 import torch.nn.functional as F  # noqa: E402
 
+from conftest import model_inputs  # noqa: E402
 from sneroadseg.model import (  # noqa: E402
-    RoadSegPlus, check_input_shape, count_macs, count_parameters, level_of,
+    RoadSegPlus,
+    check_input_shape,
+    count_macs,
+    count_parameters,
+    level_of,
 )
 
 torch.set_num_threads(1)  # 2 spin-waiting threads cost more than they save on a shared machine
@@ -15,8 +20,7 @@ H, W = 32, 32
 
 
 def _inputs(b=1, h=H, w=W, c=3, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(b, 3, h, w, generator=g), torch.rand(b, c, h, w, generator=g) * 2 - 1
+    return model_inputs(b, h, w, normal_channels=c, seed=seed)
 
 
 def _with_bn_stats(model, seed=1):

@@ -8,11 +8,28 @@ import time
 import numpy as np
 import pytest
 
-from normals_cases import (K_SMALL, facing, max_angle_deg, plane_depth, punch_holes,
-                           smooth_depth, sphere_depth, unit, valid_mask)
+from normals_cases import (
+    K_SMALL,
+    facing,
+    max_angle_deg,
+    plane_depth,
+    punch_holes,
+    smooth_depth,
+    sphere_depth,
+    unit,
+    valid_mask,
+)
 from sneroadseg import _core
-from sneroadseg.normals import (KERNELS, METHODS, angular_error, angular_error_map,
-                                estimate_normals, normals_to_rgb, read_normal_gt, sne_plus)
+from sneroadseg.normals import (
+    KERNELS,
+    METHODS,
+    angular_error,
+    angular_error_map,
+    estimate_normals,
+    normals_to_rgb,
+    read_normal_gt,
+    sne_plus,
+)
 from sneroadseg.normals.normal_gt import read_png_rgb16
 
 ORIENTATIONS = [unit(n) for n in [(0, 0, -1), (0.3, -0.2, -1), (0, -1, -0.2), (0.9, 0.1, -0.3),
@@ -53,16 +70,6 @@ def test_sne_plus_exact_on_planes(kernel, radius):
             assert err <= 1e-3, (n, d, err)
 
 
-@pytest.mark.parametrize("method", METHODS)
-def test_every_estimator_exact_on_planes(method):
-    shape = (30, 40)
-    for n in ORIENTATIONS:
-        z = plane_depth(n, 2.0, shape)
-        m = interior(z, 1)
-        err = max_angle_deg(estimate_normals(z, K_SMALL, method), facing(n, shape), m)
-        assert err <= 1e-3, (method, n, err)
-
-
 def test_float32_depth_plane_error_is_rounding_only():
     # float32 depth is not exactly planar; the error stays at the level of its rounding.
     shape = (40, 50)
@@ -92,38 +99,79 @@ def test_sphere_normals():
     assert np.nanmedian(pca) < 0.2
 
 
-@pytest.mark.parametrize("method", METHODS)
-def test_orientation_faces_camera(method):
-    for seed in range(3):
-        z = punch_holes(smooth_depth(seed, (25, 30), amplitude=0.6), seed, 0.15)
-        n = estimate_normals(z, K_SMALL, method).astype(np.float64)
-        m = valid_mask(n)
-        assert m.sum() > 200
-        fx, fy, u0, v0 = K_SMALL
-        v, u = np.indices(z.shape, dtype=np.float64)
-        s = n[..., 0] * (u - u0) / fx + n[..., 1] * (v - v0) / fy + n[..., 2]
-        assert np.all(s[m] <= 0)
-        assert np.allclose(np.linalg.norm(n[m], axis=1), 1, atol=1e-6)
-        assert not n[~m].any()
+# --- what every estimator must do: one class, one subclass per estimator -----------
 
+class EstimatorContract:
+    """The tests every normal estimator passes; a new estimator subclasses this with its ``method``."""
 
-def test_fronto_parallel_wall_is_minus_z():
-    for method in METHODS:
-        n = estimate_normals(np.full((6, 7), 3.5, np.float32), K_SMALL, method)
+    method: str
+
+    def test_exact_on_planes(self):
+        method = self.method
+        shape = (30, 40)
+        for n in ORIENTATIONS:
+            z = plane_depth(n, 2.0, shape)
+            m = interior(z, 1)
+            err = max_angle_deg(estimate_normals(z, K_SMALL, method), facing(n, shape), m)
+            assert err <= 1e-3, (method, n, err)
+
+    def test_orientation_faces_camera(self):
+        method = self.method
+        for seed in range(3):
+            z = punch_holes(smooth_depth(seed, (25, 30), amplitude=0.6), seed, 0.15)
+            n = estimate_normals(z, K_SMALL, method).astype(np.float64)
+            m = valid_mask(n)
+            assert m.sum() > 200
+            fx, fy, u0, v0 = K_SMALL
+            v, u = np.indices(z.shape, dtype=np.float64)
+            s = n[..., 0] * (u - u0) / fx + n[..., 1] * (v - v0) / fy + n[..., 2]
+            assert np.all(s[m] <= 0)
+            assert np.allclose(np.linalg.norm(n[m], axis=1), 1, atol=1e-6)
+            assert not n[~m].any()
+
+    def test_fronto_parallel_wall_is_minus_z(self):
+        n = estimate_normals(np.full((6, 7), 3.5, np.float32), K_SMALL, self.method)
         assert np.array_equal(n[1:-1, 1:-1], np.broadcast_to([0, 0, -1], (4, 5, 3)).astype(np.float32))
+
+    @pytest.mark.parametrize("dtype", [np.float32, np.float64])
+    def test_bit_identical_across_thread_counts(self, dtype):
+        method = self.method
+        z = punch_holes(smooth_depth(3, (97, 61)), 9, 0.1).astype(dtype)
+        one = estimate_normals(z, K_SMALL, method, "sobel", 2, num_threads=1)
+        for t in (2, 3, 0):
+            assert np.array_equal(one.view(np.uint32), estimate_normals(z, K_SMALL, method, "sobel", 2,
+                                                                        num_threads=t).view(np.uint32))
+
+
+class TestSnePlus(EstimatorContract):
+    method = "sne_plus"
+
+
+class TestSne(EstimatorContract):
+    method = "sne"
+
+
+class TestThreeF2nMean(EstimatorContract):
+    method = "three_f2n_mean"
+
+
+class TestThreeF2nMedian(EstimatorContract):
+    method = "three_f2n_median"
+
+
+class TestPlanePca(EstimatorContract):
+    method = "plane_pca"
+
+
+class TestInverseDepthFit(EstimatorContract):
+    method = "inverse_depth_fit"
+
+
+def test_every_estimator_has_its_contract_tests():
+    assert {c.method for c in EstimatorContract.__subclasses__()} == set(METHODS)
 
 
 # --- threads, layouts ------------------------------------------------------
-
-@pytest.mark.parametrize("method", METHODS)
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_bit_identical_across_thread_counts(method, dtype):
-    z = punch_holes(smooth_depth(3, (97, 61)), 9, 0.1).astype(dtype)
-    one = estimate_normals(z, K_SMALL, method, "sobel", 2, num_threads=1)
-    for t in (2, 3, 0):
-        assert np.array_equal(one.view(np.uint32), estimate_normals(z, K_SMALL, method, "sobel", 2,
-                                                                    num_threads=t).view(np.uint32))
-
 
 # --- bad input -------------------------------------------------------------
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import synth_root
 from sneroadseg.cli import main
 from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
@@ -18,10 +19,8 @@ FIT = NormalChoice("inverse_depth_fit", 3)
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    from sneroadseg.synth import SceneConfig, write_dataset
-
     root = tmp_path_factory.mktemp("choice") / "data"
-    write_dataset(root, 4, 5, SceneConfig(size=NATIVE), split="training", progress=False)
+    synth_root(root, 4, 5, NATIVE)
     return root
 
 

@@ -6,10 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from normals_cases import (K_SMALL, facing, max_angle_deg, plane_depth, punch_holes,
-                           smooth_depth, unit, valid_mask)
-from sneroadseg.normals import MAX_RADIUS, angular_error_map, estimate_normals
-from sneroadseg.normals import reference
+from normals_cases import K_SMALL, facing, max_angle_deg, plane_depth, punch_holes, smooth_depth, unit, valid_mask
+from sneroadseg.normals import MAX_RADIUS, angular_error_map, estimate_normals, reference
 from sneroadseg.normals.metrics import road_plane_deviation
 
 METHOD = "inverse_depth_fit"

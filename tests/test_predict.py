@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import synth_root
 from sneroadseg import io as sio
 from sneroadseg.cli import main
 from sneroadseg.data import RoadDataset
@@ -21,10 +22,8 @@ INPUT = (96, 32)
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory) -> dict:
-    from sneroadseg.synth import SceneConfig, write_dataset
-
     base = tmp_path_factory.mktemp("pred")
-    write_dataset(base / "data", 3, 11, SceneConfig(size=NATIVE), split="training", progress=False)
+    synth_root(base / "data", 3, 11, NATIVE)
     torch.manual_seed(0)
     model = RoadSegPlus("resnet18", levels=5)
     save_checkpoint(base / "ck.pt", model, extra={"input_size": list(INPUT)})

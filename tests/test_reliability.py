@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from reliability_helpers import (full_filesystem, make_dataset, png_bytes, temp_files, tree_digest,
-                                 write_predictions)
+from reliability_helpers import full_filesystem, make_dataset, png_bytes, temp_files, tree_digest, write_predictions
 from sneroadseg.cli import main
 
 
@@ -113,8 +112,8 @@ def test_outputs_never_overwrite_inputs(data, checkpoint, tmp_path, capsys):
                "--npy", str(tmp_path / "same.png")])
     _one_line_error(capsys, rc, "--npy")
     assert not (tmp_path / "same.png").exists() and depth_npy.read_bytes() == npy_bytes
-    from sneroadseg.cli._paths import check_distinct
     from sneroadseg.cli import CLIError
+    from sneroadseg.cli._paths import check_distinct
 
     with pytest.raises(CLIError, match="also the -o output"):
         check_distinct([("-o", tmp_path / "a.x"), ("--npy", tmp_path / "." / "a.x")])
@@ -139,8 +138,7 @@ def test_concurrent_trains_into_one_folder_are_refused(data, tmp_path):
 
 
 def test_synth_set_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
-    from sneroadseg.synth import SceneConfig, write_dataset
-    from sneroadseg.synth import writer
+    from sneroadseg.synth import SceneConfig, write_dataset, writer
 
     cfg = SceneConfig(size=(64, 32))
     write_dataset(tmp_path, 4, 0, cfg, progress=False)
@@ -393,8 +391,7 @@ def test_image_size_limits(tmp_path, checkpoint, data, capsys):
     rc = main(["train", "--data", str(data), "--size", "8192x8192", "--out", str(tmp_path / "r"), "--device", "cpu"])
     _one_line_error(capsys, rc, "limit")
     # a checkpoint claiming a huge input size
-    from sneroadseg.model.checkpoint import load_checkpoint, save_checkpoint
-    from sneroadseg.model.checkpoint import model_from_checkpoint
+    from sneroadseg.model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 
     big = tmp_path / "big.pt"
     save_checkpoint(big, model_from_checkpoint(load_checkpoint(checkpoint)), extra={"input_size": [100000, 100000]})

@@ -4,9 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sneroadseg.synth import SceneConfig, apply_depth_noise, pixel_rays, render, sample_scene
+from sneroadseg.synth import SceneConfig, apply_depth_noise, pixel_rays, raycast, render, sample_scene
 from sneroadseg.synth import geometry as g
-from sneroadseg.synth import raycast
 
 SMALL = SceneConfig(size=(320, 96))
 

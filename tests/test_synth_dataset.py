@@ -7,10 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sneroadseg.calib import parse_calib
+from sneroadseg.calib import Calibration, parse_calib
 from sneroadseg.cli import main
 from sneroadseg.io import read_depth_u16, read_rgb
-from sneroadseg.calib import Calibration
 from sneroadseg.kitti.groundtruth import read_gt
 from sneroadseg.synth import SceneConfig, render, sample_scene, write_dataset
 

@@ -10,12 +10,11 @@ import torch
 import torch.nn.functional as F
 
 from sneroadseg.cli import main
+from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import load_checkpoint, model_from_checkpoint
 from sneroadseg.model.inference import level_probabilities
-from sneroadseg.train import (TrainConfig, deep_supervision_loss, train,
-                              validate)
-from sneroadseg.data import RoadDataset
+from sneroadseg.train import TrainConfig, deep_supervision_loss, train, validate
 
 SIZE = (128, 64)   # W x H: small enough for seconds per epoch on two cores
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import synth_root
 from sneroadseg import io as sio
 from sneroadseg.cli import main
 from sneroadseg.kitti import Accumulator, read_confidence, read_gt
@@ -21,10 +22,8 @@ INPUT = (96, 32)
 
 @pytest.fixture(scope="module")
 def pred_setup(tmp_path_factory) -> dict:
-    from sneroadseg.synth import SceneConfig, write_dataset
-
     base = tmp_path_factory.mktemp("ux")
-    write_dataset(base / "data", 3, 11, SceneConfig(size=NATIVE), split="training", progress=False)
+    synth_root(base / "data", 3, 11, NATIVE)
     torch.manual_seed(0)
     save_checkpoint(base / "ck.pt", RoadSegPlus("resnet18", levels=2), extra={"input_size": list(INPUT)})
     return {"base": base, "data": base / "data", "ck": base / "ck.pt"}
@@ -416,7 +415,7 @@ def test_evaluate_and_bev_score_a_subset_with_frames(kitti_root: Path, kitti_pre
     import json
 
     res = json.loads((tmp_path / "r.json").read_text())["categories"]
-    from sneroadseg.kitti import evaluate_frames, KittiRoad
+    from sneroadseg.kitti import KittiRoad, evaluate_frames
 
     ds = KittiRoad(kitti_root, "training")
     chosen = [ds[n] for n in k["with_depth"]]

@@ -147,7 +147,7 @@ class Calibration:
 
     @classmethod
     def from_entries(cls, entries: Mapping[str, np.ndarray], source: str | os.PathLike | None = None
-                     ) -> "Calibration":
+                     ) -> Calibration:
         """From ``KEY -> matrix`` entries: ``P2`` required, ``R0_rect`` identity when absent."""
         src = None if source is None else str(source)
         if "P2" not in entries:
@@ -159,7 +159,7 @@ class Calibration:
                    Tr_cam_to_road=entries.get("Tr_cam_to_road"), extra=extra, source=src)
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike) -> "Calibration":
+    def from_file(cls, path: str | os.PathLike) -> Calibration:
         """Read a KITTI calib file; ``ValueError`` names the file (and line) when it is wrong.
 
         ``R0_rect`` defaults to identity when absent (some road calib files
@@ -169,7 +169,7 @@ class Calibration:
         return cls.from_entries(parse_calib(path), source=path)
 
     @classmethod
-    def of(cls, calib: "Calibration | Mapping[str, np.ndarray] | str | os.PathLike") -> "Calibration":
+    def of(cls, calib: Calibration | Mapping[str, np.ndarray] | str | os.PathLike) -> Calibration:
         """``calib`` itself, or the calibration of a ``KEY -> matrix`` mapping or a calib file."""
         if isinstance(calib, Calibration):
             return calib

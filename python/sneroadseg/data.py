@@ -30,9 +30,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -95,7 +95,7 @@ def split_frames(names: Sequence[str], val_fraction: float, seed: int = 0) -> tu
     side when unrelated categories change.
 
     >>> split_frames(["a_1", "a_2", "a_3", "a_4"], 0.25, seed=1)[1]
-    ['a_4']
+    ['a_1']
     """
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")

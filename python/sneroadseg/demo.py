@@ -71,7 +71,7 @@ class DemoConfig:
     expected_maxf: float | None = 0.92
 
     @classmethod
-    def quick(cls) -> "DemoConfig":
+    def quick(cls) -> DemoConfig:
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
         return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
                    train_time_limit_s=None, expected_maxf=None)

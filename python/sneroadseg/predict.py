@@ -31,12 +31,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from tqdm import tqdm
 
 from . import io as sio
 from .data import NativeSample, RoadDataset, to_network_sample
 from .model.inference import confidence_map
+from .normals.choice import NormalChoice
+from .progress import progress_bar
 
 #: The paper's overlay colours (RGB).
 TP_COLOUR = (0, 255, 0)
@@ -157,7 +157,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 cache_dir: str | os.PathLike | None = None, progress: bool = True,
                 frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
                 info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False,
-                normals: "NormalChoice | None" = None) -> list[Path]:
+                normals: NormalChoice | None = None) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
     ``engine``: ``"auto"`` (onnxruntime on the CPU when installed, else
@@ -177,9 +177,9 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
 
     spec = parse_overlay_threshold(overlay_threshold)
 
-    from .train import _resolve_device
+    from .device import resolve_device
 
-    dev = _resolve_device(device, 0)
+    dev = resolve_device(device)
     from .model.engine import load_predictor, resolve_engine
 
     resolve_engine(engine, dev)  # a missing onnxruntime fails before the checkpoint is read
@@ -204,7 +204,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     acc = Accumulator()
     drawn = _OverlayQueue(out / "overlay")
     fixed = None if spec == "maxf" else overlay_threshold_index(spec)
-    for i in tqdm(range(len(ds)), desc="predict", disable=None if progress else True):
+    for i in progress_bar(range(len(ds)), desc="predict", enabled=progress):
         conf, nat = predict_frame(model, ds, i, dev)
         frame = nat.frame
         path = out / frame.gt_file

@@ -37,9 +37,9 @@ import io
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -48,9 +48,11 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from .data import RoadDataset, split_frames
-from .normals.choice import NormalChoice
+from .device import resolve_device
 from .io import atomic_path, remove_stale_temps
 from .model.inference import level_probabilities, to_confidence_u8
+from .normals.choice import NormalChoice
+from .progress import progress_bar
 
 
 @dataclass
@@ -178,7 +180,7 @@ def validate(model: torch.nn.Module, dataset: RoadDataset, device: torch.device,
     model.eval()
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
     accs = None
-    for batch in tqdm(loader, desc="validate", leave=False, disable=None if progress else True):
+    for batch in progress_bar(loader, desc="validate", leave=False, enabled=progress):
         logits = model(batch["rgb"].to(device), batch["normals"].to(device))
         probs = level_probabilities(logits)
         accs = accs or [Accumulator() for _ in probs]
@@ -245,25 +247,6 @@ def plot_curves(path: Path, history: list[dict]):
 
 
 # --------------------------------------------------------------------------- setup
-
-
-def _resolve_device(name: str, local_rank: int) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
-        dev = torch.device(name)
-    except (RuntimeError, TypeError, ValueError):
-        dev = None
-    if dev is None or dev.type not in ("cpu", "cuda"):
-        raise ValueError(f"device must be cpu, cuda, cuda:N or auto, got {name!r}")
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError("device cuda requested but no CUDA GPU is available")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise ValueError(f"device {name}: there are only {torch.cuda.device_count()} CUDA GPUs")
-        if dev.index is None:
-            dev = torch.device("cuda", local_rank)
-    return dev
 
 
 def _init_distributed(device: torch.device) -> tuple[int, int]:
@@ -398,7 +381,7 @@ def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weigh
     """One pass over ``loader``; returns [total, head 1, ..., head L] mean losses (over all ranks)."""
     sums = torch.zeros(len(weights) + 2, dtype=torch.float64)   # losses..., sample count
     net.train()
-    bar = tqdm(loader, desc=desc, leave=False, disable=None if show else True)
+    bar = progress_bar(loader, desc=desc, leave=False, enabled=show)
     for batch in bar:
         logits = net(batch["rgb"].to(device), batch["normals"].to(device))
         total, heads = deep_supervision_loss(logits, batch["label"].to(device), batch["valid"].to(device),
@@ -430,10 +413,9 @@ def train(cfg: TrainConfig) -> TrainResult:
 
 
 def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
+    from ._checks import check_threads
     from .model import RoadSegPlus
     from .model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
-
-    from ._checks import check_threads
 
     auto_threads = cfg.num_threads == "auto"
     if not auto_threads and check_threads(cfg.num_threads, "num_threads") > 0:
@@ -449,7 +431,7 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             raise ValueError(f"{name} must be a finite number, got {v!r}")
     if not (cfg.lr > 0 and 0 <= cfg.momentum < 1 and cfg.weight_decay >= 0 and cfg.lr_gamma > 0):
         raise ValueError("need lr > 0, 0 <= momentum < 1, weight_decay >= 0, lr_gamma > 0")
-    device = _resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
+    device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
     rank, world = _init_distributed(device)
     out = Path(cfg.out)
     if rank == 0:

@@ -16,27 +16,22 @@ import sys
 from pathlib import Path
 
 from . import CLIError
+from ._args import add_out_option, parse_frames
 
 
 def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help_, description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pred", required=True, help="folder of confidence PNGs, or one PNG with --calib")
-    p.add_argument("--out", required=True, help="output folder, or output PNG with --calib")
+    add_out_option(p, "output folder, or output PNG with --calib", required=True)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--kitti", help="KITTI road root (folder form)")
     src.add_argument("--calib", help="calib file of a single prediction (single-file form)")
-    p.add_argument("--frames", type=_frames, help="folder form: only these frames, comma-separated, "
+    p.add_argument("--frames", type=parse_frames, help="folder form: only these frames, comma-separated, "
                    "e.g. uu_000000,uu_000001 (default: every frame with a calib file)")
     p.add_argument("--split", default="training", help="split with the calib files (default: training)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
-
-
-def _frames(text: str) -> list[str]:
-    from .train import parse_frames
-
-    return parse_frames(text)
 
 
 def _transform(pred_path: Path, calib_path: Path, image_path: Path | None = None):
@@ -56,9 +51,8 @@ def _transform(pred_path: Path, calib_path: Path, image_path: Path | None = None
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from ..io import write_png
+    from ..progress import progress_bar
     from ._paths import check_output, folder_inputs, kitti_inputs
 
     for flag, value in (("--kitti", args.kitti), ("--calib", args.calib), ("--pred", args.pred),
@@ -77,9 +71,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     from ..kitti import KittiRoad
-    from ..kitti.evaluate import find_predictions
-
-    from ..kitti.evaluate import select_frames
+    from ..kitti.evaluate import find_predictions, select_frames
 
     ds = KittiRoad(args.kitti, args.split)
     frames = ds.require("calib", frames=select_frames(ds, args.frames) if args.frames else None)
@@ -88,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                            inputs=folder_inputs("--pred", args.pred) + kitti_inputs("--kitti", args.kitti, args.split))
     progress = not args.quiet and sys.stderr.isatty()
     bevs = {f.gt_name: _transform(preds[f.name], f.calib, f.image)
-            for f in tqdm(frames, desc="bev", unit="frame", disable=not progress, leave=False)}
+            for f in progress_bar(frames, desc="bev", unit="frame", enabled=progress, leave=False)}
     for name, bev in bevs.items():
         write_png(out_dir / f"{name}.png", bev)
     print(f"wrote {len(bevs)} BEV maps (400 x 800) to {out_dir}")

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import argparse
 
-from .train import add_normal_options, normal_choice, parse_threads
+from ._args import add_normal_options, add_out_option, normal_choice, parse_threads
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help, description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="demo_report", help="report folder (default demo_report)")
+    add_out_option(p, "report folder (default demo_report)", default="demo_report")
     p.add_argument("--overwrite", action="store_true",
                    help="write into a non-empty folder that is not a previous demo output "
                         "(its files stay; the demo's data/ and model/ must not exist there)")

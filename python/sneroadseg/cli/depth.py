@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import CLIError
+from ._args import add_size_option
 
 #: Largest depth a depth_u16 map holds (millimetres in 16 bits).
 MAX_DEPTH_U16 = 65.535
@@ -36,7 +37,7 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p.add_argument("--split", default="training", help="split of the folder form (default: training)")
     p.add_argument("--method", choices=("linear", "nearest"), default="linear",
                    help="densification (default: linear, as griddata)")
-    p.add_argument("--size", nargs=2, type=int, metavar=("W", "H"), help="image size of a scan")
+    add_size_option(p, "image size WxH of a scan's depth map (W H also works)", older_pair=True)
     p.add_argument("--image", help="image whose size a scan's depth map takes")
     p.add_argument("--max-edge", type=float, default=None, metavar="PX",
                    help="drop triangles with an edge longer than PX pixels (default: keep all)")
@@ -121,7 +122,7 @@ def _single(args) -> int:
 
 
 def _folder(args) -> int:
-    from tqdm import tqdm
+    from ..progress import progress_bar
 
     if args.calib or args.out or args.size or args.image:
         raise CLIError("--kitti takes the calib files, sizes and outputs from the KITTI layout; "
@@ -131,7 +132,7 @@ def _folder(args) -> int:
     if not scans:
         raise CLIError(f"{split / 'velodyne'}: no .bin scans")
     written, kept, failed = 0, 0, []
-    bar = tqdm(scans, desc="depth", unit="frame", disable=args.quiet or not sys.stderr.isatty())
+    bar = progress_bar(scans, desc="depth", unit="frame", enabled=not args.quiet)
     for scan in bar:
         out = split / "depth_u16" / f"{scan.stem}.png"
         if out.exists() and not args.overwrite:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ..io import atomic_path
 from . import CLIError
+from ._args import parse_frames
 
 
 def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
@@ -23,7 +24,7 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p.add_argument("--pred", required=True, help="folder of 8-bit confidence PNGs (255 = road)")
     p.add_argument("--kitti", required=True, help="KITTI road root (with training/gt_image_2)")
     p.add_argument("--split", default="training", help="split folder (default: training)")
-    p.add_argument("--frames", type=_frames, help="only these frames, comma-separated, e.g. "
+    p.add_argument("--frames", type=parse_frames, help="only these frames, comma-separated, e.g. "
                    "uu_000000,uu_000001: each needs ground truth and a prediction (default: every "
                    "ground-truth frame)")
     p.add_argument("--space", choices=("bev", "perspective"), default="bev",
@@ -33,12 +34,6 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=0, help="decoding threads (0 = one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
-
-
-def _frames(text: str) -> list[str]:
-    from .train import parse_frames  # lazily: evaluate never imports torch
-
-    return parse_frames(text)
 
 
 def _write_json(path: Path, payload: dict) -> None:

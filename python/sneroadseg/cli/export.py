@@ -9,19 +9,11 @@ example input size defaults to the checkpoint's training size (``extra.input_siz
 from __future__ import annotations
 
 import argparse
-import re
 
 from . import CLIError
+from ._args import add_size_option
 
 DEFAULT_SIZE = (1248, 384)  # W x H, KITTI
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"1248x384"`` -> ``(1248, 384)`` (W, H)."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m:
-        raise argparse.ArgumentTypeError(f"size must be WxH, e.g. 1248x384, got {text!r}")
-    return int(m.group(1)), int(m.group(2))
 
 
 def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
@@ -31,8 +23,8 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
                    help="network level 1..5 to export (default: all levels of the checkpoint)")
     p.add_argument("--onnx", metavar="FILE", help="write an ONNX model here")
     p.add_argument("--torchscript", metavar="FILE", help="write a traced TorchScript module here")
-    p.add_argument("--size", type=parse_size, default=None, metavar="WxH",
-                   help="example input size, multiples of 32 (default: the checkpoint's training size, else 1248x384)")
+    add_size_option(p, "example input size, multiples of 32 (default: the checkpoint's training size, else "
+                    "1248x384)")
     p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime / reload comparison with PyTorch")
     return p

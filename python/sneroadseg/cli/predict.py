@@ -26,7 +26,15 @@ from __future__ import annotations
 
 import argparse
 
-from .train import FRAMES_HELP, REQUIRE_DEPTH_HELP, add_normal_options, normal_choice, parse_frames, parse_size
+from ._args import (
+    FRAMES_HELP,
+    REQUIRE_DEPTH_HELP,
+    add_normal_options,
+    add_out_option,
+    add_size_option,
+    normal_choice,
+    parse_frames,
+)
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -38,13 +46,13 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--frames", type=parse_frames, help=FRAMES_HELP)
     p.add_argument("--require-depth", action="store_true", help=REQUIRE_DEPTH_HELP)
     p.add_argument("--levels", type=int, default=3, help="network levels to run (1..5, default 3)")
-    p.add_argument("--out", required=True, help="output folder")
+    add_out_option(p, "output folder", required=True)
     p.add_argument("--bev", action="store_true", help="also write 400x800 BEV maps to OUT/bev/")
     p.add_argument("--no-overlays", action="store_true", help="skip the overlay images")
     p.add_argument("--overlay-threshold", default="maxf", metavar="maxf|P",
                    help="probability at which overlays count a pixel as road: maxf (default, the MaxF "
                         "operating point on these frames) or a number in [0, 1] such as 0.5")
-    p.add_argument("--size", type=parse_size, help="network input WxH (default: the checkpoint's)")
+    add_size_option(p, "network input WxH (default: the checkpoint's)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     p.add_argument("--engine", default="auto", choices=("auto", "torch", "onnxruntime"),
                    help="auto (default: onnxruntime on the CPU when installed, else torch), torch, or "

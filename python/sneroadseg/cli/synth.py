@@ -8,27 +8,19 @@ and DIR/<split>/scenes.json; the same seed gives the same files.
 from __future__ import annotations
 
 import argparse
-import re
 
 from . import CLIError
-
-
-def _size(text: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m:
-        raise argparse.ArgumentTypeError(f"size must look like 1242x375, got {text!r}")
-    return int(m.group(1)), int(m.group(2))
+from ._args import add_out_option, add_size_option
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     from ..synth.scene import DEPTH_NOISE_MODELS
 
     p = subparsers.add_parser(name, help=help, description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", required=True, help="output root (the split folder goes inside)")
+    add_out_option(p, "output root (the split folder goes inside)", required=True)
     p.add_argument("--count", type=int, required=True, help="number of frames")
     p.add_argument("--seed", type=int, default=0, help="seed of the set (default 0)")
-    p.add_argument("--size", type=_size, default=(1242, 375),
-                   help="W x H (default 1242x375; KITTI intrinsics are scaled to it)")
+    add_size_option(p, "image WxH (default 1242x375; KITTI intrinsics are scaled to it)", default=(1242, 375))
     p.add_argument("--depth-noise", default="none", choices=DEPTH_NOISE_MODELS,
                    help="measured-depth model written to depth_u16 (default none: exact, 1 mm steps)")
     p.add_argument("--noise-coeff", type=float, default=0.0026, help="c in sigma = c z^2 (stereo)")

@@ -11,70 +11,16 @@ from __future__ import annotations
 import argparse
 
 from . import CLIError
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"WxH"`` -> (W, H)."""
-    w, sep, h = text.lower().partition("x")
-    try:
-        if not sep:
-            raise ValueError
-        return int(w), int(h)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must look like 320x96 (W x H), got {text!r}") from None
-
-
-def parse_frames(text: str) -> list[str]:
-    """``"uu_000000,uu_000001"`` -> the names; an empty list is refused."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        raise argparse.ArgumentTypeError(f"expected comma-separated frame names, got {text!r}")
-    return names
-
-
-FRAMES_HELP = "only these frames, comma-separated, e.g. uu_000000,uu_000001 (default: all)"
-REQUIRE_DEPTH_HELP = ("fail naming the frames that have no depth map (default: leave them out and "
-                      "print how many)")
-
-
-def parse_threads(text: str) -> int | str:
-    """``"auto"`` (the free cores, see sneroadseg.threads) or a thread count >= 0."""
-    if text.strip().lower() == "auto":
-        return "auto"
-    try:
-        n = int(text)
-        if n < 0:
-            raise ValueError
-        return n
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"threads must be auto or a number >= 0, got {text!r}") from None
-
-
-def add_normal_options(p: argparse.ArgumentParser, *, from_checkpoint: bool = False) -> None:
-    """``--normals METHOD`` and ``--normal-radius R``: the estimator of the network's normal input."""
-    from ..normals import MAX_RADIUS, METHODS
-
-    method_default, radius_default = ("the checkpoint's", "the checkpoint's") if from_checkpoint else ("sne_plus", "1")
-    p.add_argument("--normals", choices=METHODS, default=None if from_checkpoint else "sne_plus",
-                   metavar="METHOD", help=f"normal estimator of the network input, one of {', '.join(METHODS)} "
-                   f"(default: {method_default}; inverse_depth_fit with --normal-radius 10 for LiDAR depth)")
-    p.add_argument("--normal-radius", type=int, default=None if from_checkpoint else 1, metavar="R",
-                   help=f"window radius of --normals, 1..{MAX_RADIUS} (default: {radius_default})")
-
-
-def normal_choice(args: argparse.Namespace, trained=None):
-    """The NormalChoice of ``--normals``/``--normal-radius``; ``None`` where neither is given
-    (prediction: the checkpoint's). A missing half comes from ``trained`` (or the default)."""
-    from ..normals import NormalChoice
-
-    if args.normals is None and args.normal_radius is None:
-        return None
-    base = trained or NormalChoice()
-    try:
-        return NormalChoice(args.normals or base.method,
-                            base.radius if args.normal_radius is None else args.normal_radius)
-    except ValueError as exc:
-        raise CLIError(f"--normals/--normal-radius: {exc}") from None
+from ._args import (
+    FRAMES_HELP,
+    REQUIRE_DEPTH_HELP,
+    add_normal_options,
+    add_out_option,
+    add_size_option,
+    normal_choice,
+    parse_frames,
+    parse_threads,
+)
 
 
 def parse_floats(text: str) -> list[float]:
@@ -100,8 +46,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--pretrained", metavar="FILE", help="local torchvision ResNet weights (.pth) for both "
                    "encoders; nothing is downloaded (use with --normalize imagenet)")
     p.add_argument("--epochs", type=int, default=100, help="training epochs (default 100)")
-    p.add_argument("--size", type=parse_size, help="network input WxH, multiples of 32 "
-                   "(default: the first frame's size rounded to multiples of 32)")
+    add_size_option(p, "network input WxH, multiples of 32 (default: the first frame's size rounded "
+                    "to multiples of 32)")
     p.add_argument("--batch-size", type=int, default=2, help="samples per step (default 2)")
     p.add_argument("--lr", type=float, default=1e-3, help="SGD learning rate (default 1e-3)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (default 0.9)")
@@ -112,7 +58,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--val-level", type=int, help="level whose validation MaxF selects best.pt (default 3)")
     p.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement "
                    "(default 20; 0 = never stop early)")
-    p.add_argument("--out", default="runs/roadseg", help="run folder: best.pt, last.pt, log.csv, curves.png")
+    add_out_option(p, "run folder: best.pt, last.pt, log.csv, curves.png", default="runs/roadseg")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
     p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation (0)")
     p.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")

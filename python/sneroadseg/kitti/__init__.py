@@ -4,8 +4,8 @@
 >>> sorted(kitti.CATEGORIES)
 ['um_road', 'umm_road', 'urban_road', 'uu_road']
 """
-from .bev import BEV_HEIGHT, BEV_WIDTH, BevLookup, bev_lookup, to_bev
 from ..calib import Calibration
+from .bev import BEV_HEIGHT, BEV_WIDTH, BevLookup, bev_lookup, to_bev
 from .dataset import Frame, KittiRoad
 from .evaluate import evaluate_dir, evaluate_frames
 from .groundtruth import decode_gt, encode_gt, read_confidence, read_gt, write_confidence

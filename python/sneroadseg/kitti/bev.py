@@ -25,7 +25,7 @@ import numpy as np
 
 from .. import _core
 from ..calib import Calibration
-from .reference import BEV_HEIGHT, BEV_WIDTH
+from .constants import BEV_HEIGHT, BEV_WIDTH
 
 __all__ = ["BEV_HEIGHT", "BEV_WIDTH", "BevLookup", "bev_lookup", "to_bev"]
 

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import _core
+from ..calib import Calibration
 from ..io import read_rgb
 from .bev import BEV_HEIGHT, BEV_WIDTH
-from ..calib import Calibration
 from .dataset import Frame, KittiRoad
 from .groundtruth import colour_error, read_confidence
 from .metrics import Accumulator, Metrics
@@ -111,12 +111,12 @@ def evaluate_frames(frames: Sequence[Frame], predictions: Mapping[str, PathLike 
     def job(frame: Frame):
         return frame.category, frame_counts(frame, predictions[frame.name], space)
 
-    from tqdm import tqdm
+    from ..progress import progress_bar
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
         results = pool.map(job, frames)
-        for cat, counts in tqdm(results, total=len(frames), desc=f"evaluate ({space})",
-                                unit="frame", disable=not progress, leave=False):
+        for cat, counts in progress_bar(results, total=len(frames), desc=f"evaluate ({space})",
+                                        unit="frame", enabled=progress, leave=False):
             accs[f"{cat}_road"].add_counts(*counts)
     urban = Accumulator()
     for acc in accs.values():

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _core
-from .reference import NUM_THRESHOLDS
+from .constants import NUM_THRESHOLDS
 
 __all__ = ["Accumulator", "Metrics", "compute_metrics", "format_table", "CATEGORIES"]
 
@@ -117,7 +117,7 @@ class Accumulator:
         self.neg += int(neg)
         self.frames += 1
 
-    def merge(self, other: "Accumulator") -> None:
+    def merge(self, other: Accumulator) -> None:
         """Pool another accumulator's counts into this one (e.g. um + umm + uu)."""
         self.fn += other.fn
         self.fp += other.fp

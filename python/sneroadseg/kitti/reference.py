@@ -1,7 +1,7 @@
 """Pure-NumPy references of the KITTI kernels in ``sneroadseg._core``.
 
 Written for clarity, not speed: each function follows the text of
-``spec/kitti_road.md`` step by step. The parity tests require the C++ kernels
+the benchmark's definitions (docs/kitti.md) step by step. The parity tests require the C++ kernels
 to give identical integers and images and metrics equal to 1e-12.
 
 >>> import numpy as np
@@ -17,13 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# Bird's-eye-view grid of the benchmark: 0.05 m cells, X in [-10, 10), Z in [6, 46).
-BEV_RES = 0.05
-BEV_X_RANGE = (-10.0, 10.0)
-BEV_Z_RANGE = (6.0, 46.0)
-BEV_WIDTH = 400   # columns (X)
-BEV_HEIGHT = 800  # rows (Z, row 0 is far)
-NUM_THRESHOLDS = 256
+from .constants import BEV_HEIGHT, BEV_RES, BEV_WIDTH, BEV_X_RANGE, BEV_Z_RANGE, NUM_THRESHOLDS
 
 
 def bev_centres() -> tuple[np.ndarray, np.ndarray]:

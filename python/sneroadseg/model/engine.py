@@ -247,7 +247,7 @@ class Predictor:
         self._source = (checkpoint, checkpoint_bytes, num_threads) if engine == "onnxruntime" else None
         self.runner = TorchRunner(model, device) if engine == "torch" else None
 
-    def prepare(self) -> "Predictor":
+    def prepare(self) -> Predictor:
         """Find or export the ONNX model and open its session (onnxruntime; nothing for torch)."""
         if self.runner is not None:
             return self

@@ -219,13 +219,13 @@ class RoadSegPlus(nn.Module):
             normals = torch.nn.functional.pad(normals, pad_, mode="replicate")
         return self._probability(rgb, normals, levels)[:, :h, :w]
 
-    def train(self, mode: bool = True) -> "RoadSegPlus":
+    def train(self, mode: bool = True) -> RoadSegPlus:
         if mode and getattr(self, "folded", False):
             raise RuntimeError("this model has BatchNorm folded into its convolutions (fold_batchnorm): "
                                "it is for inference only; train the unfolded model")
         return super().train(mode)
 
-    def fold_batchnorm(self) -> "RoadSegPlus":
+    def fold_batchnorm(self) -> RoadSegPlus:
         """An inference-only copy with BN folded into the convolutions (faster, same outputs).
 
         See :mod:`sneroadseg.model.fuse`. Prune first, then fold:
@@ -236,7 +236,7 @@ class RoadSegPlus(nn.Module):
         return fold_batchnorm(self)
 
     # ---------------------------------------------------------------- pruning
-    def prune(self, levels: int) -> "RoadSegPlus":
+    def prune(self, levels: int) -> RoadSegPlus:
         """An independent ``levels``-level copy holding only the modules it needs.
 
         Its outputs equal this model's run with ``levels=levels`` (same weights,
@@ -256,7 +256,7 @@ class RoadSegPlus(nn.Module):
         return small.train(self.training)
 
     @classmethod
-    def from_state_dict(cls, config: dict, state: dict) -> "RoadSegPlus":
+    def from_state_dict(cls, config: dict, state: dict) -> RoadSegPlus:
         """Build ``RoadSegPlus(**config)`` holding exactly ``state`` (strict), skipping random init.
 
         The skeleton is made on the ``meta`` device and the tensors are

@@ -18,8 +18,9 @@ NormalChoice(method='sne_plus', radius=1)
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ class NormalChoice:
 
     def compute(self, depth: np.ndarray, K) -> np.ndarray:
         """H x W x 3 float32 normals, 0 where invalid."""
-        from . import estimate_normals
+        from .estimators import estimate_normals
 
         n = np.asarray(estimate_normals(depth, K, self.method, radius=self.radius), dtype=np.float32)
         return np.nan_to_num(n, nan=0.0, posinf=0.0, neginf=0.0)
@@ -51,7 +52,7 @@ class NormalChoice:
         return {"method": self.method, "radius": int(self.radius)}
 
     @classmethod
-    def from_record(cls, record: Mapping[str, Any] | None, where: str = "checkpoint") -> "NormalChoice":
+    def from_record(cls, record: Mapping[str, Any] | None, where: str = "checkpoint") -> NormalChoice:
         """The choice stored by :meth:`to_record`; ``None`` (no record) is SNE+ at radius 1."""
         if record is None:
             return cls()

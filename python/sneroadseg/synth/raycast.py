@@ -57,9 +57,9 @@ class RayBlocks:
             self.co = np.repeat(o, nb, 0)
             self.ro = np.zeros(nb)
         else:
-            O = o if not pad else np.concatenate([o, np.repeat(o[-1:], pad, 0)])
-            O = O.reshape(nb, block, 3)
-            lo, hi = O.min(1), O.max(1)
+            origins = o if not pad else np.concatenate([o, np.repeat(o[-1:], pad, 0)])
+            origins = origins.reshape(nb, block, 3)
+            lo, hi = origins.min(1), origins.max(1)
             self.co = (lo + hi) / 2
             self.ro = np.linalg.norm(hi - lo, axis=1) / 2 * (1 + 1e-9) + 1e-9
 

@@ -16,8 +16,8 @@ origin right below the camera), related by ``Tr_cam_to_road = [R | T]``:
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 

@@ -26,16 +26,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from ..calib import Calibration
 from ..io import DEPTH_U16_SCALE, TEMP_MARK, _disk_full, _umask, atomic_path, write_depth_u16, write_png
+from ..progress import progress_bar
 from .noise import apply_depth_noise
 from .render import render
 from .scene import SceneConfig, sample_scene
@@ -182,8 +181,7 @@ def _render_all(split_dir: Path, count: int, seed: int, config: SceneConfig, lid
     for sub in SUBDIRS:
         (split_dir / sub).mkdir(parents=True, exist_ok=True)
     jobs = [(split_dir, i, int(seed), config, lidar) for i in range(int(count))]
-    bar = tqdm(total=len(jobs), desc="synth", unit="frame",
-               disable=not progress or not sys.stderr.isatty())
+    bar = progress_bar(total=len(jobs), desc="synth", unit="frame", enabled=progress)
     metas = []
     if workers == 1 or len(jobs) <= 1:
         for job in jobs:

@@ -1,0 +1,106 @@
+"""Command-line arguments that several subcommands share: one spelling of each flag.
+
+Sizes are ``--size WxH``, outputs ``-o/--out``, frame lists ``--frames a,b``,
+thread counts ``--threads N|auto``, and every command with a progress bar
+has ``--quiet`` (see :func:`sneroadseg.progress.progress_bar`).
+"""
+from __future__ import annotations
+
+import argparse
+import re
+
+from . import CLIError
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"WxH"`` -> (W, H): the one spelling of an image or network size on the command line.
+
+    >>> parse_size("1248x384")
+    (1248, 384)
+    """
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"size must look like WxH, e.g. 1242x375, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+class _SizeAction(argparse.Action):
+    """``--size WxH``; ``--size W H`` (two numbers) is the older spelling and still works."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        try:
+            if len(values) == 1:
+                size = parse_size(values[0])
+            elif len(values) == 2 and all(v.strip().isdigit() for v in values):
+                size = int(values[0]), int(values[1])
+            else:
+                raise argparse.ArgumentTypeError(f"size must look like WxH, e.g. 1242x375, got {' '.join(values)!r}")
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentError(self, str(exc)) from None
+        setattr(namespace, self.dest, size)
+
+
+def add_size_option(p: argparse.ArgumentParser, help: str, default=None, *, older_pair: bool = False) -> None:
+    """``--size WxH`` as ``(W, H)``; with ``older_pair`` the older ``--size W H`` works too."""
+    if older_pair:
+        p.add_argument("--size", nargs="+", action=_SizeAction, default=default, metavar="WxH", help=help)
+    else:
+        p.add_argument("--size", type=parse_size, default=default, metavar="WxH", help=help)
+
+
+def add_out_option(p: argparse.ArgumentParser, help: str, **kwargs) -> None:
+    """``-o/--out``: the one spelling of a command's output (file or folder)."""
+    p.add_argument("-o", "--out", help=help, **kwargs)
+
+
+def parse_frames(text: str) -> list[str]:
+    """``"uu_000000,uu_000001"`` -> the names; an empty list is refused."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated frame names, got {text!r}")
+    return names
+
+
+FRAMES_HELP = "only these frames, comma-separated, e.g. uu_000000,uu_000001 (default: all)"
+REQUIRE_DEPTH_HELP = ("fail naming the frames that have no depth map (default: leave them out and "
+                      "print how many)")
+
+
+def parse_threads(text: str) -> int | str:
+    """``"auto"`` (the free cores, see sneroadseg.threads) or a thread count >= 0."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        n = int(text)
+        if n < 0:
+            raise ValueError
+        return n
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"threads must be auto or a number >= 0, got {text!r}") from None
+
+
+def add_normal_options(p: argparse.ArgumentParser, *, from_checkpoint: bool = False) -> None:
+    """``--normals METHOD`` and ``--normal-radius R``: the estimator of the network's normal input."""
+    from ..normals import MAX_RADIUS, METHODS
+
+    method_default, radius_default = ("the checkpoint's", "the checkpoint's") if from_checkpoint else ("sne_plus", "1")
+    p.add_argument("--normals", choices=METHODS, default=None if from_checkpoint else "sne_plus",
+                   metavar="METHOD", help=f"normal estimator of the network input, one of {', '.join(METHODS)} "
+                   f"(default: {method_default}; inverse_depth_fit with --normal-radius 10 for LiDAR depth)")
+    p.add_argument("--normal-radius", type=int, default=None if from_checkpoint else 1, metavar="R",
+                   help=f"window radius of --normals, 1..{MAX_RADIUS} (default: {radius_default})")
+
+
+def normal_choice(args: argparse.Namespace, trained=None):
+    """The NormalChoice of ``--normals``/``--normal-radius``; ``None`` where neither is given
+    (prediction: the checkpoint's). A missing half comes from ``trained`` (or the default)."""
+    from ..normals import NormalChoice
+
+    if args.normals is None and args.normal_radius is None:
+        return None
+    base = trained or NormalChoice()
+    try:
+        return NormalChoice(args.normals or base.method,
+                            base.radius if args.normal_radius is None else args.normal_radius)
+    except ValueError as exc:
+        raise CLIError(f"--normals/--normal-radius: {exc}") from None

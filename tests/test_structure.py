@@ -1,0 +1,98 @@
+"""The package's layering, checked: no import cycles, and production code never imports a reference.
+
+Imports are read from the source (``ast``), top-level and function-local
+alike, so a cycle hidden behind a local import counts too. Only imports
+inside the package are followed.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "python" / "sneroadseg"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, modules: set[str]) -> set[str]:
+    """The package modules ``path`` imports: ``from .x import y`` is ``x.y`` where y is a module, else ``x``."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("sneroadseg")}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.startswith("sneroadseg"):
+                out |= {f"{target}.{a.name}" if f"{target}.{a.name}" in modules else target for a in node.names}
+    return out & modules
+
+
+def import_graph() -> dict[str, set[str]]:
+    files = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    names = set(files) | {"sneroadseg._core"}  # the compiled module (its stub is _core.pyi)
+    return {name: _imports(p, names) - {name} for name, p in files.items()}
+
+
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every cycle met by a depth-first search (each as the path that closes it)."""
+    state: dict[str, int] = {}
+    cycles: list[list[str]] = []
+
+    def visit(node: str, stack: list[str]) -> None:
+        state[node] = 1
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                cycles.append(stack[stack.index(nxt):] + [nxt])
+            elif nxt not in state:
+                visit(nxt, stack + [nxt])
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [node])
+    return cycles
+
+
+def test_no_import_cycles_inside_the_package():
+    cycles = find_cycles(import_graph())
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_cycle_search_finds_cycles():
+    assert find_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+    assert find_cycles({"a": {"b", "c"}, "b": {"c"}, "c": set()}) == []
+    graph = import_graph()
+    assert "sneroadseg.kitti.bev" in graph["sneroadseg.kitti"]      # the re-export is seen
+    assert "sneroadseg.calib" in graph["sneroadseg.kitti.bev"]
+
+
+def test_production_code_never_imports_a_reference():
+    """The NumPy references are for tests and benchmarks; production modules must not lean on them."""
+    bad = []
+    modules = set(import_graph())
+    for path in PACKAGE.rglob("*.py"):
+        name = _module_name(path)
+        if name.endswith(".reference"):
+            continue
+        bad += [f"{name} imports {m}" for m in _imports(path, modules)
+                if m.split(".")[-1] == "reference"]
+    assert not bad, bad
+
+
+def test_the_math_knows_nothing_of_python():
+    """C++ math files include no pybind11 or Python header (the build enforces it too)."""
+    cpp = PACKAGE.parents[1] / "cpp"
+    bad = [p.name for p in cpp.glob("*.[ch]pp")
+           if not p.name.startswith("bind") and p.name != "module.cpp"
+           and any(h in p.read_text() for h in ("pybind11", "Python.h"))]
+    assert not bad, bad
