@@ -27,7 +27,6 @@ pool); median of ``--repeats``.
 from __future__ import annotations
 
 import argparse
-import io as _pyio
 import os
 import shutil
 import statistics

@@ -107,7 +107,7 @@ def _single(args) -> int:
         raise CLIError(f"-o {out}: give a .png file")
     from ._paths import check_output
 
-    stereo = args.stereo or (None, None)
+    stereo: tuple[str | None, str | None] = tuple(args.stereo) if args.stereo else (None, None)
     check_output(out, "-o", inputs=[("--velodyne", args.velodyne), ("--disparity", args.disparity),
                                     ("--stereo", stereo[0]), ("--stereo", stereo[1]),
                                     ("--calib", args.calib), ("--image", args.image)])
@@ -118,7 +118,7 @@ def _single(args) -> int:
             params = StereoParams(num_disparities=args.num_disparities)
         except ValueError as exc:
             raise CLIError(f"--num-disparities: {exc}") from None
-        depth = depth_from_stereo_files(Path(stereo[0]), Path(stereo[1]), calib, params)
+        depth = depth_from_stereo_files(Path(args.stereo[0]), Path(args.stereo[1]), calib, params)
     elif args.disparity:
         from ..depth import depth_from_disparity_file
 

@@ -201,8 +201,8 @@ def depth_from_stereo_files(left: str | os.PathLike, right: str | os.PathLike, c
     """:func:`depth_from_stereo` of two PNG files (8-bit RGB or grey) and a calib file."""
     from ..io import read_rgb
 
-    cal = Calibration.from_file(calib)       # a missing P3 is an error before any decoding
-    cal.baseline
+    cal = Calibration.from_file(calib)
+    _ = cal.baseline                          # a missing P3 is an error before any decoding
     l_img, r_img = read_rgb(left), read_rgb(right)
     if l_img.shape != r_img.shape:
         raise ValueError(f"{right}: {r_img.shape[1]} x {r_img.shape[0]} pixels, but the left image {left} "
