@@ -20,7 +20,7 @@ by 15 px, 8-bit), in one run:
 
 Decoding alone (both files) and a whole ``evaluate`` frame (decode +
 counts), on one thread and in a pool of 2 Python threads (``evaluate``'s
-pool); median of ``--repeats``.
+pool); the best of ``--repeats`` runs (the least disturbed on a shared machine).
 
     PYTHONPATH=python .venv/bin/python bench/image_decode.py [--repeats 5]
 """
@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -131,12 +130,13 @@ def run(items, readers, workers, count):
 
 
 def timed(fn, repeats):
+    """Best of ``repeats`` wall times: on a shared machine the least disturbed run."""
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return min(times)
 
 
 def cpp_times(files, tmp, repeats):
@@ -156,7 +156,7 @@ def cpp_times(files, tmp, repeats):
     for threads in (1, 2):
         res = subprocess.run([str(exe), str(lst), str(threads), str(repeats)], capture_output=True, text=True,
                              check=True)
-        out[threads] = statistics.median(float(line.split()[0]) for line in res.stdout.splitlines())
+        out[threads] = min(float(line.split()[0]) for line in res.stdout.splitlines())
     return out
 
 
@@ -192,7 +192,7 @@ def main() -> int:
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
     print(f"PNG decoding of evaluate's {n} frames (2 PNGs each), {os.cpu_count()} CPU(s) ({cpu}), "
           f"OpenCV {cv2.__version__}, load average {os.getloadavg()[0]:.1f} at the end; ms per frame, "
-          f"median of {args.repeats}")
+          f"best of {args.repeats}")
     print()
     print("| reader | decode, 1 thread | decode, 2 threads | evaluate frame, 1 thread | "
           "evaluate frame, 2 threads | vs Pillow (2 threads, evaluate) |")
