@@ -171,3 +171,13 @@ def test_cli_depth_from_a_stereo_pair(stereo_set, tmp_path, capsys):
     _one_line(capsys, rc, str(calib), "not a PNG")
     rc = main(["depth", "--stereo", str(left), str(right), "--calib", str(calib), "-o", str(tmp_path / "d.tif")])
     _one_line(capsys, rc, ".png")
+
+
+def test_cli_synth_stereo_writes_image_3(tmp_path, capsys):
+    assert main(["synth", "--out", str(tmp_path), "--count", "1", "--size", "64x32", "--stereo", "--quiet"]) == 0
+    split = tmp_path / "training"
+    (left,) = sorted((split / "image_2").glob("*.png"))
+    right = split / "image_3" / left.name
+    assert right.is_file()
+    assert main(["synth", "--out", str(tmp_path / "mono"), "--count", "1", "--size", "64x32", "--quiet"]) == 0
+    assert not (tmp_path / "mono" / "training" / "image_3").exists()
