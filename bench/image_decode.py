@@ -53,6 +53,7 @@ CPP = r"""
 #include <atomic>
 #include <chrono>
 #include <cstdio>
+#include <ctime>
 #include <fstream>
 #include <string>
 #include <thread>
@@ -66,6 +67,7 @@ int main(int argc, char** argv) {
         std::atomic<size_t> next{0};
         std::atomic<long> pixels{0};
         auto t0 = std::chrono::steady_clock::now();
+        std::clock_t c0 = std::clock();
         std::vector<std::thread> pool;
         for (int t = 0; t < threads; ++t)
             pool.emplace_back([&] {
@@ -77,7 +79,8 @@ int main(int argc, char** argv) {
             });
         for (auto& th : pool) th.join();
         double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        std::printf("%.6f %ld\n", s, pixels.load());
+        double c = double(std::clock() - c0) / CLOCKS_PER_SEC;
+        std::printf("%.6f %.6f %ld\n", s, c, pixels.load());
     }
 }
 """
@@ -130,13 +133,14 @@ def run(items, readers, workers, count):
 
 
 def timed(fn, repeats):
-    """Best of ``repeats`` wall times: on a shared machine the least disturbed run."""
-    times = []
+    """Best of ``repeats`` wall times (the least disturbed run on a shared machine) and CPU times."""
+    times, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - t)
-    return min(times)
+        cpu.append(time.process_time() - c)
+    return min(times), min(cpu)
 
 
 def cpp_times(files, tmp, repeats):
@@ -156,7 +160,8 @@ def cpp_times(files, tmp, repeats):
     for threads in (1, 2):
         res = subprocess.run([str(exe), str(lst), str(threads), str(repeats)], capture_output=True, text=True,
                              check=True)
-        out[threads] = min(float(line.split()[0]) for line in res.stdout.splitlines())
+        lines = [ln.split() for ln in res.stdout.splitlines()]
+        out[threads] = (min(float(ln[0]) for ln in lines), min(float(ln[1]) for ln in lines))
     return out
 
 
@@ -183,7 +188,10 @@ def main() -> int:
             row = [name]
             for count in (False, True):
                 for workers in (1, 2):
-                    row.append(1e3 * timed(lambda: run(items, readers, workers, count), args.repeats) / n)
+                    wall, cpu_s = timed(lambda: run(items, readers, workers, count), args.repeats)
+                    row.append(1e3 * wall / n)
+                    if workers == 1 and not count:
+                        row.append(1e3 * cpu_s / n)
             rows.append(row)
         cpp = cpp_times([p for gt, pred, _ in items for p in (gt, pred)], tmp, args.repeats)
     finally:
@@ -194,17 +202,17 @@ def main() -> int:
           f"OpenCV {cv2.__version__}, load average {os.getloadavg()[0]:.1f} at the end; ms per frame, "
           f"best of {args.repeats}")
     print()
-    print("| reader | decode, 1 thread | decode, 2 threads | evaluate frame, 1 thread | "
-          "evaluate frame, 2 threads | vs Pillow (2 threads, evaluate) |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
-    base = rows[0][4]
-    for name, d1, d2, e1, e2 in rows:
-        print(f"| {name} | {d1:.2f} | {d2:.2f} | {e1:.2f} | {e2:.2f} | {base / e2:.2f}x |")
+    print("| reader | decode, 1 thread | CPU ms, 1 thread | decode, 2 threads | evaluate frame, 1 thread | "
+          "evaluate frame, 2 threads | vs Pillow (evaluate, 2 threads) |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    base = rows[0][5]
+    for name, d1, c1, d2, e1, e2 in rows:
+        print(f"| {name} | {d1:.2f} | {c1:.2f} | {d2:.2f} | {e1:.2f} | {e2:.2f} | {base / e2:.2f}x |")
     if cpp is None:
-        print("| C++ Debian OpenCV | (no libopencv-dev / pkg-config here) | | | | |")
+        print("| C++ Debian OpenCV | (no libopencv-dev / pkg-config here) | | | | | |")
     else:
-        print(f"| C++ Debian OpenCV (decode only, std::thread) | {1e3 * cpp[1] / n:.2f} | {1e3 * cpp[2] / n:.2f} "
-              "| | | |")
+        print(f"| C++ Debian OpenCV (decode only, std::thread) | {1e3 * cpp[1][0] / n:.2f} | "
+              f"{1e3 * cpp[1][1] / n:.2f} | {1e3 * cpp[2][0] / n:.2f} | | | |")
     return 0
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs everything sneroadseg needs on a Debian machine, idempotently:
-# system packages (Eigen, OpenCV, a C++ compiler), a virtual environment in
+# system packages (Eigen, a C++ compiler), a virtual environment in
 # .venv, the CPU build of PyTorch, and the package itself with its test and
 # export extras. Safe to run again; it skips what is already there, and the
 # package build too when nothing it is built from changed since the last
@@ -17,7 +17,7 @@ PY=${PYTHON:-python3}
 T0=$SECONDS
 step() { echo "[setup] $*"; STEP_T0=$SECONDS; }
 took() { echo "[setup]   ... done in $((SECONDS - STEP_T0)) s"; }
-APT_PKGS=(g++ cmake libeigen3-dev libopencv-dev)
+APT_PKGS=(g++ cmake libeigen3-dev)
 if ! "$PY" -c 'import venv, ensurepip' >/dev/null 2>&1; then APT_PKGS+=(python3-venv); fi
 if ! "$PY" -c 'import sysconfig, os, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))'; then
   APT_PKGS+=(python3-dev)
