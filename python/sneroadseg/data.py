@@ -120,7 +120,8 @@ def split_frames(names: Sequence[str], val_fraction: float, seed: int = 0) -> tu
 
 
 def list_frames(root: str | os.PathLike, split: str = "training",
-                names: Sequence[str] | None = None, skipped: list[str] | None = None) -> list[Frame]:
+                names: Sequence[str] | None = None, skipped: list[str] | None = None,
+                keep_without_depth: bool = False) -> list[Frame]:
     """The frames of ``root/split`` (:class:`sneroadseg.kitti.Frame`) that RoadSeg+ can read.
 
     :class:`sneroadseg.kitti.KittiRoad` finds the files; this checks what
@@ -132,8 +133,9 @@ def list_frames(root: str | os.PathLike, split: str = "training",
 
     With a list as ``skipped``, frames without a depth map are left out and
     their names appended to it instead (a KITTI root where only some frames
-    have depth); ``ValueError`` when no frame is left. A missing calib file
-    is always an error.
+    have depth); ``ValueError`` when no frame is left. With
+    ``keep_without_depth`` they are kept (their ``depth`` is ``None``: RGB-only
+    frames, see :class:`RoadDataset`). A missing calib file is always an error.
     """
     from .kitti import KittiRoad
 
@@ -156,9 +158,9 @@ def list_frames(root: str | os.PathLike, split: str = "training",
     out = []
     for f in frames:
         for kind in ("image", "depth", "calib"):
-            if getattr(f, kind) is None and not (kind == "depth" and skipped is not None):
+            if getattr(f, kind) is None and not (kind == "depth" and (skipped is not None or keep_without_depth)):
                 raise FileNotFoundError(f"{ds.path_of(f, kind)}: missing {kind} file for frame {f.name}")
-        if f.depth is None:
+        if f.depth is None and not keep_without_depth:
             skipped.append(f.name)  # type: ignore[union-attr]  # (None only raises above)
             continue
         out.append(f)
@@ -279,12 +281,24 @@ def resize_mask(mask: torch.Tensor, w: int, h: int) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class Augment:
-    """Random horizontal flip and photometric jitter (RGB only); factors are ranges around 1."""
+    """Random horizontal flip and photometric jitter (RGB only); factors are ranges around 1.
+
+    The last four are off by default (and then draw nothing, so the draws of
+    the others stay as they were): ``colour`` a per-channel gain range (white
+    balance), ``noise`` the largest standard deviation of Gaussian sensor
+    noise, ``blur`` the chance of a 3 x 3 box blur (defocus, motion), and
+    ``normal_dropout`` the chance that the sample's normals are zeroed (so
+    that the network also works on RGB-only frames).
+    """
 
     flip: float = 0.5
     brightness: float = 0.2
     contrast: float = 0.2
     saturation: float = 0.2
+    colour: float = 0.0
+    noise: float = 0.0
+    blur: float = 0.0
+    normal_dropout: float = 0.0
 
     def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
         rgb, normals = sample["rgb"], sample["normals"]
@@ -303,6 +317,17 @@ class Augment:
             rgb = grey + (rgb - grey) * s                # saturation around each pixel's grey
         if c != 1.0:
             rgb = rgb.mean() + (rgb - rgb.mean()) * c    # contrast around the image mean
+        if self.colour > 0:
+            gains = 1.0 + rng.uniform(-self.colour, self.colour, 3)
+            rgb = rgb * torch.tensor(gains, dtype=rgb.dtype).view(3, 1, 1)
+        if self.blur > 0 and rng.random() < self.blur:
+            rgb = F.avg_pool2d(F.pad(rgb[None], (1, 1, 1, 1), mode="replicate"), 3, stride=1)[0]
+        if self.noise > 0:
+            sigma = rng.uniform(0.0, self.noise)
+            g = torch.Generator().manual_seed(int(rng.integers(0, 2**31)))
+            rgb = rgb + sigma * torch.randn(rgb.shape, generator=g, dtype=rgb.dtype)
+        if self.normal_dropout > 0 and rng.random() < self.normal_dropout:
+            normals = torch.zeros_like(normals)
         return {**sample, "rgb": rgb.clamp(0.0, 1.0), "normals": normals}
 
 
@@ -332,13 +357,17 @@ def load_frame(frame: Frame, normals: NormalChoice = DEFAULT_NORMALS,
     from .calib import intrinsics_from_calib
 
     rgb = sio.read_rgb(frame.image)
-    depth = sio.read_depth_u16(frame.depth)
+    if frame.depth is None:  # an RGB-only frame: no depth, so no normals (all zero, "unknown")
+        depth = np.zeros(rgb.shape[:2], np.float32)
+    else:
+        depth = sio.read_depth_u16(frame.depth)
     if depth.shape != rgb.shape[:2]:
         raise ValueError(f"{frame.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but image "
                          f"{frame.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
     fx, fy, u0, v0 = intrinsics_from_calib(frame.calib)
     K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
-    n = frame_normals(frame, depth, K, cache_dir, normals)
+    n = (np.zeros(depth.shape + (3,), np.float32) if frame.depth is None
+         else frame_normals(frame, depth, K, cache_dir, normals))
     road = valid = None
     if frame.gt is not None:
         from .kitti import decode_gt
@@ -388,6 +417,10 @@ class RoadDataset(torch.utils.data.Dataset):
         in_memory: keep decoded, resized samples in RAM (small sets, e.g. the demo).
         skip_missing_depth: leave out frames without a depth map (their names
             are in ``self.skipped``) instead of raising ``FileNotFoundError``.
+        rgb_only: keep frames without a depth map as RGB-only samples, with
+            all-zero normals (what the network sees when normals are
+            unknown; train with ``Augment(normal_dropout=...)`` so that it
+            learns to work without them).
         normals: the estimator of the normal input
             (:class:`~sneroadseg.normals.NormalChoice`; ``None`` = SNE+, radius 1).
 
@@ -399,12 +432,14 @@ class RoadDataset(torch.utils.data.Dataset):
     def __init__(self, root: str | os.PathLike, split: str = "training", size: Sequence[int] | None = None,
                  frames: Sequence[str] | None = None, augment: bool | Augment = False,
                  cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False,
-                 skip_missing_depth: bool = False, normals: NormalChoice | None = None):
+                 skip_missing_depth: bool = False, normals: NormalChoice | None = None,
+                 rgb_only: bool = False):
         self.root = Path(root)
         self.normals = normals or DEFAULT_NORMALS
         self.split = split
         self.skipped: list[str] = []
-        self.frames = list_frames(root, split, frames, self.skipped if skip_missing_depth else None)
+        self.frames = list_frames(root, split, frames, self.skipped if skip_missing_depth else None,
+                                  keep_without_depth=rgb_only)
         self.check_sizes()  # fail before training starts, not at epoch 7
         if size is None:
             size = nearest_valid_size(*_image_size(self.frames[0].image))
@@ -450,6 +485,48 @@ class RoadDataset(torch.utils.data.Dataset):
     def check_sizes(self) -> None:
         """Raise ``ValueError`` when an image and its depth map differ in size (headers only)."""
         for f in self.frames:
+            if f.depth is None:
+                continue
             si, sd = _image_size(f.image), _image_size(f.depth)
             if si != sd:
                 raise ValueError(f"{f.depth}: depth is {sd[0]}x{sd[1]} but image {f.image.name} is {si[0]}x{si[1]}")
+
+
+class MixedDataset(torch.utils.data.Dataset):
+    """Several :class:`RoadDataset` s (e.g. synthetic RGB-D scenes and real RGB-only frames) as one.
+
+    They must share the input size and the normal estimator; each keeps its
+    own augmentation. Index ``i`` runs through the parts in order.
+    """
+
+    def __init__(self, *parts: RoadDataset) -> None:
+        if not parts:
+            raise ValueError("MixedDataset needs at least one dataset")
+        for p in parts[1:]:
+            if p.size != parts[0].size or p.normals != parts[0].normals:
+                raise ValueError(f"{p.root}: input size {p.size} / normals {p.normals.label} differ from "
+                                 f"{parts[0].root}'s ({parts[0].size}, {parts[0].normals.label})")
+        self.parts = list(parts)
+        self.size, self.normals = parts[0].size, parts[0].normals
+        self.skipped = [n for p in parts for n in p.skipped]
+        self.frames = [f for p in parts for f in p.frames]
+
+    @property
+    def names(self) -> list[str]:
+        return [f.name for f in self.frames]
+
+    def __len__(self) -> int:
+        return sum(len(p) for p in self.parts)
+
+    def set_epoch(self, epoch: int) -> None:
+        for p in self.parts:
+            p.set_epoch(epoch)
+
+    def __getitem__(self, i: int) -> dict:
+        if not 0 <= i < len(self):
+            raise IndexError(f"index {i} out of range for {len(self)} frames")
+        for p in self.parts:
+            if i < len(p):
+                return p[i]
+            i -= len(p)
+        raise AssertionError("unreachable")

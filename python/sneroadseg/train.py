@@ -47,7 +47,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from .data import RoadDataset, split_frames
+from .data import Augment, MixedDataset, RoadDataset, split_frames
 from .device import resolve_device
 from .io import atomic_path, remove_stale_temps
 from .model.inference import level_probabilities, to_confidence_u8
@@ -96,6 +96,14 @@ class TrainConfig:
     skip_missing_depth: bool = False            # leave out frames without depth (else an error)
     normal_method: str = "sne_plus"             # estimator of the normal input (recorded in checkpoints)
     normal_radius: int = 1
+    rgb_data: str | None = None                 # a KITTI root whose frames join training; those without
+                                                # depth as RGB-only samples (zero normals)
+    rgb_frames: Sequence[str] | None = None     # only these frames of ``rgb_data``; None = all
+    val_frames: Sequence[str] | None = None     # only these frames of ``val``
+    val_rgb_only: bool = False                  # keep ``val`` frames without depth, with zero normals
+    normal_dropout: float = 0.0                 # chance that a training sample's normals are zeroed
+    appearance: str = "basic"                   # photometric augmentation: "basic" (flip + jitter) or
+                                                # "camera" (+ white balance, sensor noise, blur)
 
     def resolved_weights(self) -> list[float]:
         w = [1.0] * self.levels if self.loss_weights is None else [float(a) for a in self.loss_weights]
@@ -259,17 +267,39 @@ def _init_distributed(device: torch.device) -> tuple[int, int]:
     return dist.get_rank(), dist.get_world_size()
 
 
-def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset, RoadDataset]:
-    """Training and validation datasets: ``cfg.val`` if given, else a split of ``cfg.data``."""
+#: Photometric augmentation presets (TrainConfig.appearance).
+APPEARANCE = {
+    "basic": {},
+    "camera": {"brightness": 0.3, "contrast": 0.3, "saturation": 0.3, "colour": 0.08, "noise": 0.02,
+               "blur": 0.3},
+}
+
+
+def _augment(cfg: TrainConfig) -> Augment | bool:
+    if cfg.appearance not in APPEARANCE:
+        raise ValueError(f"appearance must be one of {', '.join(APPEARANCE)}, got {cfg.appearance!r}")
+    if not 0.0 <= cfg.normal_dropout <= 1.0:
+        raise ValueError(f"normal_dropout must be in [0, 1], got {cfg.normal_dropout}")
+    if not cfg.augment:
+        return False
+    return Augment(normal_dropout=cfg.normal_dropout, **APPEARANCE[cfg.appearance])
+
+
+def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset | MixedDataset, RoadDataset]:
+    """Training and validation datasets: ``cfg.val`` if given, else a split of ``cfg.data``; the
+    frames of ``cfg.rgb_data`` join the training set."""
     cache = cfg.cache_dir or str(Path(cfg.out) / "normals_cache")
     common = dict(split=cfg.split, size=cfg.size, cache_dir=cache, seed=cfg.seed, in_memory=cfg.in_memory,
                   skip_missing_depth=cfg.skip_missing_depth,
                   normals=NormalChoice(cfg.normal_method, cfg.normal_radius))
     frames = list(cfg.frames) if cfg.frames is not None else None
+    augment = _augment(cfg)
     if cfg.val:
-        train_ds = RoadDataset(cfg.data, augment=cfg.augment, frames=frames, **common)
+        train_ds = RoadDataset(cfg.data, augment=augment, frames=frames, **common)
         common["size"] = train_ds.size
-        val_ds = RoadDataset(cfg.val, **common)
+        val_frames = list(cfg.val_frames) if cfg.val_frames is not None else None
+        val_opts = {"rgb_only": True, "skip_missing_depth": False} if cfg.val_rgb_only else {}
+        val_ds = RoadDataset(cfg.val, **{**common, **val_opts}, frames=val_frames)
     else:
         everything = RoadDataset(cfg.data, frames=frames, **common)
         names = everything.names
@@ -277,10 +307,15 @@ def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset, RoadDataset]:
         if not tr or not va:
             raise ValueError(f"{cfg.data}: {len(names)} frames cannot be split into training and "
                              f"validation (val_fraction {cfg.val_fraction}); pass --val ROOT")
-        train_ds = RoadDataset(cfg.data, frames=tr, augment=cfg.augment, **common)
+        train_ds = RoadDataset(cfg.data, frames=tr, augment=augment, **common)
         train_ds.skipped = everything.skipped
         common["size"] = train_ds.size
         val_ds = RoadDataset(cfg.data, frames=va, **common)
+    if cfg.rgb_data:
+        rgb_frames = list(cfg.rgb_frames) if cfg.rgb_frames is not None else None
+        rgb = RoadDataset(cfg.rgb_data, frames=rgb_frames, augment=augment,
+                          **{**common, "rgb_only": True, "skip_missing_depth": False})
+        train_ds = MixedDataset(train_ds, rgb)
     if not any(f.gt is not None for f in val_ds.frames):
         raise ValueError(f"{cfg.val or cfg.data}: the validation frames have no ground truth (gt_image_2)")
     return train_ds, val_ds

@@ -38,6 +38,18 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--require-depth", action="store_true", help=REQUIRE_DEPTH_HELP)
     p.add_argument("--val", help="separate validation root (default: split --data by --val-fraction)")
     p.add_argument("--split", default="training", help="sub-folder of the roots (default: training)")
+    p.add_argument("--rgb-data", metavar="ROOT", help="a KITTI root whose frames join training, those without "
+                   "depth as RGB-only samples with zero normals (e.g. the real KITTI road frames)")
+    p.add_argument("--rgb-frames", type=parse_frames, help="only these frames of --rgb-data (comma-separated)")
+    p.add_argument("--val-frames", type=parse_frames, help="only these frames of --val (comma-separated)")
+    p.add_argument("--val-rgb-only", action="store_true",
+                   help="keep --val frames without depth, with zero normals")
+    p.add_argument("--normal-dropout", type=float, default=0.0, metavar="P",
+                   help="chance that a training sample's normals are zeroed, so that the network also "
+                        "works without them (default 0)")
+    p.add_argument("--appearance", choices=("basic", "camera"), default="basic",
+                   help="photometric augmentation: basic (flip, brightness/contrast/saturation; default) or "
+                        "camera (stronger, plus white balance, sensor noise and blur)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="validation share without --val (0.2)")
     p.add_argument("--backbone", default="resnet18", help="resnet18|34|50|101|152 (default resnet18)")
     p.add_argument("--levels", type=int, default=5, help="levels to train (1..5, default 5)")
@@ -80,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("--patience must be >= 0")
     from ._paths import check_output, kitti_inputs
 
-    inputs = [("--data", args.data), ("--val", args.val), ("--pretrained", args.pretrained)]
+    inputs = [("--data", args.data), ("--val", args.val), ("--pretrained", args.pretrained),
+              ("--rgb-data", args.rgb_data)]
     inputs += kitti_inputs("--data", args.data, args.split) + kitti_inputs("--val", args.val, args.split)
     check_output(args.out, "--out", kind="dir", inputs=inputs)
     if args.cache_dir:
@@ -95,7 +108,9 @@ def run(args: argparse.Namespace) -> int:
         patience=args.patience or None, out=args.out, resume=args.resume, seed=args.seed,
         device=args.device, workers=args.workers, augment=not args.no_augment,
         cache_dir=args.cache_dir, num_threads=args.threads, progress=not args.quiet, frames=args.frames,
-        skip_missing_depth=not args.require_depth)
+        skip_missing_depth=not args.require_depth, rgb_data=args.rgb_data, rgb_frames=args.rgb_frames,
+        val_frames=args.val_frames, val_rgb_only=args.val_rgb_only, normal_dropout=args.normal_dropout,
+        appearance=args.appearance)
     choice = normal_choice(args)
     cfg.normal_method, cfg.normal_radius = choice.method, choice.radius
     result = train(cfg)

@@ -120,3 +120,19 @@ def scan_to_camera(points: np.ndarray, tr_velo_to_cam: np.ndarray) -> np.ndarray
 
 
 __all__ = ["simulate_scan", "beam_elevations", "mount", "scan_to_camera", "MOUNT_OFFSET", "VELO_TO_CAM_AXES"]
+
+
+def scan_depth(points: np.ndarray, calib, shape: tuple[int, int]) -> np.ndarray:
+    """The depth map (H x W float32 m, 0 = none) that ``sneroadseg depth`` makes of a scan.
+
+    The scan is projected into camera 2 and densified like a real Velodyne
+    scan (Delaunay-linear, with the top clip and the border margin of
+    :mod:`sneroadseg.depth.densify`), so training on it sees the holes, the
+    smoothing and the blind area above the top beam of real KITTI depth.
+    ``calib`` needs ``P2`` and ``Tr_velo_to_cam``.
+    """
+    from ..depth.densify import MARGIN, densify_projection
+    from ..depth.velodyne import project_points
+
+    proj = project_points(points, calib, shape, margin=MARGIN)
+    return densify_projection(proj, shape)

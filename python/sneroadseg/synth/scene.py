@@ -29,7 +29,9 @@ from .road import RoadSide, RoadSurface
 KITTI_SIZE = (1242, 375)
 KITTI_FX, KITTI_FY, KITTI_U0, KITTI_V0 = 721.5377, 721.5377, 609.5593, 172.854
 
-DEPTH_NOISE_MODELS = ("none", "stereo", "dropout", "stereo+dropout")
+#: Measured-depth models: exact ("none"), stereo-like noise, holes, or "lidar": the scene's
+#: simulated 64-beam scan densified the way `sneroadseg depth` densifies a real one.
+DEPTH_NOISE_MODELS = ("none", "stereo", "dropout", "stereo+dropout", "lidar")
 
 #: Rays are cast in chunks of this many: every temporary array then stays in
 #: the CPU cache, which makes NumPy's passes over them about twice as fast.

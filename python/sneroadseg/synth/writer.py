@@ -75,24 +75,29 @@ def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lid
     scene = sample_scene((seed, index), config)
     frame = render(scene)
     name = f"{scene.category}_{index:06d}"
-    noise_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 1)))
-    measured = apply_depth_noise(frame.depth, config.depth_noise, noise_rng, coeff=config.noise_coeff,
-                                 hole_fraction=config.hole_fraction, max_range=config.max_range)
+    calib = dict(frame.calib)
+    points = None
+    if lidar or config.depth_noise == "lidar":
+        from .lidar import scan_depth, simulate_scan
+
+        lidar_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 2)))
+        points, tr_velo_to_cam = simulate_scan(scene, lidar_rng)
+        calib["Tr_velo_to_cam"] = np.asarray(tr_velo_to_cam, np.float64)
+    if config.depth_noise == "lidar":
+        measured = scan_depth(points, calib, frame.depth.shape)
+    else:
+        noise_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 1)))
+        measured = apply_depth_noise(frame.depth, config.depth_noise, noise_rng, coeff=config.noise_coeff,
+                                     hole_fraction=config.hole_fraction, max_range=config.max_range)
     measured[measured > U16_MAX_DEPTH] = 0.0
     write_png(split_dir / "image_2" / f"{name}.png", frame.rgb)
     write_depth_u16(split_dir / "depth_u16" / f"{name}.png", measured)
     # Every pixel is evaluated: freespace is road, the rest (sky included) is not.
     gt = encode_gt(frame.freespace, np.ones_like(frame.freespace))
     write_png(split_dir / "gt_image_2" / f"{scene.category}_road_{index:06d}.png", gt)
-    calib = dict(frame.calib)
     if lidar:
-        from .lidar import simulate_scan  # the dense-depth area's module; optional
-
-        lidar_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 2)))
-        points, tr_velo_to_cam = simulate_scan(scene, lidar_rng)
         with atomic_path(split_dir / "velodyne" / f"{name}.bin") as tmp:
             np.asarray(points, "<f4").tofile(tmp)
-        calib["Tr_velo_to_cam"] = np.asarray(tr_velo_to_cam, np.float64)
     Calibration.from_entries(calib).write(split_dir / "calib" / f"{name}.txt")
     _write_npy(split_dir / "normal_gt" / f"{name}.npy", frame.normals)
     meta = dict(frame.meta, name=name, index=index, seed=[seed, index])
