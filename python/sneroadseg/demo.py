@@ -115,15 +115,17 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
 
 
 @torch.no_grad()
-def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None) -> dict:
+def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None, *, frames=None,
+                    rgb_only: bool = False) -> dict:
     """Per level: perspective and BEV metrics on the validation root, plus what the figures need.
 
-    ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+)."""
+    ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+);
+    ``frames``: only these frames; ``rgb_only``: frames without depth count too, with zero normals."""
     from .data import RoadDataset, to_network_sample
     from .kitti import Accumulator, Calibration, to_bev
     from .model.inference import confidence_map, level_probabilities
 
-    ds = RoadDataset(val_root, size=size, normals=normals)
+    ds = RoadDataset(val_root, size=size, normals=normals, frames=frames, rgb_only=rgb_only)
     model.eval()
     persp = [Accumulator() for _ in range(model.levels)]
     bev = [Accumulator() for _ in range(model.levels)]

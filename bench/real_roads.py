@@ -1,0 +1,173 @@
+"""RoadSeg+ on real KITTI roads: training recipes run on this CPU, scored on real frames side by side.
+
+The real test set is never trained on:
+
+* the three real RGB-D frames, uu_000000 and uu_000001 (KITTI's ``depth_u16``)
+  and um_000000 (its Velodyne scan densified as ``sneroadseg depth`` does),
+  with normals from their real depth;
+* the held-out real RGB-only frames: every 4th of the other training frames
+  in name order (31 of 124), with zero normals (no depth).
+
+The other 93 real frames may join training as RGB-only samples. Recipes,
+cumulative, same seed, scenes and time budget each:
+
+    demo     synthetic scenes with exact depth, basic augmentation (the demo's recipe)
+    lidar    + sensor-realistic synthetic depth (the simulated scans, densified)
+    real     + the 93 real RGB-only frames, normals dropped on half the synthetic samples
+    camera   + the 'camera' augmentation (white balance, sensor noise, blur)
+
+For each recipe and level it prints MaxF and AP in perspective and in the
+benchmark's bird's-eye view on both test sets, and writes the predicted
+confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
+MaxF threshold) to ``OUT/<recipe>/``.
+
+    PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
+        [--train 40] [--val 12] [--size 320x96] [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+RGBD_FRAMES = ("um_000000", "uu_000000", "uu_000001")
+RECIPES = ("demo", "lidar", "real", "camera")
+
+
+def real_splits(kitti: Path) -> tuple[list[str], list[str]]:
+    """(training frames, held-out test frames) among the real frames without depth: every 4th held out."""
+    from sneroadseg.kitti import KittiRoad
+
+    others = [f.name for f in KittiRoad(kitti) if f.name not in RGBD_FRAMES]
+    return [n for i, n in enumerate(others) if i % 4], [n for i, n in enumerate(others) if i % 4 == 0]
+
+
+def rgbd_test_root(kitti: Path, out: Path) -> Path:
+    """A KITTI root of the three RGB-D frames: links to the real files, um_000000's depth densified."""
+    from sneroadseg import io as sio
+    from sneroadseg.depth.densify import depth_from_velodyne
+
+    root = out / "rgbd_test"
+    shutil.rmtree(root, ignore_errors=True)
+    src, dst = kitti / "training", root / "training"
+    for sub in ("image_2", "calib", "gt_image_2", "depth_u16"):
+        (dst / sub).mkdir(parents=True)
+    for name in RGBD_FRAMES:
+        gt = name.replace("_", "_road_")
+        for sub, file in (("image_2", f"{name}.png"), ("calib", f"{name}.txt"), ("gt_image_2", f"{gt}.png")):
+            os.symlink(src / sub / file, dst / sub / file)
+        depth = src / "depth_u16" / f"{name}.png"
+        if depth.is_file():
+            os.symlink(depth, dst / "depth_u16" / f"{name}.png")
+        else:
+            shape = sio.read_rgb(src / "image_2" / f"{name}.png").shape[:2]
+            z = depth_from_velodyne(src / "velodyne" / f"{name}.bin", src / "calib" / f"{name}.txt", shape)
+            sio.write_depth_u16(dst / "depth_u16" / f"{name}.png", np.where(z <= 65.535, z, 0.0))
+    return root
+
+
+def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], seed: int, depth: str):
+    from sneroadseg.synth import SceneConfig, write_dataset
+
+    cfg = SceneConfig(size=size, depth_noise="lidar" if depth == "lidar" else "none")
+    tr, va = out / f"synth_{depth}" / "train", out / f"synth_{depth}" / "val"
+    for root, n, s in ((tr, n_train, seed), (va, n_val, seed + 1_000_003)):
+        if not (root / "training" / "scenes.json").is_file():
+            write_dataset(root, n, s, cfg, split="training", progress=False, overwrite=True)
+            shutil.rmtree(root / "training" / "normal_gt", ignore_errors=True)
+    return tr, va
+
+
+def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
+    from sneroadseg.train import TrainConfig, train
+
+    later = RECIPES.index(recipe)
+    depth = "lidar" if later >= 1 else "exact"
+    tr, va = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, depth)
+    run = args.out / recipe / "model"
+    shutil.rmtree(run, ignore_errors=True)
+    cfg = TrainConfig(data=str(tr), val=str(va), size=args.size, levels=args.levels, epochs=200, batch_size=2,
+                      lr=0.02, lr_step=8, lr_gamma=0.5, patience=None, out=str(run), seed=args.seed,
+                      device="cpu", in_memory=True, num_threads="auto", progress=False,
+                      time_limit_s=60 * args.minutes, time_limit_ahead=True,
+                      rgb_data=str(kitti) if later >= 2 else None, rgb_frames=real_train if later >= 2 else None,
+                      normal_dropout=0.5 if later >= 2 else 0.0, appearance="camera" if later >= 3 else "basic")
+    t = time.perf_counter()
+    result = train(cfg)
+    return result, time.perf_counter() - t, run / "best.pt"
+
+
+def score(checkpoint: Path, rgbd_root: Path, kitti: Path, held_out: list[str], size, out: Path) -> dict:
+    from sneroadseg import io as sio
+    from sneroadseg.demo import evaluate_levels
+    from sneroadseg.model.checkpoint import model_from_checkpoint
+    from sneroadseg.predict import overlay, overlay_threshold_index
+
+    model = model_from_checkpoint(checkpoint).eval()
+    rgbd = evaluate_levels(model, rgbd_root, size)
+    rgb = evaluate_levels(model, kitti, size, frames=held_out, rgb_only=True)
+    level = min(3, model.levels)
+    k, _ = overlay_threshold_index("maxf", rgbd["perspective"][level - 1])
+    for f in rgbd["frames"]:
+        nat, conf = f["nat"], f["confs"][level - 1]
+        sio.write_png(out / "confidence" / nat.frame.gt_file, conf)
+        sio.write_png(out / "overlay" / f"{nat.frame.name}.png", overlay(nat.rgb, conf >= k, nat.road, nat.valid))
+    return {"rgbd": rgbd, "rgb": rgb}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--kitti", type=Path, default=REPO.parent / "shared" / "data" / "kitti_road")
+    p.add_argument("--out", type=Path, default=REPO / "bench" / "out" / "real_roads")
+    p.add_argument("--recipes", default=",".join(RECIPES))
+    p.add_argument("--minutes", type=float, default=8.0, help="training budget per recipe (default 8)")
+    p.add_argument("--train", type=int, default=40, help="synthetic training scenes (default 40)")
+    p.add_argument("--val", type=int, default=12, help="synthetic validation scenes (default 12)")
+    p.add_argument("--size", default="320x96", help="network input WxH (default 320x96)")
+    p.add_argument("--render-size", default="621x188", help="synthetic scene WxH (default 621x188)")
+    p.add_argument("--levels", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    args.size = tuple(int(t) for t in args.size.lower().split("x"))
+    args.render_size = tuple(int(t) for t in args.render_size.lower().split("x"))
+    recipes = [r for r in args.recipes.split(",") if r]
+    if any(r not in RECIPES for r in recipes):
+        p.error(f"recipes are {', '.join(RECIPES)}")
+    kitti = args.kitti.resolve()
+    args.out.mkdir(parents=True, exist_ok=True)
+    real_train, held_out = real_splits(kitti)
+    rgbd_root = rgbd_test_root(kitti, args.out)
+    rows = {}
+    for recipe in recipes:
+        result, secs, best = run_recipe(recipe, args, kitti, real_train)
+        rows[recipe] = (result, secs, score(best, rgbd_root, kitti, held_out, args.size, args.out / recipe))
+        s = rows[recipe][2]
+        print(f"{recipe}: {result.epochs_run} epochs in {secs:.0f} s; level 3 real RGB-D MaxF "
+              f"{100 * s['rgbd']['perspective'][2].maxf:.1f} % / BEV {100 * s['rgbd']['bev'][2].maxf:.1f} %",
+              file=sys.stderr, flush=True)
+
+    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
+    print(f"\nRoadSeg+ (ResNet-18, {args.levels} levels) trained {args.minutes:g} min per recipe on {cpu} "
+          f"(num_threads auto), {args.train} + {args.val} synthetic scenes at {args.render_size[0]} x "
+          f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}; "
+          f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
+    print("| recipe | epochs | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
+          "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for recipe, (result, _, s) in rows.items():
+        for lv in range(args.levels):
+            m = [s["rgbd"]["perspective"][lv], s["rgbd"]["bev"][lv], s["rgb"]["perspective"][lv], s["rgb"]["bev"][lv]]
+            print(f"| {recipe} | {result.epochs_run} | {lv + 1} | {100 * m[0].maxf:.1f} | {100 * m[1].maxf:.1f} "
+                  f"| {100 * m[0].ap:.1f} | {100 * m[1].ap:.1f} | {100 * m[2].maxf:.1f} | {100 * m[3].maxf:.1f} "
+                  f"| {100 * m[2].ap:.1f} | {100 * m[3].ap:.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
