@@ -61,8 +61,13 @@ LONG_JOB_OPTIONS = {("demo", "--out"), ("synth", "--out"), ("train", "--data"), 
                     ("bev", "--kitti"), ("depth", "--kitti"), ("predict", "--data")}
 
 
+def _long_flag(action: argparse.Action) -> str:
+    """The option's long spelling (``--out`` for ``-o/--out``), which the tables above use."""
+    return next((s for s in action.option_strings if s.startswith("--")), action.option_strings[0])
+
+
 def _value(rng: random.Random, command: str, action: argparse.Action, pools: dict) -> list[str]:
-    flag = action.option_strings[0] if action.option_strings else action.dest
+    flag = _long_flag(action) if action.option_strings else action.dest
     if action.choices:
         good, bad = [str(c) for c in action.choices], ["bogus", ""]
     elif action.type is int:
@@ -101,7 +106,7 @@ def _argv(rng: random.Random, command: str, parser: argparse.ArgumentParser, poo
     for action in parser._actions:
         if isinstance(action, argparse._HelpAction) or id(action) in excluded:
             continue
-        if action.option_strings and (command, action.option_strings[0]) in SKIP:
+        if action.option_strings and (command, _long_flag(action)) in SKIP:
             continue
         if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
             if rng.random() < 0.3:
@@ -110,7 +115,7 @@ def _argv(rng: random.Random, command: str, parser: argparse.ArgumentParser, poo
         if not action.option_strings:               # positional
             argv += _value(rng, command, action, pools)
             continue
-        if action.required or (command, action.option_strings[0]) in LONG_JOB_OPTIONS or any(id(action) in {id(a) for a in g._group_actions}
+        if action.required or (command, _long_flag(action)) in LONG_JOB_OPTIONS or any(id(action) in {id(a) for a in g._group_actions}
                                   for g in parser._mutually_exclusive_groups) or rng.random() < 0.5:
             flag, values = rng.choice(action.option_strings), _value(rng, command, action, pools)
             # --opt=value: a value such as -inf would otherwise read as an option

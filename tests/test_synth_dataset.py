@@ -157,3 +157,8 @@ def test_cli_rejects_a_malformed_size(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["synth", "--out", str(tmp_path), "--count", "1", "--size", "big"])
     assert "1242x375" in capsys.readouterr().err
+
+
+def test_scene_size_has_a_limit():
+    with pytest.raises(ValueError, match="limit"):
+        SceneConfig(size=(99999, 99999))

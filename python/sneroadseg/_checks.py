@@ -16,7 +16,7 @@ def check_int(value, name: str, lo: int, hi: int) -> int:
     """``value`` as an int in ``[lo, hi]``, else ``ValueError`` naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ValueError(f"{name} must be an integer, got {value!r}")
-    if not lo <= value <= hi:
+    if not lo <= int(value) <= hi:
         raise ValueError(f"{name} must be between {lo} and {hi}, got {value}")
     return int(value)
 

@@ -101,9 +101,7 @@ def pad4(m: np.ndarray) -> np.ndarray:
     return out
 
 
-def _matrix(value, shape: tuple[int, int], name: str, where: str) -> np.ndarray | None:
-    if value is None:
-        return None
+def _matrix(value, shape: tuple[int, int], name: str, where: str) -> np.ndarray:
     m = np.asarray(value, dtype=np.float64)
     if m.shape == (shape[0] * shape[1],):  # a flat row-major list, as in the file
         m = m.reshape(shape)
@@ -136,7 +134,8 @@ class Calibration:
         where = self._where()
         self.P2 = _matrix(self.P2, (3, 4), "P2", where)
         self.R0_rect = _matrix(self.R0_rect, (3, 3), "R0_rect", where)
-        self.Tr_cam_to_road = _matrix(self.Tr_cam_to_road, (3, 4), "Tr_cam_to_road", where)
+        if self.Tr_cam_to_road is not None:
+            self.Tr_cam_to_road = _matrix(self.Tr_cam_to_road, (3, 4), "Tr_cam_to_road", where)
         self.extra = {k: (_matrix(v, MATRIX_SHAPES[k], k, where) if k in MATRIX_SHAPES
                           else np.asarray(v, dtype=np.float64)) for k, v in self.extra.items()}
 

@@ -170,6 +170,14 @@ def list_frames(root: str | os.PathLike, split: str = "training",
     return out
 
 
+def required_file(frame: Frame, kind: str) -> Path:
+    """The frame's file of ``kind`` (image, depth, calib, gt); ``FileNotFoundError`` where it has none."""
+    path = getattr(frame, kind)
+    if path is None:
+        raise FileNotFoundError(f"frame {frame.name} has no {kind} file")
+    return path
+
+
 def _check_scene_list(split_dir: Path, names: list[str]) -> None:
     """A rendered set (with ``scenes.json``) must hold exactly the frames its list names."""
     import json
@@ -223,9 +231,10 @@ def frame_normals(frame: Frame, depth: np.ndarray, K: np.ndarray,
     and radius and the method version, so an edited depth map or calibration
     never serves stale normals, nor one estimator another's.
     """
+    depth_file, calib_file = required_file(frame, "depth"), required_file(frame, "calib")
     if cache_dir is None:
         return compute_normals(depth, K, choice)
-    cache = Path(cache_dir) / f"{frame.name}.{_file_digest(frame.depth, frame.calib, choice=choice)}.npy"
+    cache = Path(cache_dir) / f"{frame.name}.{_file_digest(depth_file, calib_file, choice=choice)}.npy"
     if cache.is_file():
         try:
             n = np.load(cache)
@@ -356,15 +365,17 @@ def load_frame(frame: Frame, normals: NormalChoice = DEFAULT_NORMALS,
     """
     from .calib import intrinsics_from_calib
 
-    rgb = sio.read_rgb(frame.image)
+    image = required_file(frame, "image")
+    rgb = sio.read_rgb(image)
+    depth: np.ndarray
     if frame.depth is None:  # an RGB-only frame: no depth, so no normals (all zero, "unknown")
         depth = np.zeros(rgb.shape[:2], np.float32)
     else:
         depth = sio.read_depth_u16(frame.depth)
-    if depth.shape != rgb.shape[:2]:
+    if depth.shape != rgb.shape[:2]:  # (only a read depth map can differ)
         raise ValueError(f"{frame.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but image "
-                         f"{frame.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
-    fx, fy, u0, v0 = intrinsics_from_calib(frame.calib)
+                         f"{image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+    fx, fy, u0, v0 = intrinsics_from_calib(required_file(frame, "calib"))
     K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
     n = (np.zeros(depth.shape + (3,), np.float32) if frame.depth is None
          else frame_normals(frame, depth, K, cache_dir, normals))
@@ -375,7 +386,7 @@ def load_frame(frame: Frame, normals: NormalChoice = DEFAULT_NORMALS,
         gt = sio.read_rgb(frame.gt)
         if gt.shape != rgb.shape:
             raise ValueError(f"{frame.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]} but image "
-                             f"{frame.image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+                             f"{image.name} is {rgb.shape[1]}x{rgb.shape[0]}")
         road, valid = decode_gt(gt, name=str(frame.gt))
         road, valid = np.asarray(road, bool), np.asarray(valid, bool)
     return NativeSample(frame, rgb, depth, K, n, road, valid)
@@ -442,7 +453,7 @@ class RoadDataset(torch.utils.data.Dataset):
                                   keep_without_depth=rgb_only)
         self.check_sizes()  # fail before training starts, not at epoch 7
         if size is None:
-            size = nearest_valid_size(*_image_size(self.frames[0].image))
+            size = nearest_valid_size(*_image_size(required_file(self.frames[0], "image")))
         self.size = check_size(size)
         self.augment = Augment() if augment is True else (augment or None)
         self.cache_dir = cache_dir
@@ -487,9 +498,10 @@ class RoadDataset(torch.utils.data.Dataset):
         for f in self.frames:
             if f.depth is None:
                 continue
-            si, sd = _image_size(f.image), _image_size(f.depth)
+            image = required_file(f, "image")
+            si, sd = _image_size(image), _image_size(f.depth)
             if si != sd:
-                raise ValueError(f"{f.depth}: depth is {sd[0]}x{sd[1]} but image {f.image.name} is {si[0]}x{si[1]}")
+                raise ValueError(f"{f.depth}: depth is {sd[0]}x{sd[1]} but image {image.name} is {si[0]}x{si[1]}")
 
 
 class MixedDataset(torch.utils.data.Dataset):

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from . import io as sio
-from .data import NativeSample, RoadDataset, to_network_sample
+from .data import NativeSample, RoadDataset, required_file, to_network_sample
 from .model.inference import confidence_map
 from .normals.choice import NormalChoice
 from .progress import progress_bar
@@ -184,7 +184,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
 
     resolve_engine(engine, dev)  # a missing onnxruntime fails before the checkpoint is read
     model = load_predictor(checkpoint, levels, dev, engine=engine, size=size, prepare=False)
-    trained = model.normals
+    trained = model.normals or NormalChoice()
     if normals is not None and normals != trained:
         warning = (f"warning: {checkpoint} was trained on {trained.label} normals; "
                    f"predicting with {normals.label} as asked")
@@ -211,7 +211,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
         write_confidence(path, conf)
         written.append(path)
         if bev:
-            bev_conf = to_bev(conf, Calibration.from_file(frame.calib))
+            bev_conf = to_bev(conf, Calibration.from_file(required_file(frame, "calib")))
             sio.write_png(out / "bev" / frame.gt_file, np.asarray(bev_conf, np.uint8))
         if nat.road is not None:
             acc.add(conf, nat.road, nat.valid)
@@ -232,7 +232,8 @@ class _OverlayQueue:
     frames keep only their map and read image and ground truth again when drawn."""
 
     def __init__(self, folder: Path) -> None:
-        self.folder, self.waiting, self.bytes, self.drawn = folder, [], 0, 0
+        self.folder, self.bytes, self.drawn = folder, 0, 0
+        self.waiting: list[tuple] = []
 
     def __len__(self) -> int:
         return len(self.waiting) + self.drawn

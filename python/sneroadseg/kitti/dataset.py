@@ -84,9 +84,9 @@ class KittiRoad:
                 continue
             pattern = _GT if kind == "gt" else _FRAME
             for p in folder.iterdir():
-                if p.suffix != suffix or not pattern.match(p.stem):
-                    continue
-                found.setdefault(frame_name(p.stem), {})[kind] = p
+                name = frame_name(p.stem) if p.suffix == suffix and pattern.match(p.stem) else None
+                if name is not None:
+                    found.setdefault(name, {})[kind] = p
         if not found:
             raise ValueError(f"{self.dir}: no KITTI road frames (expected image_2/, calib/, "
                              "gt_image_2/ with files like um_000000.png)")

@@ -181,10 +181,10 @@ def evaluate_dir(pred_dir: PathLike, kitti_root: PathLike, split: str = "trainin
     if frames is not None and any(f.gt is None for f in chosen):
         raise ValueError(f"{ds.dir}: no ground truth for "
                          f"{', '.join(f.name for f in chosen if f.gt is None)[:200]}")
-    frames = [f for f in chosen if f.gt is not None]
-    if not frames:
+    with_gt = [f for f in chosen if f.gt is not None]
+    if not with_gt:
         raise ValueError(f"{ds.dir}: no ground truth (gt_image_2/*_road_*.png) to evaluate against")
     if space == "bev":
-        ds.require("calib", frames=frames)
-    preds = find_predictions(pred_dir, frames)
-    return evaluate_frames(frames, preds, space, workers=workers, progress=progress)
+        ds.require("calib", frames=with_gt)
+    preds = find_predictions(pred_dir, with_gt)
+    return evaluate_frames(with_gt, preds, space, workers=workers, progress=progress)

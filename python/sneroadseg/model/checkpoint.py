@@ -91,7 +91,7 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module, *, extra: dict | 
     with atomic_path(path, suffix=".pt") as tmp, open(tmp, "wb") as raw:
         f = _WriteErrors(raw)
         try:
-            torch.save(ckpt, f)
+            torch.save(ckpt, f)  # type: ignore[arg-type]  # a file-like object, as torch.save accepts
         except RuntimeError:
             if f.error is not None:  # torch wraps the file's OSError (e.g. a full disk) in a RuntimeError
                 raise f.error from None
@@ -104,7 +104,8 @@ class _WriteErrors:
     """A binary file that remembers the OSError its write raised (torch.save hides it)."""
 
     def __init__(self, fh) -> None:
-        self._fh, self.error = fh, None
+        self._fh = fh
+        self.error: OSError | None = None
 
     def write(self, data) -> int:
         try:

@@ -40,9 +40,13 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from ..normals.choice import NormalChoice
 
 from .roadseg import RoadSegPlus
 
@@ -242,6 +246,7 @@ class Predictor:
                  checkpoint: str | os.PathLike | None = None, checkpoint_bytes: bytes | None = None,
                  num_threads: int | None = None) -> None:
         self.model, self.engine, self.size, self.levels = model, engine, size, model.levels
+        self.normals: NormalChoice | None = None  # the estimator the checkpoint was trained on
         self.onnx_path: Path | None = None
         self.exported = False
         self._source = (checkpoint, checkpoint_bytes, num_threads) if engine == "onnxruntime" else None

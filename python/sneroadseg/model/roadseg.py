@@ -233,7 +233,9 @@ class RoadSegPlus(nn.Module):
         """
         from .fuse import fold_batchnorm
 
-        return fold_batchnorm(self)
+        folded = fold_batchnorm(self)
+        assert isinstance(folded, RoadSegPlus)
+        return folded
 
     # ---------------------------------------------------------------- pruning
     def prune(self, levels: int) -> RoadSegPlus:

@@ -38,6 +38,10 @@ DEPTH_NOISE_MODELS = ("none", "stereo", "dropout", "stereo+dropout", "lidar")
 CHUNK = 32768
 
 
+#: Largest scene (W x H pixels) the renderer accepts: 2048 x 2048, 9 KITTI frames.
+MAX_SCENE_PIXELS = 2048 * 2048
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """What every scene of a set shares.
@@ -61,6 +65,9 @@ class SceneConfig:
     def __post_init__(self):
         if len(self.size) != 2 or min(int(v) for v in self.size) < 8:
             raise ValueError(f"size must be (W, H) with both >= 8, got {self.size!r}")
+        if int(self.size[0]) * int(self.size[1]) > MAX_SCENE_PIXELS:
+            raise ValueError(f"size {self.size[0]}x{self.size[1]} is more than the limit of {MAX_SCENE_PIXELS} "
+                             "pixels (2048x2048)")
         object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
         if self.depth_noise not in DEPTH_NOISE_MODELS:
             raise ValueError(f"depth_noise must be one of {DEPTH_NOISE_MODELS}, got {self.depth_noise!r}")

@@ -78,12 +78,14 @@ def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lid
     calib = dict(frame.calib)
     points = None
     if lidar or config.depth_noise == "lidar":
-        from .lidar import scan_depth, simulate_scan
+        from .lidar import simulate_scan
 
         lidar_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 2)))
         points, tr_velo_to_cam = simulate_scan(scene, lidar_rng)
         calib["Tr_velo_to_cam"] = np.asarray(tr_velo_to_cam, np.float64)
     if config.depth_noise == "lidar":
+        from .lidar import scan_depth
+
         measured = scan_depth(points, calib, frame.depth.shape)
     else:
         noise_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 1)))
