@@ -22,7 +22,7 @@ confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
 MaxF threshold) to ``OUT/<recipe>/``.
 
     PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
-        [--train 40] [--val 12] [--size 320x96] [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
+        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
 """
 from __future__ import annotations
 
@@ -92,10 +92,11 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
     tr, va = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, depth)
     run = args.out / recipe / "model"
     shutil.rmtree(run, ignore_errors=True)
-    cfg = TrainConfig(data=str(tr), val=str(va), size=args.size, levels=args.levels, epochs=200, batch_size=2,
-                      lr=0.02, lr_step=8, lr_gamma=0.5, patience=None, out=str(run), seed=args.seed,
-                      device="cpu", in_memory=True, num_threads="auto", progress=False,
-                      time_limit_s=60 * args.minutes, time_limit_ahead=True,
+    epochs, limit = (args.epochs, None) if args.epochs else (200, 60 * args.minutes)
+    cfg = TrainConfig(data=str(tr), val=str(va), size=args.size, levels=args.levels, epochs=epochs, batch_size=2,
+                      lr=0.02, lr_step=max(2, epochs // 3) if args.epochs else 8, lr_gamma=0.5, patience=None,
+                      out=str(run), seed=args.seed, device="cpu", in_memory=True, num_threads="auto",
+                      progress=False, time_limit_s=limit, time_limit_ahead=limit is not None,
                       rgb_data=str(kitti) if later >= 2 else None, rgb_frames=real_train if later >= 2 else None,
                       normal_dropout=0.5 if later >= 2 else 0.0, appearance="camera" if later >= 3 else "basic")
     t = time.perf_counter()
@@ -127,6 +128,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=REPO / "bench" / "out" / "real_roads")
     p.add_argument("--recipes", default=",".join(RECIPES))
     p.add_argument("--minutes", type=float, default=8.0, help="training budget per recipe (default 8)")
+    p.add_argument("--epochs", type=int, default=0,
+                   help="train this many epochs per recipe instead of a time budget (the same work for "
+                        "every recipe whatever the machine's load)")
     p.add_argument("--train", type=int, default=40, help="synthetic training scenes (default 40)")
     p.add_argument("--val", type=int, default=12, help="synthetic validation scenes (default 12)")
     p.add_argument("--size", default="320x96", help="network input WxH (default 320x96)")
@@ -153,17 +157,18 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
 
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
-    print(f"\nRoadSeg+ (ResNet-18, {args.levels} levels) trained {args.minutes:g} min per recipe on {cpu} "
+    budget = f"{args.epochs} epochs" if args.epochs else f"{args.minutes:g} min"
+    print(f"\nRoadSeg+ (ResNet-18, {args.levels} levels) trained {budget} per recipe on {cpu} "
           f"(num_threads auto), {args.train} + {args.val} synthetic scenes at {args.render_size[0]} x "
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
-    print("| recipe | epochs | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
+    print("| recipe | epochs | train s | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
           "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for recipe, (result, _, s) in rows.items():
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for recipe, (result, secs, s) in rows.items():
         for lv in range(args.levels):
             m = [s["rgbd"]["perspective"][lv], s["rgbd"]["bev"][lv], s["rgb"]["perspective"][lv], s["rgb"]["bev"][lv]]
-            print(f"| {recipe} | {result.epochs_run} | {lv + 1} | {100 * m[0].maxf:.1f} | {100 * m[1].maxf:.1f} "
+            print(f"| {recipe} | {result.epochs_run} | {secs:.0f} | {lv + 1} | {100 * m[0].maxf:.1f} | {100 * m[1].maxf:.1f} "
                   f"| {100 * m[0].ap:.1f} | {100 * m[1].ap:.1f} | {100 * m[2].maxf:.1f} | {100 * m[3].maxf:.1f} "
                   f"| {100 * m[2].ap:.1f} | {100 * m[3].ap:.1f} |")
     return 0
