@@ -29,11 +29,17 @@ from .road import RoadSide, RoadSurface
 KITTI_SIZE = (1242, 375)
 KITTI_FX, KITTI_FY, KITTI_U0, KITTI_V0 = 721.5377, 721.5377, 609.5593, 172.854
 
-DEPTH_NOISE_MODELS = ("none", "stereo", "dropout", "stereo+dropout")
+#: Measured-depth models: exact ("none"), stereo-like noise, holes, or "lidar": the scene's
+#: simulated 64-beam scan densified the way `sneroadseg depth` densifies a real one.
+DEPTH_NOISE_MODELS = ("none", "stereo", "dropout", "stereo+dropout", "lidar")
 
 #: Rays are cast in chunks of this many: every temporary array then stays in
 #: the CPU cache, which makes NumPy's passes over them about twice as fast.
 CHUNK = 32768
+
+
+#: Largest scene (W x H pixels) the renderer accepts: 2048 x 2048, 9 KITTI frames.
+MAX_SCENE_PIXELS = 2048 * 2048
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,9 @@ class SceneConfig:
     def __post_init__(self):
         if len(self.size) != 2 or min(int(v) for v in self.size) < 8:
             raise ValueError(f"size must be (W, H) with both >= 8, got {self.size!r}")
+        if int(self.size[0]) * int(self.size[1]) > MAX_SCENE_PIXELS:
+            raise ValueError(f"size {self.size[0]}x{self.size[1]} is more than the limit of {MAX_SCENE_PIXELS} "
+                             "pixels (2048x2048)")
         object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
         if self.depth_noise not in DEPTH_NOISE_MODELS:
             raise ValueError(f"depth_noise must be one of {DEPTH_NOISE_MODELS}, got {self.depth_noise!r}")
