@@ -144,3 +144,26 @@ def test_png_size_reads_the_header_only(tmp_path):
     p = tmp_path / "x.png"
     p.write_bytes(_png(13, 9, 8, 2)[:40])                                          # no image data at all
     assert sio.png_size(p) == (9, 13)
+
+
+def _read_in_child(path, queue):
+    queue.put(sio.read_rgb(path).tolist())
+
+
+def test_readers_work_in_a_forked_child(tmp_path):
+    """DataLoader workers are forked: OpenCV's thread pool, used by the parent, must not hang the child."""
+    import multiprocessing as mp
+
+    import cv2
+
+    rgb = np.random.default_rng(0).integers(0, 256, (300, 400, 3)).astype(np.uint8)
+    sio.write_png(tmp_path / "x.png", rgb)
+    assert np.array_equal(sio.read_rgb(tmp_path / "x.png"), rgb)
+    cv2.GaussianBlur(np.zeros((1000, 1000, 3), np.uint8), (5, 5), 0)     # OpenCV's workers started
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_read_in_child, args=(tmp_path / "x.png", queue))
+    child.start()
+    got = queue.get(timeout=30)
+    child.join(timeout=30)
+    assert child.exitcode == 0 and np.array_equal(np.array(got, np.uint8), rgb)

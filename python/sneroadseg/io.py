@@ -1,4 +1,4 @@
-"""Image files: PNG reading and atomic writing, KITTI ``depth_u16`` maps.
+"""Image files: PNG reading (OpenCV, with checks before decoding) and atomic writing, KITTI ``depth_u16`` maps.
 
 Writers go through a temporary file in the destination folder and an atomic
 rename, so an interrupted run never leaves a half-written PNG behind.
