@@ -36,7 +36,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..demo import DemoConfig, run_demo
+    from ..workflows.demo import DemoConfig, run_demo
 
     cfg = DemoConfig.quick() if args.quick else DemoConfig()
     cfg.seed = args.seed
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--epochs must be >= 1")
         cfg.epochs = args.epochs
     cfg.num_threads = args.threads
-    from ..predict import parse_overlay_threshold
+    from ..workflows.predict import parse_overlay_threshold
 
     cfg.overlay_threshold = parse_overlay_threshold(args.overlay_threshold)
     cfg.progress = not args.quiet

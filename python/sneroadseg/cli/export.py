@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     levels = available if args.levels is None else args.levels
     if not 1 <= levels <= available:
         raise CLIError(f"{args.checkpoint}: --levels must be in 1..{available} for this checkpoint, got {levels}")
-    from ..data import check_size
+    from ..model.roadseg import check_size
 
     raw = args.size or ckpt["extra"].get("input_size", DEFAULT_SIZE)
     where = "--size" if args.size else f"{args.checkpoint}: input_size"

@@ -76,7 +76,7 @@ def _normals(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..predict import parse_overlay_threshold, predict_dir
+    from ..workflows.predict import parse_overlay_threshold, predict_dir
 
     threshold = parse_overlay_threshold(args.overlay_threshold)  # a bad value fails before any work
     from ._paths import check_output, kitti_inputs

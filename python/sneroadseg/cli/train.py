@@ -86,7 +86,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..train import TrainConfig, train
+    from ..workflows.train import TrainConfig, train
 
     if args.patience is not None and args.patience < 0:
         raise CLIError("--patience must be >= 0")

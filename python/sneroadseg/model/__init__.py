@@ -12,10 +12,10 @@ from .complexity import count_macs, count_parameters
 from .encoders import ENCODERS, EncoderSpec, build_encoder, load_pretrained
 from .fuse import fold_batchnorm
 from .resnet import ResNetEncoder
-from .roadseg import MAX_LEVELS, RoadSegPlus, check_input_shape, check_levels, level_of
+from .roadseg import MAX_INPUT_PIXELS, MAX_LEVELS, RoadSegPlus, check_input_shape, check_levels, check_size, level_of
 
 __all__ = [
-    "ENCODERS", "EncoderSpec", "MAX_LEVELS", "ResNetEncoder", "RoadSegPlus",
+    "ENCODERS", "EncoderSpec", "MAX_INPUT_PIXELS", "MAX_LEVELS", "check_size", "ResNetEncoder", "RoadSegPlus",
     "build_encoder", "check_input_shape", "check_levels", "count_macs",
     "count_parameters", "fold_batchnorm", "level_of", "load_pretrained",
 ]

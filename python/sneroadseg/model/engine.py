@@ -316,8 +316,8 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
     ``num_threads``: onnxruntime's intra-op threads (default: torch's).
     ``prepare=False`` leaves the ONNX export and session to the first call.
     """
-    from ..data import check_size
     from .checkpoint import model_from_checkpoint
+    from .roadseg import check_size
 
     device = torch.device(device)
     engine = resolve_engine(engine, device)

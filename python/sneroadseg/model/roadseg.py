@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import re
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -51,6 +52,35 @@ def check_input_shape(h: int, w: int) -> tuple[int, int]:
             f"input size {w} x {h} (W x H) is not a multiple of 32 on both sides; the nearest "
             f"valid size is {nearest_valid_size(w)} x {nearest_valid_size(h)}")
     return h, w
+
+
+#: Largest network input (W x H pixels) that training, prediction and export accept:
+#: 2048 x 2048, 8.7 times a KITTI frame (1248 x 384). Checked before anything is allocated.
+MAX_INPUT_PIXELS = 2048 * 2048
+
+
+def check_size(size: Sequence[int], name: str = "size") -> tuple[int, int]:
+    """``size`` as ``(W, H)`` ints, or ``ValueError`` naming the nearest valid size.
+
+    Sides must be whole numbers (``(1.5, 2.7)`` is refused, not truncated)
+    and ``W * H`` at most :data:`MAX_INPUT_PIXELS`.
+    """
+    try:
+        if isinstance(size, (str, bytes)) or len(size) != 2:
+            raise TypeError
+        vals = [v.item() if hasattr(v, "item") else v for v in size]
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v for v in vals):
+            raise TypeError
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be (W, H) whole numbers, got {size!r}") from None
+    w, h = (int(v) for v in vals)
+    if w <= 0 or h <= 0 or w % 32 or h % 32:
+        nw, nh = nearest_valid_size(max(w, 1)), nearest_valid_size(max(h, 1))
+        raise ValueError(f"{name} {w}x{h} is not a multiple of 32; nearest valid size is {nw}x{nh}")
+    if w * h > MAX_INPUT_PIXELS:
+        raise ValueError(f"{name} {w}x{h} is more than the limit of {MAX_INPUT_PIXELS} pixels "
+                         "(sneroadseg.model.MAX_INPUT_PIXELS, e.g. 2048x2048)")
+    return w, h
 
 
 def check_levels(levels: int, available: int = MAX_LEVELS) -> int:

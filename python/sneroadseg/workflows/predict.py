@@ -1,0 +1,271 @@
+"""Prediction with a trained RoadSeg+: confidence maps, BEV maps and overlays.
+
+For every frame of a KITTI-layout root, :func:`predict_dir` runs the
+``levels``-level network at the checkpoint's input size, upsamples the road
+probability (bilinear) back to the frame's own size and writes
+
+    OUT/<cat>_road_<id>.png          8-bit perspective confidence (round(255 p)),
+                                     named like the ground truth: input for
+                                     ``sneroadseg evaluate --space perspective|bev``
+    OUT/bev/<cat>_road_<id>.png      with ``bev=True``: the 400 x 800 bird's-eye
+                                     view of that map, a benchmark submission
+    OUT/overlay/<name>.png           where ground truth exists: the image with true
+                                     positives green, false positives blue and false
+                                     negatives red (the paper's colours); frames
+                                     without ground truth show the predicted road
+
+Overlays are drawn at the threshold of the MaxF operating point on the
+frames predicted (the KITTI benchmark reports PRE and REC there too), so a
+young model whose best threshold is 0.2 does not look like a failure;
+``overlay_threshold=0.5`` (or any value in [0, 1]) fixes it instead. Without
+ground truth on any frame there is no MaxF, and the threshold is 0.5.
+
+>>> from sneroadseg.workflows.predict import predict_dir
+>>> predict_dir("runs/roadseg/best.pt", "data/kitti", "out", levels=3)  # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import io as sio
+from ..model.inference import confidence_map
+from ..normals.choice import NormalChoice
+from ..progress import progress_bar
+from .data import NativeSample, RoadDataset, required_file, to_network_sample
+
+#: The paper's overlay colours (RGB).
+TP_COLOUR = (0, 255, 0)
+FP_COLOUR = (0, 0, 255)
+FN_COLOUR = (255, 0, 0)
+
+
+def overlay(rgb: np.ndarray, road_pred: np.ndarray, road: np.ndarray, valid: np.ndarray,
+            alpha: float = 0.5) -> np.ndarray:
+    """The image with TP green, FP blue and FN red blended in (``alpha``), on valid pixels.
+
+    Args:
+        rgb: H x W x 3 uint8.
+        road_pred, road, valid: H x W bool (prediction, ground-truth road, evaluated pixels).
+
+    >>> im = np.zeros((1, 3, 3), np.uint8)
+    >>> overlay(im, np.array([[1, 1, 0]], bool), np.array([[1, 0, 1]], bool), np.ones((1, 3), bool), 1.0)[0].tolist()
+    [[0, 255, 0], [0, 0, 255], [255, 0, 0]]
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be H x W x 3 uint8, got {rgb.dtype} {rgb.shape}")
+    for name, m in (("road_pred", road_pred), ("road", road), ("valid", valid)):
+        if np.shape(m) != rgb.shape[:2]:
+            raise ValueError(f"{name} has shape {np.shape(m)}, expected {rgb.shape[:2]}")
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+    pred, gt, v = (np.asarray(m, bool) for m in (road_pred, road, valid))
+    out = rgb.astype(np.float32)
+    for mask, colour in ((pred & gt & v, TP_COLOUR), (pred & ~gt & v, FP_COLOUR), (~pred & gt & v, FN_COLOUR)):
+        out[mask] = (1 - alpha) * out[mask] + alpha * np.asarray(colour, np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def overlay_prediction(rgb: np.ndarray, road_pred: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """The image with the predicted road blended in green (frames without ground truth)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or np.shape(road_pred) != rgb.shape[:2]:
+        raise ValueError(f"need H x W x 3 uint8 and an H x W mask, got {rgb.dtype} {rgb.shape}, "
+                         f"{np.shape(road_pred)}")
+    out = rgb.astype(np.float32)
+    m = np.asarray(road_pred, bool)
+    out[m] = (1 - alpha) * out[m] + alpha * np.asarray(TP_COLOUR, np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def parse_overlay_threshold(value) -> str | float:
+    """``"maxf"`` or a probability in [0, 1] (``"0.5"``, ``0.3``); ``ValueError`` otherwise."""
+    if isinstance(value, str) and value.strip().lower() == "maxf":
+        return "maxf"
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"overlay threshold must be 'maxf' or a number in [0, 1], got {value!r}") from None
+    if not 0.0 <= t <= 1.0:
+        raise ValueError(f"overlay threshold must be 'maxf' or a number in [0, 1], got {value!r}")
+    return t
+
+
+def overlay_threshold_index(spec, metrics=None) -> tuple[int, str]:
+    """(k, description): road is drawn where the 8-bit confidence is >= k.
+
+    ``spec`` is ``"maxf"`` (the MaxF operating point of ``metrics``, a
+    :class:`sneroadseg.kitti.Metrics`; 0.5 when ``metrics`` is None) or a
+    probability p, drawn at ``k = ceil(255 p)`` (p = 0.5 gives k = 128,
+    confidence >= 127.5).
+
+    >>> overlay_threshold_index(0.5)
+    (128, 'p >= 0.50')
+    """
+    spec = parse_overlay_threshold(spec)
+    if spec == "maxf":
+        if metrics is None:
+            return 128, "p >= 0.50 (no ground truth, so no MaxF threshold)"
+        k = int(metrics.threshold_index)
+        return k, f"p >= {k / 255:.2f} (the MaxF threshold)"
+    k = int(np.ceil(255 * spec - 1e-9))
+    return k, f"p >= {spec:.2f}"
+
+
+def skipped_note(names: list[str]) -> str:
+    """The line the commands print about frames left out for want of a depth map."""
+    more = f" ... (+{len(names) - 3} more)" if len(names) > 3 else ""
+    return (f"skipped {len(names)} frame(s) without a depth map (depth_u16/): {', '.join(names[:3])}{more}; "
+            "--require-depth makes this an error")
+
+
+def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.device):
+    """(model pruned to ``levels``, input size (W, H) or None) from a checkpoint file."""
+    from ..model.checkpoint import load_checkpoint, model_from_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    full_levels = int(ckpt["config"]["levels"])
+    if levels is not None and not 1 <= int(levels) <= full_levels:
+        raise ValueError(f"levels must be in 1..{full_levels} for {checkpoint}, got {levels}")
+    model = model_from_checkpoint(ckpt, levels=levels).to(device).eval()
+    size = (ckpt.get("extra") or {}).get("input_size")
+    if size is None:
+        return model, None
+    from ..model.roadseg import check_size  # limits a checkpoint's size before anything is allocated
+
+    return model, check_size(size, f"{checkpoint}: input_size")
+
+
+@torch.no_grad()
+def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device) -> tuple[np.ndarray, NativeSample]:
+    """(native-size uint8 confidence, native sample) of frame ``i``; the frame is decoded once."""
+    nat = dataset.load_native(i)
+    s = to_network_sample(nat, dataset.size, i)
+    prob = model.predict(s["rgb"][None].to(device), s["normals"][None].to(device))[0]
+    h, w = nat.rgb.shape[:2]
+    return confidence_map(prob, h, w), nat
+
+
+def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str | os.PathLike,
+                levels: int | None = 3, split: str = "training", bev: bool = False,
+                overlays: bool = True, size: tuple[int, int] | None = None, device: str = "cpu",
+                cache_dir: str | os.PathLike | None = None, progress: bool = True,
+                frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
+                info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False,
+                normals: NormalChoice | None = None) -> list[Path]:
+    """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
+
+    ``engine``: ``"auto"`` (onnxruntime on the CPU when installed, else
+    torch), ``"torch"`` or ``"onnxruntime"``; see :mod:`sneroadseg.model.engine`
+    (the ONNX model is cached beside the checkpoint).
+    ``overlay_threshold``: ``"maxf"`` (default) or a probability, see the
+    module docstring. When ``info`` is a list, a line naming the engine and
+    one describing the overlay threshold are appended to it.
+    ``skip_missing_depth``: frames without a depth map are left out (and
+    counted in ``info``) instead of raising ``FileNotFoundError``.
+    ``normals``: the estimator of the normal input; ``None`` = the one the
+    checkpoint was trained on (``extra["normals"]``, SNE+ for older
+    checkpoints). Another choice is used as asked, with a warning line in
+    ``info`` (on stderr without ``info``): the network never saw such normals.
+    """
+    from ..kitti import Accumulator, Calibration, to_bev, write_confidence
+
+    spec = parse_overlay_threshold(overlay_threshold)
+
+    from ..device import resolve_device
+
+    dev = resolve_device(device)
+    from ..model.engine import load_predictor, resolve_engine
+
+    resolve_engine(engine, dev)  # a missing onnxruntime fails before the checkpoint is read
+    model = load_predictor(checkpoint, levels, dev, engine=engine, size=size, prepare=False)
+    trained = model.normals or NormalChoice()
+    if normals is not None and normals != trained:
+        warning = (f"warning: {checkpoint} was trained on {trained.label} normals; "
+                   f"predicting with {normals.label} as asked")
+        if info is not None:
+            info.append(warning)
+        else:
+            print(warning, file=sys.stderr)
+    ds = RoadDataset(data, split=split, size=model.size, cache_dir=cache_dir, frames=frames,
+                     skip_missing_depth=skip_missing_depth, normals=normals or trained)
+    if ds.skipped and info is not None:
+        info.append(skipped_note(ds.skipped))
+    model.prepare()  # the ONNX export (if any) once the data has been found
+    if info is not None:
+        info.append(model.describe())
+    out = Path(out)
+    written = []
+    acc = Accumulator()
+    drawn = _OverlayQueue(out / "overlay")
+    fixed = None if spec == "maxf" else overlay_threshold_index(spec)
+    for i in progress_bar(range(len(ds)), desc="predict", enabled=progress):
+        conf, nat = predict_frame(model, ds, i, dev)
+        frame = nat.frame
+        path = out / frame.gt_file
+        write_confidence(path, conf)
+        written.append(path)
+        if bev:
+            bev_conf = to_bev(conf, Calibration.from_file(required_file(frame, "calib")))
+            sio.write_png(out / "bev" / frame.gt_file, np.asarray(bev_conf, np.uint8))
+        if nat.road is not None:
+            acc.add(conf, nat.road, nat.valid)
+        if overlays:
+            drawn.add(nat, conf, fixed[0] if fixed else None)
+    if overlays and len(drawn):
+        k, how = fixed or overlay_threshold_index(spec, acc.result() if acc.pos > 0 else None)
+        drawn.flush(k)
+        if info is not None:
+            info.append(f"overlays in {out / 'overlay'} at {how}")
+    return written
+
+
+class _OverlayQueue:
+    """Overlays of the frames predicted. With a fixed threshold each is drawn at once; at the
+    MaxF threshold, known only after the last frame, they wait in memory (image, masks and map,
+    about 2.4 MB per KITTI frame) up to :data:`OVERLAY_MEMORY_BYTES`, and past that the later
+    frames keep only their map and read image and ground truth again when drawn."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.bytes, self.drawn = folder, 0, 0
+        self.waiting: list[tuple] = []
+
+    def __len__(self) -> int:
+        return len(self.waiting) + self.drawn
+
+    def add(self, nat: NativeSample, conf: np.ndarray, k: int | None) -> None:
+        if k is not None:
+            self._draw(nat.frame, nat.rgb, conf, nat.road, nat.valid, k)
+            self.drawn += 1
+            return
+        size = nat.rgb.nbytes + conf.nbytes + 2 * conf.size
+        if self.bytes + size <= OVERLAY_MEMORY_BYTES:
+            self.bytes += size
+            self.waiting.append((nat.frame, nat.rgb, conf, nat.road, nat.valid))
+        else:
+            self.waiting.append((nat.frame, None, conf, None, None))
+
+    def flush(self, k: int) -> None:
+        from ..kitti import read_gt
+
+        for frame, rgb, conf, road, valid in self.waiting:
+            if rgb is None:  # past the memory budget: read again
+                rgb = sio.read_rgb(frame.image)
+                if frame.gt is not None:
+                    road, valid = (np.asarray(m, bool) for m in read_gt(frame.gt))
+            self._draw(frame, rgb, conf, road, valid, k)
+        self.waiting = []
+
+    def _draw(self, frame, rgb, conf, road, valid, k: int) -> None:
+        img = overlay(rgb, conf >= k, road, valid) if road is not None else overlay_prediction(rgb, conf >= k)
+        sio.write_png(self.folder / f"{frame.name}.png", img)
+
+
+#: Memory the overlays drawn at the MaxF threshold may hold while they wait for it (1 GiB:
+#: about 400 KITTI frames).
+OVERLAY_MEMORY_BYTES = 1 << 30

@@ -1,0 +1,601 @@
+"""Training RoadSeg+: deep-supervision loss, SGD schedule, validation MaxF, checkpoints, DDP.
+
+One call, :func:`train`, runs a whole training: it builds the datasets
+(:class:`sneroadseg.workflows.data.RoadDataset`), the model
+(:class:`sneroadseg.model.RoadSegPlus`), SGD with momentum and a step
+learning-rate schedule (the paper's defaults), and then per epoch
+
+1. trains on every batch with ``L = sum_i alpha_i CE(Y_i, label)`` over
+   valid pixels (one term per head),
+2. validates every level (the running mean of the heads' road softmax,
+   which is exactly what the pruned networks output) and computes
+   perspective MaxF at the network's input size with
+   :class:`sneroadseg.kitti.Accumulator`,
+3. writes ``best.pt`` (when the monitored level improved) and ``last.pt``
+   atomically, then ``log.csv`` and ``curves.png``.
+
+A killed run loses at most the epoch in progress: ``resume=True`` restarts
+from ``last.pt`` with the optimizer, scheduler, epoch, RNG state, best score
+and history. Data order and augmentation are functions of (seed, epoch,
+index), so a resumed run continues exactly as the uninterrupted one would.
+
+Under ``torchrun`` (``WORLD_SIZE > 1``) the model is wrapped in
+DistributedDataParallel (gloo on CPU, nccl on GPU), every rank trains on its
+DistributedSampler shard, and rank 0 alone validates and writes files.
+
+>>> from sneroadseg.workflows.train import TrainConfig, train
+>>> cfg = TrainConfig(data="demo_report/data/train", epochs=2, size=(320, 96))  # doctest: +SKIP
+>>> result = train(cfg)                                                         # doctest: +SKIP
+>>> result.best_maxf                                                            # doctest: +SKIP
+0.93...
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from ..device import resolve_device
+from ..io import atomic_path, remove_stale_temps
+from ..model.inference import level_probabilities, to_confidence_u8
+from ..normals.choice import NormalChoice
+from ..progress import progress_bar
+from .data import Augment, MixedDataset, RoadDataset, split_frames
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run needs; the defaults are the paper's where it has one."""
+
+    data: str                                   # KITTI-layout training root
+    val: str | None = None                      # separate validation root; else split ``data``
+    split: str = "training"
+    val_fraction: float = 0.2                   # used without ``val``
+    backbone: str = "resnet18"
+    levels: int = 5
+    normalize: str = "none"                     # "imagenet" with ImageNet weights
+    pretrained: str | None = None               # local torchvision ResNet state dict for both encoders
+    size: tuple[int, int] | None = None         # (W, H); None = first frame's, rounded to /32
+    epochs: int = 100
+    batch_size: int = 2
+    lr: float = 1e-3
+    momentum: float = 0.9
+    weight_decay: float = 5e-4
+    lr_step: int = 25                           # lr x lr_gamma every lr_step epochs
+    lr_gamma: float = 0.9
+    loss_weights: Sequence[float] | None = None  # alpha_1..alpha_L, default all 1
+    val_level: int | None = None                # level whose MaxF picks best.pt; None = min(3, levels)
+    patience: int | None = 20                   # epochs without improvement before stopping
+    out: str = "runs/roadseg"
+    resume: bool = False
+    seed: int = 0
+    device: str = "auto"                        # "cpu", "cuda", "cuda:1", "auto"
+    workers: int = 0
+    augment: bool = True
+    cache_dir: str | None = None                # normals cache; None = <out>/normals_cache
+    in_memory: bool = False                     # keep resized samples in RAM (small sets)
+    num_threads: int | str = 0                  # torch CPU threads; 0 = torch's default; "auto" = the
+                                                # free cores, chosen again before every epoch (threads.py)
+    progress: bool = True
+    time_limit_s: float | None = None           # stop after the epoch that passes this wall time
+    time_limit_ahead: bool = False              # ... or before an epoch that would end past it (by the
+                                                # mean epoch time so far): the limit then bounds the run
+    frames: Sequence[str] | None = None         # only these frames of ``data`` (and ``val``); None = all
+    skip_missing_depth: bool = False            # leave out frames without depth (else an error)
+    normal_method: str = "sne_plus"             # estimator of the normal input (recorded in checkpoints)
+    normal_radius: int = 1
+    rgb_data: str | None = None                 # a KITTI root whose frames join training; those without
+                                                # depth as RGB-only samples (zero normals)
+    rgb_frames: Sequence[str] | None = None     # only these frames of ``rgb_data``; None = all
+    val_frames: Sequence[str] | None = None     # only these frames of ``val``
+    val_rgb_only: bool = False                  # keep ``val`` frames without depth, with zero normals
+    normal_dropout: float = 0.0                 # chance that a training sample's normals are zeroed
+    appearance: str = "basic"                   # photometric augmentation: "basic" (flip + jitter) or
+                                                # "camera" (+ white balance, sensor noise, blur)
+
+    def resolved_weights(self) -> list[float]:
+        w = [1.0] * self.levels if self.loss_weights is None else [float(a) for a in self.loss_weights]
+        if len(w) != self.levels:
+            raise ValueError(f"loss_weights has {len(w)} values but the model has {self.levels} levels")
+        if any(not np.isfinite(a) or a < 0 for a in w) or sum(w) <= 0:
+            raise ValueError(f"loss_weights must be finite, >= 0 and not all 0, got {w}")
+        return w
+
+    def resolved_val_level(self) -> int:
+        lv = min(3, self.levels) if self.val_level is None else int(self.val_level)
+        if not 1 <= lv <= self.levels:
+            raise ValueError(f"val_level must be in 1..{self.levels}, got {lv}")
+        return lv
+
+
+@dataclass
+class TrainResult:
+    best_maxf: float
+    best_epoch: int
+    epochs_run: int
+    out: Path
+    model: torch.nn.Module                      # the model after the last epoch (unwrapped)
+    history: list[dict] = field(default_factory=list)
+    epochs_planned: int = 0                     # the configured number of epochs
+    time_limited: bool = False                  # True when time_limit_s ended training before epochs_planned
+    threads: list[int] = field(default_factory=list)  # torch threads of each epoch run here
+    skipped: list[str] = field(default_factory=list)  # frames left out for want of depth
+
+
+# --------------------------------------------------------------------------- loss
+
+
+def deep_supervision_loss(logits: Sequence[torch.Tensor], label: torch.Tensor, valid: torch.Tensor,
+                          weights: Sequence[float]) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """``sum_i w_i CE(Y_i, label)`` averaged over valid pixels; also each head's CE.
+
+    Args:
+        logits: L tensors B x 2 x H x W (heads Y_1..Y_L).
+        label: B x H x W int64 in {0, 1}.
+        valid: B x H x W bool; invalid pixels do not count.
+        weights: L non-negative floats.
+
+    A batch without valid pixels gives a zero loss that still has a graph.
+
+    >>> y = [torch.zeros(1, 2, 2, 2)]
+    >>> total, heads = deep_supervision_loss(y, torch.ones(1, 2, 2, dtype=torch.long),
+    ...                                      torch.ones(1, 2, 2, dtype=torch.bool), [1.0])
+    >>> round(total.item(), 4)  # ln 2: both classes equally likely
+    0.6931
+    """
+    if len(logits) != len(weights):
+        raise ValueError(f"got {len(logits)} heads but {len(weights)} loss weights")
+    if label.shape != valid.shape or label.ndim != 3:
+        raise ValueError(f"label {tuple(label.shape)} and valid {tuple(valid.shape)} must both be B x H x W")
+    mask = valid.to(logits[0].dtype)
+    denom = mask.sum().clamp_min(1.0)
+    per_head = []
+    for y in logits:
+        if y.shape[0] != label.shape[0] or y.shape[2:] != label.shape[1:] or y.shape[1] != 2:
+            raise ValueError(f"head output {tuple(y.shape)} does not match label {tuple(label.shape)}")
+        ce = F.cross_entropy(y, label, reduction="none")
+        per_head.append((ce * mask).sum() / denom)
+    total = sum(w * h for w, h in zip(weights, per_head))
+    return total, per_head
+
+
+# --------------------------------------------------------------------------- validation
+
+
+@torch.no_grad()
+def validate(model: torch.nn.Module, dataset: RoadDataset, device: torch.device, batch_size: int = 2,
+             progress: bool = False) -> list:
+    """Perspective metrics (``kitti.Metrics``) per level on ``dataset``, at its input size.
+
+    Probabilities are quantised to 8 bits first, like the PNGs ``predict``
+    writes, so the numbers match ``sneroadseg evaluate`` on the same size.
+    """
+    from ..kitti import Accumulator
+
+    was_training = model.training
+    model.eval()
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    accs = None
+    for batch in progress_bar(loader, desc="validate", leave=False, enabled=progress):
+        logits = model(batch["rgb"].to(device), batch["normals"].to(device))
+        probs = level_probabilities(logits)
+        accs = accs or [Accumulator() for _ in probs]
+        label, valid = batch["label"].numpy().astype(bool), batch["valid"].numpy()
+        for acc, p in zip(accs, probs):
+            acc.add(to_confidence_u8(p), label, valid)  # the whole batch at once
+    model.train(was_training)
+    return [a.result() for a in accs]
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+
+
+def write_log_csv(path: Path, history: list[dict]) -> None:
+    """``log.csv``: one row per epoch (epoch, loss, loss per head, val MaxF per level, lr, time)."""
+    if not history:
+        return
+    keys = list(history[0])
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    w.writeheader()
+    for row in history:
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    _atomic_bytes(path, buf.getvalue().encode())
+
+
+def plot_curves(path: Path, history: list[dict]):
+    """``curves.png``: training loss (total and per head) and validation MaxF per level.
+
+    Every epoch is a marker (a one-epoch run is a visible point, not an empty
+    panel) and the epoch axis has integer ticks. Returns the (closed) Figure.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    ep = [r["epoch"] for r in history]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    a.plot(ep, [r["loss"] for r in history], "k-", lw=2, marker="o", ms=4, label="total")
+    for k in [k for k in history[0] if k.startswith("loss_y")]:
+        a.plot(ep, [r[k] for r in history], lw=1, marker=".", label=k[5:].upper())
+    a.set_xlabel("epoch"), a.set_ylabel("training loss"), a.set_yscale("log"), a.legend(fontsize=7)
+    for k in [k for k in history[0] if k.startswith("val_maxf_l")]:
+        b.plot(ep, [100 * r[k] for r in history], marker=".", label=f"level {k[-1]}")
+    b.set_xlabel("epoch"), b.set_ylabel("validation MaxF (%)"), b.legend(fontsize=7)
+    b.grid(alpha=0.3), a.grid(alpha=0.3)
+    for ax in (a, b):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+        if len(ep) == 1:  # one point: half an epoch either side instead of a degenerate range
+            ax.set_xlim(ep[0] - 0.5, ep[0] + 0.5)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    _atomic_bytes(path, buf.getvalue())
+    return fig
+
+
+# --------------------------------------------------------------------------- setup
+
+
+def _init_distributed(device: torch.device) -> tuple[int, int]:
+    """(rank, world size); initialises the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return dist.get_rank(), dist.get_world_size()
+
+
+#: Photometric augmentation presets (TrainConfig.appearance).
+APPEARANCE = {
+    "basic": {},
+    "camera": {"brightness": 0.3, "contrast": 0.3, "saturation": 0.3, "colour": 0.08, "noise": 0.02,
+               "blur": 0.3},
+}
+
+
+def _augment(cfg: TrainConfig) -> Augment | bool:
+    if cfg.appearance not in APPEARANCE:
+        raise ValueError(f"appearance must be one of {', '.join(APPEARANCE)}, got {cfg.appearance!r}")
+    if not 0.0 <= cfg.normal_dropout <= 1.0:
+        raise ValueError(f"normal_dropout must be in [0, 1], got {cfg.normal_dropout}")
+    if not cfg.augment:
+        return False
+    return Augment(normal_dropout=cfg.normal_dropout, **APPEARANCE[cfg.appearance])
+
+
+def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset | MixedDataset, RoadDataset]:
+    """Training and validation datasets: ``cfg.val`` if given, else a split of ``cfg.data``; the
+    frames of ``cfg.rgb_data`` join the training set."""
+    cache = cfg.cache_dir or str(Path(cfg.out) / "normals_cache")
+    common = dict(split=cfg.split, size=cfg.size, cache_dir=cache, seed=cfg.seed, in_memory=cfg.in_memory,
+                  skip_missing_depth=cfg.skip_missing_depth,
+                  normals=NormalChoice(cfg.normal_method, cfg.normal_radius))
+    frames = list(cfg.frames) if cfg.frames is not None else None
+    augment = _augment(cfg)
+    if cfg.val:
+        train_ds = RoadDataset(cfg.data, augment=augment, frames=frames, **common)
+        common["size"] = train_ds.size
+        val_frames = list(cfg.val_frames) if cfg.val_frames is not None else None
+        val_opts = {"rgb_only": True, "skip_missing_depth": False} if cfg.val_rgb_only else {}
+        val_ds = RoadDataset(cfg.val, **{**common, **val_opts}, frames=val_frames)
+    else:
+        everything = RoadDataset(cfg.data, frames=frames, **common)
+        names = everything.names
+        tr, va = split_frames(names, cfg.val_fraction, cfg.seed)
+        if not tr or not va:
+            raise ValueError(f"{cfg.data}: {len(names)} frames cannot be split into training and "
+                             f"validation (val_fraction {cfg.val_fraction}); pass --val ROOT")
+        train_ds = RoadDataset(cfg.data, frames=tr, augment=augment, **common)
+        train_ds.skipped = everything.skipped
+        common["size"] = train_ds.size
+        val_ds = RoadDataset(cfg.data, frames=va, **common)
+    if cfg.rgb_data:
+        rgb_frames = list(cfg.rgb_frames) if cfg.rgb_frames is not None else None
+        rgb = RoadDataset(cfg.rgb_data, frames=rgb_frames, augment=augment,
+                          **{**common, "rgb_only": True, "skip_missing_depth": False})
+        train_ds = MixedDataset(train_ds, rgb)
+    if not any(f.gt is not None for f in val_ds.frames):
+        raise ValueError(f"{cfg.val or cfg.data}: the validation frames have no ground truth (gt_image_2)")
+    return train_ds, val_ds
+
+
+def _epoch_order(n: int, seed: int, epoch: int) -> list[int]:
+    g = torch.Generator().manual_seed(seed * 100003 + epoch)
+    return torch.randperm(n, generator=g).tolist()
+
+
+def _train_loader(ds: RoadDataset, cfg: TrainConfig, epoch: int, world: int) -> torch.utils.data.DataLoader:
+    ds.set_epoch(epoch)
+    if world > 1:
+        sampler = torch.utils.data.distributed.DistributedSampler(ds, shuffle=True, seed=cfg.seed)
+        sampler.set_epoch(epoch)
+    else:
+        sampler = _epoch_order(len(ds), cfg.seed, epoch)
+    return torch.utils.data.DataLoader(ds, batch_size=cfg.batch_size, sampler=sampler,
+                                       num_workers=cfg.workers, persistent_workers=False)
+
+
+# --------------------------------------------------------------------------- training
+
+
+def _average_bn_statistics(model: torch.nn.Module, world: int) -> None:
+    """Average BN running statistics over the ranks.
+
+    DDP keeps the parameters identical, but each rank's last forward pass
+    updates its running mean/var with its own batch; averaging makes the
+    ranks' state dicts identical and uses every rank's data.
+    """
+    for mod in model.modules():
+        if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm) and mod.track_running_stats:
+            for buf in (mod.running_mean, mod.running_var):
+                dist.all_reduce(buf)
+                buf.div_(world)
+
+
+#: Files a run writes into its folder (their stale temporary copies are removed when a run starts).
+RUN_FILES = ("best.pt", "last.pt", "log.csv", "curves.png")
+#: Lock file of a run folder: one training writes into a folder at a time.
+LOCK_NAME = ".sneroadseg-train.lock"
+
+
+class TrainingDiverged(ValueError):
+    """The loss or the weights became NaN or infinite; nothing of that epoch was saved."""
+
+
+@contextlib.contextmanager
+def lock_run_dir(out: Path):
+    """Hold an exclusive ``flock`` on ``out/.sneroadseg-train.lock`` (the folder is created).
+
+    A second run into the same folder fails at once instead of mixing its
+    checkpoints and log with the first one's. The lock ends with the process,
+    so a killed run never leaves the folder locked.
+    """
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    fh = open(out / LOCK_NAME, "a+")
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"{out}: another training run is writing to this folder "
+                             f"(it holds {out / LOCK_NAME}); wait for it or choose another --out") from None
+        yield
+    finally:
+        fh.close()
+
+
+def _check_run_dir(out: Path, resume: bool) -> None:
+    last = out / "last.pt"
+    if resume and not last.is_file():
+        raise FileNotFoundError(f"{last}: nothing to resume (no last.pt in {out})")
+    if not resume and last.is_file():
+        raise ValueError(f"{out} already holds a run (last.pt); pass --resume to continue it "
+                         f"or choose another --out")
+
+
+def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict) -> dict:
+    cfg_dict = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    cfg_dict["loss_weights"] = cfg.resolved_weights()
+    return {
+        "input_size": [int(size[0]), int(size[1])],
+        "normalize": cfg.normalize,
+        "seed": cfg.seed,
+        "val_level": cfg.resolved_val_level(),
+        "train_config": cfg_dict,
+        "normals": NormalChoice(cfg.normal_method, cfg.normal_radius).to_record(),
+        "torch_rng": torch.get_rng_state(),
+        **state,
+    }
+
+
+def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weights: list[float],
+                 device: torch.device, world: int, desc: str, show: bool) -> list[float]:
+    """One pass over ``loader``; returns [total, head 1, ..., head L] mean losses (over all ranks)."""
+    sums = torch.zeros(len(weights) + 2, dtype=torch.float64)   # losses..., sample count
+    net.train()
+    bar = progress_bar(loader, desc=desc, leave=False, enabled=show)
+    for batch in bar:
+        logits = net(batch["rgb"].to(device), batch["normals"].to(device))
+        total, heads = deep_supervision_loss(logits, batch["label"].to(device), batch["valid"].to(device),
+                                             weights)
+        if not torch.isfinite(total.detach()).item():
+            raise TrainingDiverged(f"training diverged in {desc}: the loss is {total.item()} "
+                                   f"(learning rate {opt.param_groups[0]['lr']:g}); nothing of this epoch "
+                                   "was saved: lower --lr")
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+        n = batch["rgb"].shape[0]
+        sums += torch.tensor([total.item(), *[h.item() for h in heads], 1.0], dtype=torch.float64) * n
+        bar.set_postfix(loss=f"{total.item():.4f}")
+    if world > 1:
+        dist.all_reduce(sums)  # gloo and nccl both sum float64
+    return (sums[:-1] / sums[-1].clamp_min(1)).tolist()
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Run (or resume) a training as configured; see the module docstring.
+
+    Rank 0 holds :func:`lock_run_dir` on ``cfg.out`` for the whole run.
+    Raises :class:`TrainingDiverged` (a ``ValueError``) when the loss or the
+    weights stop being finite.
+    """
+    with contextlib.ExitStack() as held:
+        return _train(cfg, held)
+
+
+def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
+    from .._checks import check_threads
+    from ..model import RoadSegPlus
+    from ..model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+
+    auto_threads = cfg.num_threads == "auto"
+    if not auto_threads and check_threads(cfg.num_threads, "num_threads") > 0:
+        torch.set_num_threads(cfg.num_threads)
+    weights = cfg.resolved_weights()
+    val_level = cfg.resolved_val_level()
+    for name in ("epochs", "batch_size", "lr_step"):
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
+    numbers = {"lr": cfg.lr, "momentum": cfg.momentum, "weight_decay": cfg.weight_decay, "lr_gamma": cfg.lr_gamma}
+    for name, v in numbers.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{name} must be a finite number, got {v!r}")
+    if not (cfg.lr > 0 and 0 <= cfg.momentum < 1 and cfg.weight_decay >= 0 and cfg.lr_gamma > 0):
+        raise ValueError("need lr > 0, 0 <= momentum < 1, weight_decay >= 0, lr_gamma > 0")
+    device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
+    rank, world = _init_distributed(device)
+    out = Path(cfg.out)
+    if rank == 0:
+        held.enter_context(lock_run_dir(out))  # before the check: two runs cannot both pass it
+        _check_run_dir(out, cfg.resume)
+        remove_stale_temps(out, RUN_FILES)
+        if cfg.cache_dir is None:  # the run's own cache (a shared --cache-dir may have other writers)
+            remove_stale_temps(out / "normals_cache")
+    torch.manual_seed(cfg.seed)
+    train_ds, val_ds = build_datasets(cfg)
+    if rank == 0 and (train_ds.skipped or val_ds.skipped):
+        from .predict import skipped_note
+
+        print(skipped_note(train_ds.skipped + val_ds.skipped), flush=True)  # before the epochs start
+
+    state = {"epoch": -1, "best_maxf": -1.0, "best_epoch": -1, "history": []}
+    if cfg.resume:
+        ckpt = load_checkpoint(out / "last.pt")
+        missing = [k for k in ("optimizer", "scheduler", "epoch") if k not in ckpt]
+        missing += [f"extra.{k}" for k in ("best_maxf", "best_epoch", "history") if k not in ckpt["extra"]]
+        if missing:
+            raise ValueError(f"{out / 'last.pt'}: holds no training state to resume ({', '.join(missing)} "
+                             "missing): a best.pt or an exported model, not the last.pt a run writes")
+        model = model_from_checkpoint(ckpt)
+        if (model.config["backbone"], model.levels) != (cfg.backbone, cfg.levels):
+            raise ValueError(f"{out / 'last.pt'}: the run was started with backbone "
+                             f"{model.config['backbone']} and {model.levels} levels, not "
+                             f"{cfg.backbone} with {cfg.levels}")
+        extra = ckpt.get("extra") or {}
+        if list(extra.get("input_size", train_ds.size)) != list(train_ds.size):
+            raise ValueError(f"{out / 'last.pt'}: the run used input size {extra['input_size']}, "
+                             f"not {list(train_ds.size)}")
+        was = NormalChoice.from_record(extra.get("normals"), str(out / "last.pt"))
+        if was != train_ds.normals:
+            raise ValueError(f"{out / 'last.pt'}: the run was trained on {was.label} normals, "
+                             f"not {train_ds.normals.label}")
+        state = {k: extra[k] for k in ("best_maxf", "best_epoch", "history")}
+        state["epoch"] = int(ckpt["epoch"])
+        if "torch_rng" in extra:
+            torch.set_rng_state(extra["torch_rng"])
+    else:
+        model = RoadSegPlus(backbone=cfg.backbone, levels=cfg.levels, normalize=cfg.normalize)
+        if cfg.pretrained:
+            from ..model import load_pretrained
+
+            # The paper starts both streams from ImageNet; the normal stream's
+            # conv1 is adapted by load_pretrained when it has another channel count.
+            load_pretrained(model.rgb_encoder, cfg.pretrained)
+            load_pretrained(model.normal_encoder, cfg.pretrained)
+    model.to(device)
+    opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
+    if cfg.resume:
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    show = cfg.progress and rank == 0
+    start = state["epoch"] + 1
+    t_start = time.perf_counter()
+    time_limited = False
+    threads_used = []
+    for epoch in range(start, cfg.epochs):
+        if cfg.patience is not None and state["best_epoch"] >= 0 and epoch - state["best_epoch"] > cfg.patience:
+            break  # a resumed run that had already stopped early
+        if auto_threads:
+            from ..threads import auto_threads as free_thread_count
+
+            n = free_thread_count()  # sampled while this process is idle between epochs
+            if n != torch.get_num_threads():
+                torch.set_num_threads(n)
+        threads_used.append(torch.get_num_threads())
+        t0 = time.perf_counter()
+        lr = opt.param_groups[0]["lr"]
+        loader = _train_loader(train_ds, cfg, epoch, world)
+        losses = _train_epoch(net, loader, opt, weights, device, world,
+                              desc=f"epoch {epoch + 1}/{cfg.epochs}", show=show)
+        sched.step()
+        if world > 1:
+            _average_bn_statistics(model, world)
+
+        stop = torch.zeros(1)
+        if rank == 0:
+            metrics = validate(model, val_ds, device, cfg.batch_size, progress=show)
+            row = {"epoch": epoch + 1, "loss": losses[0],
+                   **{f"loss_y{i + 1}": v for i, v in enumerate(losses[1:])},
+                   **{f"val_maxf_l{i + 1}": float(m.maxf) for i, m in enumerate(metrics)},
+                   "lr": lr, "time_s": time.perf_counter() - t0}
+            state["history"].append(row)
+            score = row[f"val_maxf_l{val_level}"]
+            improved = score > state["best_maxf"]
+            if improved:
+                state["best_maxf"], state["best_epoch"] = score, epoch
+            state["epoch"] = epoch
+            if not all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point()):
+                raise TrainingDiverged(f"training diverged in epoch {epoch + 1}: the weights are not finite "
+                                       f"(learning rate {lr:g}); nothing of this epoch was saved: lower --lr")
+            extra = _extra(cfg, train_ds.size, {k: state[k] for k in ("best_maxf", "best_epoch", "history")})
+            # best.pt first: if the run dies between the two writes, last.pt
+            # still describes the previous epoch and that epoch is redone.
+            if improved:
+                save_checkpoint(out / "best.pt", model, extra=extra, epoch=epoch)
+            save_checkpoint(out / "last.pt", model, extra=extra, optimizer=opt, scheduler=sched, epoch=epoch)
+            write_log_csv(out / "log.csv", state["history"])
+            plot_curves(out / "curves.png", state["history"])
+            if show:
+                tqdm.write(f"epoch {epoch + 1}: loss {losses[0]:.4f}  val MaxF " +
+                           " ".join(f"L{i + 1} {100 * m.maxf:.2f}" for i, m in enumerate(metrics)) +
+                           f"  (best L{val_level} {100 * state['best_maxf']:.2f} @ {state['best_epoch'] + 1})")
+            if cfg.patience is not None and epoch - state["best_epoch"] >= cfg.patience:
+                stop[0] = 1
+            elapsed = time.perf_counter() - t_start
+            ahead = elapsed / (epoch + 1 - start) if cfg.time_limit_ahead else 0.0  # one more epoch
+            if cfg.time_limit_s is not None and elapsed + ahead > cfg.time_limit_s:
+                if epoch + 1 < cfg.epochs and not stop[0]:
+                    time_limited = True
+                    if show:
+                        tqdm.write(f"time limit of {cfg.time_limit_s:.0f} s {'would be passed' if ahead else 'reached'}"
+                                   f": training stops after epoch {epoch + 1} of {cfg.epochs}")
+                stop[0] = 1
+        if world > 1:
+            dist.broadcast(stop, src=0)
+        if stop.item():
+            break
+
+    return TrainResult(best_maxf=state["best_maxf"], best_epoch=state["best_epoch"] + 1,
+                       epochs_run=len(state["history"]), out=out, model=model, history=state["history"],
+                       epochs_planned=cfg.epochs, time_limited=time_limited, threads=threads_used,
+                       skipped=train_ds.skipped + val_ds.skipped)
