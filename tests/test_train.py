@@ -206,3 +206,9 @@ def test_bad_options_are_clear_errors(scenes, tmp_path: Path, capsys) -> None:
     train(_fast(scenes, tmp_path / "arch", size=(64, 32), levels=1, val=None, val_fraction=0.25))
     with pytest.raises(ValueError, match="backbone resnet18 and 1 levels"):
         train(_fast(scenes, tmp_path / "arch", size=(64, 32), levels=2, resume=True, epochs=2))
+
+
+def test_an_absurd_level_count_is_refused_before_anything_is_sized_by_it(tmp_path) -> None:
+    cfg = TrainConfig(data=str(tmp_path), levels=2 ** 40, out=str(tmp_path / "r"), device="cpu")
+    with pytest.raises(ValueError, match="levels"):
+        cfg.resolved_weights()

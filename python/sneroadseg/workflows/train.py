@@ -50,6 +50,7 @@ from tqdm import tqdm
 from ..device import resolve_device
 from ..io import atomic_path, remove_stale_temps
 from ..model.inference import level_probabilities, to_confidence_u8
+from ..model.roadseg import check_levels
 from ..normals.choice import NormalChoice
 from ..progress import progress_bar
 from .data import Augment, MixedDataset, RoadDataset, split_frames
@@ -106,6 +107,7 @@ class TrainConfig:
                                                 # "camera" (+ white balance, sensor noise, blur)
 
     def resolved_weights(self) -> list[float]:
+        check_levels(self.levels)  # before anything is sized by it
         w = [1.0] * self.levels if self.loss_weights is None else [float(a) for a in self.loss_weights]
         if len(w) != self.levels:
             raise ValueError(f"loss_weights has {len(w)} values but the model has {self.levels} levels")
