@@ -212,3 +212,8 @@ def test_an_absurd_level_count_is_refused_before_anything_is_sized_by_it(tmp_pat
     cfg = TrainConfig(data=str(tmp_path), levels=2 ** 40, out=str(tmp_path / "r"), device="cpu")
     with pytest.raises(ValueError, match="levels"):
         cfg.resolved_weights()
+
+
+def test_worker_count_is_bounded(tmp_path) -> None:
+    with pytest.raises(ValueError, match="workers"):
+        train(TrainConfig(data=str(tmp_path), workers=2 ** 40, out=str(tmp_path / "r"), device="cpu"))

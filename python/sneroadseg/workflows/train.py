@@ -462,6 +462,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     for name in ("epochs", "batch_size", "lr_step"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
+    from .._checks import check_int
+
+    check_int(cfg.workers, "workers", 0, 64)  # DataLoader processes: more would only fork-bomb the machine
     numbers = {"lr": cfg.lr, "momentum": cfg.momentum, "weight_decay": cfg.weight_decay, "lr_gamma": cfg.lr_gamma}
     for name, v in numbers.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
