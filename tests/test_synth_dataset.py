@@ -162,3 +162,19 @@ def test_cli_rejects_a_malformed_size(tmp_path, capsys):
 def test_scene_size_has_a_limit():
     with pytest.raises(ValueError, match="limit"):
         SceneConfig(size=(99999, 99999))
+
+
+def test_absurd_counts_sizes_and_workers_are_refused_before_rendering(tmp_path, capsys):
+    """A count, size or worker count far beyond any machine is a one-line error, not a job list or frame
+    that fills the memory."""
+    from sneroadseg.cli import main
+    from sneroadseg.synth import SceneConfig
+
+    for argv, needle in ((["--count", "2147483648"], "--count"), (["--count", "1", "--workers", "2147483648"], "--workers"),
+                         (["--count", "1", "--size", "99999x99999"], "limit")):
+        rc = main(["synth", "--out", str(tmp_path / "s"), *argv, "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "s").exists()
+    with pytest.raises(ValueError, match="limit"):
+        SceneConfig(size=(99999, 99999))

@@ -40,14 +40,16 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .._checks import MAX_THREADS
     from ..synth import SceneConfig, write_dataset
+    from ..synth.writer import MAX_FRAMES
 
-    if args.count < 1:
-        raise CLIError(f"--count must be at least 1, got {args.count}")
+    if not 1 <= args.count <= MAX_FRAMES:
+        raise CLIError(f"--count must be from 1 to {MAX_FRAMES}, got {args.count}")
     if args.seed < 0:
         raise CLIError(f"--seed must be >= 0, got {args.seed}")
-    if args.workers < 1:
-        raise CLIError(f"--workers must be at least 1, got {args.workers}")
+    if not 1 <= args.workers <= MAX_THREADS:
+        raise CLIError(f"--workers must be from 1 to {MAX_THREADS}, got {args.workers}")
     try:
         config = SceneConfig(size=args.size, depth_noise=args.depth_noise, noise_coeff=args.noise_coeff,
                              hole_fraction=args.hole_fraction, max_range=args.max_range,

@@ -69,6 +69,9 @@ class SceneConfig:
             raise ValueError(f"size {self.size[0]}x{self.size[1]} is more than the limit of {MAX_SCENE_PIXELS} "
                              "pixels (2048x2048)")
         object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
+        from ..io import check_pixels
+
+        check_pixels(self.size[0], self.size[1], "size")  # at most sneroadseg.io.MAX_IMAGE_PIXELS
         if self.depth_noise not in DEPTH_NOISE_MODELS:
             raise ValueError(f"depth_noise must be one of {DEPTH_NOISE_MODELS}, got {self.depth_noise!r}")
         if not (np.isfinite(self.noise_coeff) and self.noise_coeff >= 0):

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._checks import MAX_THREADS
 from ..calib import Calibration
 from ..io import DEPTH_U16_SCALE, TEMP_MARK, _disk_full, _umask, atomic_path, write_depth_u16, write_png
 from ..progress import progress_bar
@@ -42,6 +43,9 @@ from .scene import SceneConfig, sample_scene
 
 #: depth_u16 cannot hold more than 65.535 m; farther surfaces are written as "no depth".
 U16_MAX_DEPTH = 65535 / DEPTH_U16_SCALE
+
+#: Most frames one set may hold (the job list is built up front; a million KITTI-size frames is ~2 TB).
+MAX_FRAMES = 1_000_000
 
 SUBDIRS = ("image_2", "depth_u16", "gt_image_2", "calib", "normal_gt", "meta")
 
@@ -134,12 +138,12 @@ def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: Sce
     config = config or SceneConfig()
     if not isinstance(config, SceneConfig):
         raise ValueError(f"config must be a SceneConfig, got {type(config).__name__}")
-    if int(count) != count or count < 0:
-        raise ValueError(f"count must be a non-negative integer, got {count!r}")
+    if int(count) != count or count < 0 or count > MAX_FRAMES:
+        raise ValueError(f"count must be an integer from 0 to {MAX_FRAMES}, got {count!r}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if int(workers) != workers or not 1 <= workers <= MAX_THREADS:
+        raise ValueError(f"workers must be an integer from 1 to {MAX_THREADS}, got {workers!r}")
     if not split or "/" in split or split in (".", ".."):
         raise ValueError(f"split must be a plain folder name, got {split!r}")
     final_dir = Path(out_dir) / split
