@@ -8,7 +8,7 @@ from sneroadseg.cli import main
 
 def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
     out = tmp_path / "report"
-    assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2"]) == 0
+    assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2", "--kitti", "none"]) == 0
     for name in ("report.md", "normals.png", "overlays.png", "pr_curves.png", "levels.png",
                  "model/best.pt", "model/last.pt", "model/log.csv", "model/curves.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
@@ -18,3 +18,23 @@ def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
     summary = capsys.readouterr().out
     assert "level 3 validation MaxF" in summary and "report.md" in summary
     assert len(list((out / "data/train/training/image_2").glob("*.png"))) == 4
+
+
+def test_quick_demo_scores_the_real_frames(tmp_path: Path, capsys, kitti_root: Path) -> None:
+    """With a KITTI root the report adds the real frames (3 RGB-D, 31 held out) and their overlays."""
+    out = tmp_path / "report"
+    assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2", "--kitti", str(kitti_root)]) == 0
+    report = (out / "report.md").read_text()
+    real = report[report.index("## Real KITTI road frames"):]
+    assert "3 real RGB-D frames" in real and "31 held-out real frames" in real
+    rows = [line for line in real.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3", "4"]
+    assert all(0 <= float(v) <= 100 for r in rows for v in r.split("|")[2:-1])
+    assert (out / "real_overlays.png").stat().st_size > 0
+    assert "real RGB-D frames" in capsys.readouterr().out
+    # the demo trained on real frames too: the RGB-only ones, never the RGB-D test frames
+    import torch
+    ckpt = torch.load(out / "model" / "best.pt", weights_only=True)
+    assert ckpt["extra"]["train_config"]["rgb_data"] == str(kitti_root)
+    used = ckpt["extra"]["train_config"]["rgb_frames"]
+    assert len(used) == 4 and not {"um_000000", "uu_000000", "uu_000001"} & set(used)

@@ -10,7 +10,9 @@ run of well under a minute.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
+from . import CLIError
 from ._args import add_normal_options, add_out_option, normal_choice, parse_threads
 
 
@@ -30,6 +32,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--overlay-threshold", default="maxf", metavar="maxf|P",
                    help="probability at which overlays.png counts a pixel as road: maxf (default, the "
                         "MaxF operating point) or a number in [0, 1] such as 0.5")
+    p.add_argument("--kitti", default="auto", metavar="ROOT|auto|none",
+                   help="real KITTI road root: scored in the report, its frames without depth join training "
+                        "(default auto: $SNEROADSEG_KITTI, else ../shared/data/kitti_road if present)")
     add_normal_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -45,6 +50,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--epochs must be >= 1")
         cfg.epochs = args.epochs
     cfg.num_threads = args.threads
+    cfg.kitti = None if args.kitti.lower() == "none" else args.kitti
+    if cfg.kitti not in (None, "auto") and not (Path(cfg.kitti) / "training" / "image_2").is_dir():
+        raise CLIError(f"--kitti {cfg.kitti}: not a KITTI road root (no training/image_2)")
     from ..workflows.predict import parse_overlay_threshold
 
     cfg.overlay_threshold = parse_overlay_threshold(args.overlay_threshold)

@@ -17,6 +17,7 @@
 """
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -69,12 +70,33 @@ class DemoConfig:
     # machine (bench/RESULTS.md, roadseg_levels); levels 1-3 and the schedule are the
     # same with four. A complete four-level run is still to be measured.
     expected_maxf: float | None = 0.92
+    # Real KITTI road frames (a KITTI root; "auto": $SNEROADSEG_KITTI, else ../shared/data/kitti_road
+    # if it exists; None: none). With them the report scores the model on the real RGB-D frames and
+    # the held-out real RGB-only frames (sneroadseg.workflows.real), and with ``real_training`` the
+    # other real frames join training as RGB-only samples.
+    kitti: str | None = "auto"
+    real_training: bool = True
+    real_frames: int | None = None           # at most this many real training frames (None = all)
+    scene_depth: str = "exact"               # "exact" or "lidar" (densified simulated scans)
+    normal_dropout: float = 0.0              # chance a training sample's normals are zeroed
+    appearance: str = "basic"                # photometric augmentation preset (train.APPEARANCE)
 
     @classmethod
     def quick(cls) -> DemoConfig:
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
         return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
-                   train_time_limit_s=None, expected_maxf=None)
+                   train_time_limit_s=None, expected_maxf=None, real_frames=4)
+
+    def kitti_root(self) -> Path | None:
+        """The real KITTI root to use, or None (``kitti="auto"`` and nothing found)."""
+        if self.kitti is None:
+            return None
+        if self.kitti != "auto":
+            return Path(self.kitti)
+        for candidate in (os.environ.get("SNEROADSEG_KITTI"), "../shared/data/kitti_road"):
+            if candidate and (Path(candidate) / "training" / "image_2").is_dir():
+                return Path(candidate)
+        return None
 
 
 # --------------------------------------------------------------------------- steps
@@ -87,7 +109,7 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     data = out / "data"
     if data.exists():  # prepare_out() let it through: a previous demo's own scenes
         shutil.rmtree(data)
-    scene = SceneConfig(size=tuple(cfg.size))
+    scene = SceneConfig(size=tuple(cfg.size), depth_noise="lidar" if cfg.scene_depth == "lidar" else "none")
     train_root, val_root = data / "train", data / "validation"
     write_dataset(train_root, cfg.n_train, cfg.seed, scene, split="training", progress=cfg.progress)
     # A distant seed keeps the validation scenes disjoint from the training ones.
@@ -102,6 +124,12 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
 def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     from .train import TrainConfig, train
 
+    kitti, rgb_frames = cfg.kitti_root() if cfg.real_training else None, None
+    if kitti is not None:
+        from ..kitti import KittiRoad
+        from .real import real_splits
+
+        rgb_frames = real_splits([f.name for f in KittiRoad(kitti)])[0][: cfg.real_frames]
     run = out / "model"
     if run.exists():  # prepare_out() let it through: a previous demo's own run
         shutil.rmtree(run)
@@ -110,7 +138,9 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
                        lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
                        in_memory=True, num_threads=cfg.num_threads, progress=cfg.progress,
                        normal_method=cfg.normal_method, normal_radius=cfg.normal_radius,
-                       time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True)
+                       time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True,
+                       rgb_data=str(kitti) if kitti is not None else None, rgb_frames=rgb_frames,
+                       normal_dropout=cfg.normal_dropout, appearance=cfg.appearance)
     return train(tcfg)
 
 
@@ -235,8 +265,45 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
 # --------------------------------------------------------------------------- report
 
 
+def real_figure(out: Path, real: dict, level: int, overlay_threshold="maxf") -> None:
+    """``real_overlays.png``: the real RGB-D frames with TP green, FP blue, FN red at ``level``."""
+    import matplotlib.pyplot as plt
+
+    from .predict import overlay, overlay_threshold_index
+
+    frames = real["rgbd"]["frames"]
+    k, how = overlay_threshold_index(overlay_threshold, real["rgbd"]["perspective"][level - 1])
+    fig, axes = plt.subplots(len(frames), 1, figsize=(7, 2.2 * len(frames) + 0.4), squeeze=False)
+    for a, f in zip(axes[:, 0], frames):
+        nat = f["nat"]
+        a.imshow(overlay(nat.rgb, f["confs"][level - 1] >= k, nat.road, nat.valid))
+        a.set_title(nat.frame.name, fontsize=8)
+        a.axis("off")
+    fig.suptitle(f"real KITTI frames, level {level} at {how}: TP green, FP blue, FN red", fontsize=9)
+    _save(fig, out / "real_overlays.png")
+    plt.close(fig)
+
+
+def real_table(real: dict) -> list[str]:
+    """The report's lines on the real frames: per level, MaxF and AP in perspective and BEV."""
+    n_rgbd, n_rgb = len(real["rgbd"]["frames"]), len(real["rgb"]["frames"])
+    rows = []
+    for lv, (p, b, q, c) in enumerate(zip(real["rgbd"]["perspective"], real["rgbd"]["bev"],
+                                          real["rgb"]["perspective"], real["rgb"]["bev"]), start=1):
+        rows.append(f"| {lv} | {100 * p.maxf:.2f} | {100 * b.maxf:.2f} | {100 * p.ap:.2f} | {100 * b.ap:.2f} | "
+                    f"{100 * q.maxf:.2f} | {100 * c.maxf:.2f} |")
+    return [
+        "## Real KITTI road frames", "",
+        f"The same model on {n_rgbd} real RGB-D frames (normals from their real depth; never trained on) and "
+        f"{n_rgb} held-out real frames without depth (zero normals), at the network's input size. "
+        "MaxF and AP in %, pixels pooled, KITTI metric.", "",
+        "| level | RGB-D MaxF persp. | RGB-D MaxF BEV | RGB-D AP persp. | RGB-D AP BEV | RGB-only MaxF persp. | "
+        "RGB-only MaxF BEV |", "| --- | --- | --- | --- | --- | --- | --- |", *rows, "",
+        "![real](real_overlays.png)", ""]
+
+
 def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float], params: list[int],
-                 macs: list[int], seconds: dict, engines: list[str] | None = None) -> str:
+                 macs: list[int], seconds: dict, engines: list[str] | None = None, real: dict | None = None) -> str:
     w, h = cfg.size
     rows = []
     for lv in range(len(times)):
@@ -272,9 +339,14 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
     text += (f"Torch threads per training epoch: {'/'.join(map(str, threads))} ({how}). "
              f"Disk: {folder_mb(out):.0f} MB in {out} (`model/best.pt` weights, `model/last.pt` weights "
              "and optimizer state for `sneroadseg train --resume`, the scenes).\n")
+    if real:
+        text += "\n" + "\n".join(real_table(real))
     sio.write_text(out / "report.md", text)
+    real_note = "" if not real else (
+        f"; real RGB-D frames {100 * real['rgbd']['perspective'][lv3].maxf:.1f} % perspective, "
+        f"{100 * real['rgbd']['bev'][lv3].maxf:.1f} % BEV")
     return (f"demo: level {lv3 + 1} validation MaxF {100 * ev['perspective'][lv3].maxf:.2f} % perspective, "
-            f"{100 * ev['bev'][lv3].maxf:.2f} % BEV; levels 1..{len(times)} perspective MaxF " +
+            f"{100 * ev['bev'][lv3].maxf:.2f} % BEV{real_note}; levels 1..{len(times)} perspective MaxF " +
             " / ".join(f"{100 * m.maxf:.1f}" for m in ev["perspective"]) +
             (f"; {cut}" if cut else f"; {result.epochs_run} epochs") +
             f"; total {sum(seconds.values()):.0f} s; report in {out / 'report.md'}")
@@ -306,7 +378,7 @@ def usable_cores() -> int:
 #: the demo's own, whose ``data/`` and ``model/`` a later demo may replace.
 MARKER = ".sneroadseg-demo"
 #: What a demo creates in its folder (the only names it ever replaces or deletes).
-DEMO_SUBFOLDERS = ("data", "model")
+DEMO_SUBFOLDERS = ("data", "model", "real")
 
 
 def prepare_out(out: str | Path, overwrite: bool = False) -> Path:
@@ -331,7 +403,7 @@ def prepare_out(out: str | Path, overwrite: bool = False) -> Path:
             raise ValueError(f"{out}: holds {', '.join(n + '/' for n in mine)} that the demo did not create; "
                              "it would have to delete them: choose another --out")
     out.mkdir(parents=True, exist_ok=True)
-    sio.write_text(out / MARKER, "sneroadseg demo output: data/ and model/ are replaced by the next demo run\n")
+    sio.write_text(out / MARKER, "sneroadseg demo output: data/, model/ and real/ are replaced by the next demo run\n")
     return out
 
 
@@ -376,5 +448,12 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     params = [count_parameters(model, levels=lv) for lv in range(1, model.levels + 1)]
     macs = [count_macs(model, levels=lv, size=(h, w)) for lv in range(1, model.levels + 1)]
     figures(out, ev, times, cfg.figure_frames, min(3, model.levels), cfg.overlay_threshold)
+    real = None
+    if cfg.kitti_root() is not None:
+        from .real import score_real
+
+        real = score_real(model, cfg.kitti_root(), out / "real", tuple(cfg.size), NormalChoice(cfg.normal_method,
+                                                                                              cfg.normal_radius))
+        real_figure(out, real, min(3, model.levels), cfg.overlay_threshold)
     seconds["evaluation"] = time.perf_counter() - t0
-    return write_report(out, cfg, result, ev, times, params, macs, seconds, engines)
+    return write_report(out, cfg, result, ev, times, params, macs, seconds, engines, real)
