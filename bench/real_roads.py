@@ -27,49 +27,13 @@ MaxF threshold) to ``OUT/<recipe>/``.
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
-RGBD_FRAMES = ("um_000000", "uu_000000", "uu_000001")
 RECIPES = ("demo", "lidar", "real", "camera")
-
-
-def real_splits(kitti: Path) -> tuple[list[str], list[str]]:
-    """(training frames, held-out test frames) among the real frames without depth: every 4th held out."""
-    from sneroadseg.kitti import KittiRoad
-
-    others = [f.name for f in KittiRoad(kitti) if f.name not in RGBD_FRAMES]
-    return [n for i, n in enumerate(others) if i % 4], [n for i, n in enumerate(others) if i % 4 == 0]
-
-
-def rgbd_test_root(kitti: Path, out: Path) -> Path:
-    """A KITTI root of the three RGB-D frames: links to the real files, um_000000's depth densified."""
-    from sneroadseg import io as sio
-    from sneroadseg.depth.densify import depth_from_velodyne
-
-    root = out / "rgbd_test"
-    shutil.rmtree(root, ignore_errors=True)
-    src, dst = kitti / "training", root / "training"
-    for sub in ("image_2", "calib", "gt_image_2", "depth_u16"):
-        (dst / sub).mkdir(parents=True)
-    for name in RGBD_FRAMES:
-        gt = name.replace("_", "_road_")
-        for sub, file in (("image_2", f"{name}.png"), ("calib", f"{name}.txt"), ("gt_image_2", f"{gt}.png")):
-            os.symlink(src / sub / file, dst / sub / file)
-        depth = src / "depth_u16" / f"{name}.png"
-        if depth.is_file():
-            os.symlink(depth, dst / "depth_u16" / f"{name}.png")
-        else:
-            shape = sio.read_rgb(src / "image_2" / f"{name}.png").shape[:2]
-            z = depth_from_velodyne(src / "velodyne" / f"{name}.bin", src / "calib" / f"{name}.txt", shape)
-            sio.write_depth_u16(dst / "depth_u16" / f"{name}.png", np.where(z <= 65.535, z, 0.0))
-    return root
 
 
 def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], seed: int, depth: str):
@@ -104,22 +68,21 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
     return result, time.perf_counter() - t, run / "best.pt"
 
 
-def score(checkpoint: Path, rgbd_root: Path, kitti: Path, held_out: list[str], size, out: Path) -> dict:
+def score(checkpoint: Path, kitti: Path, size, out: Path) -> dict:
     from sneroadseg import io as sio
-    from sneroadseg.demo import evaluate_levels
     from sneroadseg.model.checkpoint import model_from_checkpoint
-    from sneroadseg.predict import overlay, overlay_threshold_index
+    from sneroadseg.workflows.predict import overlay, overlay_threshold_index
+    from sneroadseg.workflows.real import score_real
 
     model = model_from_checkpoint(checkpoint).eval()
-    rgbd = evaluate_levels(model, rgbd_root, size)
-    rgb = evaluate_levels(model, kitti, size, frames=held_out, rgb_only=True)
+    s = score_real(model, kitti, out / "rgbd_test", size)
     level = min(3, model.levels)
-    k, _ = overlay_threshold_index("maxf", rgbd["perspective"][level - 1])
-    for f in rgbd["frames"]:
+    k, _ = overlay_threshold_index("maxf", s["rgbd"]["perspective"][level - 1])
+    for f in s["rgbd"]["frames"]:
         nat, conf = f["nat"], f["confs"][level - 1]
         sio.write_png(out / "confidence" / nat.frame.gt_file, conf)
         sio.write_png(out / "overlay" / f"{nat.frame.name}.png", overlay(nat.rgb, conf >= k, nat.road, nat.valid))
-    return {"rgbd": rgbd, "rgb": rgb}
+    return s
 
 
 def main(argv=None) -> int:
@@ -145,12 +108,14 @@ def main(argv=None) -> int:
         p.error(f"recipes are {', '.join(RECIPES)}")
     kitti = args.kitti.resolve()
     args.out.mkdir(parents=True, exist_ok=True)
-    real_train, held_out = real_splits(kitti)
-    rgbd_root = rgbd_test_root(kitti, args.out)
+    from sneroadseg.kitti import KittiRoad
+    from sneroadseg.workflows.real import real_splits
+
+    real_train, held_out = real_splits([f.name for f in KittiRoad(kitti)])
     rows = {}
     for recipe in recipes:
         result, secs, best = run_recipe(recipe, args, kitti, real_train)
-        rows[recipe] = (result, secs, score(best, rgbd_root, kitti, held_out, args.size, args.out / recipe))
+        rows[recipe] = (result, secs, score(best, kitti, args.size, args.out / recipe))
         s = rows[recipe][2]
         print(f"{recipe}: {result.epochs_run} epochs in {secs:.0f} s; level 3 real RGB-D MaxF "
               f"{100 * s['rgbd']['perspective'][2].maxf:.1f} % / BEV {100 * s['rgbd']['bev'][2].maxf:.1f} %",
