@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from .. import io as sio
+from .evaluation import evaluate_levels  # noqa: F401 (part of this module's API)
 
 
 @dataclass
@@ -142,42 +143,6 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
                        rgb_data=str(kitti) if kitti is not None else None, rgb_frames=rgb_frames,
                        normal_dropout=cfg.normal_dropout, appearance=cfg.appearance)
     return train(tcfg)
-
-
-@torch.no_grad()
-def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None, *, frames=None,
-                    rgb_only: bool = False) -> dict:
-    """Per level: perspective and BEV metrics on the validation root, plus what the figures need.
-
-    ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+);
-    ``frames``: only these frames; ``rgb_only``: frames without depth count too, with zero normals."""
-    from ..kitti import Accumulator, Calibration, to_bev
-    from ..model.inference import confidence_map, level_probabilities
-    from .data import RoadDataset, to_network_sample
-
-    ds = RoadDataset(val_root, size=size, normals=normals, frames=frames, rgb_only=rgb_only)
-    model.eval()
-    persp = [Accumulator() for _ in range(model.levels)]
-    bev = [Accumulator() for _ in range(model.levels)]
-    keep = []
-    for i in range(len(ds)):
-        nat = ds.load_native(i)  # each frame decoded once, its normals computed once
-        s = to_network_sample(nat, ds.size, i)
-        h, w = nat.rgb.shape[:2]
-        probs = level_probabilities(model(s["rgb"][None], s["normals"][None]))
-        calib = Calibration.from_file(nat.frame.calib)
-        # BEV cells copy one image pixel each, so the BEV of the decoded masks is
-        # the decoded BEV of the colour ground truth (cells outside the image: invalid).
-        bev_road, bev_valid = to_bev(nat.road, calib), to_bev(nat.valid, calib)
-        confs = []
-        for lv, p in enumerate(probs):
-            conf = confidence_map(p[0], h, w)
-            persp[lv].add(conf, nat.road, nat.valid)
-            bev[lv].add(np.asarray(to_bev(conf, calib), np.uint8), bev_road, bev_valid)
-            confs.append(conf)
-        keep.append({"nat": nat, "confs": confs})
-    return {"perspective": [a.result() for a in persp], "bev": [a.result() for a in bev], "frames": keep,
-            "normals": ds.normals.label}
 
 
 def time_levels(model, size: tuple[int, int], runs: int, engines: list | None = None) -> list[float]:

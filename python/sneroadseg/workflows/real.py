@@ -70,9 +70,9 @@ def score_real(model, kitti: str | os.PathLike, work: str | os.PathLike, size: t
                normals=None) -> dict:
     """Per-level metrics of ``model`` on the real RGB-D test frames (normals from their real depth)
     and on the held-out RGB-only frames (zero normals): ``{"rgbd": ..., "rgb": ...}``, each what
-    :func:`sneroadseg.workflows.demo.evaluate_levels` returns."""
+    :func:`sneroadseg.workflows.evaluation.evaluate_levels` returns."""
     from ..kitti import KittiRoad
-    from .demo import evaluate_levels
+    from .evaluation import evaluate_levels
 
     _, held_out = real_splits([f.name for f in KittiRoad(kitti)])
     rgbd = evaluate_levels(model, rgbd_test_root(kitti, work), size, normals)

@@ -1,0 +1,45 @@
+"""Scoring a model per level on a KITTI-layout root, in perspective and in the bird's-eye view."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+@torch.no_grad()
+def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None, *, frames=None,
+                    rgb_only: bool = False) -> dict:
+    """Per level: perspective and BEV metrics on the validation root, plus what the figures need.
+
+    ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+);
+    ``frames``: only these frames; ``rgb_only``: frames without depth count too, with zero normals."""
+    from ..kitti import Accumulator, Calibration, to_bev
+    from ..model.inference import confidence_map, level_probabilities
+    from .data import RoadDataset, required_file, to_network_sample
+
+    ds = RoadDataset(val_root, size=size, normals=normals, frames=frames, rgb_only=rgb_only)
+    model.eval()
+    persp = [Accumulator() for _ in range(model.levels)]
+    bev = [Accumulator() for _ in range(model.levels)]
+    keep = []
+    for i in range(len(ds)):
+        nat = ds.load_native(i)  # each frame decoded once, its normals computed once
+        s = to_network_sample(nat, ds.size, i)
+        h, w = nat.rgb.shape[:2]
+        if nat.road is None or nat.valid is None:
+            raise ValueError(f"{nat.frame.name}: no ground truth (gt_image_2) to evaluate against")
+        probs = level_probabilities(model(s["rgb"][None], s["normals"][None]))
+        calib = Calibration.from_file(required_file(nat.frame, "calib"))
+        # BEV cells copy one image pixel each, so the BEV of the decoded masks is
+        # the decoded BEV of the colour ground truth (cells outside the image: invalid).
+        bev_road, bev_valid = to_bev(nat.road, calib), to_bev(nat.valid, calib)
+        confs = []
+        for lv, p in enumerate(probs):
+            conf = confidence_map(p[0], h, w)
+            persp[lv].add(conf, nat.road, nat.valid)
+            bev[lv].add(np.asarray(to_bev(conf, calib), np.uint8), bev_road, bev_valid)
+            confs.append(conf)
+        keep.append({"nat": nat, "confs": confs})
+    return {"perspective": [a.result() for a in persp], "bev": [a.result() for a in bev], "frames": keep,
+            "normals": ds.normals.label}
