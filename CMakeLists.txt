@@ -13,7 +13,7 @@ option(SNEROADSEG_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSan
 find_package(Python REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 CONFIG REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
-find_package(OpenMP REQUIRED COMPONENTS CXX)
+find_package(Threads REQUIRED)
 
 # Every .cpp in cpp/ belongs to the one extension module: the math files
 # (no Python) and the bind_<area>.cpp files that expose them.
@@ -21,7 +21,7 @@ file(GLOB SNEROADSEG_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/*
 
 python_add_library(_core MODULE ${SNEROADSEG_SOURCES} WITH_SOABI)
 target_include_directories(_core PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cpp)
-target_link_libraries(_core PRIVATE pybind11::headers Eigen3::Eigen OpenMP::OpenMP_CXX)
+target_link_libraries(_core PRIVATE pybind11::headers Eigen3::Eigen Threads::Threads)
 target_compile_definitions(_core PRIVATE VERSION_INFO=${PROJECT_VERSION} EIGEN_DONT_PARALLELIZE)
 
 # -O3 without -ffast-math: results must be bit-identical across thread counts

@@ -203,12 +203,16 @@ int64_t BevProjector::first_image_row() const {
 void bev_lookup(const Eigen::Matrix3d& t, int64_t width, int64_t height, int64_t* out,
                 int num_threads) {
   const BevProjector proj(t, width, height);
-#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static)
-  for (int64_t r = 0; r < kBevHeight; ++r) {
-    int32_t row[kBevWidth];
-    proj.row(r, row);  // zero outside the span
-    for (int64_t c = 0; c < kBevWidth; ++c) out[r * kBevWidth + c] = int64_t{row[c]} - 1;
-  }
+  // Jobs of 50 BEV rows (16 jobs).
+  constexpr int64_t kRows = 50;
+  share_jobs(block_count(kBevHeight, kRows), num_threads, [&](int k) {
+    const Block b = block(k, kBevHeight, kRows);
+    for (int64_t r = b.begin; r < b.end; ++r) {
+      int32_t row[kBevWidth];
+      proj.row(r, row);  // zero outside the span
+      for (int64_t c = 0; c < kBevWidth; ++c) out[r * kBevWidth + c] = int64_t{row[c]} - 1;
+    }
+  });
 }
 
 int64_t bev_check_lookup(const int64_t* lookup, int64_t ncells, int64_t npix) {
@@ -220,17 +224,21 @@ int64_t bev_check_lookup(const int64_t* lookup, int64_t ncells, int64_t npix) {
 template <class T>
 void bev_gather(const T* src, int64_t channels, const int64_t* lookup, int64_t ncells, T* dst,
                 int num_threads) {
-#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static)
-  for (int64_t i = 0; i < ncells; ++i) {
-    const int64_t s = lookup[i];
-    T* out = dst + i * channels;
-    if (s < 0) {
-      for (int64_t ch = 0; ch < channels; ++ch) out[ch] = T(0);
-    } else {
-      const T* in = src + s * channels;
-      for (int64_t ch = 0; ch < channels; ++ch) out[ch] = in[ch];
+  // Jobs of 16384 cells (20 for a whole BEV image).
+  constexpr int64_t kCells = 16384;
+  share_jobs(block_count(ncells, kCells), num_threads, [&](int k) {
+    const Block b = block(k, ncells, kCells);
+    for (int64_t i = b.begin; i < b.end; ++i) {
+      const int64_t s = lookup[i];
+      T* out = dst + i * channels;
+      if (s < 0) {
+        for (int64_t ch = 0; ch < channels; ++ch) out[ch] = T(0);
+      } else {
+        const T* in = src + s * channels;
+        for (int64_t ch = 0; ch < channels; ++ch) out[ch] = in[ch];
+      }
     }
-  }
+  });
 }
 
 template void bev_gather<uint8_t>(const uint8_t*, int64_t, const int64_t*, int64_t, uint8_t*, int);

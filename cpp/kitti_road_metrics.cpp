@@ -17,19 +17,43 @@ namespace {
 inline bool kitti_colour(const uint8_t* px) {
   return px[1] == 0 && (px[0] == 0 || px[0] == 255) && (px[2] == 0 || px[2] == 255);
 }
+
+constexpr int64_t kNone = std::numeric_limits<int64_t>::max();
+
+// Every kernel here is shared out in jobs of a fixed number of pixels (or
+// BEV rows), whatever the thread count (workers.hpp). 65536 pixels are well
+// under a millisecond of work for any of them.
+constexpr int64_t kJobPixels = 65536;
+
+// The smallest of first(begin, end) over jobs of `size` items of [0, n):
+// each job's own first index (kNone if none), then the least of them.
+template <class First>
+int64_t first_over_jobs(int64_t n, int64_t size, int num_threads, First first) {
+  const int jobs = block_count(n, size);
+  std::vector<int64_t> found(static_cast<size_t>(jobs), kNone);
+  share_jobs(jobs, num_threads, [&](int k) {
+    const Block b = block(k, n, size);
+    found[k] = first(b.begin, b.end);
+  });
+  int64_t least = kNone;
+  for (const int64_t f : found) least = std::min(least, f);
+  return least;
+}
 }  // namespace
 
 int64_t decode_gt(const uint8_t* rgb, int64_t npix, uint8_t* road, uint8_t* valid,
                   int num_threads) {
-  int64_t first_bad = std::numeric_limits<int64_t>::max();
-#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
-    reduction(min : first_bad)
-  for (int64_t i = 0; i < npix; ++i) {
-    road[i] = rgb[3 * i + 2] > 0;
-    valid[i] = rgb[3 * i] > 0;
-    if (!kitti_colour(rgb + 3 * i) && i < first_bad) first_bad = i;
-  }
-  return first_bad == std::numeric_limits<int64_t>::max() ? -1 : first_bad;
+  const int64_t first_bad =
+      first_over_jobs(npix, kJobPixels, num_threads, [&](int64_t begin, int64_t end) {
+        int64_t bad = kNone;
+        for (int64_t i = begin; i < end; ++i) {
+          road[i] = rgb[3 * i + 2] > 0;
+          valid[i] = rgb[3 * i] > 0;
+          if (!kitti_colour(rgb + 3 * i) && i < bad) bad = i;
+        }
+        return bad;
+      });
+  return first_bad == kNone ? -1 : first_bad;
 }
 
 namespace {
@@ -71,8 +95,6 @@ struct BinFloat {
     return confidence_bin(p);
   }
 };
-
-constexpr int64_t kNone = std::numeric_limits<int64_t>::max();
 
 // A sample's histogram slot: its bin plus 256 x its class, the class being
 // 0 for a valid non-road pixel, 1 for valid road and 2 for a pixel the
@@ -116,32 +138,40 @@ struct LocalHistogram {
 using WideHistogram = LocalHistogram<int64_t, 4>;
 using FastHistogram = LocalHistogram<uint32_t, 8>;
 
+// Each thread of a call fills its own histogram (indexed by the thread's
+// index in share_jobs); integer sums make the merge order irrelevant, so any
+// thread count gives the same counts. Returns the merged histogram into hist
+// and the least first-bad index of the jobs.
+template <class Local, class Job>
+int64_t histogram_jobs(int jobs, int num_threads, Histogram& hist, Job job) {
+  hist = Histogram{};
+  std::vector<Local> locals(static_cast<size_t>(share_width(jobs, num_threads)));
+  std::vector<int64_t> found(static_cast<size_t>(jobs), kNone);
+  share_jobs(jobs, num_threads, [&](int k, int worker) { found[k] = job(k, locals[worker]); });
+  for (const Local& l : locals) l.merge_into(hist);
+  int64_t least = kNone;
+  for (const int64_t f : found) least = std::min(least, f);
+  return least;
+}
+
 // The shared loop: slot_at(i) gives sample i's slot, or < 0 for a bad
-// confidence. Each thread fills its own histogram; integer sums make the
-// merge order irrelevant, so any thread count gives the same counts.
+// confidence.
 template <class SlotAt>
 int64_t histogram_loop(SlotAt slot_at, int64_t n, Histogram& hist, int num_threads) {
-  hist = Histogram{};
-  int64_t first_bad = kNone;
-#pragma omp parallel num_threads(resolve_threads(num_threads))
-  {
-    WideHistogram local;
-    int64_t bad = kNone;
-#pragma omp for schedule(static) nowait
-    for (int64_t i = 0; i < n; ++i) {
-      const int s = slot_at(i);
-      if (s < 0) {
-        if (i < bad) bad = i;
-        continue;
-      }
-      local.add(i, s);
-    }
-#pragma omp critical(sneroadseg_kitti_hist)
-    {
-      local.merge_into(hist);
-      if (bad < first_bad) first_bad = bad;
-    }
-  }
+  const int64_t first_bad = histogram_jobs<WideHistogram>(
+      block_count(n, kJobPixels), num_threads, hist, [&](int k, WideHistogram& local) {
+        const Block b = block(k, n, kJobPixels);
+        int64_t bad = kNone;
+        for (int64_t i = b.begin; i < b.end; ++i) {
+          const int s = slot_at(i);
+          if (s < 0) {
+            if (i < bad) bad = i;
+            continue;
+          }
+          local.add(i, s);
+        }
+        return bad;
+      });
   return first_bad == kNone ? -1 : first_bad;
 }
 
@@ -205,10 +235,10 @@ int64_t chunk_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t i0, int6
 int64_t fill_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t npix, int64_t first,
                    uint16_t* slot, int num_threads) {
   const int64_t nchunks = (npix + kChunk - 1) / kChunk;
-  int64_t first_bad = kNone;
-#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
-    reduction(min : first_bad)
-  for (int64_t ch = 0; ch < nchunks; ++ch) {
+  constexpr int64_t kJobChunks = kJobPixels / kChunk;
+  const int64_t first_bad = first_over_jobs(nchunks, kJobChunks, num_threads, [&](int64_t begin, int64_t end) {
+   int64_t first_bad = kNone;
+   for (int64_t ch = begin; ch < end; ++ch) {
     const int64_t i0 = ch * kChunk, n = std::min(kChunk, npix - i0);
     // The image is usually far from this core's caches (decoded by another
     // thread, or long ago); asking for the chunk after next early hides
@@ -223,7 +253,9 @@ int64_t fill_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t npix, int
     const bool needed = i0 + n > first;
     first_bad = std::min(first_bad, chunk_slots(rgb, needed ? conf_u8 : nullptr, i0, n,
                                                 needed ? slot + i0 : scratch));
-  }
+   }
+   return first_bad;
+  });
   return first_bad == kNone ? -1 : first_bad;
 }
 
@@ -236,13 +268,15 @@ int64_t first_bad_confidence(const T* conf, int64_t n, int num_threads) {
     (void)conf, (void)n, (void)num_threads;
     return -1;
   } else {
-    int64_t first = kNone;
-#pragma omp parallel for num_threads(resolve_threads(num_threads)) schedule(static) \
-    reduction(min : first)
-    for (int64_t i = 0; i < n; ++i) {
-      const double p = static_cast<double>(conf[i]);
-      if (!(p >= 0.0 && p <= 1.0) && i < first) first = i;
-    }
+    const int64_t first =
+        first_over_jobs(n, kJobPixels, num_threads, [&](int64_t begin, int64_t end) {
+          int64_t bad = kNone;
+          for (int64_t i = begin; i < end; ++i) {
+            const double p = static_cast<double>(conf[i]);
+            if (!(p >= 0.0 && p <= 1.0) && i < bad) bad = i;
+          }
+          return bad;
+        });
     return first == kNone ? -1 : first;
   }
 }
@@ -253,16 +287,15 @@ template <class T>
 int64_t histogram_gt_perspective(const T* conf, const uint8_t* rgb, int64_t npix,
                                  Histogram& hist, int64_t* bad_colour, int num_threads) {
   constexpr bool kU8 = std::is_same_v<T, uint8_t>;
-  hist = Histogram{};
   const int64_t nchunks = (npix + kChunk - 1) / kChunk;
-  int64_t first_bad = kNone, first_colour = kNone;
-#pragma omp parallel num_threads(resolve_threads(num_threads))
-  {
-    FastHistogram local;
+  constexpr int64_t kJobChunks = kJobPixels / kChunk;
+  const int jobs = block_count(nchunks, kJobChunks);
+  std::vector<int64_t> colours(static_cast<size_t>(jobs), kNone);
+  const int64_t first_bad = histogram_jobs<FastHistogram>(jobs, num_threads, hist, [&](int job, FastHistogram& local) {
     uint16_t slot[kChunk];
     int64_t bad = kNone, colour = kNone;
-#pragma omp for schedule(static) nowait
-    for (int64_t ch = 0; ch < nchunks; ++ch) {
+    const Block blk = block(job, nchunks, kJobChunks);
+    for (int64_t ch = blk.begin; ch < blk.end; ++ch) {
       const int64_t i0 = ch * kChunk, n = std::min(kChunk, npix - i0);
       const uint8_t* conf_u8 = nullptr;
       if constexpr (kU8) conf_u8 = conf;
@@ -280,13 +313,11 @@ int64_t histogram_gt_perspective(const T* conf, const uint8_t* rgb, int64_t npix
         local.add(j, s);
       }
     }
-#pragma omp critical(sneroadseg_kitti_hist)
-    {
-      local.merge_into(hist);
-      first_bad = std::min(first_bad, bad);
-      first_colour = std::min(first_colour, colour);
-    }
-  }
+    colours[job] = colour;
+    return bad;
+  });
+  int64_t first_colour = kNone;
+  for (const int64_t c : colours) first_colour = std::min(first_colour, c);
   *bad_colour = first_colour == kNone ? -1 : first_colour;
   return first_bad == kNone ? -1 : first_bad;
 }
@@ -314,15 +345,14 @@ int64_t histogram_gt_cells(const T* conf, const uint8_t* rgb, int64_t npix, int6
   uint16_t* slot = slot_image(npix);
   *bad_colour = fill_slots(rgb, bin_in_slot ? reinterpret_cast<const uint8_t*>(conf) : nullptr,
                            npix, first_pixel, slot + 1, num_threads);
-  hist = Histogram{};
-  int64_t first_bad = kNone;
-#pragma omp parallel num_threads(resolve_threads(num_threads))
-  {
-    FastHistogram local;
+  // Jobs of 50 BEV rows (16 jobs).
+  constexpr int64_t kJobRows = 50;
+  const int64_t first_bad = histogram_jobs<FastHistogram>(
+      block_count(kBevHeight, kJobRows), num_threads, hist, [&](int job, FastHistogram& local) {
     int64_t bad = kNone;
     int32_t idx1[kBevWidth];
-#pragma omp for schedule(static) nowait
-    for (int64_t r = 0; r < kBevHeight; ++r) {
+    const Block blk = block(job, kBevHeight, kJobRows);
+    for (int64_t r = blk.begin; r < blk.end; ++r) {
       // Cells outside the span have no pixel: they would only land in the
       // dropped slot.
       const auto [begin, end] = src1(r, idx1);
@@ -347,12 +377,8 @@ int64_t histogram_gt_cells(const T* conf, const uint8_t* rgb, int64_t npix, int6
         local.add(c, slot[idx1[c]] + k);
       }
     }
-#pragma omp critical(sneroadseg_kitti_hist)
-    {
-      local.merge_into(hist);
-      first_bad = std::min(first_bad, bad);
-    }
-  }
+    return bad;
+  });
   return first_bad == kNone ? -1 : first_bad;
 }
 

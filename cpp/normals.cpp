@@ -11,6 +11,7 @@
 // loops select by multiplying with 0/1 weights or by bit masks, and square
 // roots of whole rows go through sqrt_row (SSE2 sqrtps where available:
 // correctly rounded, so the same values as std::sqrt).
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -52,25 +53,31 @@ bool parse_kernel(const std::string& name, Kernel* out) {
 namespace detail {
 
 template <typename T>
-PaddedDepth<T> empty_padded(std::int64_t rows, std::int64_t cols, std::int64_t pad) {
-  PaddedDepth<T> Z;
+void fill_padded_band(PaddedDepth<T>& Z, const T* depth, std::int64_t rows, std::int64_t cols,
+                      std::int64_t pad, std::int64_t v0, std::int64_t v1) {
   Z.rows = rows;
   Z.cols = cols;
   Z.pad = pad;
   Z.stride = cols + 2 * pad;
-  Z.z.assign(static_cast<std::size_t>((rows + 2 * pad) * Z.stride), T(0));
-  return Z;
-}
-
-template <typename T>
-void fill_padded_row(PaddedDepth<T>& Z, const T* depth, std::int64_t v) {
+  Z.top = v0 - pad;
+  Z.held = (v1 - v0) + 2 * pad;
+  Z.z.resize(static_cast<std::size_t>(Z.held * Z.stride));
   const T big = std::numeric_limits<T>::max();
-  const T* src = depth + v * Z.cols;
-  T* dst = Z.z.data() + (v + Z.pad) * Z.stride + Z.pad;
-  for (std::int64_t u = 0; u < Z.cols; ++u) {
-    const T z = src[u];
-    // NaN fails both comparisons, so it becomes 0 as well.
-    dst[u] = (z > T(0) && z <= big) ? z : T(0);
+  for (std::int64_t v = Z.top; v < Z.top + Z.held; ++v) {
+    T* dst = Z.z.data() + (v - Z.top) * Z.stride;
+    if (v < 0 || v >= rows) {
+      std::fill(dst, dst + Z.stride, T(0));
+      continue;
+    }
+    std::fill(dst, dst + pad, T(0));
+    std::fill(dst + pad + cols, dst + Z.stride, T(0));
+    const T* src = depth + v * cols;
+    dst += pad;
+    for (std::int64_t u = 0; u < cols; ++u) {
+      const T z = src[u];
+      // NaN fails both comparisons, so it becomes 0 as well.
+      dst[u] = (z > T(0) && z <= big) ? z : T(0);
+    }
   }
 }
 
@@ -169,10 +176,10 @@ void row_gradient(const PaddedDepth<T>& Z, std::int64_t v, Kernel kernel, G* __r
   }
 }
 
-template PaddedDepth<float> empty_padded(std::int64_t, std::int64_t, std::int64_t);
-template PaddedDepth<double> empty_padded(std::int64_t, std::int64_t, std::int64_t);
-template void fill_padded_row(PaddedDepth<float>&, const float*, std::int64_t);
-template void fill_padded_row(PaddedDepth<double>&, const double*, std::int64_t);
+template void fill_padded_band(PaddedDepth<float>&, const float*, std::int64_t, std::int64_t,
+                               std::int64_t, std::int64_t, std::int64_t);
+template void fill_padded_band(PaddedDepth<double>&, const double*, std::int64_t, std::int64_t,
+                               std::int64_t, std::int64_t, std::int64_t);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, float*, float*,
                            float*, float*, float*);
 template void row_gradient(const PaddedDepth<float>&, std::int64_t, Kernel, double*, double*,
@@ -186,16 +193,23 @@ namespace {
 
 using detail::PaddedDepth;
 
-// Per-thread scratch of one image row, allocated once per thread per call.
+// Scratch of one image row and the padded band of one job. Each thread keeps
+// its own between calls (thread_local): allocating it per call cost more
+// than a job's work, and a fresh whole-image padded copy (1.9 MB at 1242 x
+// 375) paid a page fault per 4 KB on every call.
 template <typename T>
 struct RowScratch {
   std::vector<T> gu, gv, wu, wv, g, p, c, s, nx, ny, nz;
   std::vector<double> gu_d, gv_d, wu_d, wv_d;  // the baselines' gradient, always double
   std::vector<T> ok;
   std::vector<double> ok_d;
-  explicit RowScratch(std::int64_t n)
-      : gu(n), gv(n), wu(n), wv(n), g(n), p(n), c(n), s(n), nx(n), ny(n), nz(n), gu_d(n),
-        gv_d(n), wu_d(n), wv_d(n), ok(n), ok_d(n) {}
+  PaddedDepth<T> band;
+  void resize(std::int64_t n) {
+    const auto m = static_cast<std::size_t>(n);
+    if (gu.size() == m) return;
+    for (auto* v : {&gu, &gv, &wu, &wv, &g, &p, &c, &s, &nx, &ny, &nz, &ok}) v->resize(m);
+    for (auto* v : {&gu_d, &gv_d, &wu_d, &wv_d, &ok_d}) v->resize(m);
+  }
 };
 
 // x[i] = sqrt(x[i]) for a whole row (x >= 0 or NaN).
@@ -409,23 +423,28 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
     detail::inverse_depth_fit(depth, rows, cols, K, radius, num_threads, out);
     return;
   }
-  const int threads = resolve_threads(num_threads);
-  PaddedDepth<T> Zw = detail::empty_padded<T>(rows, cols, radius);
-  const PaddedDepth<T>& Z = Zw;
   // Column constants in T, computed from the exact (double) intrinsics.
   std::vector<T> cu(cols), rx(cols);
   for (std::int64_t u = 0; u < cols; ++u) {
     cu[u] = static_cast<T>(static_cast<double>(u) - K.u0);
     rx[u] = static_cast<T>((static_cast<double>(u) - K.u0) / K.fx);
   }
-  // One parallel region (each fork/join costs a wake-up): pad, barrier, rows.
-#pragma omp parallel num_threads(threads)
-  {
-#pragma omp for schedule(static)
-    for (std::int64_t v = 0; v < rows; ++v) detail::fill_padded_row(Zw, depth, v);
-    RowScratch<T> w(cols);
-#pragma omp for schedule(static)
-    for (std::int64_t v = 0; v < rows; ++v) {
+  // Jobs of whole rows, sized by the work per row (window size and method)
+  // so that a job takes a few hundred microseconds: long enough to pay for
+  // padding its band (2 radius rows more than it outputs), short enough
+  // that the caller never waits long for a helper's last job. The cut
+  // depends on the shape, method and radius only; per-pixel results do not
+  // depend on it at all.
+  const std::int64_t per_row =
+      cols * ((2 * radius + 1) * (2 * radius + 1) - 1) * (method == Method::SnePlus ? 1 : 4);
+  const std::int64_t rows_per_job = std::max<std::int64_t>(1, std::min<std::int64_t>(64, 80000 / per_row));
+  share_jobs(block_count(rows, rows_per_job), num_threads, [&](int k) {
+    thread_local RowScratch<T> w;
+    w.resize(cols);
+    const Block b = block(k, rows, rows_per_job);
+    detail::fill_padded_band(w.band, depth, rows, cols, radius, b.begin, b.end);
+    const PaddedDepth<T>& Z = w.band;
+    for (std::int64_t v = b.begin; v < b.end; ++v) {
       float* out_row = out + v * cols * 3;
       if (method == Method::PlanePca) {
         detail::row_plane_pca(Z, v, K, radius, out_row);
@@ -442,7 +461,7 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
                                w.ok_d.data(), out_row);
       }
     }
-  }
+  });
 }
 
 }  // namespace

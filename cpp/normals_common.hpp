@@ -14,22 +14,25 @@ namespace detail {
 // value (<= 0, NaN, inf) and everything outside the image replaced by 0. After
 // this, "valid" is simply `z > 0` and no loop needs a bounds check.
 // T is float or double: the estimators compute in the precision of the input.
+// A PaddedDepth holds a band of rows only: image rows [top, top + held) (top
+// and the band may reach `pad` rows outside the image), so that each job of
+// a call pads just the rows it reads into memory it keeps between calls.
 template <typename T>
 struct PaddedDepth {
-  std::int64_t rows = 0, cols = 0, pad = 0, stride = 0;
+  std::int64_t rows = 0, cols = 0, pad = 0, stride = 0, top = 0, held = 0;
   std::vector<T> z;
-  // Pointer to pixel (v, u) of the image; v and u may reach `pad` outside it.
+  // Pointer to pixel (v, u) of the image; v and u may reach `pad` outside it
+  // (v within the band).
   const T* at(std::int64_t v, std::int64_t u) const {
-    return z.data() + (v + pad) * stride + (u + pad);
+    return z.data() + (v - top) * stride + (u + pad);
   }
 };
 
-// An all-zero padded image, then its rows filled one by one (so that the
-// caller can fill them inside its own parallel region).
+// Makes Z hold image rows [v0 - pad, v1 + pad) of the rows x cols depth
+// image, padded as described above; reuses Z's memory.
 template <typename T>
-PaddedDepth<T> empty_padded(std::int64_t rows, std::int64_t cols, std::int64_t pad);
-template <typename T>
-void fill_padded_row(PaddedDepth<T>& Z, const T* depth, std::int64_t v);
+void fill_padded_band(PaddedDepth<T>& Z, const T* depth, std::int64_t rows, std::int64_t cols,
+                      std::int64_t pad, std::int64_t v0, std::int64_t v1);
 
 // The inverse-depth gradient of one image row: gu[u] = d(1/z)/du and
 // gv[u] = d(1/z)/dv in units of 1/(metre pixel), and ok[u] = 1 (else 0) where the centre

@@ -474,65 +474,77 @@ void vertical_r1(double* const* h0, double* const* h1, double* const* h2, std::i
   direct3(h0[HbWW], h1[HbWW], h2[HbWW], 1.0, 1.0, 1.0, n, s[SWW]);
 }
 
-// Pass 1 at radius 1, per row, inside the caller's parallel region.
+// Rows per job of the row-wise passes: 32 rows of a 1242-pixel image are
+// about 0.2 ms of work.
+constexpr std::int64_t kJobRows = 32;
+
+// Pass 1 at radius 1, jobs of kJobRows rows.
 void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
-                    float* fitn, float* fitr) {
-  std::vector<double> hbuf(static_cast<std::size_t>(3 * kH * cols));
-  std::vector<double*> hp(3 * kH);
-  for (int j = 0; j < 3; ++j)
-    for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
-  std::vector<double> sbuf(static_cast<std::size_t>(kM * cols));
-  double* sp[kM];
-  for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols;
-  std::vector<double> cu(static_cast<std::size_t>(cols));
-  for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
-  // The horizontal sums of a row serve three output rows: a ring of three,
-  // slot = row mod 3 (each thread gets contiguous rows).
-  std::int64_t cached[3] = {-2, -2, -2};
-  auto hrow = [&](std::int64_t row) {
-    const int slot = static_cast<int>(((row % 3) + 3) % 3);
-    if (cached[slot] != row) {
-      horizontal_r1(W.at(row, 0), cols, hp.data() + slot * kH);
-      cached[slot] = row;
+                    float* fitn, float* fitr, int num_threads) {
+  share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
+    // Per-thread buffers, kept between calls.
+    thread_local std::vector<double> hbuf, sbuf, cu;
+    hbuf.resize(static_cast<std::size_t>(3 * kH * cols));
+    sbuf.resize(static_cast<std::size_t>(kM * cols));
+    cu.resize(static_cast<std::size_t>(cols));
+    double* hp[3 * kH];
+    for (int j = 0; j < 3; ++j)
+      for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
+    double* sp[kM];
+    for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols;
+    for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
+    // The horizontal sums of a row serve three output rows: a ring of three,
+    // slot = row mod 3, filled afresh by each job (a pure function of the
+    // row, so a job's first rows recomputed by the next give the same sums).
+    std::int64_t cached[3] = {-2, -2, -2};
+    auto hrow = [&](std::int64_t row) {
+      const int slot = static_cast<int>(((row % 3) + 3) % 3);
+      if (cached[slot] != row) {
+        horizontal_r1(W.at(row, 0), cols, hp + slot * kH);
+        cached[slot] = row;
+      }
+      return hp + slot * kH;
+    };
+    const Block blk = block(job, rows, kJobRows);
+    for (std::int64_t v = blk.begin; v < blk.end; ++v) {
+      double* const* h0 = hrow(v - 1);
+      double* const* h1 = hrow(v);
+      double* const* h2 = hrow(v + 1);
+      vertical_r1(h0, h1, h2, cols, sp);
+      fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, cols,
+              fitn + 4 * v * cols, fitr + v * cols);
     }
-    return hp.data() + slot * kH;
-  };
-#pragma omp for schedule(static)
-  for (std::int64_t v = 0; v < rows; ++v) {
-    double* const* h0 = hrow(v - 1);
-    double* const* h1 = hrow(v);
-    double* const* h2 = hrow(v + 1);
-    vertical_r1(h0, h1, h2, cols, sp);
-    fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, cols, fitn + 4 * v * cols,
-            fitr + v * cols);
-  }
+  });
 }
 
-// Pass 1 for one radius, inside the caller's parallel region: the moments
-// of every window of radius r and its plane, per (row block, column tile).
+// Pass 1 for one radius: the moments of every window of radius r and its
+// plane, one job per (row block, column tile).
 void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
-                 int r, float* fitn, float* fitr) {
+                 int r, float* fitn, float* fitr, int num_threads) {
   if (r == 1) {
-    fit_windows_r1(W, rows, cols, K, fitn, fitr);
+    fit_windows_r1(W, rows, cols, K, fitn, fitr, num_threads);
     return;
   }
   const std::int64_t row_blocks = (rows + kRowBlock - 1) / kRowBlock;
   const std::int64_t col_tiles = (cols + kTileCols - 1) / kTileCols;
   const std::int64_t hrows = kRowBlock + 2 * r;
   const std::int64_t hrows_al = (hrows + kGroup - 1) / kGroup * kGroup;
-  std::vector<double> hbuf(static_cast<std::size_t>(hrows_al * kH * kTileCols));
-  std::vector<double*> hptr(static_cast<std::size_t>(hrows_al * kH));
-  for (std::int64_t j = 0; j < hrows_al; ++j)
-    for (int p = 0; p < kH; ++p) hptr[j * kH + p] = hbuf.data() + (j * kH + p) * kTileCols;
-  std::vector<double> tile(static_cast<std::size_t>((kTileCols + 2 * r) * kGroup));
-  std::vector<double> sbuf(static_cast<std::size_t>(kM * kTileCols));
-  double* sp[kM];
-  for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * kTileCols;
-  std::vector<double* const*> window(static_cast<std::size_t>(2 * r + 1));
-  std::vector<double> cu(static_cast<std::size_t>(kTileCols));
+  share_jobs(static_cast<int>(row_blocks * col_tiles), num_threads, [&](int unit) {
+    // Per-thread buffers, kept between calls.
+    thread_local std::vector<double> hbuf, tile, sbuf, cu;
+    thread_local std::vector<double*> hptr;
+    thread_local std::vector<double* const*> window;
+    hbuf.resize(static_cast<std::size_t>(hrows_al * kH * kTileCols));
+    hptr.resize(static_cast<std::size_t>(hrows_al * kH));
+    for (std::int64_t j = 0; j < hrows_al; ++j)
+      for (int p = 0; p < kH; ++p) hptr[j * kH + p] = hbuf.data() + (j * kH + p) * kTileCols;
+    tile.resize(static_cast<std::size_t>((kTileCols + 2 * r) * kGroup));
+    sbuf.resize(static_cast<std::size_t>(kM * kTileCols));
+    double* sp[kM];
+    for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * kTileCols;
+    window.resize(static_cast<std::size_t>(2 * r + 1));
+    cu.resize(static_cast<std::size_t>(kTileCols));
 
-#pragma omp for schedule(static)
-  for (std::int64_t unit = 0; unit < row_blocks * col_tiles; ++unit) {
     const std::int64_t b0 = (unit / col_tiles) * kRowBlock;
     const std::int64_t b1 = std::min(rows, b0 + kRowBlock);
     const std::int64_t c0 = (unit % col_tiles) * kTileCols;
@@ -562,7 +574,7 @@ void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const I
       fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 4 * idx,
               fitr + idx);
     }
-  }
+  });
 }
 
 // Among the windows of radius r centred at the pixel (v, c) and at the eight
@@ -640,7 +652,6 @@ template <typename T>
 void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                        int radius, int num_threads, float* out) {
   const int R = radius;
-  const int threads = resolve_threads(num_threads);
   const std::int64_t stride = cols + 2 * R;
   // w = 1/z in a zero frame of R pixels (0 = no depth); per window centre
   // and radius (R, and 1 where R > 1) the unit normal (unoriented) and
@@ -674,10 +685,11 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   const double floor2 = kNoiseFloor * kNoiseFloor;
   const double kappa2 = kNoiseFactor * kNoiseFactor;
 
-#pragma omp parallel num_threads(threads)
-  {
-#pragma omp for schedule(static)
-    for (std::int64_t v = -R; v < rows + R; ++v) {
+  // Four passes, each a set of jobs of whole rows (or row-block tiles) that
+  // reads only what the pass before it wrote.
+  share_jobs(block_count(rows + 2 * R, kJobRows), num_threads, [&](int job) {
+    const Block blk = block(job, rows + 2 * R, kJobRows);
+    for (std::int64_t v = blk.begin - R; v < blk.end - R; ++v) {
       double* row = buf.w.data() + (v + R) * stride;
       if (v < 0 || v >= rows) {
         std::fill(row, row + stride, 0.0);
@@ -691,21 +703,26 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         row[R + c] = (z >= 1e-150 && z <= 1e150) ? 1.0 / z : 0.0;
       }
     }
-    fit_windows(W, rows, cols, K, R, fitn, fitr);
-    if (two) {
-      fit_windows(W, rows, cols, K, 1, fitn1, fitr1);
-#pragma omp for schedule(static)
-      for (std::int64_t v = 0; v < rows; ++v) min3_row(fitr + v * cols, cols, R, hmin + v * cols);
-    }
+  });
+  fit_windows(W, rows, cols, K, R, fitn, fitr, num_threads);
+  if (two) {
+    fit_windows(W, rows, cols, K, 1, fitn1, fitr1, num_threads);
+    share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
+      const Block blk = block(job, rows, kJobRows);
+      for (std::int64_t v = blk.begin; v < blk.end; ++v)
+        min3_row(fitr + v * cols, cols, R, hmin + v * cols);
+    });
+  }
 
-    // Pass 2, per pixel. With R > 1: a window of radius R that holds no
-    // structure beyond the local noise (rho^2 <= kappa^2 min rho^2 of the
-    // nine + floor^2, never above the edge tolerance) and whose plane the
-    // pixel lies on, the centred one first. Else, as for R = 1: the centred
-    // 3 x 3 window unless it straddles an edge (rho > tolerance), then the
-    // best of the nine 3 x 3 windows that hold the pixel.
-#pragma omp for schedule(static)
-    for (std::int64_t v = 0; v < rows; ++v) {
+  // Pass 2, per pixel. With R > 1: a window of radius R that holds no
+  // structure beyond the local noise (rho^2 <= kappa^2 min rho^2 of the
+  // nine + floor^2, never above the edge tolerance) and whose plane the
+  // pixel lies on, the centred one first. Else, as for R = 1: the centred
+  // 3 x 3 window unless it straddles an edge (rho > tolerance), then the
+  // best of the nine 3 x 3 windows that hold the pixel.
+  share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
+    const Block blk = block(job, rows, kJobRows);
+    for (std::int64_t v = blk.begin; v < blk.end; ++v) {
       const double ry = (static_cast<double>(v) - K.v0) / K.fy;
       for (std::int64_t c = 0; c < cols; ++c) {
         float* px = out + 3 * (v * cols + c);
@@ -733,7 +750,7 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         px[2] = static_cast<float>(nz) + 0.0f;
       }
     }
-  }
+  });
 }
 
 template void inverse_depth_fit(const float*, std::int64_t, std::int64_t, const Intrinsics&, int,

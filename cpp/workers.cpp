@@ -1,33 +1,68 @@
 #include "workers.hpp"
 
+#include <sched.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
-#include <exception>
-#include <system_error>
+#include <cerrno>
+#include <climits>
 #include <condition_variable>
-#include <memory>
+#include <cstdlib>
+#include <exception>
 #include <mutex>
+#include <system_error>
 #include <thread>
 #include <vector>
-
-#include <unistd.h>
 
 namespace sneroadseg {
 namespace {
 
+// The process that loaded the module; any other pid is a forked child.
+const pid_t kLoadPid = getpid();
+
+// A positive integer at the start of an environment variable, else 0.
+int env_threads(const char* name) {
+  const char* s = std::getenv(name);
+  if (!s || !*s) return 0;
+  errno = 0;
+  char* end = nullptr;
+  const long v = std::strtol(s, &end, 10);
+  if (errno || end == s || v <= 0) return 0;
+  return static_cast<int>(std::min<long>(v, kMaxThreads));
+}
+
+int affinity_cpus() {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  if (sched_getaffinity(0, sizeof set, &set) == 0) {
+    const int n = CPU_COUNT(&set);
+    if (n > 0) return n;
+  }
+  const unsigned hw = std::thread::hardware_concurrency();
+  return hw > 0 ? static_cast<int>(hw) : 1;
+}
+
+using Job = std::function<void(int, int)>;
+
 class Pool {
  public:
+  // One pool per process. A forked child finds its parent's pool, whose
+  // helpers did not survive the fork and whose locks may have been held at
+  // that moment: it leaves that one untouched (leaked) and makes its own.
   static Pool& get() {
-    // Never destroyed: the detached helpers wait on it until the process ends.
-    static Pool* pool = new Pool;
-    return *pool;
+    static std::atomic<Pool*> current{nullptr};
+    Pool* p = current.load(std::memory_order_acquire);
+    const pid_t me = getpid();
+    if (p && p->pid_ == me) return *p;
+    Pool* fresh = new Pool;
+    if (current.compare_exchange_strong(p, fresh, std::memory_order_acq_rel)) return *fresh;
+    delete fresh;  // another thread of this process installed one first (p is now it)
+    return *p;
   }
 
-  // False (nothing run) when another call is sharing the helpers right now,
-  // or in a child process forked after the helpers started: it has none of
-  // them, and its copies of the locks may have been taken at the fork.
-  bool run(int n, int helpers, const std::function<void(int)>& job) {
-    if (getpid() != pid_) return false;
+  // False (nothing run) when another call is sharing the helpers right now.
+  bool run(int n, int helpers, const Job& job) {
     std::unique_lock<std::mutex> one(run_mu_, std::try_to_lock);
     if (!one.owns_lock()) return false;
     {
@@ -35,18 +70,28 @@ class Pool {
       grow(helpers);
       job_ = &job;
       n_ = n;
-      wanted_ = helpers;
+      wanted_ = std::min(helpers, started_);
+      joined_ = 0;
       next_.store(0);
       ++generation_;
     }
     cv_.notify_all();
-    work(job, n);
+    work(job, n, 0);
     {
       std::lock_guard<std::mutex> lk(mu_);
       job_ = nullptr;  // no helper joins from now on
     }
-    while (busy_.load(std::memory_order_acquire) > 0) std::this_thread::yield();
-    // The first exception of any job, thrown here once no job is running.
+    // Only helpers that have claimed a job are waited for; a short job
+    // finishes soon, so spinning (with pauses) costs less than sleeping.
+    for (int spins = 0; busy_.load(std::memory_order_acquire) > 0; ++spins) {
+      if (spins < 256) {
+#if defined(__x86_64__)
+        __builtin_ia32_pause();
+#endif
+      } else {
+        std::this_thread::yield();
+      }
+    }
     std::exception_ptr error;
     {
       std::lock_guard<std::mutex> lk(mu_);
@@ -60,17 +105,17 @@ class Pool {
   const pid_t pid_ = getpid();
   std::mutex run_mu_, mu_;
   std::condition_variable cv_;
-  const std::function<void(int)>* job_ = nullptr;
-  int n_ = 0, wanted_ = 0, started_ = 0;
+  const Job* job_ = nullptr;
+  int n_ = 0, wanted_ = 0, started_ = 0, joined_ = 0;
   unsigned long generation_ = 0;
   std::atomic<int> next_{0}, busy_{0};
   std::exception_ptr error_;
 
   // Claims and runs jobs until none is left. An exception stops the claiming
   // (the jobs not started are skipped) and is kept for run() to rethrow.
-  void work(const std::function<void(int)>& job, int n) {
+  void work(const Job& job, int n, int worker) {
     try {
-      for (int k; (k = next_.fetch_add(1)) < n;) job(k);
+      for (int k; (k = next_.fetch_add(1)) < n;) job(k, worker);
     } catch (...) {
       next_.store(n);
       std::lock_guard<std::mutex> lk(mu_);
@@ -80,7 +125,8 @@ class Pool {
 
   void grow(int helpers) {
     try {
-      for (; started_ < std::min(helpers, 64); ++started_) std::thread([this] { loop(); }).detach();
+      for (; started_ < std::min(helpers, kMaxThreads - 1); ++started_)
+        std::thread([this] { loop(); }).detach();
     } catch (const std::system_error&) {
       // No more threads to be had: share with those running.
     }
@@ -94,11 +140,14 @@ class Pool {
       seen = generation_;
       if (wanted_ <= 0) continue;  // enough helpers joined this one
       --wanted_;
-      const std::function<void(int)>* job = job_;
+      const int worker = ++joined_;
+      const Job* job = job_;
       const int n = n_;
+      // Counted busy under the lock, so run() cannot miss a helper that
+      // joined before it closed the call.
       busy_.fetch_add(1, std::memory_order_acq_rel);
       lk.unlock();
-      work(*job, n);
+      work(*job, n, worker);
       busy_.fetch_sub(1, std::memory_order_acq_rel);
     }
   }
@@ -106,12 +155,31 @@ class Pool {
 
 }  // namespace
 
-void share_jobs(int n, int num_threads, const std::function<void(int)>& job) {
+int default_threads() {
+  if (const int n = env_threads("SNEROADSEG_NUM_THREADS")) return n;
+  if (const int n = env_threads("OMP_NUM_THREADS")) return n;
+  if (getpid() != kLoadPid) return 1;
+  return std::min(affinity_cpus(), kMaxDefaultThreads);
+}
+
+int resolve_threads(int num_threads) {
+  return num_threads > 0 ? std::min(num_threads, kMaxThreads) : default_threads();
+}
+
+int share_width(int n, int num_threads) {
+  return std::max(1, std::min(resolve_threads(num_threads), n));
+}
+
+void share_jobs(int n, int num_threads, const Job& job) {
   if (n <= 0) return;
-  const int helpers = std::min(num_threads, n) - 1;
+  const int helpers = share_width(n, num_threads) - 1;
   // Alone, or while another thread's call has the helpers: all on this thread.
   if (helpers <= 0 || !Pool::get().run(n, helpers, job))
-    for (int k = 0; k < n; ++k) job(k);
+    for (int k = 0; k < n; ++k) job(k, 0);
+}
+
+void share_jobs(int n, int num_threads, const std::function<void(int)>& job) {
+  share_jobs(n, num_threads, Job([&job](int k, int) { job(k); }));
 }
 
 }  // namespace sneroadseg
