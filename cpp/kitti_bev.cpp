@@ -205,7 +205,9 @@ void bev_lookup(const Eigen::Matrix3d& t, int64_t width, int64_t height, int64_t
   const BevProjector proj(t, width, height);
   // Jobs of 50 BEV rows (16 jobs).
   constexpr int64_t kRows = 50;
-  share_jobs(block_count(kBevHeight, kRows), num_threads, [&](int k) {
+  // About 2 ns a cell on one thread.
+  share_jobs(block_count(kBevHeight, kRows), threads_for(num_threads, 2e-6 * kBevHeight * kBevWidth),
+             [&](int k) {
     const Block b = block(k, kBevHeight, kRows);
     for (int64_t r = b.begin; r < b.end; ++r) {
       int32_t row[kBevWidth];
@@ -226,7 +228,9 @@ void bev_gather(const T* src, int64_t channels, const int64_t* lookup, int64_t n
                 int num_threads) {
   // Jobs of 16384 cells (20 for a whole BEV image).
   constexpr int64_t kCells = 16384;
-  share_jobs(block_count(ncells, kCells), num_threads, [&](int k) {
+  // About 6 ns a cell on one thread (a random read each).
+  share_jobs(block_count(ncells, kCells), threads_for(num_threads, 6e-6 * static_cast<double>(ncells)),
+             [&](int k) {
     const Block b = block(k, ncells, kCells);
     for (int64_t i = b.begin; i < b.end; ++i) {
       const int64_t s = lookup[i];

@@ -27,8 +27,10 @@ constexpr int64_t kJobPixels = 65536;
 
 // The smallest of first(begin, end) over jobs of `size` items of [0, n):
 // each job's own first index (kNone if none), then the least of them.
+// ns_per_item: one-thread cost, for threads_for().
 template <class First>
-int64_t first_over_jobs(int64_t n, int64_t size, int num_threads, First first) {
+int64_t first_over_jobs(int64_t n, int64_t size, double ns_per_item, int num_threads, First first) {
+  num_threads = threads_for(num_threads, 1e-6 * ns_per_item * static_cast<double>(n));
   const int jobs = block_count(n, size);
   std::vector<int64_t> found(static_cast<size_t>(jobs), kNone);
   share_jobs(jobs, num_threads, [&](int k) {
@@ -44,7 +46,7 @@ int64_t first_over_jobs(int64_t n, int64_t size, int num_threads, First first) {
 int64_t decode_gt(const uint8_t* rgb, int64_t npix, uint8_t* road, uint8_t* valid,
                   int num_threads) {
   const int64_t first_bad =
-      first_over_jobs(npix, kJobPixels, num_threads, [&](int64_t begin, int64_t end) {
+      first_over_jobs(npix, kJobPixels, 5.0, num_threads, [&](int64_t begin, int64_t end) {
         int64_t bad = kNone;
         for (int64_t i = begin; i < end; ++i) {
           road[i] = rgb[3 * i + 2] > 0;
@@ -144,7 +146,7 @@ using FastHistogram = LocalHistogram<uint32_t, 8>;
 // and the least first-bad index of the jobs.
 template <class Local, class Job>
 int64_t histogram_jobs(int jobs, int num_threads, Histogram& hist, Job job) {
-  hist = Histogram{};
+  hist = Histogram{};  // num_threads: already from threads_for()
   std::vector<Local> locals(static_cast<size_t>(share_width(jobs, num_threads)));
   std::vector<int64_t> found(static_cast<size_t>(jobs), kNone);
   share_jobs(jobs, num_threads, [&](int k, int worker) { found[k] = job(k, locals[worker]); });
@@ -158,8 +160,9 @@ int64_t histogram_jobs(int jobs, int num_threads, Histogram& hist, Job job) {
 // confidence.
 template <class SlotAt>
 int64_t histogram_loop(SlotAt slot_at, int64_t n, Histogram& hist, int num_threads) {
+  // About 10 ns a sample on one thread.
   const int64_t first_bad = histogram_jobs<WideHistogram>(
-      block_count(n, kJobPixels), num_threads, hist, [&](int k, WideHistogram& local) {
+      block_count(n, kJobPixels), threads_for(num_threads, 1e-5 * static_cast<double>(n)), hist, [&](int k, WideHistogram& local) {
         const Block b = block(k, n, kJobPixels);
         int64_t bad = kNone;
         for (int64_t i = b.begin; i < b.end; ++i) {
@@ -236,7 +239,7 @@ int64_t fill_slots(const uint8_t* rgb, const uint8_t* conf_u8, int64_t npix, int
                    uint16_t* slot, int num_threads) {
   const int64_t nchunks = (npix + kChunk - 1) / kChunk;
   constexpr int64_t kJobChunks = kJobPixels / kChunk;
-  const int64_t first_bad = first_over_jobs(nchunks, kJobChunks, num_threads, [&](int64_t begin, int64_t end) {
+  const int64_t first_bad = first_over_jobs(nchunks, kJobChunks, 1.5 * kChunk, num_threads, [&](int64_t begin, int64_t end) {
    int64_t first_bad = kNone;
    for (int64_t ch = begin; ch < end; ++ch) {
     const int64_t i0 = ch * kChunk, n = std::min(kChunk, npix - i0);
@@ -269,7 +272,7 @@ int64_t first_bad_confidence(const T* conf, int64_t n, int num_threads) {
     return -1;
   } else {
     const int64_t first =
-        first_over_jobs(n, kJobPixels, num_threads, [&](int64_t begin, int64_t end) {
+        first_over_jobs(n, kJobPixels, 1.0, num_threads, [&](int64_t begin, int64_t end) {
           int64_t bad = kNone;
           for (int64_t i = begin; i < end; ++i) {
             const double p = static_cast<double>(conf[i]);
@@ -291,7 +294,8 @@ int64_t histogram_gt_perspective(const T* conf, const uint8_t* rgb, int64_t npix
   constexpr int64_t kJobChunks = kJobPixels / kChunk;
   const int jobs = block_count(nchunks, kJobChunks);
   std::vector<int64_t> colours(static_cast<size_t>(jobs), kNone);
-  const int64_t first_bad = histogram_jobs<FastHistogram>(jobs, num_threads, hist, [&](int job, FastHistogram& local) {
+  // About 3 ns a pixel on one thread.
+  const int64_t first_bad = histogram_jobs<FastHistogram>(jobs, threads_for(num_threads, 3e-6 * static_cast<double>(npix)), hist, [&](int job, FastHistogram& local) {
     uint16_t slot[kChunk];
     int64_t bad = kNone, colour = kNone;
     const Block blk = block(job, nchunks, kJobChunks);
@@ -348,7 +352,8 @@ int64_t histogram_gt_cells(const T* conf, const uint8_t* rgb, int64_t npix, int6
   // Jobs of 50 BEV rows (16 jobs).
   constexpr int64_t kJobRows = 50;
   const int64_t first_bad = histogram_jobs<FastHistogram>(
-      block_count(kBevHeight, kJobRows), num_threads, hist, [&](int job, FastHistogram& local) {
+      block_count(kBevHeight, kJobRows), threads_for(num_threads, 3e-6 * kBevHeight * kBevWidth), hist,
+      [&](int job, FastHistogram& local) {
     int64_t bad = kNone;
     int32_t idx1[kBevWidth];
     const Block blk = block(job, kBevHeight, kJobRows);

@@ -438,7 +438,14 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
   const std::int64_t per_row =
       cols * ((2 * radius + 1) * (2 * radius + 1) - 1) * (method == Method::SnePlus ? 1 : 4);
   const std::int64_t rows_per_job = std::max<std::int64_t>(1, std::min<std::int64_t>(64, 80000 / per_row));
-  share_jobs(block_count(rows, rows_per_job), num_threads, [&](int k) {
+  // One-thread ns per pixel and neighbour, measured on a 2020s x86-64 core.
+  const double ns = method == Method::SnePlus          ? 1.5
+                    : method == Method::PlanePca       ? 70.0
+                    : method == Method::ThreeF2NMedian ? 40.0
+                                                       : 15.0;
+  const double work_ms = 1e-6 * ns * static_cast<double>(rows) * static_cast<double>(cols) *
+                         ((2 * radius + 1) * (2 * radius + 1) - 1);
+  share_jobs(block_count(rows, rows_per_job), threads_for(num_threads, work_ms), [&](int k) {
     thread_local RowScratch<T> w;
     w.resize(cols);
     const Block b = block(k, rows, rows_per_job);

@@ -668,6 +668,9 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   buf.n.resize(4 * np);
   buf.r.resize(np);
   const bool two = R > 1;
+  // About 30 ns per pixel at radius 1 and 70 above on one thread, whatever
+  // the radius (sliding sums).
+  num_threads = threads_for(num_threads, 1e-6 * (two ? 70.0 : 30.0) * static_cast<double>(np));
   if (two) {
     buf.n1.resize(4 * np);
     buf.r1.resize(np);

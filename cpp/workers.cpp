@@ -1,6 +1,7 @@
 #include "workers.hpp"
 
 #include <sched.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -44,6 +45,19 @@ int affinity_cpus() {
 }
 
 using Job = std::function<void(int, int)>;
+
+long long now_ns(clockid_t clock) {
+  timespec t{};
+  clock_gettime(clock, &t);
+  return static_cast<long long>(t.tv_sec) * 1000000000LL + t.tv_nsec;
+}
+
+// A helper that has been off its CPU for this long since it joined a call
+// shares its core with another busy thread: it claims no more jobs of that
+// call. The caller waits for a job a helper has claimed, so a helper that is
+// descheduled while it holds one costs a whole time slice of the other
+// thread; this keeps that to at most one job per call.
+constexpr long long kLostNs = 200000;
 
 class Pool {
  public:
@@ -114,8 +128,14 @@ class Pool {
   // Claims and runs jobs until none is left. An exception stops the claiming
   // (the jobs not started are skipped) and is kept for run() to rethrow.
   void work(const Job& job, int n, int worker) {
+    const long long wall0 = worker ? now_ns(CLOCK_MONOTONIC) : 0;
+    const long long cpu0 = worker ? now_ns(CLOCK_THREAD_CPUTIME_ID) : 0;
     try {
-      for (int k; (k = next_.fetch_add(1)) < n;) job(k, worker);
+      for (int k; (k = next_.fetch_add(1)) < n;) {
+        job(k, worker);
+        if (worker && (now_ns(CLOCK_MONOTONIC) - wall0) - (now_ns(CLOCK_THREAD_CPUTIME_ID) - cpu0) > kLostNs)
+          break;
+      }
     } catch (...) {
       next_.store(n);
       std::lock_guard<std::mutex> lk(mu_);
@@ -164,6 +184,13 @@ int default_threads() {
 
 int resolve_threads(int num_threads) {
   return num_threads > 0 ? std::min(num_threads, kMaxThreads) : default_threads();
+}
+
+int threads_for(int num_threads, double work_ms) {
+  if (num_threads > 0) return std::min(num_threads, kMaxThreads);
+  const double worth = work_ms / kMinShareMs;
+  const int cap = worth >= kMaxThreads ? kMaxThreads : std::max(1, static_cast<int>(worth));
+  return std::min(default_threads(), cap);
 }
 
 int share_width(int n, int num_threads) {

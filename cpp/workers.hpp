@@ -37,6 +37,17 @@ int default_threads();
 constexpr int kMaxThreads = 64;
 int resolve_threads(int num_threads);
 
+// The thread count for a call whose whole work takes about work_ms on one
+// thread: num_threads if > 0, else default_threads() but no more than one
+// thread per kMinShareMs of work. Waking a helper, and the chance that a
+// helper on a core shared with another process is descheduled while it
+// holds a job (the caller then waits a time slice for it), cost about a
+// millisecond; below a few milliseconds of work per thread that outweighs
+// the gain, on a quiet machine too (short kernels here are memory-bound).
+// The estimate is only a speed decision: no result depends on it.
+constexpr double kMinShareMs = 1.5;
+int threads_for(int num_threads, double work_ms);
+
 // Runs job(k) exactly once for each k in [0, n), on the calling thread and up
 // to num_threads - 1 helpers (num_threads = 0: default_threads()), and
 // returns when all have finished. Jobs are claimed in order, and a job may
