@@ -28,5 +28,17 @@ inline bool cpu_has_avx2() {
   }();
   return has;
 }
+
+// The AVX-512F paths: where the CPU has it and cpu_has_avx2() holds (so
+// SNEROADSEG_NO_AVX2=1 turns them off as well); SNEROADSEG_NO_AVX512=1 turns
+// off just these (the tests compare all three paths where they can).
+inline bool cpu_has_avx512() {
+  static const bool has = [] {
+    const char* off = std::getenv("SNEROADSEG_NO_AVX512");
+    if (off && *off && std::strcmp(off, "0") != 0) return false;
+    return cpu_has_avx2() && static_cast<bool>(__builtin_cpu_supports("avx512f"));
+  }();
+  return has;
+}
 }  // namespace sneroadseg
 #endif

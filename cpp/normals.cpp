@@ -24,12 +24,19 @@
 #include "normals.hpp"
 #include "normals_common.hpp"
 #include "parallel.hpp"
+#include "sne_plus_simd.hpp"
 
 // The hottest loops carry SNEROADSEG_CLONES (clones.hpp): element-wise IEEE
 // arithmetic that calls no other function, so nothing loses inlining.
 
 namespace sneroadseg {
 namespace normals {
+
+namespace {
+// Zeros kept after every row buffer and band: the SIMD row (16 lanes at
+// most) reads and writes whole vectors past a row's last pixel.
+constexpr std::int64_t kSlack = 32;
+}  // namespace
 
 bool parse_method(const std::string& name, Method* out) {
   if (name == "sne_plus") *out = Method::SnePlus;
@@ -61,7 +68,9 @@ void fill_padded_band(PaddedDepth<T>& Z, const T* depth, std::int64_t rows, std:
   Z.stride = cols + 2 * pad;
   Z.top = v0 - pad;
   Z.held = (v1 - v0) + 2 * pad;
-  Z.z.resize(static_cast<std::size_t>(Z.held * Z.stride));
+  // kSlack zeros after the band: the SIMD row reads whole vectors past its end.
+  Z.z.resize(static_cast<std::size_t>(Z.held * Z.stride + kSlack));
+  std::fill(Z.z.end() - kSlack, Z.z.end(), T(0));
   const T big = std::numeric_limits<T>::max();
   for (std::int64_t v = Z.top; v < Z.top + Z.held; ++v) {
     T* dst = Z.z.data() + (v - Z.top) * Z.stride;
@@ -204,11 +213,13 @@ struct RowScratch {
   std::vector<T> ok;
   std::vector<double> ok_d;
   PaddedDepth<T> band;
+  // n pixels and kSlack zeros after them (the SIMD row reads and writes
+  // whole vectors past the row's end).
   void resize(std::int64_t n) {
-    const auto m = static_cast<std::size_t>(n);
+    const auto m = static_cast<std::size_t>(n + kSlack);
     if (gu.size() == m) return;
-    for (auto* v : {&gu, &gv, &wu, &wv, &g, &p, &c, &s, &nx, &ny, &nz, &ok}) v->resize(m);
-    for (auto* v : {&gu_d, &gv_d, &wu_d, &wv_d, &ok_d}) v->resize(m);
+    for (auto* v : {&gu, &gv, &wu, &wv, &g, &p, &c, &s, &nx, &ny, &nz, &ok}) v->assign(m, T(0));
+    for (auto* v : {&gu_d, &gv_d, &wu_d, &wv_d, &ok_d}) v->assign(m, 0.0);
   }
 };
 
@@ -372,15 +383,37 @@ SNEROADSEG_CLONES void normalise_and_orient(T* __restrict nx, T* __restrict ny,
 // division per candidate and no trigonometry.
 // Because gx = fx Gu and dx = ((u - u0) dz + du zn) / fx, fx cancels:
 //   b_i = -(dz_i (Gu (u - u0) + Gv (v - v0)) + zn_i (Gu du + Gv dv)).
-// The row's gradient (gu, gv, ok) must already be in `w`.
+// The row's gradient (gu, gv, ok) goes into `w` first (the SIMD path of the central
+// kernel computes it in registers instead).
 template <typename T>
-void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, int radius,
-                  const T* __restrict cu, const T* __restrict rx, RowScratch<T>& w,
+void row_sne_plus(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, Kernel kernel,
+                  int radius, const T* __restrict cu, const T* __restrict rx, RowScratch<T>& w,
                   float* __restrict out_row) {
   const std::int64_t n = Z.cols;
   const T cv = static_cast<T>(static_cast<double>(v) - K.v0);
   const T ry = static_cast<T>((static_cast<double>(v) - K.v0) / K.fy);
   const T fx = static_cast<T>(K.fx), fy = static_cast<T>(K.fy);
+#if defined(SNEROADSEG_AVX2_PATHS)
+  if constexpr (std::is_same<T, float>::value) {
+    // The same operations in one register-resident pass (sne_plus_simd.hpp
+    // says where the time went and why this pays): 16 or 8 pixels a step.
+    if (cpu_has_avx2()) {
+      const detail::SnePlusRow r{Z.at(v, 0), Z.stride, radius, kernel == Kernel::Central,
+                                 w.gu.data(), w.gv.data(), w.ok.data(), cu, rx, cv, ry, fx, fy,
+                                 out_row, n};
+      if (!r.central)
+        detail::row_gradient(Z, v, kernel, w.gu.data(), w.gv.data(), w.ok.data(), w.wu.data(),
+                             w.wv.data());
+      if (cpu_has_avx512())
+        detail::sne_plus_row_avx512(r);
+      else
+        detail::sne_plus_row_avx2(r);
+      return;
+    }
+  }
+#endif
+  detail::row_gradient(Z, v, kernel, w.gu.data(), w.gv.data(), w.ok.data(), w.wu.data(),
+                       w.wv.data());
   const T* __restrict gu = w.gu.data();
   const T* __restrict gv = w.gv.data();
   T* __restrict g = w.g.data();
@@ -424,7 +457,7 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
     return;
   }
   // Column constants in T, computed from the exact (double) intrinsics.
-  std::vector<T> cu(cols), rx(cols);
+  std::vector<T> cu(cols + kSlack), rx(cols + kSlack);  // zeros past the row: see RowScratch
   for (std::int64_t u = 0; u < cols; ++u) {
     cu[u] = static_cast<T>(static_cast<double>(u) - K.u0);
     rx[u] = static_cast<T>((static_cast<double>(u) - K.u0) / K.fx);
@@ -458,9 +491,7 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
         continue;
       }
       if (method == Method::SnePlus) {
-        detail::row_gradient(Z, v, kernel, w.gu.data(), w.gv.data(), w.ok.data(), w.wu.data(),
-                             w.wv.data());
-        row_sne_plus(Z, v, K, radius, cu.data(), rx.data(), w, out_row);
+        row_sne_plus(Z, v, K, kernel, radius, cu.data(), rx.data(), w, out_row);
       } else {
         detail::row_gradient(Z, v, kernel, w.gu_d.data(), w.gv_d.data(), w.ok_d.data(),
                              w.wu_d.data(), w.wv_d.data());
