@@ -1,9 +1,12 @@
-"""The hand-written AVX2 paths (BEV projection, LiDAR rasterisation, the
-inverse-depth fit's window sums) give the same bits as the plain code.
+"""The hand-written AVX2 and AVX-512 paths (BEV projection, LiDAR
+rasterisation, the inverse-depth fit's window sums, the SNE+ row) give the
+same bits as the plain code.
 
 Each side runs in a fresh interpreter: SNEROADSEG_NO_AVX2=1 turns the AVX2
-paths off when the module loads. On a CPU without AVX2 both runs take the
-plain path and the test still holds.
+(and AVX-512) paths off when the module loads, SNEROADSEG_NO_AVX512=1 the
+AVX-512 ones only. On a CPU without AVX2 both runs take the plain path and
+the test still holds; the AVX-512 comparison runs only where the CPU has
+AVX-512F.
 """
 from __future__ import annotations
 
@@ -11,6 +14,8 @@ import hashlib
 import os
 import subprocess
 import sys
+
+import pytest
 
 SCRIPT = r'''
 import hashlib, numpy as np
@@ -39,19 +44,49 @@ d = 3.0 + 0.4 * np.sin(np.arange(150 * 263).reshape(150, 263) / 37.0) + rng.norm
 d[rng.random(d.shape) < 0.1] = 0
 for r in (1, 2, 10):
     h.update(estimate_normals(d, (200.0, 200.0, 130.0, 70.0), "inverse_depth_fit", radius=r).tobytes())
+# SNE+ (float32: the SIMD row) on widths that end mid-vector, with holes, NaN,
+# inf, tiny and huge depths, empty rows and runs (skipped by the SIMD row).
+d32 = d.astype(np.float32)
+d32[:20] = 0
+d32[30:40, 17:50] = 0
+d32[50, 60:70] = np.nan
+d32[51, 60:70] = np.inf
+d32[52, 60:64] = 1e-30
+d32[53, 60:64] = 3e38
+for w in (263, 262, 257, 17, 9, 1):
+    for r in (1, 2, 4):
+        for k in ("central", "sobel", "scharr"):
+            h.update(estimate_normals(d32[:, :w], (200.0, 200.0, 130.0, 70.0), "sne_plus", k, r).tobytes())
 print(h.hexdigest())
 '''
 
 
-def _digest(no_avx2: bool) -> str:
+def _digest(off: str | None) -> str:
     env = dict(os.environ)
     env.pop("SNEROADSEG_NO_AVX2", None)
-    if no_avx2:
-        env["SNEROADSEG_NO_AVX2"] = "1"
+    env.pop("SNEROADSEG_NO_AVX512", None)
+    if off:
+        env[off] = "1"
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, check=True, capture_output=True, text=True)
     return out.stdout.strip()
 
 
+def _cpu_flags() -> set[str]:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
 def test_avx2_paths_match_the_plain_code():
-    fast, plain = _digest(False), _digest(True)
+    fast, plain = _digest("SNEROADSEG_NO_AVX512"), _digest("SNEROADSEG_NO_AVX2")
     assert len(fast) == 64 and fast == plain
+
+
+def test_avx512_paths_match_the_plain_code():
+    if "avx512f" not in _cpu_flags():
+        pytest.skip("this CPU has no AVX-512F: the AVX-512 paths cannot run here")
+    assert _digest(None) == _digest("SNEROADSEG_NO_AVX2")
