@@ -3,6 +3,8 @@
 // that the rest of the module stays plain x86-64.
 #include "sne_plus_simd.hpp"
 
+#include <algorithm>
+
 #if defined(__x86_64__) && defined(__GNUC__)
 #include <immintrin.h>
 
