@@ -37,14 +37,18 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
-import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
 from sneroadseg.calib import intrinsics_from_calib  # noqa: E402
 from sneroadseg.io import read_depth_u16  # noqa: E402
-from sneroadseg.normals import METHODS, angular_error, estimate_normals, read_normal_gt  # noqa: E402
-from sneroadseg.normals import reference  # noqa: E402
+from sneroadseg.normals import (  # noqa: E402
+    METHODS,
+    angular_error,
+    estimate_normals,
+    read_normal_gt,
+    reference,  # noqa: E402
+)
 
 DATA = Path(os.environ.get("SNEROADSEG_SHARED", REPO.parent / "shared")) / "data"
 
@@ -116,9 +120,9 @@ def main() -> int:
              for name, _ in gts]
     ocv = OpenCVCrossProduct()
     z32 = z.astype(np.float32)
-    head = (f"| estimator | C++ 1 thread ms | C++ 2 threads ms | C++ 1T CPU ms | NumPy ms | "
-            f"speed-up 1T | speed-up 2T | speed-up CPU | OpenCV 1T ms | OpenCV 1T CPU ms | "
-            f"C++ 1T / OpenCV | CPU / OpenCV | "
+    head = ("| estimator | C++ 1 thread ms | C++ 2 threads ms | C++ 1T CPU ms | NumPy ms | "
+            "speed-up 1T | speed-up 2T | speed-up CPU | OpenCV 1T ms | OpenCV 1T CPU ms | "
+            "C++ 1T / OpenCV | CPU / OpenCV | "
             + " | ".join(f"e_A {n}" for n in names) + " |")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
@@ -126,9 +130,9 @@ def main() -> int:
         one, two, ref, cpu, ref_cpu, cv_t, cv_cpu = [], [], [], [], [], [], []
         every = max(1, args.reps // max(args.numpy_reps, 1))
         for i in range(args.reps):
-            one.append(timed(lambda: estimate_normals(z, K, method, threads=1)))
-            cpu.append(cpu_timed(lambda: estimate_normals(z, K, method, threads=1)))
-            two.append(timed(lambda: estimate_normals(z, K, method, threads=2)))
+            one.append(timed(lambda: estimate_normals(z, K, method, num_threads=1)))
+            cpu.append(cpu_timed(lambda: estimate_normals(z, K, method, num_threads=1)))
+            two.append(timed(lambda: estimate_normals(z, K, method, num_threads=2)))
             cv_t.append(timed(lambda: ocv(z32, K)))
             cv_cpu.append(cpu_timed(lambda: ocv(z32, K)))
             if i % every == 0 and len(ref) < args.numpy_reps:
@@ -144,8 +148,8 @@ def main() -> int:
     dense = np.where(z32 > 0, z32, np.float32(80.0))
     sp, cvd, sp_cpu, cv_cpu = [], [], [], []
     for _ in range(args.reps):
-        sp.append(timed(lambda: estimate_normals(dense, K, "sne_plus", threads=1)))
-        sp_cpu.append(cpu_timed(lambda: estimate_normals(dense, K, "sne_plus", threads=1)))
+        sp.append(timed(lambda: estimate_normals(dense, K, "sne_plus", num_threads=1)))
+        sp_cpu.append(cpu_timed(lambda: estimate_normals(dense, K, "sne_plus", num_threads=1)))
         cvd.append(timed(lambda: ocv(dense, K)))
         cv_cpu.append(cpu_timed(lambda: ocv(dense, K)))
     a, b = statistics.median(sp), statistics.median(cvd)

@@ -73,11 +73,10 @@ DATA = Path(os.environ.get("SNEROADSEG_SHARED", Path(__file__).resolve().parents
 def kernel_cases() -> dict:
     """name -> fn(num_threads): every C++ kernel on one KITTI frame."""
     from sneroadseg import _core
-    from sneroadseg.calib import intrinsics_from_calib
+    from sneroadseg.calib import Calibration, intrinsics_from_calib
     from sneroadseg.depth import MARGIN, densify
     from sneroadseg.depth.velodyne import project_file
     from sneroadseg.io import read_depth_u16, read_rgb
-    from sneroadseg.kitti import Calibration
 
     train = DATA / "kitti_road" / "training"
     test = DATA / "kitti_road" / "testing"

@@ -10,7 +10,6 @@ AVX-512F.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import subprocess
 import sys

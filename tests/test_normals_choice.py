@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import synth_root
 from sneroadseg.cli import main
 from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
@@ -18,10 +19,8 @@ FIT = NormalChoice("inverse_depth_fit", 3)
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    from sneroadseg.synth import SceneConfig, write_dataset
-
     root = tmp_path_factory.mktemp("choice") / "data"
-    write_dataset(root, 4, 5, SceneConfig(size=NATIVE), split="training", progress=False)
+    synth_root(root, 4, 5, NATIVE)
     return root
 
 
@@ -54,11 +53,11 @@ def test_dataset_uses_the_choice_and_caches_each_apart(data, tmp_path):
     sne = RoadDataset(data, size=INPUT, cache_dir=tmp_path)
     fit = RoadDataset(data, size=INPUT, cache_dir=tmp_path, normals=FIT)
     a, b = sne.load_native(0), fit.load_native(0)
-    assert np.array_equal(a["normals"], estimate_normals(a["depth"], a["K"]))
-    assert np.array_equal(b["normals"], estimate_normals(b["depth"], b["K"], FIT.method, radius=FIT.radius))
-    assert not np.array_equal(a["normals"], b["normals"])
-    assert len(list(tmp_path.glob(f"{a['frame'].name}.*.npy"))) == 2     # one cache entry per choice
-    assert np.array_equal(fit.load_native(0)["normals"], b["normals"])  # served from the cache
+    assert np.array_equal(a.normals, estimate_normals(a.depth, a.K))
+    assert np.array_equal(b.normals, estimate_normals(b.depth, b.K, FIT.method, radius=FIT.radius))
+    assert not np.array_equal(a.normals, b.normals)
+    assert len(list(tmp_path.glob(f"{a.frame.name}.*.npy"))) == 2     # one cache entry per choice
+    assert np.array_equal(fit.load_native(0).normals, b.normals)  # served from the cache
 
 
 def test_training_records_the_choice_and_resume_checks_it(data, tmp_path):

@@ -6,10 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from normals_cases import (K_SMALL, facing, max_angle_deg, plane_depth, punch_holes,
-                           smooth_depth, unit, valid_mask)
-from sneroadseg.normals import MAX_RADIUS, angular_error_map, estimate_normals
-from sneroadseg.normals import reference
+from normals_cases import K_SMALL, facing, max_angle_deg, plane_depth, punch_holes, smooth_depth, unit, valid_mask
+from sneroadseg.normals import MAX_RADIUS, angular_error_map, estimate_normals, reference
 from sneroadseg.normals.metrics import road_plane_deviation
 
 METHOD = "inverse_depth_fit"
@@ -62,9 +60,9 @@ def test_same_bits_as_reference(radius):
 def test_same_bits_for_any_thread_count(radius):
     # Several row blocks (64 rows) and column tiles (128 columns).
     z = punch_holes(smooth_depth(5, (200, 300)), 2, 0.1)
-    one = estimate_normals(z, K_SMALL, METHOD, radius=radius, threads=1)
+    one = estimate_normals(z, K_SMALL, METHOD, radius=radius, num_threads=1)
     for t in (2, 3, 8):
-        other = estimate_normals(z, K_SMALL, METHOD, radius=radius, threads=t)
+        other = estimate_normals(z, K_SMALL, METHOD, radius=radius, num_threads=t)
         assert np.array_equal(one.view(np.uint32), other.view(np.uint32))
 
 

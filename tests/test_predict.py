@@ -7,12 +7,14 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import synth_root
 from sneroadseg import io as sio
 from sneroadseg.cli import main
 from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
-from sneroadseg.predict import FN_COLOUR, FP_COLOUR, TP_COLOUR, overlay, upsample_prob
+from sneroadseg.model.inference import upsample_prob
+from sneroadseg.predict import FN_COLOUR, FP_COLOUR, TP_COLOUR, overlay
 
 NATIVE = (100, 40)    # deliberately not a multiple of 32: predict must resize and upsample back
 INPUT = (96, 32)
@@ -20,10 +22,8 @@ INPUT = (96, 32)
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory) -> dict:
-    from sneroadseg.synth import SceneConfig, write_dataset
-
     base = tmp_path_factory.mktemp("pred")
-    write_dataset(base / "data", 3, 11, SceneConfig(size=NATIVE), split="training", progress=False)
+    synth_root(base / "data", 3, 11, NATIVE)
     torch.manual_seed(0)
     model = RoadSegPlus("resnet18", levels=5)
     save_checkpoint(base / "ck.pt", model, extra={"input_size": list(INPUT)})

@@ -10,11 +10,11 @@ import torch
 import torch.nn.functional as F
 
 from sneroadseg.cli import main
+from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import load_checkpoint, model_from_checkpoint
-from sneroadseg.train import (TrainConfig, deep_supervision_loss, level_probabilities, train,
-                              validate)
-from sneroadseg.data import RoadDataset
+from sneroadseg.model.inference import level_probabilities
+from sneroadseg.train import TrainConfig, deep_supervision_loss, train, validate
 
 SIZE = (128, 64)   # W x H: small enough for seconds per epoch on two cores
 
@@ -33,7 +33,7 @@ def scenes(tmp_path_factory) -> dict[str, Path]:
 
 def _fast(scenes, out: Path, **kw) -> TrainConfig:
     base = dict(data=str(scenes["train"]), val=str(scenes["val"]), size=SIZE, levels=3, epochs=1,
-                batch_size=4, lr=0.02, patience=None, out=str(out), threads=2, progress=False,
+                batch_size=4, lr=0.02, patience=None, out=str(out), num_threads=2, progress=False,
                 in_memory=True, seed=0)
     base.update(kw)
     return TrainConfig(**base)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import synth_root
 from sneroadseg import io as sio
 from sneroadseg.cli import main
 from sneroadseg.kitti import Accumulator, read_confidence, read_gt
@@ -21,10 +22,8 @@ INPUT = (96, 32)
 
 @pytest.fixture(scope="module")
 def pred_setup(tmp_path_factory) -> dict:
-    from sneroadseg.synth import SceneConfig, write_dataset
-
     base = tmp_path_factory.mktemp("ux")
-    write_dataset(base / "data", 3, 11, SceneConfig(size=NATIVE), split="training", progress=False)
+    synth_root(base / "data", 3, 11, NATIVE)
     torch.manual_seed(0)
     save_checkpoint(base / "ck.pt", RoadSegPlus("resnet18", levels=2), extra={"input_size": list(INPUT)})
     return {"base": base, "data": base / "data", "ck": base / "ck.pt"}
@@ -101,8 +100,10 @@ def _fake_evaluation(levels: int = 5) -> dict:
     acc = Accumulator()
     acc.add(conf, road, valid)
     m = acc.result()
-    nat = {"rgb": np.full((h, w, 3), 90, np.uint8), "normals": np.dstack([np.zeros((h, w, 2)), -np.ones((h, w))]),
-           "road": road, "valid": valid}
+    from sneroadseg.data import NativeSample
+
+    nat = NativeSample(frame=None, rgb=np.full((h, w, 3), 90, np.uint8), depth=np.ones((h, w), np.float32),
+                       K=np.eye(3), normals=np.dstack([np.zeros((h, w, 2)), -np.ones((h, w))]), road=road, valid=valid)
     frames = [{"nat": nat, "confs": [conf] * levels} for _ in range(2)]
     # perspective and BEV MaxF per level like a demo run's (BEV well below perspective)
     persp = [m] * levels
@@ -125,7 +126,7 @@ def test_demo_overlays_use_the_maxf_threshold_and_say_so(tmp_path: Path) -> None
     assert f"p >= {m.threshold_index / 255:.2f} (the MaxF threshold)" in title
     drawn = figs["overlays.png"].axes[0].get_images()[0].get_array()
     nat = ev["frames"][0]["nat"]
-    assert np.array_equal(np.asarray(drawn), overlay(nat["rgb"], conf >= m.threshold_index, nat["road"], nat["valid"]))
+    assert np.array_equal(np.asarray(drawn), overlay(nat.rgb, conf >= m.threshold_index, nat.road, nat.valid))
     figs = figures(tmp_path, ev, [0.01] * 5, 2, 3, overlay_threshold=0.5)
     assert "p >= 0.50" in figs["overlays.png"].axes[0].get_title()
 
@@ -281,12 +282,12 @@ def test_training_with_auto_threads_rechooses_them_every_epoch(pred_setup, tmp_p
     before = torch.get_num_threads()
     try:
         r = train(TrainConfig(data=str(pred_setup["data"]), val=str(pred_setup["data"]), size=INPUT, levels=1,
-                              epochs=3, out=str(tmp_path / "run"), threads="auto", progress=False, patience=None))
+                              epochs=3, out=str(tmp_path / "run"), num_threads="auto", progress=False, patience=None))
     finally:
         torch.set_num_threads(before)
     assert r.threads == [1, 2, 1] and not r.time_limited and r.epochs_planned == 3
     with pytest.raises(ValueError, match="threads"):
-        train(TrainConfig(data=str(pred_setup["data"]), out=str(tmp_path / "x"), threads="many"))
+        train(TrainConfig(data=str(pred_setup["data"]), out=str(tmp_path / "x"), num_threads="many"))
 
 
 # --------------------------------------------------------------------------- setup.sh
@@ -414,7 +415,7 @@ def test_evaluate_and_bev_score_a_subset_with_frames(kitti_root: Path, kitti_pre
     import json
 
     res = json.loads((tmp_path / "r.json").read_text())["categories"]
-    from sneroadseg.kitti import evaluate_frames, KittiRoad
+    from sneroadseg.kitti import KittiRoad, evaluate_frames
 
     ds = KittiRoad(kitti_root, "training")
     chosen = [ds[n] for n in k["with_depth"]]

@@ -39,7 +39,7 @@ class DemoConfig:
     Four levels, not five: the fifth level holds 21 of the 28 M parameters
     (a 5-level best.pt is 114 MB, last.pt 228 MB) and makes a training step
     about 1.5x slower, while the paper's RoadSeg+ is the 3-level network and
-    level 4 shows what a deeper level adds. ``threads="auto"`` follows the
+    level 4 shows what a deeper level adds. ``num_threads="auto"`` follows the
     free cores (:mod:`sneroadseg.threads`).
     """
 
@@ -57,7 +57,7 @@ class DemoConfig:
     train_time_limit_s: float | None = 450.0
     levels: int = 4
     seed: int = 0
-    threads: int | str = "auto"
+    num_threads: int | str = "auto"
     progress: bool = True
     timing_runs: int = 3
     figure_frames: int = 4
@@ -71,7 +71,7 @@ class DemoConfig:
     expected_maxf: float | None = 0.92
 
     @classmethod
-    def quick(cls) -> "DemoConfig":
+    def quick(cls) -> DemoConfig:
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
         return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
                    train_time_limit_s=None, expected_maxf=None)
@@ -108,7 +108,7 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=tuple(cfg.size), levels=cfg.levels,
                        epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
                        lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
-                       in_memory=True, threads=cfg.threads, progress=cfg.progress,
+                       in_memory=True, num_threads=cfg.num_threads, progress=cfg.progress,
                        normal_method=cfg.normal_method, normal_radius=cfg.normal_radius,
                        time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True)
     return train(tcfg)
@@ -119,10 +119,9 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None) 
     """Per level: perspective and BEV metrics on the validation root, plus what the figures need.
 
     ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+)."""
-    from .data import RoadDataset
-    from .kitti import Accumulator, Calibration, decode_gt, to_bev
-    from .predict import upsample_prob
-    from .train import level_probabilities, to_confidence_u8
+    from .data import RoadDataset, to_network_sample
+    from .kitti import Accumulator, Calibration, to_bev
+    from .model.inference import confidence_map, level_probabilities
 
     ds = RoadDataset(val_root, size=size, normals=normals)
     model.eval()
@@ -130,16 +129,18 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None) 
     bev = [Accumulator() for _ in range(model.levels)]
     keep = []
     for i in range(len(ds)):
-        nat, s = ds.load_native(i), ds[i]
-        h, w = nat["rgb"].shape[:2]
+        nat = ds.load_native(i)  # each frame decoded once, its normals computed once
+        s = to_network_sample(nat, ds.size, i)
+        h, w = nat.rgb.shape[:2]
         probs = level_probabilities(model(s["rgb"][None], s["normals"][None]))
-        calib = Calibration.from_file(nat["frame"].calib)
-        gt_rgb = sio.read_rgb(nat["frame"].gt)
-        bev_road, bev_valid = decode_gt(np.asarray(to_bev(gt_rgb, calib), np.uint8), name=str(nat["frame"].gt))
+        calib = Calibration.from_file(nat.frame.calib)
+        # BEV cells copy one image pixel each, so the BEV of the decoded masks is
+        # the decoded BEV of the colour ground truth (cells outside the image: invalid).
+        bev_road, bev_valid = to_bev(nat.road, calib), to_bev(nat.valid, calib)
         confs = []
         for lv, p in enumerate(probs):
-            conf = to_confidence_u8(upsample_prob(p[0], h, w))
-            persp[lv].add(conf, nat["road"], nat["valid"])
+            conf = confidence_map(p[0], h, w)
+            persp[lv].add(conf, nat.road, nat.valid)
             bev[lv].add(np.asarray(to_bev(conf, calib), np.uint8), bev_road, bev_valid)
             confs.append(conf)
         keep.append({"nat": nat, "confs": confs})
@@ -185,7 +186,7 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
     frames = ev["frames"][:n]
     fig, axes = plt.subplots(len(frames), 2, figsize=(9, 1.6 * len(frames) + 0.4), squeeze=False)
     for row, f in zip(axes, frames):
-        row[0].imshow(f["nat"]["rgb"]), row[1].imshow(np.asarray(normals_to_rgb(f["nat"]["normals"])))
+        row[0].imshow(f["nat"].rgb), row[1].imshow(np.asarray(normals_to_rgb(f["nat"].normals)))
     axes[0][0].set_title("RGB"), axes[0][1].set_title(f"normals ({ev.get('normals', 'sne_plus r=1')})")
     for a in axes.ravel():
         a.axis("off")
@@ -196,7 +197,7 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
     k, how = overlay_threshold_index(overlay_threshold, ev["perspective"][level - 1])
     for a, f in zip(axes[:, 0], frames):
         nat = f["nat"]
-        a.imshow(overlay(nat["rgb"], f["confs"][level - 1] >= k, nat["road"], nat["valid"]))
+        a.imshow(overlay(nat.rgb, f["confs"][level - 1] >= k, nat.road, nat.valid))
         a.axis("off")
     axes[0][0].set_title(f"level {level} at {how}: TP green, FP blue, FN red", fontsize=9)
     _save(fig, out / "overlays.png")
@@ -264,7 +265,7 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
     threads = sorted(set(result.threads)) or [torch.get_num_threads()]
     text = text.replace("# sneroadseg demo report\n\n", "# sneroadseg demo report\n\n" + (
         f"**{cut[0].upper() + cut[1:]}.**\n\n" if cut else ""), 1)
-    how = (f"the free cores of {usable_cores()}, chosen before each epoch" if cfg.threads == "auto"
+    how = (f"the free cores of {usable_cores()}, chosen before each epoch" if cfg.num_threads == "auto"
            else "as set")
     text += (f"Torch threads per training epoch: {'/'.join(map(str, threads))} ({how}). "
              f"Disk: {folder_mb(out):.0f} MB in {out} (`model/best.pt` weights, `model/last.pt` weights "
@@ -345,8 +346,8 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     cfg = cfg or DemoConfig()
     from ._checks import check_threads
 
-    if cfg.threads != "auto" and check_threads(cfg.threads, "threads") > 0:
-        torch.set_num_threads(cfg.threads)
+    if cfg.num_threads != "auto" and check_threads(cfg.num_threads, "num_threads") > 0:
+        torch.set_num_threads(cfg.num_threads)
     out = prepare_out(out, overwrite)
     seconds = {}
     t0 = time.perf_counter()
@@ -359,7 +360,7 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     # demo never makes (it renders afresh): 12 MB that nobody reads again.
     shutil.rmtree(out / "model" / "normals_cache", ignore_errors=True)
     t0 = time.perf_counter()
-    if cfg.threads == "auto":
+    if cfg.num_threads == "auto":
         from .threads import auto_threads
 
         torch.set_num_threads(auto_threads())

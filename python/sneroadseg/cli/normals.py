@@ -30,7 +30,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--depth-scale", type=float, default=DEPTH_U16_SCALE,
                    help="PNG value per metre (default 1000: millimetres)")
     p.add_argument("--threads", type=int, default=0, help="OpenMP threads (0 = default)")
-    p.add_argument("-o", "--output", required=True, help="colour picture of the normals (PNG)")
+    p.add_argument("-o", "--out", "--output", dest="output", required=True,
+                   help="colour picture of the normals (PNG); --output is the older spelling")
     p.add_argument("--npy", help="also write the raw H x W x 3 float32 normals here")
     return p
 
@@ -76,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     try:  # option errors name the option, not the depth file
         check_options(args.method, args.kernel, args.radius, args.threads)
     except ValueError as exc:
-        raise CLIError(f"--{str(exc).split()[0]}: {exc}") from None
+        option = {"num_threads": "threads"}.get(str(exc).split()[0], str(exc).split()[0])
+        raise CLIError(f"--{option}: {exc}") from None
     depth, scale = _read_depth(args.depth, args.depth_scale)
     try:
         K = intrinsics_from_calib(args.calib)
@@ -84,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(str(exc)) from None
     try:
         n = estimate_normals(depth, K, method=args.method, kernel=args.kernel, radius=args.radius,
-                             depth_scale=scale, threads=args.threads)
+                             depth_scale=scale, num_threads=args.threads)
     except ValueError as exc:
         raise CLIError(f"{args.depth}: {exc}") from None
     write_png(args.output, normals_to_rgb(n))

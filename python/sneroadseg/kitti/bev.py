@@ -24,8 +24,8 @@ from functools import lru_cache
 import numpy as np
 
 from .. import _core
-from .calibration import Calibration
-from .reference import BEV_HEIGHT, BEV_WIDTH
+from ..calib import Calibration
+from .constants import BEV_HEIGHT, BEV_WIDTH
 
 __all__ = ["BEV_HEIGHT", "BEV_WIDTH", "BevLookup", "bev_lookup", "to_bev"]
 

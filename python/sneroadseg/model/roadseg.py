@@ -16,6 +16,7 @@ from torch import nn
 
 from .decoder import Head, NestedDecoder
 from .encoders import build_encoder, encoder_spec
+from .inference import road_probability
 
 MAX_LEVELS = 5
 NORMALIZATIONS = ("none", "imagenet")
@@ -188,11 +189,7 @@ class RoadSegPlus(nn.Module):
 
     def _probability(self, rgb: torch.Tensor, normals: torch.Tensor, levels: int) -> torch.Tensor:
         """Mean over heads 1..levels of softmax(Y_i)[:, 1] (no input checks; used by export)."""
-        logits = self._logits(rgb, normals, levels)
-        prob = torch.softmax(logits[0], dim=1)[:, 1]
-        for y in logits[1:]:
-            prob = prob + torch.softmax(y, dim=1)[:, 1]
-        return prob / levels
+        return road_probability(self._logits(rgb, normals, levels))
 
     def forward(self, rgb: torch.Tensor, normals: torch.Tensor, levels: int | None = None) -> list[torch.Tensor]:
         """Logits ``[Y_1, ..., Y_levels]``, each B x 2 x H x W (for the deep-supervision loss)."""
@@ -222,13 +219,13 @@ class RoadSegPlus(nn.Module):
             normals = torch.nn.functional.pad(normals, pad_, mode="replicate")
         return self._probability(rgb, normals, levels)[:, :h, :w]
 
-    def train(self, mode: bool = True) -> "RoadSegPlus":
+    def train(self, mode: bool = True) -> RoadSegPlus:
         if mode and getattr(self, "folded", False):
             raise RuntimeError("this model has BatchNorm folded into its convolutions (fold_batchnorm): "
                                "it is for inference only; train the unfolded model")
         return super().train(mode)
 
-    def fold_batchnorm(self) -> "RoadSegPlus":
+    def fold_batchnorm(self) -> RoadSegPlus:
         """An inference-only copy with BN folded into the convolutions (faster, same outputs).
 
         See :mod:`sneroadseg.model.fuse`. Prune first, then fold:
@@ -239,7 +236,7 @@ class RoadSegPlus(nn.Module):
         return fold_batchnorm(self)
 
     # ---------------------------------------------------------------- pruning
-    def prune(self, levels: int) -> "RoadSegPlus":
+    def prune(self, levels: int) -> RoadSegPlus:
         """An independent ``levels``-level copy holding only the modules it needs.
 
         Its outputs equal this model's run with ``levels=levels`` (same weights,
@@ -259,7 +256,7 @@ class RoadSegPlus(nn.Module):
         return small.train(self.training)
 
     @classmethod
-    def from_state_dict(cls, config: dict, state: dict) -> "RoadSegPlus":
+    def from_state_dict(cls, config: dict, state: dict) -> RoadSegPlus:
         """Build ``RoadSegPlus(**config)`` holding exactly ``state`` (strict), skipping random init.
 
         The skeleton is made on the ``meta`` device and the tensors are
