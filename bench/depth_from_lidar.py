@@ -98,8 +98,7 @@ def main() -> int:
             _, t, c = timed(lambda fn=fn: fn(p.u, p.v, p.z, shape), args.repeats)
             times[f"{name} (1 thread)"].append(t)
             cpus[f"{name} (1 thread)"].append(c)
-        # After the timings: an OpenMP kernel's threads spin for ~10 ms after it
-        # returns, and would compete with the densifier's helper (docs/depth.md).
+        # After the timings, so that the normals do not share the timed loop.
         ea_exact.append(angular_error(sne_plus(exact, frame.K), frame.normals, mask=frame.freespace))
         common = exact > 0
         for d in maps.values():

@@ -50,7 +50,7 @@ py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const
   if (margin < 0 || margin > 1024) throw py::value_error("margin: must be in [0, 1024] pixels");
   if (height + 2 * margin > 32768 || width + 2 * margin > 32768)
     throw py::value_error("margin: the image plus its margin must stay within 32768 pixels");
-  if (num_threads < 0) throw py::value_error("num_threads: must be >= 0 (0 = OpenMP default)");
+  if (num_threads < 0) throw py::value_error("num_threads: must be >= 0 (0 = default)");
   opt.max_edge = std::isinf(max_edge) ? 0.0 : max_edge;
   opt.top_window = top_window;
   opt.margin = margin;

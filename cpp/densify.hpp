@@ -34,7 +34,7 @@ struct DensifyOptions {
   double max_edge = 0.0;   // pixels; <= 0 or inf keeps every triangle
   int top_window = -1;     // half-width in columns of the top clip; < 0 = off
   int margin = 0;          // pixels outside the image whose points are triangulated too
-  int num_threads = 0;     // 0 = OpenMP default
+  int num_threads = 0;     // 0 = the default (workers.hpp)
 };
 
 struct DensifyStats {

@@ -1,7 +1,7 @@
 #include "bindings.hpp"
 
 PYBIND11_MODULE(_core, m) {
-  m.doc() = "sneroadseg C++ kernels (Eigen + OpenMP). Use the Python API in sneroadseg.*";
+  m.doc() = "sneroadseg C++ kernels (Eigen, std::thread helpers). Use the Python API in sneroadseg.*";
   sneroadseg::bind_parallel(m);
   sneroadseg::bind_normals(m);
   sneroadseg::bind_kitti(m);

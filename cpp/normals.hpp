@@ -1,5 +1,5 @@
 // Surface normals from a depth image: SNE+ and its baselines (SNE, 3F2N
-// mean/median, PlanePCA). Plain C++ (Eigen + OpenMP), no Python here; the
+// mean/median, PlanePCA). Plain C++ (Eigen, share_jobs), no Python here; the
 // contract is docs/normals.md.
 #pragma once
 #include <cstdint>
@@ -39,7 +39,7 @@ bool parse_kernel(const std::string& name, Kernel* out);
 // out: rows x cols x 3 float32, unit normals facing the camera, (0, 0, 0)
 // where invalid. Preconditions (checked by the binding): rows, cols >= 1,
 // fx, fy > 0 and finite, u0, v0 finite, 1 <= radius <= kMaxRadius.
-// The result is bit-identical for every num_threads (0 = OpenMP default).
+// The result is bit-identical for every num_threads (0 = the default).
 // The arithmetic runs in the precision of `depth` (float32 is the fast path;
 // float64 keeps exact planes exact).
 void estimate(const float* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,

@@ -1,6 +1,6 @@
 """Type stubs for the compiled module sneroadseg._core.
 
-Every kernel takes ``num_threads: int = 0`` (0 = OpenMP's default) and
+Every kernel takes ``num_threads: int = 0`` (0 = the default, ``max_threads()``) and
 releases the GIL while it computes. Arguments are validated in the binding.
 """
 import numpy as np

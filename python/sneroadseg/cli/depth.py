@@ -43,7 +43,7 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
                    help="drop triangles with an edge longer than PX pixels (default: keep all)")
     p.add_argument("--no-top-clip", action="store_true",
                    help="keep hull-interpolated depth above the topmost scan points (griddata's coverage)")
-    p.add_argument("--threads", type=int, default=0, help="threads (default: OpenMP's)")
+    p.add_argument("--threads", type=int, default=0, help="threads (0 = default)")
     p.add_argument("--overwrite", action="store_true", help="folder form: replace existing maps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p

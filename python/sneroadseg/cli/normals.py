@@ -29,7 +29,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--radius", type=int, default=1, help="neighbour window radius (default 1: 8 neighbours)")
     p.add_argument("--depth-scale", type=float, default=DEPTH_U16_SCALE,
                    help="PNG value per metre (default 1000: millimetres)")
-    p.add_argument("--threads", type=int, default=0, help="OpenMP threads (0 = default)")
+    p.add_argument("--threads", type=int, default=0, help="threads (0 = default)")
     p.add_argument("-o", "--out", "--output", dest="output", required=True,
                    help="colour picture of the normals (PNG); --output is the older spelling")
     p.add_argument("--npy", help="also write the raw H x W x 3 float32 normals here")

@@ -52,7 +52,7 @@ def frame_counts(frame: Frame, pred: PathLike | np.ndarray, space: str = "bev",
     """``(fn, fp, pos, neg)`` of one frame; ``pred`` is a PNG path or a uint8/float array.
 
     ``num_threads`` defaults to 1: :func:`evaluate_frames` already runs one
-    frame per worker thread, and nested OpenMP teams only add waiting.
+    frame per worker thread, and nested helper threads only add waiting.
 
     In BEV a prediction may be given in perspective (the ground truth's size)
     or already in BEV (800 x 400); any other size is an error naming both.

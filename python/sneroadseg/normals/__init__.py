@@ -1,6 +1,6 @@
 """Surface normals from depth: SNE+ (Wang et al., IROS 2021) and its baselines.
 
-Every estimator runs in C++ (``sneroadseg._core``, OpenMP, GIL released);
+Every estimator runs in C++ (``sneroadseg._core``, multi-threaded, GIL released);
 :mod:`sneroadseg.normals.reference` is the NumPy twin the tests compare with.
 ``docs/normals.md`` states the maths and conventions and is the user guide.
 
