@@ -471,8 +471,9 @@ void estimate_impl(const T* depth, std::int64_t rows, std::int64_t cols, const I
   const std::int64_t per_row =
       cols * ((2 * radius + 1) * (2 * radius + 1) - 1) * (method == Method::SnePlus ? 1 : 4);
   const std::int64_t rows_per_job = std::max<std::int64_t>(1, std::min<std::int64_t>(64, 80000 / per_row));
-  // One-thread ns per pixel and neighbour, measured on a 2020s x86-64 core.
-  const double ns = method == Method::SnePlus          ? 1.5
+  // One-thread ns per pixel and neighbour, measured on a 2020s x86-64 core
+  // (SNE+: the SIMD row on a dense frame).
+  const double ns = method == Method::SnePlus          ? 1.4
                     : method == Method::PlanePca       ? 70.0
                     : method == Method::ThreeF2NMedian ? 40.0
                                                        : 15.0;

@@ -59,6 +59,14 @@ long long now_ns(clockid_t clock) {
 // thread; this keeps that to at most one job per call.
 constexpr long long kLostNs = 200000;
 
+// After a call in which the helpers cost more than they saved (the caller
+// waited longer for their last jobs than those jobs would have taken it),
+// calls run on the caller alone for this long, then try the helpers again.
+// On a machine whose other cores are busy this keeps the calls from paying
+// for helpers again and again; one call in every ~100 ms finds out whether
+// the cores are free again.
+constexpr long long kCooldownNs = 100000000;
+
 class Pool {
  public:
   // One pool per process. A forked child finds its parent's pool, whose
@@ -75,8 +83,10 @@ class Pool {
     return *p;
   }
 
-  // False (nothing run) when another call is sharing the helpers right now.
+  // False (nothing run) when another call is sharing the helpers right now,
+  // or while helpers have lately cost more than they saved.
   bool run(int n, int helpers, const Job& job) {
+    if (now_ns(CLOCK_MONOTONIC) < cooldown_until_.load(std::memory_order_relaxed)) return false;
     std::unique_lock<std::mutex> one(run_mu_, std::try_to_lock);
     if (!one.owns_lock()) return false;
     {
@@ -90,7 +100,9 @@ class Pool {
       ++generation_;
     }
     cv_.notify_all();
-    work(job, n, 0);
+    const long long t0 = now_ns(CLOCK_MONOTONIC);
+    const int mine = work(job, n, 0);
+    const long long t1 = now_ns(CLOCK_MONOTONIC);
     {
       std::lock_guard<std::mutex> lk(mu_);
       job_ = nullptr;  // no helper joins from now on
@@ -106,6 +118,12 @@ class Pool {
         std::this_thread::yield();
       }
     }
+    // What the helpers saved: their jobs at the caller's pace, less the wait.
+    // Only a speed decision; no result depends on it.
+    const long long t2 = now_ns(CLOCK_MONOTONIC);
+    const double per_job = static_cast<double>(t1 - t0) / std::max(mine, 1);
+    if (n > mine && per_job * (n - mine) < static_cast<double>(t2 - t1))
+      cooldown_until_.store(t2 + kCooldownNs, std::memory_order_relaxed);
     std::exception_ptr error;
     {
       std::lock_guard<std::mutex> lk(mu_);
@@ -123,16 +141,20 @@ class Pool {
   int n_ = 0, wanted_ = 0, started_ = 0, joined_ = 0;
   unsigned long generation_ = 0;
   std::atomic<int> next_{0}, busy_{0};
+  std::atomic<long long> cooldown_until_{0};
   std::exception_ptr error_;
 
   // Claims and runs jobs until none is left. An exception stops the claiming
   // (the jobs not started are skipped) and is kept for run() to rethrow.
-  void work(const Job& job, int n, int worker) {
+  // Returns how many jobs this thread ran.
+  int work(const Job& job, int n, int worker) {
+    int ran = 0;
     const long long wall0 = worker ? now_ns(CLOCK_MONOTONIC) : 0;
     const long long cpu0 = worker ? now_ns(CLOCK_THREAD_CPUTIME_ID) : 0;
     try {
       for (int k; (k = next_.fetch_add(1)) < n;) {
         job(k, worker);
+        ++ran;
         if (worker && (now_ns(CLOCK_MONOTONIC) - wall0) - (now_ns(CLOCK_THREAD_CPUTIME_ID) - cpu0) > kLostNs)
           break;
       }
@@ -141,6 +163,7 @@ class Pool {
       std::lock_guard<std::mutex> lk(mu_);
       if (!error_) error_ = std::current_exception();
     }
+    return ran;
   }
 
   void grow(int helpers) {
