@@ -10,6 +10,7 @@
 #include <climits>
 #include <condition_variable>
 #include <cstdlib>
+#include <cstring>
 #include <exception>
 #include <mutex>
 #include <system_error>
@@ -67,6 +68,17 @@ constexpr long long kLostNs = 200000;
 // the cores are free again.
 constexpr long long kCooldownNs = 100000000;
 
+// SNEROADSEG_HELPERS_ALWAYS=1 turns both rules off (helpers keep taking jobs
+// and are never rested), so that tests exercise the shared jobs even on a
+// loaded machine.
+bool helpers_always() {
+  static const bool on = [] {
+    const char* s = std::getenv("SNEROADSEG_HELPERS_ALWAYS");
+    return s && *s && std::strcmp(s, "0") != 0;
+  }();
+  return on;
+}
+
 class Pool {
  public:
   // One pool per process. A forked child finds its parent's pool, whose
@@ -122,7 +134,7 @@ class Pool {
     // Only a speed decision; no result depends on it.
     const long long t2 = now_ns(CLOCK_MONOTONIC);
     const double per_job = static_cast<double>(t1 - t0) / std::max(mine, 1);
-    if (n > mine && per_job * (n - mine) < static_cast<double>(t2 - t1))
+    if (n > mine && per_job * (n - mine) < static_cast<double>(t2 - t1) && !helpers_always())
       cooldown_until_.store(t2 + kCooldownNs, std::memory_order_relaxed);
     std::exception_ptr error;
     {
@@ -155,7 +167,8 @@ class Pool {
       for (int k; (k = next_.fetch_add(1)) < n;) {
         job(k, worker);
         ++ran;
-        if (worker && (now_ns(CLOCK_MONOTONIC) - wall0) - (now_ns(CLOCK_THREAD_CPUTIME_ID) - cpu0) > kLostNs)
+        if (worker && (now_ns(CLOCK_MONOTONIC) - wall0) - (now_ns(CLOCK_THREAD_CPUTIME_ID) - cpu0) > kLostNs &&
+            !helpers_always())
           break;
       }
     } catch (...) {

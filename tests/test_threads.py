@@ -19,6 +19,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -167,8 +168,17 @@ def test_concurrent_calls_from_python_threads(name):
 _PROBE = "from sneroadseg import _core; print(_core.max_threads())"
 
 
-def _max_threads(env_extra: dict[str, str]) -> int:
+def _child_env() -> dict[str, str]:
+    """The environment without thread-count variables, importing the package the tests import."""
+    import sneroadseg
+
     env = {k: v for k, v in os.environ.items() if k not in ("SNEROADSEG_NUM_THREADS", "OMP_NUM_THREADS")}
+    env["PYTHONPATH"] = str(Path(sneroadseg.__file__).resolve().parents[1])
+    return env
+
+
+def _max_threads(env_extra: dict[str, str]) -> int:
+    env = _child_env()
     env.update(env_extra)
     out = subprocess.run([sys.executable, "-c", _PROBE], env=env, check=True, capture_output=True, text=True)
     return int(out.stdout)
@@ -195,6 +205,33 @@ def test_default_thread_count_follows_the_affinity_mask():
         pytest.skip("one CPU only: no smaller mask to set")
     cpu = min(os.sched_getaffinity(0))
     code = f"import os; os.sched_setaffinity(0, {{{cpu}}}); {_PROBE}"
-    env = {k: v for k, v in os.environ.items() if k not in ("SNEROADSEG_NUM_THREADS", "OMP_NUM_THREADS")}
-    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], env=_child_env(), check=True, capture_output=True, text=True)
     assert int(out.stdout) == 1
+
+
+_ALL_COUNTS = r'''
+import test_threads as t
+from sneroadseg import _core
+out = []
+for name in sorted(t.KERNELS):
+    fn = t.KERNELS[name]
+    ok = all(fn(n) == t.serial(name) for n in (2, 3, 8, 0) for _ in range(3))
+    out.append(f"{name}:{ok}")
+print(" ".join(out))
+'''
+
+
+def test_bits_with_helpers_always_sharing():
+    # Helpers rest when they cost more than they save, which on a loaded machine
+    # could leave the shared path untested: SNEROADSEG_HELPERS_ALWAYS=1 keeps them on.
+    import sneroadseg
+
+    # The package the tests import (the installed one in CI, python/ in a dev tree), and this file.
+    path = os.pathsep.join([str(Path(sneroadseg.__file__).resolve().parents[1]), str(Path(__file__).parent)])
+    env = dict(os.environ, SNEROADSEG_HELPERS_ALWAYS="1", PYTHONPATH=path)
+    env.pop("SNEROADSEG_NUM_THREADS", None)
+    env.pop("OMP_NUM_THREADS", None)
+    out = subprocess.run([sys.executable, "-c", _ALL_COUNTS], env=env, check=True, capture_output=True, text=True)
+    results = dict(item.split(":") for item in out.stdout.split())
+    assert set(results) == set(KERNELS)
+    assert all(v == "True" for v in results.values()), results
