@@ -60,9 +60,11 @@ long long now_ns(clockid_t clock) {
 // thread; this keeps that to at most one job per call.
 constexpr long long kLostNs = 200000;
 
-// After a call in which the helpers cost more than they saved (the caller
-// waited longer for their last jobs than those jobs would have taken it),
-// calls run on the caller alone for this long, then try the helpers again.
+// After a call in which the helpers cost more than they saved (the call
+// took longer than its jobs would have taken the caller alone, at the pace
+// its own jobs took in CPU time), calls run on the caller alone for this
+// long, then try the helpers again. CPU time, because a woken helper may be
+// run on the caller's own CPU and keep the caller waiting off it.
 // On a machine whose other cores are busy this keeps the calls from paying
 // for helpers again and again; one call in every ~100 ms finds out whether
 // the cores are free again.
@@ -112,9 +114,9 @@ class Pool {
       ++generation_;
     }
     cv_.notify_all();
-    const long long t0 = now_ns(CLOCK_MONOTONIC);
+    const long long t0 = now_ns(CLOCK_MONOTONIC), c0 = now_ns(CLOCK_THREAD_CPUTIME_ID);
     const int mine = work(job, n, 0);
-    const long long t1 = now_ns(CLOCK_MONOTONIC);
+    const long long c1 = now_ns(CLOCK_THREAD_CPUTIME_ID);
     {
       std::lock_guard<std::mutex> lk(mu_);
       job_ = nullptr;  // no helper joins from now on
@@ -130,11 +132,11 @@ class Pool {
         std::this_thread::yield();
       }
     }
-    // What the helpers saved: their jobs at the caller's pace, less the wait.
-    // Only a speed decision; no result depends on it.
+    // Whether the helpers saved time: the call against all its jobs at the
+    // caller's CPU pace. Only a speed decision; no result depends on it.
     const long long t2 = now_ns(CLOCK_MONOTONIC);
-    const double per_job = static_cast<double>(t1 - t0) / std::max(mine, 1);
-    if (n > mine && per_job * (n - mine) < static_cast<double>(t2 - t1) && !helpers_always())
+    const double alone = static_cast<double>(c1 - c0) / std::max(mine, 1) * n;
+    if (n > mine && static_cast<double>(t2 - t0) > alone && !helpers_always())
       cooldown_until_.store(t2 + kCooldownNs, std::memory_order_relaxed);
     std::exception_ptr error;
     {

@@ -45,7 +45,7 @@ int resolve_threads(int num_threads);
 // millisecond; below a few milliseconds of work per thread that outweighs
 // the gain, on a quiet machine too (short kernels here are memory-bound).
 // The estimate is only a speed decision: no result depends on it.
-constexpr double kMinShareMs = 1.5;
+constexpr double kMinShareMs = 3.0;
 int threads_for(int num_threads, double work_ms);
 
 // Runs job(k) exactly once for each k in [0, n), on the calling thread and up
