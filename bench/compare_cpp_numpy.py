@@ -37,6 +37,7 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
