@@ -117,13 +117,14 @@ def kernel_cases() -> dict:
 
 def paired_ms(fn, reps: int) -> tuple[float, float]:
     """Median ms of fn(1) and fn(0), interleaved (after one warm-up call of each);
-    short kernels get more calls (up to 10 x reps, about 0.5 s each)."""
+    short kernels get more calls (up to 40 x reps, about 1.5 s each): other jobs
+    on a shared machine make single calls vary far more than 5 %."""
     one, dflt = [], []
     fn(1), fn(0)
     t0 = time.perf_counter()
     fn(1)
     first_ms = (time.perf_counter() - t0) * 1e3
-    reps = max(reps, min(10 * reps, int(500 / max(first_ms, 1e-3))))
+    reps = max(reps, min(40 * reps, int(1500 / max(first_ms, 1e-3))))
     for _ in range(reps):
         for t, out in ((1, one), (0, dflt)):
             t0 = time.perf_counter()
