@@ -115,7 +115,7 @@ def kernel_cases() -> dict:
     }
 
 
-def paired_ms(fn, reps: int) -> tuple[float, float]:
+def paired_ms(fn, reps: int) -> tuple[float, float, int]:
     """Median ms of fn(1) and fn(0), interleaved (after one warm-up call of each);
     short kernels get more calls (up to 40 x reps, about 1.5 s each): other jobs
     on a shared machine make single calls vary far more than 5 %."""
@@ -130,15 +130,16 @@ def paired_ms(fn, reps: int) -> tuple[float, float]:
             t0 = time.perf_counter()
             fn(t)
             out.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(one), statistics.median(dflt)
+    return statistics.median(one), statistics.median(dflt), reps
 
 
 class _KernelCalls(torch.utils.data.Dataset):
     """Item i: run one kernel at num_threads in the worker, return the ms it took."""
 
-    def __init__(self, names: list[str], reps: int) -> None:
-        # Two workers take items in turn: each gets 1, 0, 1, 0, ... of every kernel.
-        self.items = [(n, t) for n in names for _ in range(reps + 1) for t in (1, 1, 0, 0)]
+    def __init__(self, reps: dict[str, int]) -> None:
+        # Two workers take items in turn: each gets 1, 0, 1, 0, ... of every kernel,
+        # the first of each a warm-up.
+        self.items = [(n, t, k) for n, r in reps.items() for k in range(r + 1) for t in (1, 1, 0, 0)]
         self.cases = None
 
     def __len__(self) -> int:
@@ -147,24 +148,24 @@ class _KernelCalls(torch.utils.data.Dataset):
     def __getitem__(self, i: int):
         if self.cases is None:
             self.cases = kernel_cases()
-        name, t = self.items[i]
+        name, t, k = self.items[i]
         t0 = time.perf_counter()
         self.cases[name](t)
-        return name, t, (time.perf_counter() - t0) * 1e3, i
+        return name, t, (time.perf_counter() - t0) * 1e3, k
 
 
-def dataloader_ms(names: list[str], reps: int) -> dict[str, tuple[float, float]]:
+def dataloader_ms(reps: dict[str, int]) -> dict[str, tuple[float, float]]:
     """Median ms per kernel at 1 thread and the default inside 2 DataLoader workers
     running at the same time (the first call of each kernel and count per worker
     is a warm-up and dropped)."""
-    ds = _KernelCalls(names, reps)
+    ds = _KernelCalls(reps)
     loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2, shuffle=False)
     times: dict[tuple[str, int], list[float]] = {}
-    for name, t, ms, i in loader:
-        if i // 4 % (reps + 1) == 0:
+    for name, t, ms, k in loader:
+        if int(k) == 0:
             continue  # warm-up
         times.setdefault((name, int(t)), []).append(float(ms))
-    return {n: (statistics.median(times[(n, 1)]), statistics.median(times[(n, 0)])) for n in names}
+    return {n: (statistics.median(times[(n, 1)]), statistics.median(times[(n, 0)])) for n in reps}
 
 
 def busy_core() -> subprocess.Popen:
@@ -188,7 +189,7 @@ def bench_kernels(reps: int) -> None:
     finally:
         busy.kill()
         busy.wait()
-    loader = dataloader_ms(list(cases), reps)
+    loader = dataloader_ms({n: max(reps, r // 2) for n, (_, _, r) in quiet.items()})
     print("| kernel | quiet 1T | quiet default | ratio | busy core 1T | busy core default | ratio "
           "| DataLoader 1T | DataLoader default | ratio |")
     print("| --- |" + " ---: |" * 9)
@@ -196,7 +197,7 @@ def bench_kernels(reps: int) -> None:
     for n in cases:
         cols = []
         for res in (quiet, loaded, loader):
-            a, b = res[n]
+            a, b = res[n][:2]
             worst = max(worst, b / a)
             cols.append(f"{a:.2f} | {b:.2f} | {b / a:.2f}")
         print(f"| {n} | " + " | ".join(cols) + " |", flush=True)
