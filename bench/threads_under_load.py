@@ -11,7 +11,8 @@ calls interleaved so that load hits both alike, in three settings: no load
 added; a ``while True: pass`` process pinned to one core
 (``os.sched_setaffinity``); and inside a torch ``DataLoader`` with 2 worker
 processes, each worker timing its own calls while the other runs at the same
-time. Prints the median ms of each and the ratio default / 1 thread.
+time. Prints the median ms of each and the median ratio default / 1 thread
+of consecutive pairs of calls.
 
 Training:
 One step = forward, deep-supervision loss, backward and an SGD update of a
@@ -115,7 +116,7 @@ def kernel_cases() -> dict:
     }
 
 
-def paired_ms(fn, reps: int) -> tuple[float, float, int]:
+def paired_ms(fn, reps: int) -> tuple[float, float, float, int]:
     """Median ms of fn(1) and fn(0), interleaved (after one warm-up call of each);
     short kernels get more calls (up to 40 x reps, about 1.5 s each): other jobs
     on a shared machine make single calls vary far more than 5 %."""
@@ -130,7 +131,15 @@ def paired_ms(fn, reps: int) -> tuple[float, float, int]:
             t0 = time.perf_counter()
             fn(t)
             out.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(one), statistics.median(dflt), reps
+    return statistics.median(one), statistics.median(dflt), paired_ratio(one, dflt), reps
+
+
+def paired_ratio(one: list[float], dflt: list[float]) -> float:
+    """Median of default / 1 thread over calls made one after the other. Other
+    jobs on the machine make single calls slow at random (the distribution has
+    two humps); where both columns share it, this is 1 while a ratio of the two
+    medians can land anywhere between the humps."""
+    return statistics.median(b / a for a, b in zip(one, dflt))
 
 
 class _KernelCalls(torch.utils.data.Dataset):
@@ -151,21 +160,28 @@ class _KernelCalls(torch.utils.data.Dataset):
         name, t, k = self.items[i]
         t0 = time.perf_counter()
         self.cases[name](t)
-        return name, t, (time.perf_counter() - t0) * 1e3, k
+        return name, t, (time.perf_counter() - t0) * 1e3, k, torch.utils.data.get_worker_info().id
 
 
-def dataloader_ms(reps: dict[str, int]) -> dict[str, tuple[float, float]]:
+def dataloader_ms(reps: dict[str, int]) -> dict[str, tuple[float, float, float]]:
     """Median ms per kernel at 1 thread and the default inside 2 DataLoader workers
     running at the same time (the first call of each kernel and count per worker
     is a warm-up and dropped)."""
     ds = _KernelCalls(reps)
     loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2, shuffle=False)
     times: dict[tuple[str, int], list[float]] = {}
-    for name, t, ms, k in loader:
+    pairs: dict[tuple[str, int, int], dict[int, float]] = {}
+    for name, t, ms, k, worker in loader:
         if int(k) == 0:
             continue  # warm-up
         times.setdefault((name, int(t)), []).append(float(ms))
-    return {n: (statistics.median(times[(n, 1)]), statistics.median(times[(n, 0)])) for n in reps}
+        pairs.setdefault((name, int(k), int(worker)), {})[int(t)] = float(ms)
+    out = {}
+    for n in reps:
+        p = [(v[1], v[0]) for (m, _, _), v in pairs.items() if m == n and len(v) == 2]
+        out[n] = (statistics.median(times[(n, 1)]), statistics.median(times[(n, 0)]),
+                  paired_ratio([a for a, _ in p], [b for _, b in p]))
+    return out
 
 
 def busy_core() -> subprocess.Popen:
@@ -189,7 +205,7 @@ def bench_kernels(reps: int) -> None:
     finally:
         busy.kill()
         busy.wait()
-    loader = dataloader_ms({n: max(reps, r // 2) for n, (_, _, r) in quiet.items()})
+    loader = dataloader_ms({n: max(reps, q[-1] // 2) for n, q in quiet.items()})
     print("| kernel | quiet 1T | quiet default | ratio | busy core 1T | busy core default | ratio "
           "| DataLoader 1T | DataLoader default | ratio |")
     print("| --- |" + " ---: |" * 9)
@@ -197,11 +213,11 @@ def bench_kernels(reps: int) -> None:
     for n in cases:
         cols = []
         for res in (quiet, loaded, loader):
-            a, b = res[n][:2]
-            worst = max(worst, b / a)
-            cols.append(f"{a:.2f} | {b:.2f} | {b / a:.2f}")
+            a, b, r = res[n][:3]
+            worst = max(worst, r)
+            cols.append(f"{a:.2f} | {b:.2f} | {r:.2f}")
         print(f"| {n} | " + " | ".join(cols) + " |", flush=True)
-    print(f"# worst default / 1 thread: {worst:.2f}")
+    print(f"# ratio: the median of default / 1 thread over consecutive pairs of calls; worst {worst:.2f}")
 
 
 def main() -> None:
