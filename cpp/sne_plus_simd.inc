@@ -31,30 +31,38 @@ struct Sums {
   V C, S, g, gu, gv, ok;
 };
 
-// Neighbour pass of one vector at column u: the gradient (computed, or read
-// from r.gu/gv/ok), g, p and the sums C, S of every neighbour.
-template <int kR, bool kCentral>
+// Gradient pass of one vector at column u: the inverse-depth gradient and
+// its validity, computed (central kernel) or read from r.gu/gv/ok.
+template <bool kCentral>
+inline void gradient_at(const SnePlusRow& r, std::int64_t u, V zc, Sums& o) {
+  const V zero = set1(0.0f);
+  const float* c = r.zc + u;
+  if (kCentral) {
+    // row_gradient, central: both lines, then gw = valid(zc) (wsum_u > 0) (wsum_v > 0).
+    V gu, gv, wu, wv;
+    central_line(ld(c - 1), zc, ld(c + 1), gu, wu);
+    central_line(ld(c - r.stride), zc, ld(c + r.stride), gv, wv);
+    const V gw = mul(one01(gt(zc, zero)), one01(mand(gt(wu, zero), gt(wv, zero))));
+    o.ok = gw;
+    o.gu = mul(gu, gw);
+    o.gv = mul(gv, gw);
+  } else {
+    o.gu = ld(r.gu + u);
+    o.gv = ld(r.gv + u);
+    o.ok = ld(r.ok + u);
+  }
+}
+
+// Neighbour pass of one vector at column u: g, p and the sums C, S of every
+// neighbour, from the gradient in o.
+template <int kR>
 inline void sums_at(const SnePlusRow& r, std::int64_t u, V zc, Sums& o) {
   const V zero = set1(0.0f), one = set1(1.0f), minus2 = set1(-2.0f);
   const V fx = set1(r.fx), fy = set1(r.fy), cv = set1(r.cv);
   const int R = kR ? kR : r.radius;
   const std::int64_t st_ = r.stride;
   const float* c = r.zc + u;
-  V gu, gv, okv;
-  if (kCentral) {
-    // row_gradient, central: both lines, then gw = valid(zc) (wsum_u > 0) (wsum_v > 0).
-    V wu, wv;
-    central_line(ld(c - 1), zc, ld(c + 1), gu, wu);
-    central_line(ld(c - st_), zc, ld(c + st_), gv, wv);
-    const V gw = mul(one01(gt(zc, zero)), one01(mand(gt(wu, zero), gt(wv, zero))));
-    okv = gw;
-    gu = mul(gu, gw);
-    gv = mul(gv, gw);
-  } else {
-    gu = ld(r.gu + u);
-    gv = ld(r.gv + u);
-    okv = ld(r.ok + u);
-  }
+  const V gu = o.gu, gv = o.gv;
   // row_sne_plus: g = sqrt(gx gx + gy gy), p = gu cu + gv cv.
   const V gx = mul(fx, gu), gy = mul(fy, gv);
   const V g = sq(add(mul(gx, gx), mul(gy, gy)));
@@ -80,7 +88,9 @@ inline void sums_at(const SnePlusRow& r, std::int64_t u, V zc, Sums& o) {
       S = add(S, mul(use, mul(mul(a, nb), inv)));
     }
   }
-  o = Sums{C, mul(S, minus2), g, gu, gv, okv};
+  o.C = C;
+  o.S = mul(S, minus2);
+  o.g = g;
 }
 
 // Normal pass of one vector: half_angle_normal and normalise_and_orient.
@@ -119,8 +129,8 @@ inline void normal_of(const SnePlusRow& r, std::int64_t u, const Sums& in, V& x,
 
 // kR: the radius when known at compile time (0: r.radius); kCentral: the
 // gradient (central kernel) computed here instead of read from r.gu/gv/ok.
-// The row goes in chunks of kChunk vectors: first the neighbour pass of
-// each, then the normal pass of each. One vector's work is a chain of
+// The row goes in chunks of kChunk vectors: the gradient pass of each, the
+// neighbour pass of each, then the normal pass of each. One vector's work is a chain of
 // dependent operations (square roots and divisions included) longer than
 // the out-of-order window can hide; two short loops over independent
 // vectors let it overlap the chains of neighbouring vectors.
@@ -140,8 +150,10 @@ void row_t(const SnePlusRow& r) {
       // leaves the top ~45 % of a KITTI frame empty (above the scanner's
       // highest beam): this skips it.
       live[j] = !none(gt(zc, zero));
-      if (live[j]) sums_at<kR, kCentral>(r, u, zc, sums[j]);
+      if (live[j]) gradient_at<kCentral>(r, u, zc, sums[j]);
     }
+    for (int j = 0; j < nv; ++j)
+      if (live[j]) sums_at<kR>(r, u0 + j * kW, ld(r.zc + u0 + j * kW), sums[j]);
     for (int j = 0; j < nv; ++j) {
       const std::int64_t u = u0 + j * kW;
       V x = zero, y = zero, z = zero;
