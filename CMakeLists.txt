@@ -13,7 +13,7 @@ option(SNEROADSEG_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSan
 find_package(Python REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 CONFIG REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
-find_package(OpenMP REQUIRED COMPONENTS CXX)
+find_package(Threads REQUIRED)
 
 # The C++ math (every cpp/*.cpp but the bindings) is a static library that
 # never sees pybind11 or Python's headers: "the math knows nothing of Python"
@@ -28,7 +28,7 @@ list(REMOVE_ITEM SNEROADSEG_MATH ${SNEROADSEG_BINDINGS})
 add_library(sneroadseg_math STATIC ${SNEROADSEG_MATH})
 set_target_properties(sneroadseg_math PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_include_directories(sneroadseg_math PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp)
-target_link_libraries(sneroadseg_math PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
+target_link_libraries(sneroadseg_math PUBLIC Eigen3::Eigen Threads::Threads)
 target_compile_definitions(sneroadseg_math PUBLIC EIGEN_DONT_PARALLELIZE)
 
 python_add_library(_core MODULE ${SNEROADSEG_BINDINGS} WITH_SOABI)
