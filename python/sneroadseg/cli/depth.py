@@ -51,7 +51,7 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
                    help="keep hull-interpolated depth above the topmost scan points (griddata's coverage)")
     p.add_argument("--num-disparities", type=int, default=None, metavar="N",
                    help="stereo search range in pixels, a multiple of 16 (default: 128 at KITTI's width, scaled)")
-    p.add_argument("--threads", type=int, default=0, help="threads (default: OpenMP's)")
+    p.add_argument("--threads", type=int, default=0, help="threads (0 = default)")
     p.add_argument("--overwrite", action="store_true", help="folder form: replace existing maps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
