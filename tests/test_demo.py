@@ -23,7 +23,8 @@ def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
 def test_quick_demo_scores_the_real_frames(tmp_path: Path, capsys, kitti_root: Path) -> None:
     """With a KITTI root the report adds the real frames (3 RGB-D, 31 held out) and their overlays."""
     out = tmp_path / "report"
-    assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2", "--kitti", str(kitti_root)]) == 0
+    assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2", "--kitti", str(kitti_root),
+                 "--train-on-real"]) == 0
     report = (out / "report.md").read_text()
     real = report[report.index("## Real KITTI road frames"):]
     assert "3 real RGB-D frames" in real and "31 held-out real frames" in real

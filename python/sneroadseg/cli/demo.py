@@ -35,6 +35,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--kitti", default="auto", metavar="ROOT|auto|none",
                    help="real KITTI road root: scored in the report, its frames without depth join training "
                         "(default auto: $SNEROADSEG_KITTI, else ../shared/data/kitti_road if present)")
+    p.add_argument("--train-on-real", action="store_true",
+                   help="also train on the real frames of --kitti that have no depth (RGB-only, zero normals; "
+                        "the test frames stay out), with normal dropout 0.5 on the synthetic ones")
     add_normal_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -51,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
         cfg.epochs = args.epochs
     cfg.num_threads = args.threads
     cfg.kitti = None if args.kitti.lower() == "none" else args.kitti
+    if args.train_on_real:
+        cfg.real_training, cfg.normal_dropout = True, 0.5
     if cfg.kitti not in (None, "auto") and not (Path(cfg.kitti) / "training" / "image_2").is_dir():
         raise CLIError(f"--kitti {cfg.kitti}: not a KITTI road root (no training/image_2)")
     from ..workflows.predict import parse_overlay_threshold

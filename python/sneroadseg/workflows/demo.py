@@ -74,9 +74,10 @@ class DemoConfig:
     # Real KITTI road frames (a KITTI root; "auto": $SNEROADSEG_KITTI, else ../shared/data/kitti_road
     # if it exists; None: none). With them the report scores the model on the real RGB-D frames and
     # the held-out real RGB-only frames (sneroadseg.workflows.real), and with ``real_training`` the
-    # other real frames join training as RGB-only samples.
+    # other real frames join training as RGB-only samples. Off by default: within the demo's budget
+    # they lower the score on the real RGB-D frames (bench/RESULTS.md, real_roads).
     kitti: str | None = "auto"
-    real_training: bool = True
+    real_training: bool = False
     real_frames: int | None = None           # at most this many real training frames (None = all)
     scene_depth: str = "exact"               # "exact" or "lidar" (densified simulated scans)
     normal_dropout: float = 0.0              # chance a training sample's normals are zeroed
