@@ -75,7 +75,7 @@ def score(checkpoint: Path, kitti: Path, size, out: Path) -> dict:
     from sneroadseg.workflows.real import score_real
 
     model = model_from_checkpoint(checkpoint).eval()
-    s = score_real(model, kitti, out / "rgbd_test", size)
+    s = score_real(model, kitti, out / "rgbd_test", size, rgbd_without_normals=True)
     level = min(3, model.levels)
     k, _ = overlay_threshold_index("maxf", s["rgbd"]["perspective"][level - 1])
     for f in s["rgbd"]["frames"]:
@@ -128,14 +128,16 @@ def main(argv=None) -> int:
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
     print("| recipe | epochs | train s | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
-          "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+          "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV "
+          "| RGB-D as RGB-only MaxF persp | RGB-D as RGB-only MaxF BEV |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for recipe, (result, secs, s) in rows.items():
         for lv in range(args.levels):
             m = [s["rgbd"]["perspective"][lv], s["rgbd"]["bev"][lv], s["rgb"]["perspective"][lv], s["rgb"]["bev"][lv]]
             print(f"| {recipe} | {result.epochs_run} | {secs:.0f} | {lv + 1} | {100 * m[0].maxf:.1f} | {100 * m[1].maxf:.1f} "
                   f"| {100 * m[0].ap:.1f} | {100 * m[1].ap:.1f} | {100 * m[2].maxf:.1f} | {100 * m[3].maxf:.1f} "
-                  f"| {100 * m[2].ap:.1f} | {100 * m[3].ap:.1f} |")
+                  f"| {100 * m[2].ap:.1f} | {100 * m[3].ap:.1f} | {100 * s['rgbd_rgb']['perspective'][lv].maxf:.1f} "
+                  f"| {100 * s['rgbd_rgb']['bev'][lv].maxf:.1f} |")
     return 0
 
 

@@ -31,9 +31,11 @@ def real_splits(names: Sequence[str]) -> tuple[list[str], list[str]]:
     return [n for i, n in enumerate(others) if i % 4], [n for i, n in enumerate(others) if i % 4 == 0]
 
 
-def rgbd_test_root(kitti: str | os.PathLike, out: str | os.PathLike, split: str = "training") -> Path:
+def rgbd_test_root(kitti: str | os.PathLike, out: str | os.PathLike, split: str = "training",
+                   with_depth: bool = True) -> Path:
     """A KITTI root in ``out`` holding the RGB-D test frames of ``kitti``: links to the real files,
-    and the densified Velodyne scan where a frame has a scan but no depth map.
+    and the densified Velodyne scan where a frame has a scan but no depth map. With
+    ``with_depth=False`` the same frames without their depth (to score them as RGB-only frames).
 
     ``FileNotFoundError`` when none of the frames has depth or a scan.
     """
@@ -54,7 +56,9 @@ def rgbd_test_root(kitti: str | os.PathLike, out: str | os.PathLike, split: str 
             continue
         for sub, f in files:
             os.symlink((src / sub / f).resolve(), dst / sub / f)
-        if depth.is_file():
+        if not with_depth:
+            pass
+        elif depth.is_file():
             os.symlink(depth.resolve(), dst / "depth_u16" / f"{name}.png")
         else:
             shape = sio.read_rgb(src / "image_2" / f"{name}.png").shape[:2]
@@ -67,17 +71,22 @@ def rgbd_test_root(kitti: str | os.PathLike, out: str | os.PathLike, split: str 
 
 
 def score_real(model, kitti: str | os.PathLike, work: str | os.PathLike, size: tuple[int, int],
-               normals=None) -> dict:
+               normals=None, rgbd_without_normals: bool = False) -> dict:
     """Per-level metrics of ``model`` on the real RGB-D test frames (normals from their real depth)
     and on the held-out RGB-only frames (zero normals): ``{"rgbd": ..., "rgb": ...}``, each what
-    :func:`sneroadseg.workflows.evaluation.evaluate_levels` returns."""
+    :func:`sneroadseg.workflows.evaluation.evaluate_levels` returns; with ``rgbd_without_normals``
+    also ``"rgbd_rgb"``: the RGB-D frames scored with zero normals, as RGB-only frames."""
     from ..kitti import KittiRoad
     from .evaluation import evaluate_levels
 
     _, held_out = real_splits([f.name for f in KittiRoad(kitti)])
     rgbd = evaluate_levels(model, rgbd_test_root(kitti, work), size, normals)
     rgb = evaluate_levels(model, Path(kitti), size, normals, frames=held_out, rgb_only=True)
-    return {"rgbd": rgbd, "rgb": rgb}
+    out = {"rgbd": rgbd, "rgb": rgb}
+    if rgbd_without_normals:
+        bare = rgbd_test_root(kitti, Path(work).with_name(Path(work).name + "_rgb"), with_depth=False)
+        out["rgbd_rgb"] = evaluate_levels(model, bare, size, normals, rgb_only=True)
+    return out
 
 
 __all__ = ["RGBD_FRAMES", "real_splits", "rgbd_test_root", "score_real"]
