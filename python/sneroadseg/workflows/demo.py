@@ -421,5 +421,7 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
         real = score_real(model, cfg.kitti_root(), out / "real", tuple(cfg.size), NormalChoice(cfg.normal_method,
                                                                                               cfg.normal_radius))
         real_figure(out, real, min(3, model.levels), cfg.overlay_threshold)
+        # The test root only links the real files (and holds one densified scan): nobody reads it again.
+        shutil.rmtree(out / "real", ignore_errors=True)
     seconds["evaluation"] = time.perf_counter() - t0
     return write_report(out, cfg, result, ev, times, params, macs, seconds, engines, real)
