@@ -12,5 +12,7 @@ echo "[test] ruff check (lint)"
 echo "[test] mypy (types of python/sneroadseg)"
 .venv/bin/python -m mypy
 echo "[test] pytest: tests/ and the docstring examples of the installed package"
-PKG=$(cd / && "$PWD/.venv/bin/python" -c 'import os, sneroadseg; print(os.path.dirname(sneroadseg.__file__))')
+# From / so that the installed package is found, not the python/ source folder.
+PY="$PWD/.venv/bin/python"
+PKG=$(cd / && "$PY" -c 'import os, sneroadseg; print(os.path.dirname(sneroadseg.__file__))')
 exec .venv/bin/python -m pytest -q -p no:cacheprovider --doctest-modules tests "$PKG" "$@"
