@@ -217,3 +217,26 @@ def test_an_absurd_level_count_is_refused_before_anything_is_sized_by_it(tmp_pat
 def test_worker_count_is_bounded(tmp_path) -> None:
     with pytest.raises(ValueError, match="workers"):
         train(TrainConfig(data=str(tmp_path), workers=2 ** 40, out=str(tmp_path / "r"), device="cpu"))
+
+
+def test_gradient_clipping_bounds_every_step(scenes, tmp_path: Path, monkeypatch) -> None:
+    norms: list[float] = []
+    step = torch.optim.SGD.step
+
+    def recording_step(self, *a, **k):
+        grads = [p.grad for g in self.param_groups for p in g["params"] if p.grad is not None]
+        norms.append(float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(x) for x in grads]))))
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.SGD, "step", recording_step)
+    train(_fast(scenes, tmp_path / "free", size=(64, 32), levels=1, batch_size=8))
+    free = list(norms)
+    norms.clear()
+    limit = 0.5 * min(free)  # below every unclipped step, so each clipped step must be cut
+    train(_fast(scenes, tmp_path / "clip", size=(64, 32), levels=1, batch_size=8, grad_clip=limit))
+    assert len(norms) == len(free) > 0
+    assert max(norms) <= limit * (1 + 1e-4)
+    assert min(norms) >= limit * (1 - 1e-3)
+    for bad in (0.0, -1.0, float("nan"), float("inf"), True):
+        with pytest.raises(ValueError, match="grad_clip must be None or a finite number > 0"):
+            train(_fast(scenes, tmp_path / "bad", grad_clip=bad))

@@ -66,6 +66,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--weight-decay", type=float, default=5e-4, help="L2 weight decay (default 5e-4)")
     p.add_argument("--lr-step", type=int, default=25, help="epochs between lr decays (25)")
     p.add_argument("--lr-gamma", type=float, default=0.9, help="lr factor per decay (0.9)")
+    p.add_argument("--grad-clip", type=float, default=None, metavar="NORM",
+                   help="clip each step's gradient to this global norm (default: no clipping; "
+                        "10 keeps high learning rates from scratch stable)")
     p.add_argument("--loss-weights", type=parse_floats, help="alpha_1..alpha_L, e.g. 1,1,1,1,1 (default all 1)")
     p.add_argument("--val-level", type=int, help="level whose validation MaxF selects best.pt (default 3)")
     p.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement "
@@ -104,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         size=args.size,
         epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, momentum=args.momentum,
         weight_decay=args.weight_decay, lr_step=args.lr_step, lr_gamma=args.lr_gamma,
-        loss_weights=args.loss_weights, val_level=args.val_level,
+        grad_clip=args.grad_clip, loss_weights=args.loss_weights, val_level=args.val_level,
         patience=args.patience or None, out=args.out, resume=args.resume, seed=args.seed,
         device=args.device, workers=args.workers, augment=not args.no_augment,
         cache_dir=args.cache_dir, num_threads=args.threads, progress=not args.quiet, frames=args.frames,

@@ -76,6 +76,7 @@ class TrainConfig:
     weight_decay: float = 5e-4
     lr_step: int = 25                           # lr x lr_gamma every lr_step epochs
     lr_gamma: float = 0.9
+    grad_clip: float | None = None              # largest gradient norm per step (None = no clipping)
     loss_weights: Sequence[float] | None = None  # alpha_1..alpha_L, default all 1
     val_level: int | None = None                # level whose MaxF picks best.pt; None = min(3, levels)
     patience: int | None = 20                   # epochs without improvement before stopping
@@ -414,7 +415,8 @@ def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict) -> dict:
 
 
 def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weights: list[float],
-                 device: torch.device, world: int, desc: str, show: bool) -> list[float]:
+                 device: torch.device, world: int, desc: str, show: bool,
+                 grad_clip: float | None = None) -> list[float]:
     """One pass over ``loader``; returns [total, head 1, ..., head L] mean losses (over all ranks)."""
     sums = torch.zeros(len(weights) + 2, dtype=torch.float64)   # losses..., sample count
     net.train()
@@ -429,6 +431,10 @@ def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weigh
                                    "was saved: lower --lr")
         opt.zero_grad(set_to_none=True)
         total.backward()
+        if grad_clip is not None:
+            # From scratch at a high learning rate the shallow head's loss spikes; one step
+            # along such a gradient can undo an epoch (validation collapses to all-road).
+            torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
         opt.step()
         n = batch["rgb"].shape[0]
         sums += torch.tensor([total.item(), *[h.item() for h in heads], 1.0], dtype=torch.float64) * n
@@ -471,6 +477,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             raise ValueError(f"{name} must be a finite number, got {v!r}")
     if not (cfg.lr > 0 and 0 <= cfg.momentum < 1 and cfg.weight_decay >= 0 and cfg.lr_gamma > 0):
         raise ValueError("need lr > 0, 0 <= momentum < 1, weight_decay >= 0, lr_gamma > 0")
+    if cfg.grad_clip is not None and (isinstance(cfg.grad_clip, bool) or not isinstance(cfg.grad_clip, (int, float))
+                                      or not math.isfinite(cfg.grad_clip) or cfg.grad_clip <= 0):
+        raise ValueError(f"grad_clip must be None or a finite number > 0, got {cfg.grad_clip!r}")
     device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
     rank, world = _init_distributed(device)
     out = Path(cfg.out)
@@ -551,7 +560,7 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         lr = opt.param_groups[0]["lr"]
         loader = _train_loader(train_ds, cfg, epoch, world)
         losses = _train_epoch(net, loader, opt, weights, device, world,
-                              desc=f"epoch {epoch + 1}/{cfg.epochs}", show=show)
+                              desc=f"epoch {epoch + 1}/{cfg.epochs}", show=show, grad_clip=cfg.grad_clip)
         sched.step()
         if world > 1:
             _average_bn_statistics(model, world)
