@@ -63,7 +63,7 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
                       progress=False, time_limit_s=limit, time_limit_ahead=limit is not None,
                       rgb_data=str(kitti) if later >= 2 else None, rgb_frames=real_train if later >= 2 else None,
                       normal_dropout=0.5 if later >= 2 else 0.0, appearance="camera" if later >= 3 else "basic",
-                      grad_clip=args.grad_clip)
+                      grad_clip=args.grad_clip, missing_normals=args.missing_normals)
     t = time.perf_counter()
     result = train(cfg)
     return result, time.perf_counter() - t, run / "best.pt"
@@ -102,6 +102,8 @@ def main(argv=None) -> int:
     p.add_argument("--levels", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grad-clip", type=float, default=None, help="largest gradient norm per step (default: none)")
+    p.add_argument("--missing-normals", choices=("zeros", "skip"), default="zeros",
+                   help="RoadSegPlus(missing_normals=...) for every recipe (default zeros)")
     args = p.parse_args(argv)
     args.size = tuple(int(t) for t in args.size.lower().split("x"))
     args.render_size = tuple(int(t) for t in args.render_size.lower().split("x"))
@@ -128,7 +130,8 @@ def main(argv=None) -> int:
     print(f"\nRoadSeg+ (ResNet-18, {args.levels} levels) trained {budget} per recipe on {cpu} "
           f"(num_threads auto), {args.train} + {args.val} synthetic scenes at {args.render_size[0]} x "
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}, "
-          f"{'no gradient clipping' if args.grad_clip is None else f'gradient norm clipped to {args.grad_clip:g}'}; "
+          f"{'no gradient clipping' if args.grad_clip is None else f'gradient norm clipped to {args.grad_clip:g}'}, "
+          f"missing normals {args.missing_normals}; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
     print("| recipe | epochs | train s | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
           "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV "

@@ -46,8 +46,8 @@ def trained(tmp_path_factory):
 def test_round_trip_gives_the_same_outputs(trained):
     model, _, path = trained
     loaded = model_from_checkpoint(path)
-    assert loaded.config == model.config == {"backbone": "resnet18", "levels": 4,
-                                             "normal_channels": 3, "normalize": "imagenet"}
+    assert loaded.config == model.config == {"backbone": "resnet18", "levels": 4, "normal_channels": 3,
+                                             "normalize": "imagenet", "missing_normals": "zeros"}
     assert not loaded.training
     rgb, nrm = _inputs(1)
     for L in (1, 4):

@@ -51,6 +51,23 @@ def test_onnx_matches_pytorch(model, tmp_path):
     assert n_weights < count_parameters(model, levels=3)
 
 
+def test_onnx_matches_pytorch_for_frames_without_normals(model, tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    skip = RoadSegPlus.from_state_dict({**model.config, "missing_normals": "skip"}, state).eval()
+    path = tmp_path / "skip.onnx"
+    assert export_onnx(skip, path, levels=2, size=(32, 32)) <= 1e-4
+    rgb, nrm = _inputs(64, 96)
+    nrm[1] = 0  # the second frame has no depth
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (got,) = sess.run(["prob"], {"rgb": rgb.numpy(), "normals": nrm.numpy()})
+    want = skip.predict(rgb, nrm, levels=2).numpy()
+    assert np.max(np.abs(got - want)) <= 1e-4
+    # and it differs from the paper's network exactly on the frame without normals
+    zeros = model.predict(rgb, nrm, levels=2).numpy()
+    assert np.max(np.abs(got[0] - zeros[0])) <= 1e-4 < np.max(np.abs(got[1] - zeros[1]))
+
+
 @pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
 def test_torchscript_matches_pytorch(model, tmp_path):
     path = tmp_path / "m.pt"

@@ -230,3 +230,70 @@ def test_prune_keeps_exactly_the_level_weights_for_every_backbone(backbone):
         small = full.prune(L)
         assert list(small.state_dict()) == [k for k in keys if level_of(k) <= L]
         assert sum(p.numel() for p in small.parameters()) == count_parameters(full, levels=L)
+
+
+# ------------------------------------------------------------------ frames without normals
+
+
+def _skipping(model):
+    state = {k: v.clone() for k, v in model.state_dict().items()}  # from_state_dict assigns, not copies
+    return RoadSegPlus.from_state_dict({**model.config, "missing_normals": "skip"}, state).eval()
+
+
+def _rgb_stream_only(model, rgb, levels):
+    """What the network computes with no normal-stream term at all, by hand."""
+    x, fused = rgb, []
+    for i in range(levels):
+        x = model.rgb_encoder.level(i, x)
+        fused.append(x)
+    top = model.decoder(fused, levels)
+    return [model.heads[j](f) for j, f in enumerate(top)]
+
+
+def test_skip_mode_drops_the_normal_stream_only_for_samples_without_normals(r18):
+    skip = _skipping(r18)
+    assert skip.config["missing_normals"] == "skip" and r18.config["missing_normals"] == "zeros"
+    rgb, nrm = _inputs(b=2)
+    nrm[1] = 0
+    with torch.no_grad():
+        got = skip(rgb, nrm, levels=3)
+        same = r18(rgb, nrm, levels=3)              # with normals: exactly the paper's network
+        alone = _rgb_stream_only(r18, rgb[1:], 3)   # without: the RGB stream alone
+        zeros = r18(rgb[1:], nrm[1:], levels=3)     # ... which is not what "zeros" computes
+    for g, s, a, z in zip(got, same, alone, zeros):
+        assert torch.equal(g[:1], s[:1])
+        torch.testing.assert_close(g[1:], a, rtol=1e-5, atol=1e-5)
+        assert (g[1:] - z).abs().max() > 1e-3
+
+
+def test_skip_mode_keeps_samples_without_normals_out_of_the_normal_bn_statistics(r18):
+    rgb, nrm = _inputs(b=3, seed=3)
+    nrm[1] = 0
+    a, b = _skipping(r18).train(), _skipping(r18).train()
+    a(rgb, nrm, levels=2)
+    b(rgb[[0, 2]], nrm[[0, 2]], levels=2)
+    bn_a = dict(a.normal_encoder.named_buffers())
+    bn_b = dict(b.normal_encoder.named_buffers())
+    for name in bn_a:
+        torch.testing.assert_close(bn_a[name], bn_b[name], rtol=1e-5, atol=1e-6)
+    assert not torch.equal(dict(r18.normal_encoder.named_buffers())["bn1.running_mean"],
+                           bn_a["bn1.running_mean"])  # the statistics did move
+    # a batch with no normals at all runs (the normal stream is not used) and trains the RGB stream
+    c = _skipping(r18).train()
+    ys = c(rgb, torch.zeros_like(nrm), levels=2)
+    sum(y.sum() for y in ys).backward()
+    assert all(p.grad is None for p in c.normal_encoder.parameters())
+    assert any(p.grad is not None for p in c.rgb_encoder.parameters())
+
+
+def test_missing_normals_is_checked_and_kept_by_checkpoints(tmp_path, r18):
+    from sneroadseg.model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+
+    with pytest.raises(ValueError, match="missing_normals must be one of"):
+        RoadSegPlus("resnet18", levels=1, missing_normals="drop")
+    save_checkpoint(tmp_path / "s.pt", _skipping(r18.prune(2)))
+    assert model_from_checkpoint(tmp_path / "s.pt").missing_normals == "skip"
+    # a checkpoint written before the option existed means "zeros"
+    ckpt = load_checkpoint(tmp_path / "s.pt")
+    del ckpt["config"]["missing_normals"]
+    assert model_from_checkpoint(ckpt).missing_normals == "zeros"

@@ -240,3 +240,13 @@ def test_gradient_clipping_bounds_every_step(scenes, tmp_path: Path, monkeypatch
     for bad in (0.0, -1.0, float("nan"), float("inf"), True):
         with pytest.raises(ValueError, match="grad_clip must be None or a finite number > 0"):
             train(_fast(scenes, tmp_path / "bad", grad_clip=bad))
+
+
+def test_missing_normals_choice_is_trained_recorded_and_kept_on_resume(scenes, tmp_path: Path) -> None:
+    out = tmp_path / "skip"
+    train(_fast(scenes, out, size=(64, 32), levels=1, normal_dropout=0.5, missing_normals="skip"))
+    assert model_from_checkpoint(out / "best.pt").missing_normals == "skip"
+    with pytest.raises(ValueError, match="missing_normals 'skip', not 'zeros'"):
+        train(_fast(scenes, out, size=(64, 32), levels=1, epochs=2, resume=True))
+    with pytest.raises(ValueError, match="missing_normals must be one of"):
+        train(_fast(scenes, tmp_path / "bad", missing_normals="drop"))

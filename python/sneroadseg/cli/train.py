@@ -47,6 +47,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--normal-dropout", type=float, default=0.0, metavar="P",
                    help="chance that a training sample's normals are zeroed, so that the network also "
                         "works without them (default 0)")
+    p.add_argument("--missing-normals", choices=("zeros", "skip"), default="zeros",
+                   help="samples without normals (no depth, or dropped): 'zeros' feeds the zero map through "
+                        "the normal stream (the paper's network; default), 'skip' leaves them out of it")
     p.add_argument("--appearance", choices=("basic", "camera"), default="basic",
                    help="photometric augmentation: basic (flip, brightness/contrast/saturation; default) or "
                         "camera (stronger, plus white balance, sensor noise and blur)")
@@ -112,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device, workers=args.workers, augment=not args.no_augment,
         cache_dir=args.cache_dir, num_threads=args.threads, progress=not args.quiet, frames=args.frames,
         skip_missing_depth=not args.require_depth, rgb_data=args.rgb_data, rgb_frames=args.rgb_frames,
-        val_frames=args.val_frames, val_rgb_only=args.val_rgb_only, normal_dropout=args.normal_dropout,
+        val_frames=args.val_frames, val_rgb_only=args.val_rgb_only, normal_dropout=args.normal_dropout, missing_normals=args.missing_normals,
         appearance=args.appearance)
     choice = normal_choice(args)
     cfg.normal_method, cfg.normal_radius = choice.method, choice.radius

@@ -28,6 +28,15 @@ from .weights import describe_mismatch, safe_load
 FORMAT = "sneroadseg.roadseg_plus"
 VERSION = 1
 _CONFIG_KEYS = ("backbone", "levels", "normal_channels", "normalize")
+# Keys added later, with the value a checkpoint without them means.
+_OPTIONAL_CONFIG = {"missing_normals": "zeros"}
+
+
+def _config_of(ckpt: dict) -> dict:
+    """The RoadSegPlus arguments a (layout-checked) checkpoint describes."""
+    config = {k: ckpt["config"][k] for k in _CONFIG_KEYS}
+    config.update({k: ckpt["config"].get(k, default) for k, default in _OPTIONAL_CONFIG.items()})
+    return config
 
 
 def _unwrap(model: nn.Module) -> nn.Module:
@@ -213,7 +222,7 @@ def model_from_checkpoint(path_or_ckpt: str | os.PathLike | dict, levels: int | 
         _check_layout(ckpt, where)
     else:
         ckpt, where = load_checkpoint(path_or_ckpt, map_location), os.fspath(path_or_ckpt)
-    config = {k: ckpt["config"][k] for k in _CONFIG_KEYS}
+    config = _config_of(ckpt)
     if backbone is not None and config["backbone"] != backbone:
         raise ValueError(f"{where}: checkpoint backbone is {config['backbone']!r}, expected {backbone!r}")
     try:
@@ -246,8 +255,9 @@ def load_weights(model: nn.Module, path_or_ckpt: str | os.PathLike | dict) -> di
     ckpt = path_or_ckpt if isinstance(path_or_ckpt, dict) else load_checkpoint(path_or_ckpt)
     _check_layout(ckpt, "checkpoint")
     target = _unwrap(model)
-    if isinstance(target, RoadSegPlus) and target.config != {k: ckpt["config"][k] for k in _CONFIG_KEYS}:
-        diff = {k: (ckpt["config"][k], target.config[k]) for k in _CONFIG_KEYS if ckpt["config"][k] != target.config[k]}
+    if isinstance(target, RoadSegPlus) and target.config != _config_of(ckpt):
+        theirs = _config_of(ckpt)
+        diff = {k: (theirs[k], target.config[k]) for k in theirs if theirs[k] != target.config[k]}
         raise ValueError("checkpoint config differs from the model: " +
                          ", ".join(f"{k}: checkpoint {a!r} vs model {b!r}" for k, (a, b) in diff.items()))
     problem = describe_mismatch(target.state_dict(), ckpt["state_dict"])

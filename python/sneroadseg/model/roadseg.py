@@ -21,6 +21,7 @@ from .inference import road_probability
 
 MAX_LEVELS = 5
 NORMALIZATIONS = ("none", "imagenet")
+MISSING_NORMALS = ("zeros", "skip")  # see RoadSegPlus(missing_normals=...)
 # ImageNet statistics used by torchvision's pretrained ResNets.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -132,6 +133,12 @@ class RoadSegPlus(nn.Module):
         normal_channels: channels of the second stream (3 = SNE+ normals, 1 = depth).
         normalize: ``"imagenet"`` applies ImageNet mean/std to the RGB input
             inside the model (use with ImageNet weights), ``"none"`` leaves [0, 1].
+        missing_normals: what a sample whose normal map is all zero (a frame
+            without depth) does. ``"zeros"`` (the paper's network): the zeros
+            pass through the normal stream like any map. ``"skip"``: the
+            normal stream adds nothing for that sample, and in training such
+            samples stay out of the normal stream's BatchNorm statistics, so
+            that frames without depth do not skew what frames with depth see.
 
     Inputs are ``rgb`` B x 3 x H x W in [0, 1] and ``normals`` B x C x H x W in
     [-1, 1], with H and W multiples of 32.
@@ -146,7 +153,7 @@ class RoadSegPlus(nn.Module):
     """
 
     def __init__(self, backbone: str = "resnet18", levels: int = MAX_LEVELS,
-                 normal_channels: int = 3, normalize: str = "none") -> None:
+                 normal_channels: int = 3, normalize: str = "none", missing_normals: str = "zeros") -> None:
         super().__init__()
         spec = encoder_spec(backbone)
         check_levels(levels)
@@ -154,10 +161,13 @@ class RoadSegPlus(nn.Module):
             raise ValueError(f"normal_channels must be a positive integer, got {normal_channels!r}")
         if normalize not in NORMALIZATIONS:
             raise ValueError(f"normalize must be one of {NORMALIZATIONS}, got {normalize!r}")
+        if missing_normals not in MISSING_NORMALS:
+            raise ValueError(f"missing_normals must be one of {MISSING_NORMALS}, got {missing_normals!r}")
         self.backbone = backbone
         self.levels = levels
         self.normal_channels = normal_channels
         self.normalize = normalize
+        self.missing_normals = missing_normals
         self.widths = spec.widths
         self.rgb_encoder = build_encoder(backbone, 3, levels)
         self.normal_encoder = build_encoder(backbone, normal_channels, levels)
@@ -169,7 +179,8 @@ class RoadSegPlus(nn.Module):
     def config(self) -> dict:
         """Everything needed to rebuild this architecture (JSON-serialisable)."""
         return {"backbone": self.backbone, "levels": self.levels,
-                "normal_channels": self.normal_channels, "normalize": self.normalize}
+                "normal_channels": self.normal_channels, "normalize": self.normalize,
+                "missing_normals": self.missing_normals}
 
     # ----------------------------------------------------------------- checks
     def _levels(self, levels: int | None) -> int:
@@ -205,11 +216,39 @@ class RoadSegPlus(nn.Module):
             mean = torch.tensor(IMAGENET_MEAN, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
             std = torch.tensor(IMAGENET_STD, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
             rgb = (rgb - mean) / std
+        if self.missing_normals == "skip":
+            return self._encode_skipping(rgb, normals, levels)
         x, n = rgb, normals
         fused = []
         for i in range(levels):
             n = self.normal_encoder.level(i, n)
             x = self.rgb_encoder.level(i, x) + n
+            fused.append(x)
+        return fused
+
+    def _encode_skipping(self, rgb: torch.Tensor, normals: torch.Tensor, levels: int) -> list[torch.Tensor]:
+        """_encode where samples with an all-zero normal map get no normal-stream term."""
+        has = normals.flatten(1).abs().amax(dim=1) > 0
+        x, fused = rgb, []
+        if self.training:
+            # Only the samples with normals enter the normal stream: its BatchNorm batch
+            # statistics (and so its running statistics) are those of real normal maps.
+            idx = torch.nonzero(has).flatten()
+            n = normals.index_select(0, idx)
+            for i in range(levels):
+                x = self.rgb_encoder.level(i, x)
+                if idx.numel():
+                    n = self.normal_encoder.level(i, n)
+                    x = x.index_add(0, idx, n)
+                fused.append(x)
+            return fused
+        # Eval: BatchNorm is per-sample affine, so masking the term is the same as
+        # skipping the sample, and it exports as a plain graph.
+        keep = has.to(rgb.dtype).view(-1, 1, 1, 1)
+        n = normals
+        for i in range(levels):
+            n = self.normal_encoder.level(i, n)
+            x = self.rgb_encoder.level(i, x) + n * keep
             fused.append(x)
         return fused
 

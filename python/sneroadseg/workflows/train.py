@@ -104,6 +104,8 @@ class TrainConfig:
     val_frames: Sequence[str] | None = None     # only these frames of ``val``
     val_rgb_only: bool = False                  # keep ``val`` frames without depth, with zero normals
     normal_dropout: float = 0.0                 # chance that a training sample's normals are zeroed
+    missing_normals: str = "zeros"              # RoadSegPlus(missing_normals=...): "skip" leaves samples
+                                                # without normals out of the normal stream
     appearance: str = "basic"                   # photometric augmentation: "basic" (flip + jitter) or
                                                 # "camera" (+ white balance, sensor noise, blur)
 
@@ -509,6 +511,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             raise ValueError(f"{out / 'last.pt'}: the run was started with backbone "
                              f"{model.config['backbone']} and {model.levels} levels, not "
                              f"{cfg.backbone} with {cfg.levels}")
+        if model.missing_normals != cfg.missing_normals:
+            raise ValueError(f"{out / 'last.pt'}: the run was started with missing_normals "
+                             f"{model.missing_normals!r}, not {cfg.missing_normals!r}")
         extra = ckpt.get("extra") or {}
         if list(extra.get("input_size", train_ds.size)) != list(train_ds.size):
             raise ValueError(f"{out / 'last.pt'}: the run used input size {extra['input_size']}, "
@@ -522,7 +527,8 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         if "torch_rng" in extra:
             torch.set_rng_state(extra["torch_rng"])
     else:
-        model = RoadSegPlus(backbone=cfg.backbone, levels=cfg.levels, normalize=cfg.normalize)
+        model = RoadSegPlus(backbone=cfg.backbone, levels=cfg.levels, normalize=cfg.normalize,
+                            missing_normals=cfg.missing_normals)
         if cfg.pretrained:
             from ..model import load_pretrained
 
@@ -538,8 +544,10 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         sched.load_state_dict(ckpt["scheduler"])
     net = model
     if world > 1:
+        # With missing_normals="skip" a batch without normals leaves the normal stream unused.
         net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+            model, device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=model.missing_normals == "skip")
 
     show = cfg.progress and rank == 0
     start = state["epoch"] + 1
