@@ -115,8 +115,8 @@ def run(args: argparse.Namespace) -> int:
         device=args.device, workers=args.workers, augment=not args.no_augment,
         cache_dir=args.cache_dir, num_threads=args.threads, progress=not args.quiet, frames=args.frames,
         skip_missing_depth=not args.require_depth, rgb_data=args.rgb_data, rgb_frames=args.rgb_frames,
-        val_frames=args.val_frames, val_rgb_only=args.val_rgb_only, normal_dropout=args.normal_dropout, missing_normals=args.missing_normals,
-        appearance=args.appearance)
+        val_frames=args.val_frames, val_rgb_only=args.val_rgb_only, normal_dropout=args.normal_dropout,
+        missing_normals=args.missing_normals, appearance=args.appearance)
     choice = normal_choice(args)
     cfg.normal_method, cfg.normal_radius = choice.method, choice.radius
     result = train(cfg)

@@ -50,7 +50,7 @@ from tqdm import tqdm
 from ..device import resolve_device
 from ..io import atomic_path, remove_stale_temps
 from ..model.inference import level_probabilities, to_confidence_u8
-from ..model.roadseg import check_levels
+from ..model.roadseg import MISSING_NORMALS, check_levels
 from ..normals.choice import NormalChoice
 from ..progress import progress_bar
 from .data import Augment, MixedDataset, RoadDataset, split_frames
@@ -482,6 +482,8 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     if cfg.grad_clip is not None and (isinstance(cfg.grad_clip, bool) or not isinstance(cfg.grad_clip, (int, float))
                                       or not math.isfinite(cfg.grad_clip) or cfg.grad_clip <= 0):
         raise ValueError(f"grad_clip must be None or a finite number > 0, got {cfg.grad_clip!r}")
+    if cfg.missing_normals not in MISSING_NORMALS:  # before any data is read
+        raise ValueError(f"missing_normals must be one of {MISSING_NORMALS}, got {cfg.missing_normals!r}")
     device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
     rank, world = _init_distributed(device)
     out = Path(cfg.out)
