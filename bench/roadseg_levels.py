@@ -33,6 +33,11 @@ MaxF:
         --data demo_report/data/validation --calib-data demo_report/data/train
     PYTHONPATH=python .venv/bin/python bench/roadseg_levels.py --threads 1 --levels 3 --sizes 1248x384 \
         --engines torch,torch-cl,torch-compile,ort,ort-extended,ort-basic,ort-none,ort-nospin,ort-int8,ort-int8-dynamic
+
+``--op-profile`` adds, per level at the first size, where the time goes: the
+share of each operator type in PyTorch eager (the profiler's self CPU time of
+the aten ops) and in onnxruntime (its per-node kernel times). It says what a
+faster engine can gain at all: convolutions that both run take most of it.
 """
 from __future__ import annotations
 
@@ -244,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES), help="WxH list")
     p.add_argument("--plot", default=str(REPO / "out" / "roadseg_levels.png"))
+    p.add_argument("--op-profile", action="store_true",
+                   help="also print each level's time per operator type (PyTorch eager and onnxruntime)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -333,11 +340,72 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{model.backbone}, torch {torch.__version__}, onnxruntime {_ort_version()}, {args.threads} threads, "
           f"{os.cpu_count()} CPUs; MACs = convolutions only, batch 1; load average "
           f"{load0[0]:.2f} before, {load1[0]:.2f} after timing")
+    if args.op_profile:
+        print()
+        for L in levels:
+            print_op_profile(op_profile(model, L, sizes[0], args.threads, args.repeats), L, sizes[0])
     if len(levels) > 1:
         plot(Path(args.plot), levels, {k: {"folded": v["torch-folded"]} for k, v in times.items()},
              maxf["torch"] if maxf else None)
         print(f"plot: {args.plot}")
     return 0
+
+
+def op_profile(model: RoadSegPlus, level: int, size: tuple[int, int], threads: int, runs: int = 3) -> dict:
+    """Milliseconds per forward by operator type: {"torch": {op: ms}, "ort": {op: ms}}."""
+    import collections
+    import json
+    import tempfile
+
+    import numpy as np
+    import onnxruntime as ort
+
+    from sneroadseg.model.engine import onnx_bytes
+
+    w, h = size
+    net = model.prune(level).eval()
+    rgb, nrm = torch.rand(1, 3, h, w), torch.rand(1, model.normal_channels, h, w)
+    out: dict = {"torch": collections.Counter(), "ort": collections.Counter()}
+    with torch.no_grad():
+        net.predict(rgb, nrm)  # warm-up
+        with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+            for _ in range(runs):
+                net.predict(rgb, nrm)
+    for e in prof.key_averages():
+        out["torch"][e.key] += e.self_cpu_time_total / 1e3 / runs
+    with tempfile.TemporaryDirectory() as tmp:
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        so.enable_profiling = True
+        so.profile_file_prefix = os.path.join(tmp, "ort")
+        sess = ort.InferenceSession(onnx_bytes(model, level, size), so, providers=["CPUExecutionProvider"])
+        feeds = {"rgb": rgb.numpy(), "normals": np.ascontiguousarray(nrm.numpy())}
+        sess.run(None, feeds)  # warm-up, in the profile too: dropped below by counting runs
+        for _ in range(runs):
+            sess.run(None, feeds)
+        events = json.load(open(sess.end_profiling()))
+    per_op = collections.defaultdict(list)
+    for e in events:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
+            per_op[e["args"]["op_name"]].append(e["dur"])
+    for op, durs in per_op.items():
+        n = len(durs) // (runs + 1)  # nodes of this type per run
+        out["ort"][op] = sum(durs[n:]) / 1e3 / runs
+    return out
+
+
+def print_op_profile(prof: dict, level: int, size: tuple[int, int], top: int = 6) -> None:
+    w, h = size
+    for engine, ops in prof.items():
+        total = sum(ops.values())
+        parts = ", ".join(f"{op} {ms:.0f} ms ({100 * ms / total:.1f} %)" for op, ms in ops.most_common(top))
+        print(f"level {level} {w}x{h} {engine}: {total:.0f} ms in ops; {parts}")
+    conv_t = sum(v for k, v in prof["torch"].items() if "conv" in k.lower())
+    conv_o = prof["ort"].get("Conv", 0.0) + prof["ort"].get("FusedConv", 0.0)
+    print(f"level {level} {w}x{h}: convolutions {conv_t:.0f} ms in PyTorch eager, {conv_o:.0f} ms in "
+          f"onnxruntime ({conv_o / max(conv_t, 1e-9):.2f}x); onnxruntime's other ops "
+          f"{sum(prof['ort'].values()) - conv_o:.0f} ms")
 
 
 def _ort_version() -> str:
