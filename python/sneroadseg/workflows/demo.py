@@ -67,10 +67,9 @@ class DemoConfig:
     normal_method: str = "sne_plus"          # estimator of the network's normal input
     normal_radius: int = 1
     # Level-3 validation MaxF of a complete 20-epoch run, quoted when the time limit
-    # cut training short: 92.45 % for the same recipe with five levels on a quiet
-    # machine (bench/RESULTS.md, roadseg_levels); levels 1-3 and the schedule are the
-    # same with four. A complete four-level run is still to be measured.
-    expected_maxf: float | None = 0.92
+    # cut training short: 93.35 % (best epoch 16) for this recipe on a quiet 2-core
+    # machine (bench/RESULTS.md, the demo section).
+    expected_maxf: float | None = 0.93
     # Real KITTI road frames (a KITTI root; "auto": $SNEROADSEG_KITTI, else ../shared/data/kitti_road
     # if it exists; None: none). With them the report scores the model on the real RGB-D frames and
     # the held-out real RGB-only frames (sneroadseg.workflows.real), and with ``real_training`` the
