@@ -81,6 +81,9 @@ class DemoConfig:
     scene_depth: str = "exact"               # "exact" or "lidar" (densified simulated scans)
     normal_dropout: float = 0.0              # chance a training sample's normals are zeroed
     appearance: str = "basic"                # photometric augmentation preset (train.APPEARANCE)
+    # Frames without normals get no normal-stream term (RoadSegPlus(missing_normals=...)):
+    # the same network on frames with normals, and one that still works on frames without.
+    missing_normals: str = "skip"
 
     @classmethod
     def quick(cls) -> DemoConfig:
@@ -141,7 +144,8 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
                        normal_method=cfg.normal_method, normal_radius=cfg.normal_radius,
                        time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True,
                        rgb_data=str(kitti) if kitti is not None else None, rgb_frames=rgb_frames,
-                       normal_dropout=cfg.normal_dropout, appearance=cfg.appearance)
+                       normal_dropout=cfg.normal_dropout, appearance=cfg.appearance,
+                       missing_normals=cfg.missing_normals)
     return train(tcfg)
 
 
