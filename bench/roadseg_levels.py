@@ -384,7 +384,8 @@ def op_profile(model: RoadSegPlus, level: int, size: tuple[int, int], threads: i
         sess.run(None, feeds)  # warm-up, in the profile too: dropped below by counting runs
         for _ in range(runs):
             sess.run(None, feeds)
-        events = json.load(open(sess.end_profiling()))
+        with open(sess.end_profiling()) as f:
+            events = json.load(f)
     per_op = collections.defaultdict(list)
     for e in events:
         if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):

@@ -216,39 +216,33 @@ class RoadSegPlus(nn.Module):
             mean = torch.tensor(IMAGENET_MEAN, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
             std = torch.tensor(IMAGENET_STD, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
             rgb = (rgb - mean) / std
+        keep = None
         if self.missing_normals == "skip":
-            return self._encode_skipping(rgb, normals, levels)
+            has = normals.flatten(1).abs().amax(dim=1) > 0
+            if self.training:
+                return self._encode_skipping(rgb, normals, has, levels)
+            # Eval: BatchNorm is per-sample affine, so masking the term is the same as
+            # skipping the sample, and it exports as a plain graph.
+            keep = has.to(rgb.dtype).view(-1, 1, 1, 1)
         x, n = rgb, normals
         fused = []
         for i in range(levels):
             n = self.normal_encoder.level(i, n)
-            x = self.rgb_encoder.level(i, x) + n
+            x = self.rgb_encoder.level(i, x) + (n if keep is None else n * keep)
             fused.append(x)
         return fused
 
-    def _encode_skipping(self, rgb: torch.Tensor, normals: torch.Tensor, levels: int) -> list[torch.Tensor]:
-        """_encode where samples with an all-zero normal map get no normal-stream term."""
-        has = normals.flatten(1).abs().amax(dim=1) > 0
-        x, fused = rgb, []
-        if self.training:
-            # Only the samples with normals enter the normal stream: its BatchNorm batch
-            # statistics (and so its running statistics) are those of real normal maps.
-            idx = torch.nonzero(has).flatten()
-            n = normals.index_select(0, idx)
-            for i in range(levels):
-                x = self.rgb_encoder.level(i, x)
-                if idx.numel():
-                    n = self.normal_encoder.level(i, n)
-                    x = x.index_add(0, idx, n)
-                fused.append(x)
-            return fused
-        # Eval: BatchNorm is per-sample affine, so masking the term is the same as
-        # skipping the sample, and it exports as a plain graph.
-        keep = has.to(rgb.dtype).view(-1, 1, 1, 1)
-        n = normals
+    def _encode_skipping(self, rgb: torch.Tensor, normals: torch.Tensor, has: torch.Tensor,
+                         levels: int) -> list[torch.Tensor]:
+        """Training-mode _encode where only the samples with normals (``has``) enter the normal
+        stream, so that its BatchNorm batch (and running) statistics are those of real normal maps."""
+        idx = torch.nonzero(has).flatten()
+        x, n, fused = rgb, normals.index_select(0, idx), []
         for i in range(levels):
-            n = self.normal_encoder.level(i, n)
-            x = self.rgb_encoder.level(i, x) + n * keep
+            x = self.rgb_encoder.level(i, x)
+            if idx.numel():
+                n = self.normal_encoder.level(i, n)
+                x = x.index_add(0, idx, n)
             fused.append(x)
         return fused
 
