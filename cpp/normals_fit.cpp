@@ -358,10 +358,15 @@ void slide(double* const* in, double* const* out, int r, std::int64_t n, double*
 // b v0) into nrm[4k+3] (the plane predicts w = len * n . (rx, ry, 1)), and the unbiased relative residual
 // rho^2 = SSR / ((n - 3) wbar^2) into rho2[k] (+inf for n = 3, NaN where the
 // valid pixels are collinear or fewer than three: no fit). cu[k] = c - u0 of
-// each window centre, rv = v - v0. Branch-free, so that it vectorises.
-SNEROADSEG_CLONES
-void fit_row(double* const* s, const double* __restrict cu, double rv, double fx, double fy,
-             std::int64_t count, float* __restrict nrm, float* __restrict rho2) {
+// each window centre, rv = v - v0. With kTol, also the pixel-on-plane
+// tolerance of each window (kInlierFactor rho + kNoiseFloor, see choose())
+// into tol[k]: pass 2 tests up to nine windows per pixel against it, and a
+// square root there costs more than here, where it vectorises. Branch-free,
+// so that it vectorises.
+template <bool kTol>
+__attribute__((always_inline)) inline void fit_row_body(
+    double* const* s, const double* __restrict cu, double rv, double fx, double fy,
+    std::int64_t count, float* __restrict nrm, float* __restrict rho2, double* __restrict tol) {
   constexpr double kSnap = 1e-10;  // sliding-sum residues (~1e-16): an exact wall gives an exact axis
   constexpr double kInf = std::numeric_limits<double>::infinity();
   constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
@@ -406,20 +411,53 @@ void fit_row(double* const* s, const double* __restrict cu, double rv, double fx
     const double nssr = (n * msww[k] - sw * sw) - (a * Fu + b * Fv);
     const float q = static_cast<float>((nssr * n) / ((n - 3.0) * (sw * sw)));
     const float rho = n > 3 ? (q == q ? q : static_cast<float>(kInf)) : static_cast<float>(kInf);
-    rho2[k] = ok ? rho : static_cast<float>(kNaN);
+    const float out = ok ? rho : static_cast<float>(kNaN);
+    rho2[k] = out;
+    if (kTol) tol[k] = kInlierFactor * std::sqrt(static_cast<double>(out)) + kNoiseFloor;
   }
 }
 
+SNEROADSEG_CLONES
+void fit_row(double* const* s, const double* cu, double rv, double fx, double fy,
+             std::int64_t count, float* nrm, float* rho2) {
+  fit_row_body<false>(s, cu, rv, fx, fy, count, nrm, rho2, nullptr);
+}
+
+SNEROADSEG_CLONES
+void fit_row_tol(double* const* s, const double* cu, double rv, double fx, double fy,
+                 std::int64_t count, float* nrm, float* rho2, double* tol) {
+  fit_row_body<true>(s, cu, rv, fx, fy, count, nrm, rho2, tol);
+}
+
+// What fit_row gives a window without a valid pixel (no fit), for runs of
+// windows whose every row is empty.
+void no_fit(std::int64_t count, float* nrm, float* rho2, double* tol) {
+  std::fill(nrm, nrm + 4 * count, 0.0f);
+  std::fill(rho2, rho2 + count, std::numeric_limits<float>::quiet_NaN());
+  if (tol) std::fill(tol, tol + count, std::numeric_limits<double>::quiet_NaN());
+}
+
 struct FitBuffers {
-  std::vector<double> w;
+  std::vector<double> w, tol;
   std::vector<float> n, r, n1, r1, m;
+  std::vector<std::int64_t> lo, hi;
 };
 
-// w = 1/z of the image in a zero frame of `pad` pixels.
+// w = 1/z of the image in a zero frame of `pad` pixels, and per row the
+// first and last column with depth (lo > hi: none). Real depth leaves whole
+// bands of rows empty (above the LiDAR's top beam, a third of the image or
+// more); a window of empty rows has no fit, and pass 1 writes that without
+// computing it.
 struct Inverse {
   const double* w;
-  std::int64_t stride, pad;
+  std::int64_t stride, pad, rows;
+  const std::int64_t* lo;
+  const std::int64_t* hi;
   const double* at(std::int64_t v, std::int64_t c) const { return w + (v + pad) * stride + (c + pad); }
+  // Row v (any integer) has no depth in columns c_from .. c_to.
+  bool empty(std::int64_t v, std::int64_t c_from, std::int64_t c_to) const {
+    return v < 0 || v >= rows || hi[v] < c_from || lo[v] > c_to;
+  }
 };
 
 // Radius 1: every sum is a direct sum (the restart rule with blocks of one
@@ -507,6 +545,10 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
     };
     const Block blk = block(job, rows, kJobRows);
     for (std::int64_t v = blk.begin; v < blk.end; ++v) {
+      if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1)) {
+        no_fit(cols, fitn + 4 * v * cols, fitr + v * cols, nullptr);
+        continue;
+      }
       double* const* h0 = hrow(v - 1);
       double* const* h1 = hrow(v);
       double* const* h2 = hrow(v + 1);
@@ -517,14 +559,18 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
   });
 }
 
-// Pass 1 for one radius: the moments of every window of radius r and its
-// plane, one job per (row block, column tile).
-void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
-                 int r, float* fitn, float* fitr, int num_threads) {
-  if (r == 1) {
-    fit_windows_r1(W, rows, cols, K, fitn, fitr, num_threads);
-    return;
-  }
+// Pass 1 for a radius r > 1: the moments of every window of radius r, its
+// plane and its pixel-on-plane tolerance, one job per (row block, column
+// tile).
+//
+// Empty rows cost nothing and change no bit: the horizontal sums of an empty
+// row are exact zeros (sums of +0), so they are written as zeros; while the
+// window has seen only empty rows every vertical sum is still +0, so the
+// sums start from zeros at the first row that brings depth, as the full
+// computation would; and once only empty rows remain, the window's count is
+// an exact 0 (sums of 0/1 masks), which fit_row turns into no fit.
+void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
+                      int r, float* fitn, float* fitr, double* tol, int num_threads) {
   const std::int64_t row_blocks = (rows + kRowBlock - 1) / kRowBlock;
   const std::int64_t col_tiles = (cols + kTileCols - 1) / kTileCols;
   const std::int64_t hrows = kRowBlock + 2 * r;
@@ -550,29 +596,59 @@ void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const I
     const std::int64_t c0 = (unit % col_tiles) * kTileCols;
     const std::int64_t c1 = std::min(cols, c0 + kTileCols);
     const std::int64_t n = c1 - c0;
+    // The rows with depth among b0 - r .. b1 + r - 1 in the tile's columns
+    // and their frame: first .. last (first > last: none).
+    std::int64_t first = b1 + r, last = b0 - r - 1;
+    for (std::int64_t y = b0 - r; y < b1 + r; ++y) {
+      if (W.empty(y, c0 - r, c1 + r - 1)) continue;
+      first = std::min(first, y);
+      last = y;
+    }
+    auto skip_row = [&](std::int64_t v) {
+      const std::int64_t idx = v * cols + c0;
+      no_fit(n, fitn + 4 * idx, fitr + idx, tol + idx);
+    };
+    if (first > last) {
+      for (std::int64_t v = b0; v < b1; ++v) skip_row(v);
+      return;
+    }
     // Horizontal sums of rows b0 - r .. b1 + r - 1 (zero rows outside the
     // image), kGroup rows at a time; rows past the last are zeros.
     const std::int64_t need = (b1 - b0) + 2 * r;
     for (std::int64_t g = 0; g < need; g += kGroup) {
+      const std::int64_t y0 = b0 - r + g;  // the group's first row
+      if (y0 + kGroup - 1 < first || y0 > last) {
+        std::fill(hptr[g * kH], hptr[g * kH] + kGroup * kH * kTileCols, 0.0);
+        continue;
+      }
       for (std::int64_t c = 0; c < n + 2 * r; ++c) {
         for (int j = 0; j < kGroup; ++j) {
-          tile[c * kGroup + j] = (g + j < need) ? *W.at(b0 - r + g + j, c0 - r + c) : 0.0;
+          tile[c * kGroup + j] = (g + j < need) ? *W.at(y0 + j, c0 - r + c) : 0.0;
         }
       }
       horizontal(tile.data(), c0, c1, r, hptr.data() + g * kH);
     }
     for (std::int64_t k = 0; k < n; ++k) cu[k] = static_cast<double>(c0 + k) - K.u0;
+    bool started = false;
     for (std::int64_t v = b0; v < b1; ++v) {
       const std::int64_t j = v - b0;  // hrow index of row v - r
+      if (v + r < first || v - r > last) {
+        skip_row(v);
+        continue;
+      }
       if (v == b0) {
         for (int i = 0; i <= 2 * r; ++i) window[i] = hptr.data() + (j + i) * kH;
         vertical_direct(window.data(), r, n, sp);
       } else {
+        if (!started) {
+          for (double* p : sp) std::fill(p, p + n, 0.0);
+        }
         slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp);
       }
+      started = true;
       const std::int64_t idx = v * cols + c0;
-      fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 4 * idx,
-              fitr + idx);
+      fit_row_tol(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 4 * idx,
+                  fitr + idx, tol + idx);
     }
   });
 }
@@ -582,20 +658,24 @@ void fit_windows(const Inverse& W, std::int64_t rows, std::int64_t cols, const I
 // with `strict` the pixel an inlier of its plane), else the smallest rho^2
 // of the shifted ones; with `strict`, only good windows count at all.
 // Returns the flat index of the window or -1.
-__attribute__((always_inline)) inline std::int64_t choose(const float* fitn, const float* fitr, std::int64_t rows, std::int64_t cols,
-                    std::int64_t v, std::int64_t c, int r, double thr, bool strict, double wp,
-                    double rx, double ry) {
+// `tol` (strict only) holds each window's pixel-on-plane tolerance.
+__attribute__((always_inline)) inline std::int64_t choose(const float* fitn, const float* fitr,
+                                                          const double* tol, std::int64_t rows,
+                                                          std::int64_t cols, std::int64_t v,
+                                                          std::int64_t c, int r, double thr,
+                                                          bool strict, double wp, double rx,
+                                                          double ry) {
   // The pixel lies on the window's plane: |w_pred / w - 1| <= kInlier rho + floor.
-  auto inlier = [&](std::int64_t i, float rho2) {
+  auto inlier = [&](std::int64_t i) {
     const float* q = fitn + 4 * i;
     const double pred = static_cast<double>(q[3]) *
                         ((static_cast<double>(q[0]) * rx + static_cast<double>(q[1]) * ry) +
                          static_cast<double>(q[2]));
     const double dev = std::fabs(std::fabs(pred) / wp - 1.0);
-    return dev <= kInlierFactor * std::sqrt(static_cast<double>(rho2)) + kNoiseFloor;
+    return dev <= tol[i];
   };
   auto good = [&](std::int64_t i, float rho2) {
-    return static_cast<double>(rho2) <= thr && (!strict || inlier(i, rho2));
+    return static_cast<double>(rho2) <= thr && (!strict || inlier(i));
   };
   const std::int64_t centre = v * cols + c;
   std::int64_t best = -1;
@@ -646,6 +726,141 @@ void min3_row(const float* __restrict f, std::int64_t cols, int r, float* __rest
   }
 }
 
+#if defined(SNEROADSEG_AVX2_PATHS)
+constexpr unsigned char kDone = 1, kCentreTested = 2;
+
+// Pass 2's common case, four pixels at a time: a pixel without depth, or one
+// whose centred window of radius R is good (the first test of choose()), is
+// written here and marked kDone in done[]; the others (about half the pixels
+// on real depth) are marked kCentreTested, and the last cols % 4 are left
+// untested (0). The same operations as choose() and
+// orient() in the same order, so the same bits.
+__attribute__((target("avx2"))) void centred_windows_avx2(
+    const double* wrow, const float* hm, const float* hm_up, const float* hm_dn, const float* fr,
+    const float* fn, const double* tl, const double* rxs, double ry, std::int64_t cols,
+    double tau2, double kappa2, double floor2, float* out, unsigned char* done) {
+  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
+  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  const __m256d vtau2 = _mm256_set1_pd(tau2), vkappa2 = _mm256_set1_pd(kappa2);
+  const __m256d vfloor2 = _mm256_set1_pd(floor2), vry = _mm256_set1_pd(ry);
+  const __m128 zf = _mm_setzero_ps();
+  std::int64_t c = 0;
+  for (; c + 4 <= cols; c += 4) {
+    const __m256d wp = _mm256_loadu_pd(wrow + c);
+    __m128 m = _mm_loadu_ps(hm + c);
+    const __m128 up = _mm_loadu_ps(hm_up + c);
+    m = _mm_blendv_ps(m, up, _mm_cmplt_ps(up, m));
+    const __m128 dn = _mm_loadu_ps(hm_dn + c);
+    m = _mm_blendv_ps(m, dn, _mm_cmplt_ps(dn, m));
+    const __m256d x = _mm256_add_pd(_mm256_mul_pd(vkappa2, _mm256_cvtps_pd(m)), vfloor2);
+    const __m256d thr = _mm256_blendv_pd(vtau2, x, _mm256_cmp_pd(x, vtau2, _CMP_LT_OQ));
+    __m256d good = _mm256_cmp_pd(_mm256_cvtps_pd(_mm_loadu_ps(fr + c)), thr, _CMP_LE_OQ);
+    __m128 a0 = _mm_loadu_ps(fn + 4 * c), a1 = _mm_loadu_ps(fn + 4 * c + 4);
+    __m128 a2 = _mm_loadu_ps(fn + 4 * c + 8), a3 = _mm_loadu_ps(fn + 4 * c + 12);
+    _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
+    const __m256d q0 = _mm256_cvtps_pd(a0), q1 = _mm256_cvtps_pd(a1);
+    const __m256d q2 = _mm256_cvtps_pd(a2), q3 = _mm256_cvtps_pd(a3);
+    const __m256d rx = _mm256_loadu_pd(rxs + c);
+    const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q0, rx), _mm256_mul_pd(q1, vry)), q2);
+    const __m256d pred = _mm256_mul_pd(q3, dot);
+    const __m256d dev =
+        _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), wp), one), absmask);
+    good = _mm256_and_pd(good, _mm256_cmp_pd(dev, _mm256_loadu_pd(tl + c), _CMP_LE_OQ));
+    const __m256d valid = _mm256_cmp_pd(wp, zero, _CMP_GT_OQ);
+    good = _mm256_and_pd(good, valid);
+    const int g = _mm256_movemask_pd(good), ok = _mm256_movemask_pd(valid);
+    // orient(): flip where (n . (rx, ry, 1)) > 0, or = 0 with nz > 0.
+    const __m256d flip = _mm256_or_pd(_mm256_cmp_pd(dot, zero, _CMP_GT_OQ),
+                                      _mm256_and_pd(_mm256_cmp_pd(dot, zero, _CMP_EQ_OQ),
+                                                    _mm256_cmp_pd(q2, zero, _CMP_GT_OQ)));
+    const __m256d sign = _mm256_and_pd(flip, _mm256_castsi256_pd(_mm256_set1_epi64x(INT64_MIN)));
+    alignas(16) float o[3][4];
+    _mm_store_ps(o[0], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q0, sign)), zf));
+    _mm_store_ps(o[1], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q1, sign)), zf));
+    _mm_store_ps(o[2], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q2, sign)), zf));
+    for (int j = 0; j < 4; ++j) {
+      const bool is_good = (g >> j) & 1, has_depth = (ok >> j) & 1;
+      done[c + j] = (is_good || !has_depth) ? kDone : kCentreTested;
+      float* px = out + 3 * (c + j);
+      px[0] = is_good ? o[0][j] : 0.0f;
+      px[1] = is_good ? o[1][j] : 0.0f;
+      px[2] = is_good ? o[2][j] : 0.0f;
+    }
+  }
+  for (; c < cols; ++c) done[c] = 0;
+}
+
+// choose(strict) for a pixel whose centred window of radius R is not good and
+// whose eight shifted windows all lie in the image (i0 = the pixel's flat
+// index): the eight tests side by side in two vectors, then the smallest
+// rho^2 among the good ones, the first of equals in choose()'s order.
+__attribute__((target("avx2"))) std::int64_t shifted_windows_avx2(
+    const float* fitn, const float* fitr, const double* tol, std::int64_t cols, std::int64_t i0,
+    int R, double thr, double wp, double rx, double ry) {
+  const std::int64_t s = R * cols;
+  const std::int64_t idx[8] = {i0 - s - R, i0 - s, i0 - s + R, i0 - R,
+                               i0 + R,     i0 + s - R, i0 + s, i0 + s + R};
+  const __m256d one = _mm256_set1_pd(1.0), vthr = _mm256_set1_pd(thr), vwp = _mm256_set1_pd(wp);
+  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  const __m256d vrx = _mm256_set1_pd(rx), vry = _mm256_set1_pd(ry);
+  const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
+  __m256d cand[2];  // rho^2 of the good windows, +inf for the others
+  for (int h = 0; h < 2; ++h) {
+    const std::int64_t* id = idx + 4 * h;
+    __m128 a0 = _mm_loadu_ps(fitn + 4 * id[0]), a1 = _mm_loadu_ps(fitn + 4 * id[1]);
+    __m128 a2 = _mm_loadu_ps(fitn + 4 * id[2]), a3 = _mm_loadu_ps(fitn + 4 * id[3]);
+    _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
+    const __m256d dot = _mm256_add_pd(
+        _mm256_add_pd(_mm256_mul_pd(_mm256_cvtps_pd(a0), vrx), _mm256_mul_pd(_mm256_cvtps_pd(a1), vry)),
+        _mm256_cvtps_pd(a2));
+    const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), dot);
+    const __m256d dev =
+        _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), vwp), one), absmask);
+    const __m256d t = _mm256_set_pd(tol[id[3]], tol[id[2]], tol[id[1]], tol[id[0]]);
+    const __m256d rho = _mm256_cvtps_pd(_mm_set_ps(fitr[id[3]], fitr[id[2]], fitr[id[1]], fitr[id[0]]));
+    const __m256d g = _mm256_and_pd(_mm256_cmp_pd(rho, vthr, _CMP_LE_OQ), _mm256_cmp_pd(dev, t, _CMP_LE_OQ));
+    cand[h] = _mm256_blendv_pd(inf, rho, g);
+  }
+  // Without branches (which of the eight wins is unpredictable): the
+  // smallest candidate, then the first lane that holds it. A good window's
+  // rho^2 is at most the (finite) threshold, so +inf marks "none".
+  __m256d m = _mm256_min_pd(cand[0], cand[1]);
+  m = _mm256_min_pd(m, _mm256_permute4x64_pd(m, 0x4e));
+  m = _mm256_min_pd(m, _mm256_permute_pd(m, 0x5));
+  const int at = _mm256_movemask_pd(_mm256_cmp_pd(cand[0], m, _CMP_EQ_OQ)) |
+                 (_mm256_movemask_pd(_mm256_cmp_pd(cand[1], m, _CMP_EQ_OQ)) << 4);
+  const bool any = _mm_cvtsd_f64(_mm256_castpd256_pd128(m)) <= thr;
+  return any ? idx[__builtin_ctz(static_cast<unsigned>(at) | 0x100u)] : -1;
+}
+
+// choose(not strict) at radius 1 for a pixel whose 3 x 3 neighbours all lie
+// in the image: the centred window if its rho^2 is at most tau^2, else the
+// smallest rho^2 of the nine (centre first, then choose()'s order; a window
+// with rho^2 = +inf still counts, NaN = no fit does not).
+__attribute__((target("avx2"))) std::int64_t near_windows_avx2(const float* fitr,
+                                                               std::int64_t cols,
+                                                               std::int64_t i0, double tau2) {
+  const float rc = fitr[i0];
+  if (static_cast<double>(rc) <= tau2) return i0;  // false for NaN
+  const std::int64_t idx[8] = {i0 - cols - 1, i0 - cols, i0 - cols + 1, i0 - 1,
+                               i0 + 1,        i0 + cols - 1, i0 + cols, i0 + cols + 1};
+  const __m256 r = _mm256_set_ps(fitr[idx[7]], fitr[idx[6]], fitr[idx[5]], fitr[idx[4]],
+                                 fitr[idx[3]], fitr[idx[2]], fitr[idx[1]], fitr[idx[0]]);
+  const int valid = _mm256_movemask_ps(_mm256_cmp_ps(r, r, _CMP_ORD_Q));
+  const __m256 inf = _mm256_set1_ps(std::numeric_limits<float>::infinity());
+  // NaN lanes become +inf for the minimum; a valid +inf lane can still win.
+  __m256 m = _mm256_blendv_ps(r, inf, _mm256_cmp_ps(r, r, _CMP_UNORD_Q));
+  m = _mm256_min_ps(m, _mm256_permute2f128_ps(m, m, 1));
+  m = _mm256_min_ps(m, _mm256_permute_ps(m, 0x4e));
+  m = _mm256_min_ps(m, _mm256_permute_ps(m, 0xb1));
+  const float low = _mm_cvtss_f32(_mm256_castps256_ps128(m));
+  const int at = _mm256_movemask_ps(_mm256_cmp_ps(r, m, _CMP_EQ_OQ)) & valid;
+  const bool centre = rc == rc;
+  if (centre && !(low < rc)) return i0;  // the centre wins ties: it comes first
+  return at ? idx[__builtin_ctz(static_cast<unsigned>(at))] : (centre ? i0 : -1);
+}
+#endif
+
 }  // namespace
 
 template <typename T>
@@ -663,8 +878,10 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   constexpr std::size_t kKeepBytes = std::size_t(96) << 20;
   thread_local FitBuffers kept;
   FitBuffers local;
-  FitBuffers& buf = (nw * 8 + np * 44 <= kKeepBytes) ? kept : local;
+  FitBuffers& buf = (nw * 8 + np * 52 <= kKeepBytes) ? kept : local;
   buf.w.resize(nw);
+  buf.lo.resize(static_cast<std::size_t>(rows));
+  buf.hi.resize(static_cast<std::size_t>(rows));
   buf.n.resize(4 * np);
   buf.r.resize(np);
   const bool two = R > 1;
@@ -675,9 +892,11 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
     buf.n1.resize(4 * np);
     buf.r1.resize(np);
     buf.m.resize(np);
+    buf.tol.resize(np);
   }
   float* const hmin = two ? buf.m.data() : nullptr;
-  const Inverse W{buf.w.data(), stride, R};
+  const Inverse W{buf.w.data(), stride, R, rows, buf.lo.data(), buf.hi.data()};
+  double* const tol = two ? buf.tol.data() : nullptr;
   float* const fitn = buf.n.data();
   float* const fitr = buf.r.data();
   float* const fitn1 = two ? buf.n1.data() : fitn;
@@ -700,21 +919,31 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       }
       std::fill(row, row + R, 0.0);
       std::fill(row + R + cols, row + stride, 0.0);
+      std::int64_t lo = cols, hi = -1;
       for (std::int64_t c = 0; c < cols; ++c) {
         const double z = static_cast<double>(depth[v * cols + c]);
         // Valid depth spans 1e-150 .. 1e150 m, so that w^2 stays finite and normal.
-        row[R + c] = (z >= 1e-150 && z <= 1e150) ? 1.0 / z : 0.0;
+        const bool ok = z >= 1e-150 && z <= 1e150;
+        row[R + c] = ok ? 1.0 / z : 0.0;
+        if (ok) {
+          lo = std::min(lo, c);
+          hi = c;
+        }
       }
+      buf.lo[v] = lo;
+      buf.hi[v] = hi;
     }
   });
-  fit_windows(W, rows, cols, K, R, fitn, fitr, num_threads);
   if (two) {
-    fit_windows(W, rows, cols, K, 1, fitn1, fitr1, num_threads);
+    fit_windows_wide(W, rows, cols, K, R, fitn, fitr, tol, num_threads);
+    fit_windows_r1(W, rows, cols, K, fitn1, fitr1, num_threads);
     share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
       const Block blk = block(job, rows, kJobRows);
       for (std::int64_t v = blk.begin; v < blk.end; ++v)
         min3_row(fitr + v * cols, cols, R, hmin + v * cols);
     });
+  } else {
+    fit_windows_r1(W, rows, cols, K, fitn, fitr, num_threads);
   }
 
   // Pass 2, per pixel. With R > 1: a window of radius R that holds no
@@ -722,12 +951,36 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   // nine + floor^2, never above the edge tolerance) and whose plane the
   // pixel lies on, the centred one first. Else, as for R = 1: the centred
   // 3 x 3 window unless it straddles an edge (rho > tolerance), then the
-  // best of the nine 3 x 3 windows that hold the pixel.
+  // best of the nine 3 x 3 windows that hold the pixel. With AVX2 the same
+  // tests run side by side (the centred windows of four pixels at a time,
+  // then the shifted windows of one pixel at a time), with choose() at the
+  // image border and without AVX2; the same bits either way.
+#if defined(SNEROADSEG_AVX2_PATHS)
+  const bool avx2 = cpu_has_avx2();
+#endif
   share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
     const Block blk = block(job, rows, kJobRows);
     for (std::int64_t v = blk.begin; v < blk.end; ++v) {
       const double ry = (static_cast<double>(v) - K.v0) / K.fy;
+      if (W.empty(v, 0, cols - 1)) {
+        std::fill(out + 3 * v * cols, out + 3 * (v + 1) * cols, 0.0f);
+        continue;
+      }
+      thread_local std::vector<unsigned char> done;
+      done.assign(static_cast<std::size_t>(cols), 0);
+#if defined(SNEROADSEG_AVX2_PATHS)
+      if (two && avx2) {
+        const float* hm = hmin + v * cols;
+        centred_windows_avx2(W.at(v, 0), hm, v - R >= 0 ? hm - R * cols : hm,
+                             v + R < rows ? hm + R * cols : hm, fitr + v * cols,
+                             fitn + 4 * v * cols, tol + v * cols, rxs.data(), ry, cols, tau2,
+                             kappa2, floor2, out + 3 * v * cols, done.data());
+      }
+#endif
       for (std::int64_t c = 0; c < cols; ++c) {
+#if defined(SNEROADSEG_AVX2_PATHS)
+        if (done[c] == kDone) continue;
+#endif
         float* px = out + 3 * (v * cols + c);
         px[0] = px[1] = px[2] = 0.0f;
         const double wp = *W.at(v, c);
@@ -740,11 +993,23 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
           if (v - R >= 0 && hmin[(v - R) * cols + c] < m) m = hmin[(v - R) * cols + c];
           if (v + R < rows && hmin[(v + R) * cols + c] < m) m = hmin[(v + R) * cols + c];
           const double noise = static_cast<double>(m);
-          best = choose(fitn, fitr, rows, cols, v, c, R, std::min(tau2, kappa2 * noise + floor2),
-                        true, wp, rx, ry);
+          const double thr = std::min(tau2, kappa2 * noise + floor2);
+#if defined(SNEROADSEG_AVX2_PATHS)
+          if (done[c] == kCentreTested && v >= R && v + R < rows && c >= R && c + R < cols)
+            best = shifted_windows_avx2(fitn, fitr, tol, cols, v * cols + c, R, thr, wp, rx, ry);
+          else
+#endif
+            best = choose(fitn, fitr, tol, rows, cols, v, c, R, thr, true, wp, rx, ry);
           if (best < 0) fn = fitn1;
         }
-        if (best < 0) best = choose(fitn1, fitr1, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
+        if (best < 0) {
+#if defined(SNEROADSEG_AVX2_PATHS)
+          if (avx2 && v >= 1 && v + 1 < rows && c >= 1 && c + 1 < cols)
+            best = near_windows_avx2(fitr1, cols, v * cols + c, tau2);
+          else
+#endif
+            best = choose(fitn1, fitr1, nullptr, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
+        }
         if (best < 0) continue;
         double nx = fn[4 * best], ny = fn[4 * best + 1], nz = fn[4 * best + 2];
         orient(nx, ny, nz, rx, ry);

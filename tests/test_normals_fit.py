@@ -56,6 +56,25 @@ def test_same_bits_as_reference(radius):
         assert np.array_equal(cpp.view(np.uint32), ref.view(np.uint32))
 
 
+@pytest.mark.parametrize("radius", [1, 2, 5, 10])
+def test_empty_row_bands_give_the_same_bits_as_reference(radius):
+    # Real depth leaves bands of rows without depth (above the LiDAR's top
+    # beam, a third of the image or more), which the C++ skips: bands that
+    # start and end inside a 64-row block, span a whole block, sit in the
+    # middle, and one that is empty only in some column tiles.
+    z = punch_holes(smooth_depth(radius, (220, 300)), 3, 0.1)
+    z[:75] = 0.0            # the top band, past the first block's end
+    z[140:150] = 0.0        # a middle band, inside the third block
+    z[205:] = 0.0           # the bottom rows
+    z[75:100, :150] = 0.0   # empty in the left column tiles only
+    z[100, 7] = 2.5         # one lonely sample in an otherwise empty row
+    z[100, 8:] = 0.0
+    cpp = estimate_normals(z, K_SMALL, METHOD, radius=radius)
+    ref = reference.estimate_normals(z, K_SMALL, METHOD, radius=radius)
+    assert np.array_equal(cpp.view(np.uint32), ref.view(np.uint32))
+    assert (np.abs(cpp[:75]) == 0).all() and (np.abs(cpp[150:205]).sum(-1) > 0).mean() > 0.8
+
+
 @pytest.mark.parametrize("radius", [1, 10])
 def test_same_bits_for_any_thread_count(radius):
     # Several row blocks (64 rows) and column tiles (128 columns).
