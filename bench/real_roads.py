@@ -22,7 +22,8 @@ confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
 MaxF threshold) to ``OUT/<recipe>/``.
 
     PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
-        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
+        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1]
+        [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
 """
 from __future__ import annotations
 
@@ -63,20 +64,21 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
                       progress=False, time_limit_s=limit, time_limit_ahead=limit is not None,
                       rgb_data=str(kitti) if later >= 2 else None, rgb_frames=real_train if later >= 2 else None,
                       normal_dropout=0.5 if later >= 2 else 0.0, appearance="camera" if later >= 3 else "basic",
-                      grad_clip=args.grad_clip, missing_normals=args.missing_normals)
+                      grad_clip=args.grad_clip, missing_normals=args.missing_normals,
+                      normal_method=args.normals.method, normal_radius=args.normals.radius)
     t = time.perf_counter()
     result = train(cfg)
     return result, time.perf_counter() - t, run / "best.pt"
 
 
-def score(checkpoint: Path, kitti: Path, size, out: Path) -> dict:
+def score(checkpoint: Path, kitti: Path, size, out: Path, normals) -> dict:
     from sneroadseg import io as sio
     from sneroadseg.model.checkpoint import model_from_checkpoint
     from sneroadseg.workflows.predict import overlay, overlay_threshold_index
     from sneroadseg.workflows.real import score_real
 
     model = model_from_checkpoint(checkpoint).eval()
-    s = score_real(model, kitti, out / "rgbd_test", size, rgbd_without_normals=True)
+    s = score_real(model, kitti, out / "rgbd_test", size, normals, rgbd_without_normals=True)
     level = min(3, model.levels)
     k, _ = overlay_threshold_index("maxf", s["rgbd"]["perspective"][level - 1])
     for f in s["rgbd"]["frames"]:
@@ -104,7 +106,17 @@ def main(argv=None) -> int:
     p.add_argument("--grad-clip", type=float, default=None, help="largest gradient norm per step (default: none)")
     p.add_argument("--missing-normals", choices=("zeros", "skip"), default="zeros",
                    help="RoadSegPlus(missing_normals=...) for every recipe (default zeros)")
+    p.add_argument("--normals", default="sne_plus:1",
+                   help="normal estimator of the network input, METHOD:RADIUS, for training and the "
+                        "real test frames alike (default sne_plus:1)")
     args = p.parse_args(argv)
+    from sneroadseg.normals import NormalChoice
+
+    method, _, radius = args.normals.partition(":")
+    try:
+        args.normals = NormalChoice(method, int(radius or 1))
+    except ValueError as e:
+        p.error(f"--normals {args.normals}: {e}")
     args.size = tuple(int(t) for t in args.size.lower().split("x"))
     args.render_size = tuple(int(t) for t in args.render_size.lower().split("x"))
     recipes = [r for r in args.recipes.split(",") if r]
@@ -119,7 +131,7 @@ def main(argv=None) -> int:
     rows = {}
     for recipe in recipes:
         result, secs, best = run_recipe(recipe, args, kitti, real_train)
-        rows[recipe] = (result, secs, score(best, kitti, args.size, args.out / recipe))
+        rows[recipe] = (result, secs, score(best, kitti, args.size, args.out / recipe, args.normals))
         s = rows[recipe][2]
         print(f"{recipe}: {result.epochs_run} epochs in {secs:.0f} s; level 3 real RGB-D MaxF "
               f"{100 * s['rgbd']['perspective'][2].maxf:.1f} % / BEV {100 * s['rgbd']['bev'][2].maxf:.1f} %",
@@ -131,7 +143,7 @@ def main(argv=None) -> int:
           f"(num_threads auto), {args.train} + {args.val} synthetic scenes at {args.render_size[0]} x "
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}, "
           f"{'no gradient clipping' if args.grad_clip is None else f'gradient norm clipped to {args.grad_clip:g}'}, "
-          f"missing normals {args.missing_normals}; "
+          f"missing normals {args.missing_normals}, normals {args.normals.label}; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
     print("| recipe | epochs | train s | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
           "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV "
