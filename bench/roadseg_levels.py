@@ -38,6 +38,8 @@ MaxF:
 share of each operator type in PyTorch eager (the profiler's self CPU time of
 the aten ops) and in onnxruntime (its per-node kernel times). It says what a
 faster engine can gain at all: convolutions that both run take most of it.
+It also puts each engine's convolution rate (GFLOP/s) beside a large fp32
+matrix product's on the same threads, the practical peak of the CPU.
 """
 from __future__ import annotations
 
@@ -343,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.op_profile:
         print()
         for L in levels:
-            print_op_profile(op_profile(model, L, sizes[0], args.threads, args.repeats), L, sizes[0])
+            print_op_profile(op_profile(model, L, sizes[0], args.threads, args.repeats), L, sizes[0],
+                             count_macs(model, L, sizes[0][::-1]), sgemm_gflops(args.threads))
     if len(levels) > 1:
         plot(Path(args.plot), levels, {k: {"folded": v["torch-folded"]} for k, v in times.items()},
              maxf["torch"] if maxf else None)
@@ -396,7 +399,26 @@ def op_profile(model: RoadSegPlus, level: int, size: tuple[int, int], threads: i
     return out
 
 
-def print_op_profile(prof: dict, level: int, size: tuple[int, int], top: int = 6) -> None:
+def sgemm_gflops(threads: int, n: int = 2048, runs: int = 5) -> float:
+    """This CPU's practical fp32 peak with ``threads`` threads: a large matrix product (GFLOP/s,
+    best of ``runs``), the yardstick for how close the convolutions run to it."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        a, b = torch.rand(n, n), torch.rand(n, n)
+        torch.mm(a, b)
+        best = float("inf")
+        for _ in range(runs):
+            t = time.perf_counter()
+            torch.mm(a, b)
+            best = min(best, time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(before)
+    return 2 * n**3 / best / 1e9
+
+
+def print_op_profile(prof: dict, level: int, size: tuple[int, int], macs: int | None = None,
+                     peak_gflops: float | None = None, top: int = 6) -> None:
     w, h = size
     for engine, ops in prof.items():
         total = sum(ops.values())
@@ -407,6 +429,12 @@ def print_op_profile(prof: dict, level: int, size: tuple[int, int], top: int = 6
     print(f"level {level} {w}x{h}: convolutions {conv_t:.0f} ms in PyTorch eager, {conv_o:.0f} ms in "
           f"onnxruntime ({conv_o / max(conv_t, 1e-9):.2f}x); onnxruntime's other ops "
           f"{sum(prof['ort'].values()) - conv_o:.0f} ms")
+    if macs and peak_gflops:
+        rate = {name: 2 * macs / (ms / 1e3) / 1e9 for name, ms in (("PyTorch eager", conv_t), ("onnxruntime", conv_o))
+                if ms > 0}
+        print(f"level {level} {w}x{h}: {macs / 1e9:.2f} GMACs of convolutions; "
+              + ", ".join(f"{k} {g:.0f} GFLOP/s ({100 * g / peak_gflops:.0f} %)" for k, g in rate.items())
+              + f" of this CPU's fp32 matrix-product rate (torch.mm 2048^2: {peak_gflops:.0f} GFLOP/s)")
 
 
 def _ort_version() -> str:
