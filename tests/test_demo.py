@@ -39,3 +39,18 @@ def test_quick_demo_scores_the_real_frames(tmp_path: Path, capsys, kitti_root: P
     assert ckpt["extra"]["train_config"]["rgb_data"] == str(kitti_root)
     used = ckpt["extra"]["train_config"]["rgb_frames"]
     assert len(used) == 4 and not {"um_000000", "uu_000000", "uu_000001"} & set(used)
+
+
+def test_real_frames_join_training_with_their_own_schedule(kitti_root: Path) -> None:
+    from sneroadseg.workflows.demo import DemoConfig, real_training_frames
+
+    assert not DemoConfig(kitti=str(kitti_root)).trains_on_real()   # off by default
+    cfg = DemoConfig(kitti=str(kitti_root), real_training=True)
+    assert cfg.trains_on_real()
+    real = cfg.for_real_frames()
+    assert (real.epochs, real.lr_step, real.normal_dropout) == (cfg.real_epochs, cfg.real_lr_step, 0.5)
+    assert (real.n_train, real.size, real.lr) == (cfg.n_train, cfg.size, cfg.lr)   # the rest unchanged
+    frames = real_training_frames(cfg)
+    assert len(frames) == 93 and not {"um_000000", "uu_000000", "uu_000001"} & set(frames)
+    # without a KITTI root: the synthetic recipe, no real frames
+    assert real_training_frames(DemoConfig(kitti=None, real_training=True)) == []

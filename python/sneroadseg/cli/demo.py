@@ -37,7 +37,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                         "(default auto: $SNEROADSEG_KITTI, else ../shared/data/kitti_road if present)")
     p.add_argument("--train-on-real", action="store_true",
                    help="also train on the real frames of --kitti that have no depth (RGB-only, zero normals; "
-                        "the test frames stay out), with normal dropout 0.5 on the synthetic ones")
+                        "the test frames stay out), with normal dropout 0.5 on the synthetic ones, in 12 "
+                        "epochs (lr halved every 5) instead of 20 to fit the same time budget")
     add_normal_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -51,11 +52,10 @@ def run(args: argparse.Namespace) -> int:
     if args.epochs is not None:
         if args.epochs < 1:
             raise ValueError("--epochs must be >= 1")
-        cfg.epochs = args.epochs
+        cfg.epochs = cfg.real_epochs = args.epochs
     cfg.num_threads = args.threads
     cfg.kitti = None if args.kitti.lower() == "none" else args.kitti
-    if args.train_on_real:
-        cfg.real_training, cfg.normal_dropout = True, 0.5
+    cfg.real_training = args.train_on_real
     if cfg.kitti not in (None, "auto") and not (Path(cfg.kitti) / "training" / "image_2").is_dir():
         raise CLIError(f"--kitti {cfg.kitti}: not a KITTI road root (no training/image_2)")
     from ..workflows.predict import parse_overlay_threshold

@@ -20,7 +20,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -73,11 +73,21 @@ class DemoConfig:
     # Real KITTI road frames (a KITTI root; "auto": $SNEROADSEG_KITTI, else ../shared/data/kitti_road
     # if it exists; None: none). With them the report scores the model on the real RGB-D frames and
     # the held-out real RGB-only frames (sneroadseg.workflows.real), and with ``real_training`` the
-    # other real frames join training as RGB-only samples. Off by default: within the demo's budget
-    # they lower the score on the real RGB-D frames (bench/RESULTS.md, real_roads).
+    # other real frames join training as RGB-only samples. An epoch then holds about twice the
+    # samples, so that recipe (for_real_frames()) runs ``real_epochs`` epochs, what fits the time
+    # limit on two quiet cores, with the learning rate halved every ``real_lr_step``, and normal
+    # dropout ``real_normal_dropout`` on the synthetic samples (the network also learns to answer
+    # without normals). Off by default: within the budget it scores as well on the real RGB-D frames
+    # and 25 points better on the real frames without depth, but 88.8 % instead of 93.4 % on the
+    # synthetic validation scenes, below the demo's 90 % (bench/RESULTS.md, the demo section).
     kitti: str | None = "auto"
     real_training: bool = False
     real_frames: int | None = None           # at most this many real training frames (None = all)
+    real_epochs: int = 12
+    real_lr_step: int = 5
+    real_normal_dropout: float = 0.5
+    # Level-3 synthetic validation MaxF of a complete run of that recipe (quiet 2-core machine).
+    real_expected_maxf: float | None = 0.89
     scene_depth: str = "exact"               # "exact" or "lidar" (densified simulated scans)
     normal_dropout: float = 0.0              # chance a training sample's normals are zeroed
     appearance: str = "basic"                # photometric augmentation preset (train.APPEARANCE)
@@ -89,7 +99,19 @@ class DemoConfig:
     def quick(cls) -> DemoConfig:
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
         return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
-                   train_time_limit_s=None, expected_maxf=None, real_frames=4)
+                   train_time_limit_s=None, expected_maxf=None, real_frames=4, real_epochs=1,
+                   real_expected_maxf=None)
+
+    def for_real_frames(self) -> DemoConfig:
+        """This recipe with the real RGB-only frames in training: its epochs, normal dropout and
+        expected score (the rest unchanged)."""
+        return replace(self, epochs=self.real_epochs, lr_step=self.real_lr_step,
+                       normal_dropout=self.real_normal_dropout,
+                       expected_maxf=self.real_expected_maxf)
+
+    def trains_on_real(self) -> bool:
+        """Whether real frames join training: ``real_training`` and a KITTI root found."""
+        return self.real_training and self.kitti_root() is not None
 
     def kitti_root(self) -> Path | None:
         """The real KITTI root to use, or None (``kitti="auto"`` and nothing found)."""
@@ -125,15 +147,22 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     return train_root, val_root
 
 
+def real_training_frames(cfg: DemoConfig) -> list[str]:
+    """The real RGB-only frames the demo trains on (none without real training): the training part
+    of :func:`~sneroadseg.workflows.real.real_splits`, at most ``cfg.real_frames``."""
+    if not cfg.trains_on_real():
+        return []
+    from ..kitti import KittiRoad
+    from .real import real_splits
+
+    return real_splits([f.name for f in KittiRoad(cfg.kitti_root())])[0][: cfg.real_frames]
+
+
 def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     from .train import TrainConfig, train
 
-    kitti, rgb_frames = cfg.kitti_root() if cfg.real_training else None, None
-    if kitti is not None:
-        from ..kitti import KittiRoad
-        from .real import real_splits
-
-        rgb_frames = real_splits([f.name for f in KittiRoad(kitti)])[0][: cfg.real_frames]
+    rgb_frames = real_training_frames(cfg)
+    kitti = cfg.kitti_root() if rgb_frames else None
     run = out / "model"
     if run.exists():  # prepare_out() let it through: a previous demo's own run
         shutil.rmtree(run)
@@ -280,10 +309,14 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         rows.append(f"| {lv + 1} | {params[lv] / 1e6:.2f} | {macs[lv] / 1e9:.2f} | {100 * p.maxf:.2f} | "
                     f"{100 * p.ap:.2f} | {100 * b.maxf:.2f} | {100 * b.ap:.2f} | {1000 * times[lv]:.1f} | "
                     f"{engines[lv] if engines else 'torch'} |")
+    n_real = len(real_training_frames(cfg))
+    real_note = (f" and {n_real} real KITTI frames without depth (RGB-only; normals of the synthetic "
+                 f"scenes dropped at random with p = {cfg.normal_dropout:g})") if n_real else ""
     text = "\n".join([
         "# sneroadseg demo report", "",
         f"RoadSeg+ (ResNet-18, {cfg.levels} levels, deep supervision) trained on {cfg.n_train} synthetic "
-        f"scenes and validated on {cfg.n_val} others, all rendered at {w} x {h} (seed {cfg.seed}).",
+        f"scenes{real_note} and validated on {cfg.n_val} other synthetic scenes, all at {w} x {h} "
+        f"(seed {cfg.seed}).",
         f"{result.epochs_run} epochs, SGD lr {cfg.lr} (x{cfg.lr_gamma} every {cfg.lr_step} epochs), batch "
         f"{cfg.batch_size}; best level-{min(3, cfg.levels)} validation MaxF at epoch {result.best_epoch}.", "",
         "Each level is the pruned network (the mean of its first L heads). MaxF and AP in %, pixels pooled "
@@ -387,6 +420,8 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     from ..model.checkpoint import model_from_checkpoint
 
     cfg = cfg or DemoConfig()
+    if cfg.trains_on_real():
+        cfg = cfg.for_real_frames()
     from .._checks import check_threads
 
     if cfg.num_threads != "auto" and check_threads(cfg.num_threads, "num_threads") > 0:
