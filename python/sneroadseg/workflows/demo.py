@@ -103,8 +103,8 @@ class DemoConfig:
                    real_expected_maxf=None)
 
     def for_real_frames(self) -> DemoConfig:
-        """This recipe with the real RGB-only frames in training: its epochs, normal dropout and
-        expected score (the rest unchanged)."""
+        """This recipe with the real RGB-only frames in training: their epochs, learning-rate step,
+        normal dropout and expected score (the rest unchanged)."""
         return replace(self, epochs=self.real_epochs, lr_step=self.real_lr_step,
                        normal_dropout=self.real_normal_dropout,
                        expected_maxf=self.real_expected_maxf)
@@ -172,7 +172,7 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
                        in_memory=True, num_threads=cfg.num_threads, progress=cfg.progress,
                        normal_method=cfg.normal_method, normal_radius=cfg.normal_radius,
                        time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True,
-                       rgb_data=str(kitti) if kitti is not None else None, rgb_frames=rgb_frames,
+                       rgb_data=str(kitti) if kitti is not None else None, rgb_frames=rgb_frames or None,
                        normal_dropout=cfg.normal_dropout, appearance=cfg.appearance,
                        missing_normals=cfg.missing_normals)
     return train(tcfg)
