@@ -7,6 +7,11 @@
 - ``"onnxruntime"``: the pruned network exported to ONNX (the exporter of
   :mod:`sneroadseg.model.export`) and run by ONNX Runtime's CPU provider with
   all graph optimisations, about half of PyTorch eager's time on the CPU;
+
+Both run the network's inference form (:class:`~sneroadseg.model.export.ProbabilityModel`):
+BatchNorm folded into the convolutions and the heads in the sub-pixel form of
+:mod:`sneroadseg.model.subpixel`, which gives the same probabilities (to
+float rounding) without upsampling 64-channel maps to the input size;
 - ``"auto"`` (the default): onnxruntime on the CPU when it is installed,
   torch otherwise (and always on CUDA).
 
@@ -51,8 +56,9 @@ if TYPE_CHECKING:
 from .roadseg import RoadSegPlus
 
 ENGINES = ("auto", "torch", "onnxruntime")
-#: Part of the cache key: bump when the exported graph changes for the same settings.
-CACHE_FORMAT = 1
+#: Part of the cache key: bump when the exported graph changes for the same settings
+#: (2: heads in sub-pixel form).
+CACHE_FORMAT = 2
 #: Largest max |onnxruntime - PyTorch| accepted when a cached model is written.
 PARITY_TOL = 1e-4
 
@@ -102,15 +108,21 @@ def resolve_engine(engine: str, device: str | torch.device = "cpu") -> str:
 
 
 class TorchRunner:
-    """``(rgb, normals) -> prob`` through PyTorch (channels_last on the CPU)."""
+    """``(rgb, normals) -> prob`` through PyTorch: the inference form, channels_last on the CPU.
+
+    ``model`` is not changed (the runner holds a folded copy); inputs are not
+    checked here (:class:`Predictor` checks them).
+    """
 
     engine = "torch"
 
     def __init__(self, model: RoadSegPlus, device: torch.device, channels_last: bool | None = None) -> None:
+        from .export import ProbabilityModel
+
         self.device = torch.device(device)
         self.channels_last = self.device.type == "cpu" if channels_last is None else bool(channels_last)
-        model = model.to(self.device).eval()
-        self.model = model.to(memory_format=torch.channels_last) if self.channels_last else model
+        net = ProbabilityModel(model).to(self.device)
+        self.model = net.to(memory_format=torch.channels_last) if self.channels_last else net
 
     @torch.no_grad()
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
@@ -118,7 +130,7 @@ class TorchRunner:
         if self.channels_last:
             rgb = rgb.contiguous(memory_format=torch.channels_last)
             normals = normals.contiguous(memory_format=torch.channels_last)
-        return self.model.predict(rgb, normals).float().cpu().contiguous()
+        return self.model(rgb, normals).float().cpu().contiguous()
 
 
 def ort_session(path: str | os.PathLike | bytes, num_threads: int | None = None, optimization: str = "all"):

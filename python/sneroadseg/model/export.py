@@ -23,6 +23,7 @@ from torch import nn
 
 from ..io import atomic_path
 from .roadseg import RoadSegPlus, check_input_shape, check_levels
+from .subpixel import subpixel_heads, subpixel_probability
 
 ONNX_OPSET = 17
 #: Largest max |reloaded TorchScript - PyTorch| the export accepts (BatchNorm folding changes the rounding).
@@ -34,10 +35,14 @@ class ProbabilityModel(nn.Module):
 
     With ``fold`` (the default) BatchNorm is folded into the convolutions
     (:mod:`sneroadseg.model.fuse`), which the exported TorchScript then runs
-    faster; the ONNX exporter would fold it anyway.
+    faster; the ONNX exporter would fold it anyway. With ``subpixel`` (the
+    default) the heads run in the sub-pixel form of
+    :mod:`sneroadseg.model.subpixel`: the same probabilities without
+    upsampling 64-channel maps to the full input size.
     """
 
-    def __init__(self, model: RoadSegPlus, levels: int | None = None, fold: bool = True) -> None:
+    def __init__(self, model: RoadSegPlus, levels: int | None = None, fold: bool = True,
+                 subpixel: bool = True) -> None:
         super().__init__()
         levels = model.levels if levels is None else check_levels(levels, model.levels)
         # Always a copy (prune also copies at full depth): exporting must not
@@ -45,10 +50,14 @@ class ProbabilityModel(nn.Module):
         net = model.prune(levels).eval()
         self.net = net.fold_batchnorm() if fold else net
         self.levels = levels
+        self.heads = subpixel_heads(list(net.heads)[:levels]) if subpixel else None
         self.eval()
 
     def forward(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
-        return self.net._probability(rgb, normals, self.levels)
+        if self.heads is None:
+            return self.net._probability(rgb, normals, self.levels)
+        top = self.net.decoder(self.net._encode(rgb, normals, self.levels), self.levels)
+        return subpixel_probability(self.heads, top)
 
 
 def _example_inputs(model: RoadSegPlus, size: tuple[int, int], seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -93,7 +102,7 @@ def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None 
                           "prob": {0: "batch", 1: "height", 2: "width"}})
     if not check:
         return None
-    return check_onnx(ProbabilityModel(model, levels, fold=False), os.fspath(path), rgb, normals)
+    return check_onnx(ProbabilityModel(model, levels, fold=False, subpixel=False), os.fspath(path), rgb, normals)
 
 
 def check_onnx(reference: nn.Module, path: str, rgb: torch.Tensor, normals: torch.Tensor,
@@ -147,7 +156,7 @@ def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int 
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         loaded = torch.jit.load(os.fspath(path))
-        reference = ProbabilityModel(model, levels, fold=False)
+        reference = ProbabilityModel(model, levels, fold=False, subpixel=False)
         err = float((loaded(rgb, normals) - reference(rgb, normals)).abs().max())
     if not err <= TORCHSCRIPT_TOL:  # NaN-safe
         raise RuntimeError(f"{path}: the reloaded TorchScript differs from PyTorch by {err:.3g} > {TORCHSCRIPT_TOL}")
