@@ -33,8 +33,9 @@ def test_logit_difference_equals_the_original_head_everywhere(shape) -> None:
     scale = float(want.abs().max())
     assert float((got - want).abs().max()) <= 1e-5 * scale
     # the border lines are where the phase form alone would be wrong: check them on their own
-    for line in (got[:, 0] - want[:, 0], got[:, -1] - want[:, -1], got[..., 0] - want[..., 0]):
-        assert float(line.abs().max()) <= 1e-5 * scale
+    for k in (0, 1, -2, -1):
+        for line in (got[:, k] - want[:, k], got[..., k] - want[..., k]):
+            assert float(line.abs().max()) <= 1e-5 * scale
 
 
 def test_sigmoid_of_the_difference_is_the_road_softmax() -> None:
@@ -74,9 +75,10 @@ def test_phase_kernels_reproduce_upsample_then_convolve_inside() -> None:
     w = torch.randn(3, 5, 3, 3, generator=g, dtype=torch.float64)
     x = torch.randn(1, 5, 6, 7, generator=g, dtype=torch.float64)
     want = F.conv2d(F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False), w, padding=1)
-    got = F.pixel_shuffle(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), phase_kernels(w)), 2)
-    assert torch.allclose(got[..., 1:-1, 1:-1], want[..., 1:-1, 1:-1], atol=1e-12)
-    assert not torch.allclose(got[..., 0, :], want[..., 0, :], atol=1e-6)  # hence the border strips
+    got = F.pixel_shuffle(F.conv2d(x, phase_kernels(w), padding=1), 2)
+    assert torch.allclose(got[..., 2:-2, 2:-2], want[..., 2:-2, 2:-2], atol=1e-12)
+    for k in (0, 1, -2, -1):  # hence the border strips
+        assert not torch.allclose(got[..., k, :], want[..., k, :], atol=1e-6)
 
 
 def test_bad_heads_and_kernels_are_refused() -> None:

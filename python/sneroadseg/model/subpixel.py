@@ -12,12 +12,14 @@ Both steps are linear, so for each of the four output phases ``(a, b)``
 bilinear x2 with half-pixel centres makes up-sampled row ``2i + a + t - 1``
 (tap ``t``) a fixed blend of rows ``i - 1, i, i + 1`` of ``F``, and composing
 those blends with the kernel gives the phase kernel
-``K_ab = A_a^T W A_b``. The four phase outputs, computed at low resolution
-(replicate-padded ``F``, which reproduces the upsampling's edge clamping) and
+``K_ab = A_a^T W A_b``. The four phase outputs, computed at low resolution and
 interleaved by a pixel shuffle, are the head's output everywhere except on
-the outermost output rows and columns, where the original convolution reads
-its zero padding instead of an upsampled row; those four lines are computed
-the original way from two-row (two-column) strips of ``F``. The result equals
+the two outermost output rows and columns on each side: there the original
+convolution reads its zero padding instead of an upsampled row, and the
+upsampling clamps at the edge where the phase convolution (which zero-pads
+``F``, so that no separate padding pass is needed) reads zeros. Those lines
+are computed the original way from two-row (two-column) strips of ``F``,
+which hold every up-sampled row they need. The result equals
 the original head to float rounding (about 1e-6 on the logits).
 
 Two more exact simplifications: ``softmax(y)[road] = sigmoid(y_road -
@@ -91,14 +93,17 @@ class SubpixelHead(nn.Module):
         return F.conv2d(up, self.weight, self.bias, padding=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), self.phase_weight, self.phase_bias)
-        y = F.pixel_shuffle(y, 2)  # B x 1 x 2H x 2W; right except on the outermost lines
+        y = F.pixel_shuffle(self._phases(x), 2)  # B x 1 x 2H x 2W; right except on two lines per side
         # Rows first, over the full width; then columns over the full height (corners from either agree).
-        y = torch.cat([self._direct(x[:, :, :2])[:, :, :1], y[:, :, 1:-1],
-                       self._direct(x[:, :, -2:])[:, :, -1:]], dim=2)
-        y = torch.cat([self._direct(x[:, :, :, :2])[:, :, :, :1], y[:, :, :, 1:-1],
-                       self._direct(x[:, :, :, -2:])[:, :, :, -1:]], dim=3)
+        y = torch.cat([self._direct(x[:, :, :2])[:, :, :2], y[:, :, 2:-2],
+                       self._direct(x[:, :, -2:])[:, :, -2:]], dim=2)
+        y = torch.cat([self._direct(x[:, :, :, :2])[:, :, :, :2], y[:, :, :, 2:-2],
+                       self._direct(x[:, :, :, -2:])[:, :, :, -2:]], dim=3)
         return y[:, 0]
+
+    def _phases(self, x: torch.Tensor) -> torch.Tensor:
+        """The four phase outputs (B x 4 x H x W) of the low-resolution convolution."""
+        return F.conv2d(x, self.phase_weight, self.phase_bias, padding=1)
 
 
 def subpixel_heads(heads: nn.ModuleList | list[Head]) -> nn.ModuleList:
