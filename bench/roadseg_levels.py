@@ -20,9 +20,12 @@ each engine's time relative to PyTorch eager and, given data, its validation
 MaxF:
 
     torch             PyTorch eager (the baseline)
-    torch-cl          PyTorch, channels_last memory format (predict's torch engine on the CPU)
+    torch-cl          predict's torch engine on the CPU: the inference form (BatchNorm folded, sub-pixel
+                      heads) in the channels_last memory format
     torch-compile     torch.compile (inductor); compiling takes minutes, so not in the default list
-    ort               onnxruntime, all graph optimisations (predict's default CPU engine)
+    winograd          PyTorch with the 3 x 3 convolutions by NNPACK's Winograd kernels (predict's engine
+                      for one thread)
+    ort               onnxruntime, all graph optimisations (predict's engine for two or more threads)
     ort-extended, ort-basic, ort-none     lower onnxruntime graph optimisation levels
     ort-nospin        ort without spin-waiting worker threads
     ort-int8          onnxruntime static int8 (QDQ, per-channel weights, MinMax calibration
@@ -57,9 +60,9 @@ REPO = Path(__file__).resolve().parents[1]
 from sneroadseg.model import RoadSegPlus, count_macs, count_parameters  # noqa: E402
 
 SIZES = ((1248, 384), (624, 192))  # W x H
-ENGINES = ("torch", "torch-cl", "torch-compile", "ort", "ort-extended", "ort-basic", "ort-none", "ort-nospin",
+ENGINES = ("torch", "torch-cl", "torch-compile", "winograd", "ort", "ort-extended", "ort-basic", "ort-none", "ort-nospin",
            "ort-int8", "ort-int8-dynamic")
-DEFAULT_ENGINES = "torch,torch-cl,ort,ort-int8"
+DEFAULT_ENGINES = "torch,torch-cl,winograd,ort,ort-int8"
 
 
 # --------------------------------------------------------------------------- engines
@@ -116,7 +119,7 @@ def quantize(fp32: bytes, kind: str, calib: list[dict]) -> bytes:
 def build_engines(model: RoadSegPlus, names: list[str], levels: list[int], threads: int,
                   export_size: tuple[int, int], calib: list[dict]) -> dict[str, list]:
     """{engine: [callable (rgb, normals) -> B x H x W probability tensor, per level]}."""
-    from sneroadseg.model.engine import OnnxRuntimeRunner, TorchRunner, onnx_bytes, ort_session
+    from sneroadseg.model.engine import OnnxRuntimeRunner, TorchRunner, WinogradRunner, onnx_bytes, ort_session
 
     out: dict[str, list] = {n: [] for n in names}
     for L in levels:
@@ -127,6 +130,8 @@ def build_engines(model: RoadSegPlus, names: list[str], levels: list[int], threa
                 out[name].append(lambda r, n, net=net: net.predict(r, n))
             elif name == "torch-cl":
                 out[name].append(TorchRunner(model.prune(L), torch.device("cpu"), channels_last=True))
+            elif name == "winograd":
+                out[name].append(WinogradRunner(model.prune(L)))
             elif name == "torch-compile":
                 fn = torch.compile(lambda r, n, net=net, L=L: net._probability(r, n, L))
                 out[name].append(torch.no_grad()(fn))

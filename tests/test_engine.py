@@ -13,6 +13,7 @@ from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
 from sneroadseg.model.engine import load_predictor, resolve_engine
+from sneroadseg.model.winograd import winograd_available
 
 torch.set_num_threads(1)  # spin-waiting threads cost more than they save on a shared machine
 
@@ -119,15 +120,25 @@ def test_unwritable_checkpoint_folder_exports_for_the_run(tmp_path: Path, monkey
 
 def test_engine_choice(monkeypatch) -> None:
     pytest.importorskip("onnxruntime")
-    assert resolve_engine("auto", "cpu") == "onnxruntime"
+    from sneroadseg.model import winograd
+
+    assert resolve_engine("auto", "cpu", num_threads=2) == "onnxruntime"
+    one = "winograd" if winograd.winograd_available() else "onnxruntime"
+    assert resolve_engine("auto", "cpu", num_threads=1) == one
+    monkeypatch.setattr(winograd, "winograd_available", lambda: False)  # no NNPACK (no AVX2)
+    assert resolve_engine("auto", "cpu", num_threads=1) == "onnxruntime"
+    with pytest.raises(ValueError, match="needs PyTorch's NNPACK"):
+        resolve_engine("winograd", "cpu")
     assert resolve_engine("auto", "cuda") == "torch"
     assert resolve_engine("torch", "cpu") == "torch"
     with pytest.raises(ValueError, match="runs on the CPU"):
         resolve_engine("onnxruntime", "cuda")
-    with pytest.raises(ValueError, match="engine must be one of auto, torch, onnxruntime"):
+    with pytest.raises(ValueError, match="runs on the CPU"):
+        resolve_engine("winograd", "cuda")
+    with pytest.raises(ValueError, match="engine must be one of auto, torch, onnxruntime, winograd"):
         resolve_engine("tensorrt", "cpu")
     monkeypatch.setitem(sys.modules, "onnxruntime", None)   # import onnxruntime now fails
-    assert resolve_engine("auto", "cpu") == "torch"
+    assert resolve_engine("auto", "cpu", num_threads=2) == "torch"
     with pytest.raises(ValueError, match="needs the onnxruntime package"):
         resolve_engine("onnxruntime", "cpu")
 
@@ -146,7 +157,7 @@ def test_predict_cli_reports_the_engine_and_caches(scenes, tmp_path: Path, capsy
     ck = tmp_path / "model" / "best.pt"
     save_checkpoint(ck, _model(seed=6, levels=3), extra={"input_size": list(SIZE)})
     base = ["predict", "--checkpoint", str(ck), "--data", str(scenes), "--levels", "2", "--quiet", "--no-overlays"]
-    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    assert main(base + ["--out", str(tmp_path / "a"), "--engine", "onnxruntime"]) == 0
     out = capsys.readouterr().out
     assert "engine: onnxruntime (ONNX model exported to" in out
     (cached,) = ck.parent.glob("*.onnx")                    # beside the checkpoint, named in the output
@@ -155,10 +166,15 @@ def test_predict_cli_reports_the_engine_and_caches(scenes, tmp_path: Path, capsy
     assert "engine: onnxruntime (ONNX model cached in" in capsys.readouterr().out
     assert main(base + ["--out", str(tmp_path / "c"), "--engine", "torch"]) == 0
     assert "engine: torch" in capsys.readouterr().out
+    assert main(base + ["--out", str(tmp_path / "d")]) == 0  # auto, on this module's one thread
+    auto = "winograd" if winograd_available() else "onnxruntime"
+    assert f"engine: {auto}" in capsys.readouterr().out
     # the same maps up to one 8-bit step (probabilities agree to 1e-4)
     for a in sorted((tmp_path / "a").glob("*.png")):
-        ma, mc = read_confidence(a), read_confidence(tmp_path / "c" / a.name)
-        assert np.abs(ma.astype(int) - mc.astype(int)).max() <= 1
+        ma = read_confidence(a)
+        for other in "cd":
+            mo = read_confidence(tmp_path / other / a.name)
+            assert np.abs(ma.astype(int) - mo.astype(int)).max() <= 1
     assert len(list((tmp_path / "a").glob("*.png"))) == 2
 
 
@@ -171,6 +187,6 @@ def test_predict_cli_without_onnxruntime(scenes, tmp_path: Path, capsys, monkeyp
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "needs the onnxruntime package" in err and "Traceback" not in err
     assert not (tmp_path / "x").exists() or not list((tmp_path / "x").glob("*.png"))
-    assert main(base + ["--out", str(tmp_path / "y")]) == 0        # auto falls back to torch
-    assert "engine: torch" in capsys.readouterr().out
+    assert main(base + ["--out", str(tmp_path / "y")]) == 0        # auto: winograd on one thread, else torch
+    assert f"engine: {'winograd' if winograd_available() else 'torch'}" in capsys.readouterr().out
     assert not list(tmp_path.glob("*.onnx"))

@@ -12,11 +12,14 @@ drawn at the threshold that gives MaxF on the predicted frames (the KITTI
 benchmark's operating point), or at --overlay-threshold 0.5 or any other
 value; without ground truth the threshold is 0.5. The command prints which.
 
-On the CPU the network runs through onnxruntime when it is installed (about
-half of PyTorch's time, same probabilities to 1e-4): the ONNX model is
-exported on the first run and cached beside the checkpoint
-(best.pt.L3-1248x384-<key>.onnx, keyed by the checkpoint's content, so a
-retrained checkpoint is exported again). --engine torch runs PyTorch instead.
+On the CPU the network runs through the fastest engine measured for the
+thread count (same probabilities to 1e-4): on one thread "winograd" (PyTorch
+with NNPACK's Winograd 3 x 3 convolutions, about 0.4x PyTorch's time), on
+more threads onnxruntime when it is installed (about half of PyTorch's
+time). onnxruntime's ONNX model is exported on the first run and cached
+beside the checkpoint (best.pt.L3-1248x384-<key>.onnx, keyed by the
+checkpoint's content, so a retrained checkpoint is exported again).
+--engine torch runs PyTorch instead.
 
 The normal input is made with the estimator the checkpoint was trained on
 (recorded in it; SNE+ for older checkpoints). --normals / --normal-radius
@@ -54,9 +57,10 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                         "operating point on these frames) or a number in [0, 1] such as 0.5")
     add_size_option(p, "network input WxH (default: the checkpoint's)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
-    p.add_argument("--engine", default="auto", choices=("auto", "torch", "onnxruntime"),
-                   help="auto (default: onnxruntime on the CPU when installed, else torch), torch, or "
-                        "onnxruntime (the ONNX model is exported once and cached beside the checkpoint)")
+    p.add_argument("--engine", default="auto", choices=("auto", "torch", "onnxruntime", "winograd"),
+                   help="auto (default: on the CPU winograd for one thread, else onnxruntime when installed, "
+                        "else torch), torch, onnxruntime (the ONNX model is exported once and cached beside "
+                        "the checkpoint) or winograd (NNPACK's Winograd convolutions, CPU)")
     p.add_argument("--cache-dir", help="normals cache folder")
     add_normal_options(p, from_checkpoint=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -1,4 +1,4 @@
-"""Inference engines for a trained RoadSeg+: PyTorch, or ONNX Runtime on the CPU.
+"""Inference engines for a trained RoadSeg+: PyTorch, ONNX Runtime or NNPACK's Winograd kernels on the CPU.
 
 ``predict`` runs the pruned network through one of
 
@@ -7,13 +7,16 @@
 - ``"onnxruntime"``: the pruned network exported to ONNX (the exporter of
   :mod:`sneroadseg.model.export`) and run by ONNX Runtime's CPU provider with
   all graph optimisations, about half of PyTorch eager's time on the CPU;
+- ``"winograd"``: PyTorch with the 3 x 3 convolutions through NNPACK's
+  Winograd kernels (:mod:`sneroadseg.model.winograd`), CPU only: the fastest
+  on one thread, slower than onnxruntime on two;
 
-Both run the network's inference form (:class:`~sneroadseg.model.export.ProbabilityModel`):
+All three run the network's inference form (:class:`~sneroadseg.model.export.ProbabilityModel`):
 BatchNorm folded into the convolutions and the heads in the sub-pixel form of
 :mod:`sneroadseg.model.subpixel`, which gives the same probabilities (to
 float rounding) without upsampling 64-channel maps to the input size;
-- ``"auto"`` (the default): onnxruntime on the CPU when it is installed,
-  torch otherwise (and always on CUDA).
+- ``"auto"`` (the default): on the CPU, winograd for one thread (where NNPACK
+  runs), else onnxruntime when it is installed, else torch; torch on CUDA.
 
 The ONNX model is cached beside the checkpoint, in
 ``<checkpoint>.L<levels>-<W>x<H>-<key>.onnx``, where ``key`` is a SHA-256 of
@@ -55,7 +58,7 @@ if TYPE_CHECKING:
 
 from .roadseg import RoadSegPlus
 
-ENGINES = ("auto", "torch", "onnxruntime")
+ENGINES = ("auto", "torch", "onnxruntime", "winograd")
 #: Part of the cache key: bump when the exported graph changes for the same settings
 #: (2: heads in sub-pixel form).
 CACHE_FORMAT = 2
@@ -82,25 +85,37 @@ def import_onnxruntime():
     return ort
 
 
-def resolve_engine(engine: str, device: str | torch.device = "cpu") -> str:
-    """``"torch"`` or ``"onnxruntime"``: what ``engine`` means on ``device``.
+def resolve_engine(engine: str, device: str | torch.device = "cpu", num_threads: int | None = None) -> str:
+    """``"torch"``, ``"onnxruntime"`` or ``"winograd"``: what ``engine`` means on ``device``.
 
-    ``auto`` is onnxruntime on the CPU when it is installed, else torch.
-    ``onnxruntime`` without the package, or on a non-CPU device, is a
-    ValueError.
+    ``auto`` on the CPU is winograd when the engine runs on one thread
+    (``num_threads``, default ``torch.get_num_threads()``) and NNPACK runs
+    here, else onnxruntime when it is installed, else torch: the fastest
+    measured on this project's 2-core CPU (``bench/RESULTS.md``). An engine
+    that cannot run (onnxruntime not installed, either of them off the CPU,
+    NNPACK not running here) is a ValueError saying what to use instead.
 
     >>> resolve_engine("torch", "cpu")
     'torch'
     """
+    from .winograd import winograd_available
+
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     dev = torch.device(device)
     if engine == "auto":
-        return "onnxruntime" if dev.type == "cpu" and onnxruntime_available() else "torch"
+        if dev.type != "cpu":
+            return "torch"
+        if int(num_threads or torch.get_num_threads()) == 1 and winograd_available():
+            return "winograd"
+        return "onnxruntime" if onnxruntime_available() else "torch"
+    if engine in ("onnxruntime", "winograd") and dev.type != "cpu":
+        raise ValueError(f"engine {engine!r} runs on the CPU; use --device cpu, or --engine torch on {dev}")
     if engine == "onnxruntime":
         import_onnxruntime()
-        if dev.type != "cpu":
-            raise ValueError(f"engine 'onnxruntime' runs on the CPU; use --device cpu, or --engine torch on {dev}")
+    if engine == "winograd" and not winograd_available():
+        raise ValueError("engine 'winograd' needs PyTorch's NNPACK, which does not run on this machine "
+                         "(it needs AVX2 or NEON); use --engine onnxruntime or torch")
     return engine
 
 
@@ -131,6 +146,22 @@ class TorchRunner:
             rgb = rgb.contiguous(memory_format=torch.channels_last)
             normals = normals.contiguous(memory_format=torch.channels_last)
         return self.model(rgb, normals).float().cpu().contiguous()
+
+
+class WinogradRunner:
+    """``(rgb, normals) -> prob`` through the inference form with NNPACK's Winograd convolutions (CPU)."""
+
+    engine = "winograd"
+
+    def __init__(self, model: RoadSegPlus) -> None:
+        from .export import ProbabilityModel
+        from .winograd import to_winograd
+
+        self.model = to_winograd(ProbabilityModel(model.cpu()))
+
+    @torch.no_grad()
+    def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        return self.model(rgb.cpu().contiguous(), normals.cpu().contiguous()).float().contiguous()
 
 
 def ort_session(path: str | os.PathLike | bytes, num_threads: int | None = None, optimization: str = "all"):
@@ -245,7 +276,7 @@ def write_cached_onnx(checkpoint: str | os.PathLike, key: str, model: RoadSegPlu
 class Predictor:
     """A checkpoint's pruned network behind one engine: ``predictor(rgb, normals) -> prob`` (B x H x W).
 
-    Attributes: ``engine`` ("torch" or "onnxruntime"), ``levels``, ``size``
+    Attributes: ``engine`` ("torch", "onnxruntime" or "winograd"), ``levels``, ``size``
     ((W, H) the engine is prepared for, or None), ``model`` (the pruned
     PyTorch model, also used to check inputs), ``onnx_path`` (onnxruntime:
     the cache file, None when it could not be written), ``exported`` (True
@@ -262,7 +293,11 @@ class Predictor:
         self.onnx_path: Path | None = None
         self.exported = False
         self._source = (checkpoint, checkpoint_bytes, num_threads) if engine == "onnxruntime" else None
-        self.runner = TorchRunner(model, device) if engine == "torch" else None
+        self.runner: TorchRunner | WinogradRunner | OnnxRuntimeRunner | None = None
+        if engine == "torch":
+            self.runner = TorchRunner(model, device)
+        elif engine == "winograd":
+            self.runner = WinogradRunner(model)
 
     def prepare(self) -> Predictor:
         """Find or export the ONNX model and open its session (onnxruntime; nothing for torch)."""
@@ -291,6 +326,8 @@ class Predictor:
 
     def describe(self) -> str:
         """One line: the engine, and for onnxruntime the cached model."""
+        if self.engine == "winograd":
+            return "engine: winograd (PyTorch, 3 x 3 convolutions by NNPACK's Winograd kernels)"
         if self.engine == "torch":
             return "engine: torch" + (" (channels_last)" if self.runner.channels_last else "")
         self.prepare()
@@ -332,7 +369,7 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
     from .roadseg import check_size
 
     device = torch.device(device)
-    engine = resolve_engine(engine, device)
+    engine = resolve_engine(engine, device, num_threads)
     data, ckpt = _load_checkpoint_bytes(checkpoint)
     full = int(ckpt["config"]["levels"])
     if levels is not None and (isinstance(levels, bool) or not isinstance(levels, int) or not 1 <= levels <= full):
@@ -353,19 +390,23 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
 
 def time_levels_fastest(model: RoadSegPlus, size: tuple[int, int], runs: int,
                         levels: list[int] | None = None) -> list[tuple[float, str]]:
-    """Per level: (median seconds of a batch-1 forward, engine) of the faster of predict's CPU engines.
+    """Per level: (median seconds of a batch-1 forward, engine) of the fastest of predict's CPU engines.
 
-    Times the torch engine (channels_last) and, when installed, onnxruntime
-    (the pruned network exported at ``size = (W, H)``), alternating them
-    ``runs`` times after a warm-up each.
+    Times the torch engine (channels_last), winograd where NNPACK runs and,
+    when installed, onnxruntime (the pruned network exported at
+    ``size = (W, H)``), alternating them ``runs`` times after a warm-up each.
     """
+    from .winograd import winograd_available
+
     w, h = size
     g = torch.Generator().manual_seed(0)
     rgb = torch.rand(1, 3, h, w, generator=g)
     nrm = torch.rand(1, model.normal_channels, h, w, generator=g) * 2 - 1
     out = []
     for lv in levels or range(1, model.levels + 1):
-        runners = {"torch": TorchRunner(model.prune(lv), torch.device("cpu"))}
+        runners: dict = {"torch": TorchRunner(model.prune(lv), torch.device("cpu"))}
+        if winograd_available():
+            runners["winograd"] = WinogradRunner(model.prune(lv))
         if onnxruntime_available():
             runners["onnxruntime"] = OnnxRuntimeRunner(onnx_bytes(model, lv, size))
         times: dict[str, list[float]] = {k: [] for k in runners}

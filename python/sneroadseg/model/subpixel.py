@@ -76,16 +76,17 @@ class SubpixelHead(nn.Module):
 
     def __init__(self, head: Head) -> None:
         super().__init__()
-        conv = head.conv
-        w, b = conv.weight.detach(), conv.bias.detach()
+        w, b = head.conv.weight.detach(), head.conv.bias.detach()
         if w.shape[0] != 2:
             raise ValueError(f"SubpixelHead needs a two-class head, got {w.shape[0]} output channels")
         diff_w = (w[1] - w[0]).unsqueeze(0)  # 1 x C x 3 x 3
         diff_b = (b[1] - b[0]).reshape(1)
         self.register_buffer("weight", diff_w.clone())
         self.register_buffer("bias", diff_b.clone())
-        self.register_buffer("phase_weight", phase_kernels(diff_w))
-        self.register_buffer("phase_bias", diff_b.repeat(4))
+        # A module (not a functional call), so that engines can swap its implementation.
+        self.phase_conv = nn.Conv2d(w.shape[1], 4, 3, padding=1).requires_grad_(False)
+        self.phase_conv.weight.copy_(phase_kernels(diff_w))
+        self.phase_conv.bias.copy_(diff_b.repeat(4))
 
     def _direct(self, strip: torch.Tensor) -> torch.Tensor:
         """The original head (upsample, then convolve with zero padding) on a strip of F."""
@@ -103,7 +104,7 @@ class SubpixelHead(nn.Module):
 
     def _phases(self, x: torch.Tensor) -> torch.Tensor:
         """The four phase outputs (B x 4 x H x W) of the low-resolution convolution."""
-        return F.conv2d(x, self.phase_weight, self.phase_bias, padding=1)
+        return self.phase_conv(x)
 
 
 def subpixel_heads(heads: nn.ModuleList | list[Head]) -> nn.ModuleList:

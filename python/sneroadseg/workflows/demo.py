@@ -179,8 +179,8 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
 
 
 def time_levels(model, size: tuple[int, int], runs: int, engines: list | None = None) -> list[float]:
-    """Median seconds of one batch-1 forward per pruned level, at ``size`` (W, H), through the faster
-    of predict's CPU engines (torch or onnxruntime); ``engines``, a list, receives which per level."""
+    """Median seconds of one batch-1 forward per pruned level, at ``size`` (W, H), through the fastest
+    of predict's CPU engines (torch, winograd, onnxruntime); ``engines``, a list, receives which per level."""
     from ..model.engine import time_levels_fastest
 
     timed = time_levels_fastest(model, size, runs)
@@ -321,8 +321,8 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         f"{cfg.batch_size}; best level-{min(3, cfg.levels)} validation MaxF at epoch {result.best_epoch}.", "",
         "Each level is the pruned network (the mean of its first L heads). MaxF and AP in %, pixels pooled "
         "over the validation scenes; BEV is the KITTI bird's-eye view (0.05 m cells). Time: median CPU "
-        f"forward pass, batch 1, {w} x {h}, {torch.get_num_threads()} threads, through the faster of "
-        "`predict`'s engines (PyTorch or onnxruntime), named per level.", "",
+        f"forward pass, batch 1, {w} x {h}, {torch.get_num_threads()} threads, through the fastest of "
+        "`predict`'s engines (PyTorch, winograd or onnxruntime), named per level.", "",
         "| level | params (M) | MACs (G) | MaxF persp. | AP persp. | MaxF BEV | AP BEV | time (ms) | engine |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |", *rows, "",
         "Wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",

@@ -160,9 +160,10 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 normals: NormalChoice | None = None) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
-    ``engine``: ``"auto"`` (onnxruntime on the CPU when installed, else
-    torch), ``"torch"`` or ``"onnxruntime"``; see :mod:`sneroadseg.model.engine`
-    (the ONNX model is cached beside the checkpoint).
+    ``engine``: ``"auto"`` (on the CPU winograd for one thread, else
+    onnxruntime when installed, else torch), ``"torch"``, ``"onnxruntime"`` or
+    ``"winograd"``; see :mod:`sneroadseg.model.engine` (the ONNX model is
+    cached beside the checkpoint).
     ``overlay_threshold``: ``"maxf"`` (default) or a probability, see the
     module docstring. When ``info`` is a list, a line naming the engine and
     one describing the overlay threshold are appended to it.
@@ -182,7 +183,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     dev = resolve_device(device)
     from ..model.engine import load_predictor, resolve_engine
 
-    resolve_engine(engine, dev)  # a missing onnxruntime fails before the checkpoint is read
+    resolve_engine(engine, dev)  # a missing onnxruntime (or NNPACK) fails before the checkpoint is read
     model = load_predictor(checkpoint, levels, dev, engine=engine, size=size, prepare=False)
     trained = model.normals or NormalChoice()
     if normals is not None and normals != trained:
