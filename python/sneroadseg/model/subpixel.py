@@ -40,11 +40,11 @@ Example:
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import torch
 import torch.nn.functional as F
 from torch import nn
-
-from .decoder import Head
 
 #: ``BLEND[a, t, r]``: weight of low-resolution row ``i - 1 + r`` in the up-sampled row that tap ``t``
 #: of a 3 x 3 kernel reads for output row ``2i + a`` (bilinear x2, half-pixel centres, interior rows).
@@ -74,9 +74,15 @@ class SubpixelHead(nn.Module):
     head's road softmax.
     """
 
-    def __init__(self, head: Head) -> None:
+    weight: torch.Tensor
+    bias: torch.Tensor
+
+    def __init__(self, head: nn.Module) -> None:
         super().__init__()
-        w, b = head.conv.weight.detach(), head.conv.bias.detach()
+        conv = getattr(head, "conv", None)
+        if not isinstance(conv, nn.Conv2d) or conv.bias is None:
+            raise ValueError(f"SubpixelHead needs a Head (a biased 3 x 3 convolution after bilinear x2), got {head}")
+        w, b = conv.weight.detach(), conv.bias.detach()
         if w.shape[0] != 2:
             raise ValueError(f"SubpixelHead needs a two-class head, got {w.shape[0]} output channels")
         diff_w = (w[1] - w[0]).unsqueeze(0)  # 1 x C x 3 x 3
@@ -85,8 +91,9 @@ class SubpixelHead(nn.Module):
         self.register_buffer("bias", diff_b.clone())
         # A module (not a functional call), so that engines can swap its implementation.
         self.phase_conv = nn.Conv2d(w.shape[1], 4, 3, padding=1).requires_grad_(False)
-        self.phase_conv.weight.copy_(phase_kernels(diff_w))
-        self.phase_conv.bias.copy_(diff_b.repeat(4))
+        with torch.no_grad():
+            self.phase_conv.weight.copy_(phase_kernels(diff_w))
+            self.phase_conv.bias.copy_(diff_b.repeat(4))  # type: ignore[union-attr]  # Conv2d(bias=True)
 
     def _direct(self, strip: torch.Tensor) -> torch.Tensor:
         """The original head (upsample, then convolve with zero padding) on a strip of F."""
@@ -107,7 +114,7 @@ class SubpixelHead(nn.Module):
         return self.phase_conv(x)
 
 
-def subpixel_heads(heads: nn.ModuleList | list[Head]) -> nn.ModuleList:
+def subpixel_heads(heads: Iterable[nn.Module]) -> nn.ModuleList:
     """:class:`SubpixelHead` copies of ``heads`` (the originals are not changed)."""
     return nn.ModuleList(SubpixelHead(h) for h in heads)
 

@@ -64,7 +64,7 @@ def winograd_available() -> bool:
     return bool((got - want).abs().max() <= 1e-5 * want.abs().max())  # Winograd rounds differently
 
 
-def _winograd_able(conv: nn.Module) -> bool:
+def _winograd_able(conv: nn.Module | None) -> bool:
     return (isinstance(conv, nn.Conv2d) and conv.kernel_size == (3, 3) and conv.stride == (1, 1)
             and conv.dilation == (1, 1) and conv.groups == 1 and conv.padding_mode == "zeros"
             and isinstance(conv.padding, tuple) and conv.padding[0] == conv.padding[1] <= 2)
@@ -73,9 +73,12 @@ def _winograd_able(conv: nn.Module) -> bool:
 class WinogradConv2d(nn.Module):
     """A 3 x 3 stride-1 :class:`torch.nn.Conv2d` (inference only) computed by NNPACK."""
 
-    def __init__(self, conv: nn.Conv2d) -> None:
+    weight: torch.Tensor
+    bias: torch.Tensor
+
+    def __init__(self, conv: nn.Module | None) -> None:
         super().__init__()
-        if not _winograd_able(conv):
+        if not (isinstance(conv, nn.Conv2d) and _winograd_able(conv)):
             raise ValueError(f"WinogradConv2d takes a 3 x 3, stride-1, ungrouped convolution, got {conv}")
         self.register_buffer("weight", conv.weight.detach().contiguous().clone())
         bias = conv.bias.detach() if conv.bias is not None else torch.zeros(conv.out_channels)
@@ -96,7 +99,7 @@ class SliceMaxPool2d(nn.Module):
         return torch.maximum(torch.maximum(rows[..., 0:w:2], rows[..., 1:w + 1:2]), rows[..., 2:w + 2:2])
 
 
-def _slice_poolable(pool: nn.Module) -> bool:
+def _slice_poolable(pool: nn.Module | None) -> bool:
     return (isinstance(pool, nn.MaxPool2d) and pool.kernel_size in (3, (3, 3)) and pool.stride in (2, (2, 2))
             and pool.padding in (1, (1, 1)) and pool.dilation in (1, (1, 1)) and not pool.ceil_mode
             and not pool.return_indices)
