@@ -150,7 +150,16 @@ def scenes(tmp_path_factory) -> Path:
     return root
 
 
-def test_predict_cli_reports_the_engine_and_caches(scenes, tmp_path: Path, capsys) -> None:
+@pytest.fixture
+def one_thread():
+    """torch on one thread for the test (other modules may have changed it), restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_predict_cli_reports_the_engine_and_caches(scenes, tmp_path: Path, capsys, one_thread) -> None:
     pytest.importorskip("onnxruntime")
     from sneroadseg.kitti import read_confidence
 
@@ -178,7 +187,7 @@ def test_predict_cli_reports_the_engine_and_caches(scenes, tmp_path: Path, capsy
     assert len(list((tmp_path / "a").glob("*.png"))) == 2
 
 
-def test_predict_cli_without_onnxruntime(scenes, tmp_path: Path, capsys, monkeypatch) -> None:
+def test_predict_cli_without_onnxruntime(scenes, tmp_path: Path, capsys, monkeypatch, one_thread) -> None:
     ck = tmp_path / "ck.pt"
     save_checkpoint(ck, _model(seed=7, levels=1), extra={"input_size": list(SIZE)})
     monkeypatch.setitem(sys.modules, "onnxruntime", None)
