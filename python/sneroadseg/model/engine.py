@@ -10,13 +10,13 @@
 - ``"winograd"``: PyTorch with the 3 x 3 convolutions through NNPACK's
   Winograd kernels (:mod:`sneroadseg.model.winograd`), CPU only: the fastest
   on one thread, slower than onnxruntime on two;
+- ``"auto"`` (the default): on the CPU, winograd for one thread (where NNPACK
+  runs), else onnxruntime when it is installed, else torch; torch on CUDA.
 
 All three run the network's inference form (:class:`~sneroadseg.model.export.ProbabilityModel`):
 BatchNorm folded into the convolutions and the heads in the sub-pixel form of
 :mod:`sneroadseg.model.subpixel`, which gives the same probabilities (to
-float rounding) without upsampling 64-channel maps to the input size;
-- ``"auto"`` (the default): on the CPU, winograd for one thread (where NNPACK
-  runs), else onnxruntime when it is installed, else torch; torch on CUDA.
+float rounding) without upsampling 64-channel maps to the input size.
 
 The ONNX model is cached beside the checkpoint, in
 ``<checkpoint>.L<levels>-<W>x<H>-<key>.onnx``, where ``key`` is a SHA-256 of
@@ -157,7 +157,7 @@ class WinogradRunner:
         from .export import ProbabilityModel
         from .winograd import to_winograd
 
-        self.model = to_winograd(ProbabilityModel(model.cpu()))
+        self.model = to_winograd(ProbabilityModel(model).cpu())  # a copy: ``model`` stays where it is
 
     @torch.no_grad()
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
