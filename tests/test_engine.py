@@ -60,6 +60,21 @@ def test_onnxruntime_equals_pytorch_at_every_level(ckpt, size) -> None:
         assert ort.onnx_path is not None and ort.onnx_path.name.startswith(f"ck.pt.L{levels}-{size[0]}x{size[1]}-")
 
 
+@pytest.mark.parametrize("size", [(1248, 384), (640, 192)], ids=lambda s: f"{s[0]}x{s[1]}")
+def test_every_engine_equals_pytorch_at_the_benchmark_sizes(ckpt, size) -> None:
+    # the sizes bench/roadseg_levels.py times (624 x 192 runs padded to 640 x 192)
+    pytest.importorskip("onnxruntime")
+    engines = ["onnxruntime", "torch"] + (["winograd"] if winograd_available() else [])
+    rgb, nrm = _inputs(size, seed=9)
+    for levels in range(1, 6):
+        want = ckpt["model"].predict(rgb, nrm, levels=levels)
+        for engine in engines:
+            p = load_predictor(ckpt["path"], levels=levels, engine=engine, size=size)
+            got = p(rgb, nrm)
+            assert got.shape == want.shape == (1, size[1], size[0])
+            assert float((got - want).abs().max()) <= 1e-4, (engine, levels)
+
+
 def test_cache_is_reused_and_invalidated_by_a_changed_checkpoint(tmp_path: Path) -> None:
     pytest.importorskip("onnxruntime")
     ck = tmp_path / "best.pt"
