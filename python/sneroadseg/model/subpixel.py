@@ -101,17 +101,13 @@ class SubpixelHead(nn.Module):
         return F.conv2d(up, self.weight, self.bias, padding=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.pixel_shuffle(self._phases(x), 2)  # B x 1 x 2H x 2W; right except on two lines per side
+        y = F.pixel_shuffle(self.phase_conv(x), 2)  # B x 1 x 2H x 2W; right except on two lines per side
         # Rows first, over the full width; then columns over the full height (corners from either agree).
         y = torch.cat([self._direct(x[:, :, :2])[:, :, :2], y[:, :, 2:-2],
                        self._direct(x[:, :, -2:])[:, :, -2:]], dim=2)
         y = torch.cat([self._direct(x[:, :, :, :2])[:, :, :, :2], y[:, :, :, 2:-2],
                        self._direct(x[:, :, :, -2:])[:, :, :, -2:]], dim=3)
         return y[:, 0]
-
-    def _phases(self, x: torch.Tensor) -> torch.Tensor:
-        """The four phase outputs (B x 4 x H x W) of the low-resolution convolution."""
-        return self.phase_conv(x)
 
 
 def subpixel_heads(heads: Iterable[nn.Module]) -> nn.ModuleList:
