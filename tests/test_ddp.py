@@ -36,6 +36,9 @@ def _worker(rank: int, world: int, port: int, data: str, out: str, hashes: str) 
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())
     Path(hashes, f"rank{rank}.txt").write_text(h.hexdigest())
+    # Both ranks tear gloo down together: a rank whose peer had already closed its
+    # connections aborted once at exit ("terminate called without an active exception").
+    dist.barrier()
     dist.destroy_process_group()
 
 
