@@ -75,6 +75,17 @@ def test_every_engine_equals_pytorch_at_the_benchmark_sizes(ckpt, size) -> None:
             assert float((got - want).abs().max()) <= 1e-4, (engine, levels)
 
 
+def test_every_engine_takes_float64_and_channels_last_inputs(ckpt) -> None:
+    pytest.importorskip("onnxruntime")
+    rgb, nrm = _inputs(SIZE, seed=11)
+    want = ckpt["model"].predict(rgb, nrm, levels=2)
+    for engine in ["onnxruntime", "torch"] + (["winograd"] if winograd_available() else []):
+        p = load_predictor(ckpt["path"], levels=2, engine=engine)
+        for r, n in ((rgb.double(), nrm.double()), (rgb.contiguous(memory_format=torch.channels_last), nrm)):
+            got = p(r, n)
+            assert got.dtype == torch.float32 and float((got - want).abs().max()) <= 1e-4, engine
+
+
 def test_cache_is_reused_and_invalidated_by_a_changed_checkpoint(tmp_path: Path) -> None:
     pytest.importorskip("onnxruntime")
     ck = tmp_path / "best.pt"

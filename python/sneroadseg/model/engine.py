@@ -141,7 +141,7 @@ class TorchRunner:
 
     @torch.no_grad()
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
-        rgb, normals = rgb.to(self.device), normals.to(self.device)
+        rgb, normals = rgb.to(self.device, torch.float32), normals.to(self.device, torch.float32)
         if self.channels_last:
             rgb = rgb.contiguous(memory_format=torch.channels_last)
             normals = normals.contiguous(memory_format=torch.channels_last)
@@ -161,7 +161,8 @@ class WinogradRunner:
 
     @torch.no_grad()
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
-        return self.model(rgb.cpu().contiguous(), normals.cpu().contiguous()).float().contiguous()
+        rgb, normals = (t.to("cpu", torch.float32).contiguous() for t in (rgb, normals))  # NNPACK: float32 NCHW
+        return self.model(rgb, normals).contiguous()
 
 
 def ort_session(path: str | os.PathLike | bytes, num_threads: int | None = None, optimization: str = "all"):
