@@ -98,7 +98,7 @@ def resolve_engine(engine: str, device: str | torch.device = "cpu", num_threads:
     >>> resolve_engine("torch", "cpu")
     'torch'
     """
-    from .winograd import winograd_available
+    from .winograd import require_winograd, winograd_available
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -113,9 +113,8 @@ def resolve_engine(engine: str, device: str | torch.device = "cpu", num_threads:
         raise ValueError(f"engine {engine!r} runs on the CPU; use --device cpu, or --engine torch on {dev}")
     if engine == "onnxruntime":
         import_onnxruntime()
-    if engine == "winograd" and not winograd_available():
-        raise ValueError("engine 'winograd' needs PyTorch's NNPACK, which does not run on this machine "
-                         "(it needs AVX2 or NEON); use --engine onnxruntime or torch")
+    if engine == "winograd":
+        require_winograd()
     return engine
 
 

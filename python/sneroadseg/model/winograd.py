@@ -64,6 +64,13 @@ def winograd_available() -> bool:
     return bool((got - want).abs().max() <= 1e-5 * want.abs().max())  # Winograd rounds differently
 
 
+def require_winograd() -> None:
+    """ValueError, saying what to use instead, unless NNPACK runs here."""
+    if not winograd_available():
+        raise ValueError("engine 'winograd' needs PyTorch's NNPACK, which does not run on this machine "
+                         "(it needs AVX2 or NEON); use --engine onnxruntime or torch")
+
+
 def _winograd_able(conv: nn.Module | None) -> bool:
     return (isinstance(conv, nn.Conv2d) and conv.kernel_size == (3, 3) and conv.stride == (1, 1)
             and conv.dilation == (1, 1) and conv.groups == 1 and conv.padding_mode == "zeros"
@@ -112,9 +119,7 @@ def to_winograd(model: nn.Module) -> nn.Module:
     BatchNorm folded): it is for ``eval`` and ``no_grad`` only. Raises
     ValueError when NNPACK does not run here.
     """
-    if not winograd_available():
-        raise ValueError("engine 'winograd' needs PyTorch's NNPACK, which does not run on this machine "
-                         "(it needs AVX2 or NEON); use --engine onnxruntime or torch")
+    require_winograd()
     for parent in list(model.modules()):
         for name, child in list(parent._modules.items()):
             if _winograd_able(child):
