@@ -22,7 +22,7 @@ confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
 MaxF threshold) to ``OUT/<recipe>/``.
 
     PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
-        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1]
+        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P]
         [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
 """
 from __future__ import annotations
@@ -65,7 +65,8 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
                       rgb_data=str(kitti) if later >= 2 else None, rgb_frames=real_train if later >= 2 else None,
                       normal_dropout=0.5 if later >= 2 else 0.0, appearance="camera" if later >= 3 else "basic",
                       grad_clip=args.grad_clip, missing_normals=args.missing_normals,
-                      normal_method=args.normals.method, normal_radius=args.normals.radius)
+                      normal_method=args.normals.method, normal_radius=args.normals.radius,
+                      real_appearance=args.real_appearance if later >= 2 else 0.0)
     t = time.perf_counter()
     result = train(cfg)
     return result, time.perf_counter() - t, run / "best.pt"
@@ -106,6 +107,9 @@ def main(argv=None) -> int:
     p.add_argument("--grad-clip", type=float, default=None, help="largest gradient norm per step (default: none)")
     p.add_argument("--missing-normals", choices=("zeros", "skip"), default="zeros",
                    help="RoadSegPlus(missing_normals=...) for every recipe (default zeros)")
+    p.add_argument("--real-appearance", type=float, default=0.0, metavar="P",
+                   help="recipes with real frames: chance that a synthetic sample takes its colours from a "
+                        "real training frame (TrainConfig.real_appearance; default 0)")
     p.add_argument("--normals", default="sne_plus:1",
                    help="normal estimator of the network input, METHOD:RADIUS, for training and the "
                         "real test frames alike (default sne_plus:1)")
@@ -143,7 +147,8 @@ def main(argv=None) -> int:
           f"(num_threads auto), {args.train} + {args.val} synthetic scenes at {args.render_size[0]} x "
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}, "
           f"{'no gradient clipping' if args.grad_clip is None else f'gradient norm clipped to {args.grad_clip:g}'}, "
-          f"missing normals {args.missing_normals}, normals {args.normals.label}; "
+          f"missing normals {args.missing_normals}, normals {args.normals.label}, "
+          f"real appearance {args.real_appearance:g}; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
     print("| recipe | epochs | train s | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
           "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV "

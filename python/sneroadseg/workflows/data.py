@@ -398,6 +398,9 @@ class RoadDataset(torch.utils.data.Dataset):
             learns to work without them).
         normals: the estimator of the normal input
             (:class:`~sneroadseg.normals.NormalChoice`; ``None`` = SNE+, radius 1).
+        borrow: paint samples with real frames' colours before the
+            augmentation (:class:`~sneroadseg.workflows.appearance.BorrowAppearance`),
+            with draws of their own (seed, epoch, index); ``None`` = never.
 
     >>> ds = RoadDataset("demo_data", size=(320, 96))  # doctest: +SKIP
     >>> ds[0]["rgb"].shape                              # doctest: +SKIP
@@ -408,7 +411,7 @@ class RoadDataset(torch.utils.data.Dataset):
                  frames: Sequence[str] | None = None, augment: bool | Augment = False,
                  cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False,
                  skip_missing_depth: bool = False, normals: NormalChoice | None = None,
-                 rgb_only: bool = False):
+                 rgb_only: bool = False, borrow=None):
         self.root = Path(root)
         self.normals = normals or DEFAULT_NORMALS
         self.split = split
@@ -425,6 +428,7 @@ class RoadDataset(torch.utils.data.Dataset):
         self.seed = int(seed)
         self.epoch = 0
         self._memory: dict[int, dict] | None = {} if in_memory else None
+        self.borrow = borrow
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -441,7 +445,8 @@ class RoadDataset(torch.utils.data.Dataset):
         """Frame ``i`` decoded at its native resolution, with its normals (:func:`load_frame`)."""
         return load_frame(self.frames[i], self.normals, self.cache_dir)
 
-    def _base(self, i: int) -> dict:
+    def base_sample(self, i: int) -> dict:
+        """Sample ``i`` before any augmentation (kept in RAM with ``in_memory``)."""
         if self._memory is not None and i in self._memory:
             return self._memory[i]
         sample = to_network_sample(self.load_native(i), self.size, i)
@@ -452,7 +457,9 @@ class RoadDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict:
         if not 0 <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} frames")
-        sample = self._base(i)
+        sample = self.base_sample(i)
+        if self.borrow is not None:  # a stream of its own: the augmentation's draws stay as they were
+            sample = self.borrow(sample, np.random.default_rng([self.seed, self.epoch, i, 1]))
         if self.augment is not None:
             rng = np.random.default_rng([self.seed, self.epoch, i])
             sample = self.augment(sample, rng)

@@ -53,6 +53,7 @@ from ..model.inference import level_probabilities, to_confidence_u8
 from ..model.roadseg import MISSING_NORMALS, check_levels
 from ..normals.choice import NormalChoice
 from ..progress import progress_bar
+from .appearance import BorrowAppearance
 from .data import Augment, MixedDataset, RoadDataset, split_frames
 
 
@@ -108,6 +109,8 @@ class TrainConfig:
                                                 # without normals out of the normal stream
     appearance: str = "basic"                   # photometric augmentation: "basic" (flip + jitter) or
                                                 # "camera" (+ white balance, sensor noise, blur)
+    real_appearance: float = 0.0                # chance that a training sample of ``data`` takes its colours
+                                                # from a real frame of ``rgb_data`` (workflows/appearance.py)
 
     def resolved_weights(self) -> list[float]:
         check_levels(self.levels)  # before anything is sized by it
@@ -316,10 +319,14 @@ def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset | MixedDataset, RoadDa
         train_ds.skipped = everything.skipped
         common["size"] = train_ds.size
         val_ds = RoadDataset(cfg.data, frames=va, **common)
+    if cfg.real_appearance and not cfg.rgb_data:
+        raise ValueError("real_appearance takes the colours of the rgb_data frames: pass rgb_data too")
     if cfg.rgb_data:
         rgb_frames = list(cfg.rgb_frames) if cfg.rgb_frames is not None else None
         rgb = RoadDataset(cfg.rgb_data, frames=rgb_frames, augment=augment,
                           **{**common, "rgb_only": True, "skip_missing_depth": False})
+        if cfg.real_appearance:
+            train_ds.borrow = BorrowAppearance(rgb, cfg.real_appearance)
         train_ds = MixedDataset(train_ds, rgb)
     if not any(f.gt is not None for f in val_ds.frames):
         raise ValueError(f"{cfg.val or cfg.data}: the validation frames have no ground truth (gt_image_2)")
@@ -482,6 +489,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     if cfg.grad_clip is not None and (isinstance(cfg.grad_clip, bool) or not isinstance(cfg.grad_clip, (int, float))
                                       or not math.isfinite(cfg.grad_clip) or cfg.grad_clip <= 0):
         raise ValueError(f"grad_clip must be None or a finite number > 0, got {cfg.grad_clip!r}")
+    ra = cfg.real_appearance
+    if isinstance(ra, bool) or not isinstance(ra, (int, float)) or not 0.0 <= ra <= 1.0:
+        raise ValueError(f"real_appearance must be a number in [0, 1], got {ra!r}")
     if cfg.missing_normals not in MISSING_NORMALS:  # before any data is read
         raise ValueError(f"missing_normals must be one of {MISSING_NORMALS}, got {cfg.missing_normals!r}")
     device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
