@@ -22,7 +22,7 @@ confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
 MaxF threshold) to ``OUT/<recipe>/``.
 
     PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
-        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P]
+        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P] [--lidar-range-noise 0.02]
         [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
 """
 from __future__ import annotations
@@ -37,10 +37,13 @@ REPO = Path(__file__).resolve().parents[1]
 RECIPES = ("demo", "lidar", "real", "camera")
 
 
-def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], seed: int, depth: str):
+def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], seed: int, depth: str,
+                   range_noise: float = 0.02):
     from sneroadseg.synth import SceneConfig, write_dataset
 
-    cfg = SceneConfig(size=size, depth_noise="lidar" if depth == "lidar" else "none")
+    cfg = SceneConfig(size=size, depth_noise="lidar" if depth == "lidar" else "none", lidar_range_noise=range_noise)
+    if depth == "lidar" and range_noise != 0.02:
+        depth = f"lidar_{range_noise:g}m"
     tr, va = out / f"synth_{depth}" / "train", out / f"synth_{depth}" / "val"
     for root, n, s in ((tr, n_train, seed), (va, n_val, seed + 1_000_003)):
         if not (root / "training" / "scenes.json").is_file():
@@ -54,7 +57,8 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
 
     later = RECIPES.index(recipe)
     depth = "lidar" if later >= 1 else "exact"
-    tr, va = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, depth)
+    tr, va = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, depth,
+                            args.lidar_range_noise)
     run = args.out / recipe / "model"
     shutil.rmtree(run, ignore_errors=True)
     epochs, limit = (args.epochs, None) if args.epochs else (200, 60 * args.minutes)
@@ -110,6 +114,8 @@ def main(argv=None) -> int:
     p.add_argument("--real-appearance", type=float, default=0.0, metavar="P",
                    help="recipes with real frames: chance that a synthetic sample takes its colours from a "
                         "real training frame (TrainConfig.real_appearance; default 0)")
+    p.add_argument("--lidar-range-noise", type=float, default=0.02, metavar="M",
+                   help="recipes with LiDAR-made depth: standard deviation of the simulated ranges (default 0.02 m)")
     p.add_argument("--normals", default="sne_plus:1",
                    help="normal estimator of the network input, METHOD:RADIUS, for training and the "
                         "real test frames alike (default sne_plus:1)")
@@ -148,7 +154,7 @@ def main(argv=None) -> int:
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}, "
           f"{'no gradient clipping' if args.grad_clip is None else f'gradient norm clipped to {args.grad_clip:g}'}, "
           f"missing normals {args.missing_normals}, normals {args.normals.label}, "
-          f"real appearance {args.real_appearance:g}; "
+          f"real appearance {args.real_appearance:g}, LiDAR range noise {args.lidar_range_noise:g} m; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
     print("| recipe | epochs | train s | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
           "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV "

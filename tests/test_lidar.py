@@ -136,3 +136,22 @@ def test_sne_plus_on_densified_depth_keeps_road_normals(frame, exact_scan, noisy
     # (SNE+'s 3x3 window spans 1-3 cm on the road: the noise dominates).
     assert errs["exact"] < 3.0
     assert errs["noisy"] < 12.0
+
+
+def test_scene_config_sets_the_lidar_range_noise(tmp_path) -> None:
+    from sneroadseg import io as sio
+    from sneroadseg.synth import SceneConfig, write_dataset
+
+    depths = {}
+    for noise in (0.02, 0.0):
+        root = tmp_path / f"n{noise}"
+        write_dataset(root, 1, 4, SceneConfig(size=(160, 48), depth_noise="lidar", lidar_range_noise=noise),
+                      progress=False)
+        (png,) = sorted((root / "training" / "depth_u16").glob("*.png"))
+        depths[noise] = sio.read_depth_u16(png)
+    exact_like, noisy = depths[0.0], depths[0.02]
+    both = (exact_like > 0) & (noisy > 0)
+    assert both.mean() > 0.3 and np.abs(noisy[both] - exact_like[both]).mean() > 0.002
+    for bad in (-0.01, float("nan"), True, 2.0):
+        with pytest.raises(ValueError, match="lidar_range_noise"):
+            SceneConfig(lidar_range_noise=bad)

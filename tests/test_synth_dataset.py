@@ -110,7 +110,7 @@ def test_lidar_scans_are_written_with_their_calibration(tmp_path, monkeypatch):
     import sys
     import types
 
-    def simulate_scan(scene, rng):  # stands in for the dense-depth area's simulator
+    def simulate_scan(scene, rng, range_noise=0.02):  # stands in for the dense-depth area's simulator
         pts = np.column_stack([rng.normal(size=(50, 3)), rng.uniform(size=50)]).astype(np.float32)
         return pts, np.hstack([np.eye(3), np.zeros((3, 1))])
 

@@ -27,6 +27,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--noise-coeff", type=float, default=0.0026, help="c in sigma = c z^2 (stereo)")
     p.add_argument("--hole-fraction", type=float, default=0.03, help="fraction of holes (dropout)")
     p.add_argument("--max-range", type=float, default=60.0, help="no depth beyond this (dropout), m")
+    p.add_argument("--lidar-range-noise", type=float, default=0.02, metavar="M",
+                   help="standard deviation of the simulated LiDAR's ranges, m (default 0.02)")
     p.add_argument("--split", default="training", help="split folder name (default training)")
     p.add_argument("--workers", type=int, default=1, help="render in this many processes")
     p.add_argument("--lidar", action="store_true", help="also simulate a LiDAR scan per frame (velodyne/)")
@@ -53,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = SceneConfig(size=args.size, depth_noise=args.depth_noise, noise_coeff=args.noise_coeff,
                              hole_fraction=args.hole_fraction, max_range=args.max_range,
-                             obstacles=not args.no_obstacles, weather=not args.clear)
+                             obstacles=not args.no_obstacles, weather=not args.clear,
+                             lidar_range_noise=args.lidar_range_noise)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     from ._paths import check_output

@@ -51,7 +51,9 @@ class SceneConfig:
     ``depth_noise`` picks the measured-depth model of :func:`apply_depth_noise`
     (the exact depth is always kept as ground truth); ``noise_coeff`` is its
     ``c`` in ``sigma = c z^2`` (0.0026 ~ a 0.54 m stereo rig with 1 px
-    disparity noise at KITTI's focal length).
+    disparity noise at KITTI's focal length). ``lidar_range_noise`` is the
+    standard deviation (m) of the simulated LiDAR's ranges (``depth_noise=
+    "lidar"`` and ``--lidar`` scans).
     """
 
     size: tuple[int, int] = KITTI_SIZE
@@ -61,6 +63,7 @@ class SceneConfig:
     max_range: float = 60.0
     obstacles: bool = True
     weather: bool = True
+    lidar_range_noise: float = 0.02
 
     def __post_init__(self):
         if len(self.size) != 2 or min(int(v) for v in self.size) < 8:
@@ -80,6 +83,9 @@ class SceneConfig:
             raise ValueError(f"hole_fraction must be in [0, 1), got {self.hole_fraction!r}")
         if not (np.isfinite(self.max_range) and self.max_range > 0):
             raise ValueError(f"max_range must be finite and > 0, got {self.max_range!r}")
+        rn = self.lidar_range_noise
+        if isinstance(rn, bool) or not isinstance(rn, (int, float)) or not (np.isfinite(rn) and 0 <= rn <= 1):
+            raise ValueError(f"lidar_range_noise must be a number of metres in [0, 1], got {rn!r}")
 
     def intrinsics(self) -> np.ndarray:
         w, h = self.size

@@ -87,7 +87,7 @@ def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lid
         from .lidar import simulate_scan
 
         lidar_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 2)))
-        points, tr_velo_to_cam = simulate_scan(scene, lidar_rng)
+        points, tr_velo_to_cam = simulate_scan(scene, lidar_rng, range_noise=config.lidar_range_noise)
         calib["Tr_velo_to_cam"] = np.asarray(tr_velo_to_cam, np.float64)
     if config.depth_noise == "lidar":
         from .lidar import scan_depth
