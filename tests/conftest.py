@@ -61,3 +61,15 @@ def synth_root(root: Path, count: int, seed: int, size: tuple[int, int], *, lida
 
     write_dataset(root, count, seed, SceneConfig(size=size), split=split, progress=False, lidar=lidar)
     return root
+
+
+def rgb_only_root(root: Path, count: int, seed: int, size: tuple[int, int]) -> Path:
+    """:func:`synth_root` without depth or exact normals: frames with RGB and labels only, as the
+    real KITTI frames without depth."""
+    import shutil
+
+    synth_root(root, count, seed, size)
+    for png in (root / "training" / "depth_u16").glob("*.png"):
+        png.unlink()
+    shutil.rmtree(root / "training" / "normal_gt")
+    return root

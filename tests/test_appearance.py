@@ -1,14 +1,13 @@
 """Real appearance on synthetic geometry (workflows/appearance.py): colours by class, labels and normals kept."""
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import synth_root
+from conftest import rgb_only_root, synth_root
 from sneroadseg.data import RoadDataset
 from sneroadseg.workflows.appearance import BorrowAppearance, borrow_appearance, flip_sample, pick_real
 
@@ -71,9 +70,7 @@ def test_pick_real_and_flip() -> None:
 def test_borrow_appearance_in_a_dataset(tmp_path: Path) -> None:
     size = (64, 32)
     synth = synth_root(tmp_path / "s", 3, 0, size)
-    real_root = synth_root(tmp_path / "r", 3, 7, size)
-    for png in (real_root / "training" / "depth_u16").glob("*.png"):
-        png.unlink()
+    real_root = rgb_only_root(tmp_path / "r", 3, 7, size)
     real = RoadDataset(real_root, size=size, rgb_only=True)
     plain = RoadDataset(synth, size=size, augment=True, seed=5)
     never = RoadDataset(synth, size=size, augment=True, seed=5, borrow=BorrowAppearance(real, 0.0))
@@ -97,10 +94,7 @@ def test_training_with_real_appearance(tmp_path: Path) -> None:
     from sneroadseg.train import TrainConfig, train
 
     synth = synth_root(tmp_path / "s", 4, 0, (64, 32))
-    real = synth_root(tmp_path / "r", 3, 9, (64, 32))
-    for png in (real / "training" / "depth_u16").glob("*.png"):
-        png.unlink()
-    shutil.rmtree(real / "training" / "normal_gt")
+    real = rgb_only_root(tmp_path / "r", 3, 9, (64, 32))
     common = dict(data=str(synth), size=(64, 32), levels=1, epochs=1, batch_size=2, device="cpu",
                   num_threads=1, progress=False, patience=None)
     r = train(TrainConfig(**common, rgb_data=str(real), val=str(real), val_rgb_only=True, real_appearance=0.5,

@@ -1,14 +1,13 @@
 """What training for real roads needs: LiDAR-like synthetic depth, RGB-only frames, normal dropout."""
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import synth_root
+from conftest import rgb_only_root, synth_root
 from sneroadseg import io as sio
 from sneroadseg.data import Augment, MixedDataset, RoadDataset
 from sneroadseg.synth import SceneConfig, write_dataset
@@ -92,10 +91,7 @@ def test_training_with_rgb_only_frames(tmp_path: Path) -> None:
     from sneroadseg.train import TrainConfig, train
 
     synth = synth_root(tmp_path / "s", 6, 0, (64, 32))
-    real = synth_root(tmp_path / "r", 3, 9, (64, 32))
-    for png in (real / "training" / "depth_u16").glob("*.png"):
-        png.unlink()
-    shutil.rmtree(real / "training" / "normal_gt")
+    real = rgb_only_root(tmp_path / "r", 3, 9, (64, 32))
     r = train(TrainConfig(data=str(synth), rgb_data=str(real), val=str(real), val_rgb_only=True, size=(64, 32),
                           levels=1, epochs=1, batch_size=3, out=str(tmp_path / "run"), device="cpu",
                           num_threads=1, progress=False, patience=None, normal_dropout=0.5, appearance="camera"))
