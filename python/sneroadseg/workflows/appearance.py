@@ -98,8 +98,9 @@ class BorrowAppearance:
 
     ``source`` is a dataset of real frames with ground truth (e.g. the
     RGB-only real frames of training); its samples are read without their
-    augmentation. Draws come from the generator the dataset passes, so runs
-    are reproducible.
+    augmentation and kept (at the input size: about 0.5 MB a frame at
+    320 x 96), since each painting reads several. Draws come from the
+    generator the dataset passes, so runs are reproducible.
     """
 
     def __init__(self, source, chance: float, candidates: int = CANDIDATES):
@@ -110,6 +111,12 @@ class BorrowAppearance:
         if not any(f.gt is not None for f in source.frames):
             raise ValueError(f"{source.root}: the frames to take real appearance from have no ground truth")
         self.source, self.chance, self.candidates = source, float(chance), int(candidates)
+        self._kept: dict[int, dict] = {}
+
+    def _real(self, j: int) -> dict:
+        if j not in self._kept:
+            self._kept[j] = self.source.base_sample(j)
+        return self._kept[j]
 
     def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
         if self.chance == 0.0 or rng.random() >= self.chance:
@@ -117,7 +124,7 @@ class BorrowAppearance:
         picks = rng.integers(0, len(self.source), self.candidates)
         flips = rng.random(self.candidates) < 0.5
         reals = [flip_sample(r) if f else r for r, f in
-                 zip((self.source.base_sample(int(j)) for j in picks), flips)]
+                 zip((self._real(int(j)) for j in picks), flips)]
         return borrow_appearance(sample, pick_real(sample, reals))
 
 
