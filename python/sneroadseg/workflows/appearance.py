@@ -17,6 +17,9 @@ colour (its nearest same-class pixel is itself); elsewhere the nearest
 same-class pixel is repeated, so the real frame is chosen among a few random
 candidates as the one whose road overlaps the synthetic road best.
 
+Measured on the real KITTI frames (docs/training.md, "Real roads"), this
+does not raise the real RGB-D scores; it is an opt-in for such studies.
+
 >>> import numpy as np, torch
 >>> syn = {"rgb": torch.zeros(3, 4, 6), "label": torch.zeros(4, 6, dtype=torch.long),
 ...        "valid": torch.ones(4, 6, dtype=torch.bool), "normals": torch.zeros(3, 4, 6)}
