@@ -100,7 +100,9 @@ def test_training_with_real_appearance(tmp_path: Path) -> None:
     r = train(TrainConfig(**common, rgb_data=str(real), val=str(real), val_rgb_only=True, real_appearance=0.5,
                           normal_dropout=0.5, out=str(tmp_path / "run")))
     assert r.epochs_run == 1 and np.isfinite(r.best_maxf)
-    ck = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
+    from sneroadseg.model.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(tmp_path / "run" / "best.pt")
     assert ck["extra"]["train_config"]["real_appearance"] == 0.5
     with pytest.raises(ValueError, match="pass rgb_data"):
         train(TrainConfig(**common, real_appearance=0.5, out=str(tmp_path / "x")))
