@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -411,7 +411,7 @@ class RoadDataset(torch.utils.data.Dataset):
                  frames: Sequence[str] | None = None, augment: bool | Augment = False,
                  cache_dir: str | os.PathLike | None = None, seed: int = 0, in_memory: bool = False,
                  skip_missing_depth: bool = False, normals: NormalChoice | None = None,
-                 rgb_only: bool = False, borrow=None):
+                 rgb_only: bool = False, borrow: Callable[[dict, np.random.Generator], dict] | None = None):
         self.root = Path(root)
         self.normals = normals or DEFAULT_NORMALS
         self.split = split

@@ -319,8 +319,6 @@ def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset | MixedDataset, RoadDa
         train_ds.skipped = everything.skipped
         common["size"] = train_ds.size
         val_ds = RoadDataset(cfg.data, frames=va, **common)
-    if cfg.real_appearance and not cfg.rgb_data:
-        raise ValueError("real_appearance takes the colours of the rgb_data frames: pass rgb_data too")
     if cfg.rgb_data:
         rgb_frames = list(cfg.rgb_frames) if cfg.rgb_frames is not None else None
         rgb = RoadDataset(cfg.rgb_data, frames=rgb_frames, augment=augment,
@@ -492,6 +490,8 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     ra = cfg.real_appearance
     if isinstance(ra, bool) or not isinstance(ra, (int, float)) or not 0.0 <= ra <= 1.0:
         raise ValueError(f"real_appearance must be a number in [0, 1], got {ra!r}")
+    if ra and not cfg.rgb_data:
+        raise ValueError("real_appearance takes the colours of the rgb_data frames: pass rgb_data too")
     if cfg.missing_normals not in MISSING_NORMALS:  # before any data is read
         raise ValueError(f"missing_normals must be one of {MISSING_NORMALS}, got {cfg.missing_normals!r}")
     device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
