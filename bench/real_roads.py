@@ -22,7 +22,7 @@ confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
 MaxF threshold) to ``OUT/<recipe>/``.
 
     PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
-        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P] [--lidar-range-noise 0.02]
+        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P] [--zoom Z] [--lidar-range-noise 0.02]
         [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
 """
 from __future__ import annotations
@@ -70,7 +70,7 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
                       normal_dropout=0.5 if later >= 2 else 0.0, appearance="camera" if later >= 3 else "basic",
                       grad_clip=args.grad_clip, missing_normals=args.missing_normals,
                       normal_method=args.normals.method, normal_radius=args.normals.radius,
-                      real_appearance=args.real_appearance if later >= 2 else 0.0)
+                      real_appearance=args.real_appearance if later >= 2 else 0.0, zoom=args.zoom)
     t = time.perf_counter()
     result = train(cfg)
     return result, time.perf_counter() - t, run / "best.pt"
@@ -114,6 +114,8 @@ def main(argv=None) -> int:
     p.add_argument("--real-appearance", type=float, default=0.0, metavar="P",
                    help="recipes with real frames: chance that a synthetic sample takes its colours from a "
                         "real training frame (TrainConfig.real_appearance; default 0)")
+    p.add_argument("--zoom", type=float, default=0.0, metavar="Z",
+                   help="every recipe: random zoom crops up to 1 + Z (TrainConfig.zoom; default 0)")
     p.add_argument("--lidar-range-noise", type=float, default=0.02, metavar="M",
                    help="recipes with LiDAR-made depth: standard deviation of the simulated ranges (default 0.02 m)")
     p.add_argument("--normals", default="sne_plus:1",

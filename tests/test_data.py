@@ -15,7 +15,8 @@ import torch
 
 from sneroadseg import io as sio
 from sneroadseg.calib import write_calib
-from sneroadseg.data import Augment, RoadDataset, check_size, list_frames, resize_normals, split_frames
+from sneroadseg.data import (Augment, RoadDataset, check_size, list_frames, resize_mask, resize_normals, resize_rgb,
+                             split_frames)
 
 FX, U0, V0, CAM_H = 100.0, 63.5, 20.0, 1.65
 
@@ -99,6 +100,32 @@ def test_flip_mirrors_everything_and_negates_normal_x(root: Path) -> None:
     assert torch.equal(flip["label"], plain["label"].flip(-1)) and torch.equal(flip["valid"], plain["valid"].flip(-1))
     assert torch.equal(flip["normals"][0], -plain["normals"][0].flip(-1))
     assert torch.equal(flip["normals"][1:], plain["normals"][1:].flip(-1))
+
+
+def test_zoom_crops_every_part_of_the_sample_alike(root: Path) -> None:
+    plain = RoadDataset(root, size=(64, 32))[2]
+    still = dict(flip=0.0, brightness=0, contrast=0, saturation=0)
+    zoomed = Augment(**still, zoom=1.0)(plain, np.random.default_rng(5))
+    # The same draws by hand: the factor, then the crop's corner.
+    rng = np.random.default_rng(5)
+    rng.random()                                       # the flip's draw
+    f = 1.0 + rng.uniform(0.0, 1.0)
+    cw, ch = round(64 / f), round(32 / f)
+    x0, y0 = int(rng.integers(0, 64 - cw + 1)), int(rng.integers(0, 32 - ch + 1))
+    assert (cw, ch) != (64, 32)
+    crop = (slice(None), slice(y0, y0 + ch), slice(x0, x0 + cw))
+    assert torch.equal(zoomed["rgb"], resize_rgb(plain["rgb"][crop], 64, 32))
+    assert torch.equal(zoomed["normals"], resize_normals(plain["normals"][crop], 64, 32))
+    assert torch.equal(zoomed["label"], resize_mask(plain["label"][crop[1:]], 64, 32))
+    assert torch.equal(zoomed["valid"], resize_mask(plain["valid"][crop[1:]], 64, 32))
+    assert zoomed["label"].dtype == plain["label"].dtype and zoomed["valid"].dtype == torch.bool
+    # Labels stay labels (nearest): a zoom makes no values that were not there.
+    assert set(zoomed["label"].unique().tolist()) <= set(plain["label"].unique().tolist())
+    # Off (the default) it draws nothing: the other draws stay as they were.
+    a = Augment()(plain, np.random.default_rng(9))
+    b = Augment(zoom=0.0)(plain, np.random.default_rng(9))
+    assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["label"], b["label"])
+    assert not torch.equal(Augment(zoom=0.3)(plain, np.random.default_rng(9))["rgb"], a["rgb"])
 
 
 def test_augmentation_is_seeded_by_seed_epoch_and_index(root: Path) -> None:

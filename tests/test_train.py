@@ -242,6 +242,18 @@ def test_gradient_clipping_bounds_every_step(scenes, tmp_path: Path, monkeypatch
             train(_fast(scenes, tmp_path / "bad", grad_clip=bad))
 
 
+def test_zoom_is_trained_recorded_and_checked(scenes, tmp_path: Path, capsys) -> None:
+    from sneroadseg.model.checkpoint import load_checkpoint
+
+    train(_fast(scenes, tmp_path / "z", size=(64, 32), levels=1, zoom=0.3))
+    assert load_checkpoint(tmp_path / "z" / "last.pt")["extra"]["train_config"]["zoom"] == 0.3
+    for bad in (-0.1, 1.5, float("nan"), True, "0.2"):
+        with pytest.raises(ValueError, match=r"zoom must be a number in \[0, 1\]"):
+            train(_fast(scenes, tmp_path / "bad", zoom=bad))
+    assert main(["train", "--data", str(scenes["train"]), "--out", str(tmp_path / "c"), "--zoom", "2"]) == 2
+    assert "zoom must be a number in [0, 1]" in capsys.readouterr().err
+
+
 def test_missing_normals_choice_is_trained_recorded_and_kept_on_resume(scenes, tmp_path: Path) -> None:
     out = tmp_path / "skip"
     train(_fast(scenes, out, size=(64, 32), levels=1, normal_dropout=0.5, missing_normals="skip"))

@@ -56,6 +56,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--real-appearance", type=float, default=0.0, metavar="P",
                    help="chance that a training sample of DATA takes its colours from a real --rgb-data frame, "
                         "class by class (road, not road), keeping its own normals and labels (default 0)")
+    p.add_argument("--zoom", type=float, default=0.0, metavar="Z",
+                   help="random zoom crops: a crop of 1/f of the image, f uniform in [1, 1 + Z], resized back "
+                        "(0 <= Z <= 1; default 0 = none)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="validation share without --val (0.2)")
     p.add_argument("--backbone", default="resnet18", help="resnet18|34|50|101|152 (default resnet18)")
     p.add_argument("--levels", type=int, default=5, help="levels to train (1..5, default 5)")
@@ -119,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir, num_threads=args.threads, progress=not args.quiet, frames=args.frames,
         skip_missing_depth=not args.require_depth, rgb_data=args.rgb_data, rgb_frames=args.rgb_frames,
         val_frames=args.val_frames, val_rgb_only=args.val_rgb_only, normal_dropout=args.normal_dropout,
-        missing_normals=args.missing_normals, appearance=args.appearance, real_appearance=args.real_appearance)
+        missing_normals=args.missing_normals, appearance=args.appearance, real_appearance=args.real_appearance,
+        zoom=args.zoom)
     choice = normal_choice(args)
     cfg.normal_method, cfg.normal_radius = choice.method, choice.radius
     result = train(cfg)

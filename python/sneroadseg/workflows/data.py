@@ -256,12 +256,16 @@ def resize_mask(mask: torch.Tensor, w: int, h: int) -> torch.Tensor:
 class Augment:
     """Random horizontal flip and photometric jitter (RGB only); factors are ranges around 1.
 
-    The last four are off by default (and then draw nothing, so the draws of
+    The last five are off by default (and then draw nothing, so the draws of
     the others stay as they were): ``colour`` a per-channel gain range (white
     balance), ``noise`` the largest standard deviation of Gaussian sensor
-    noise, ``blur`` the chance of a 3 x 3 box blur (defocus, motion), and
+    noise, ``blur`` the chance of a 3 x 3 box blur (defocus, motion),
     ``normal_dropout`` the chance that the sample's normals are zeroed (so
-    that the network also works on RGB-only frames).
+    that the network also works on RGB-only frames), and ``zoom`` the largest
+    zoom minus 1: a random crop of 1/f of the width and height, f uniform in
+    [1, 1 + zoom], resized back to the sample's size (a longer focal length
+    at another principal point; the normals stay valid, since camera-frame
+    normals do not depend on the intrinsics).
     """
 
     flip: float = 0.5
@@ -272,6 +276,7 @@ class Augment:
     noise: float = 0.0
     blur: float = 0.0
     normal_dropout: float = 0.0
+    zoom: float = 0.0
 
     def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
         rgb, normals = sample["rgb"], sample["normals"]
@@ -281,6 +286,8 @@ class Augment:
             # changes sign, so does the normals' x component.
             normals = normals.flip(-1) * torch.tensor([-1.0, 1.0, 1.0]).view(3, 1, 1)
             sample = {**sample, "label": sample["label"].flip(-1), "valid": sample["valid"].flip(-1)}
+        if self.zoom > 0:
+            rgb, normals, sample = zoom_crop(rgb, normals, sample, 1.0 + rng.uniform(0.0, self.zoom), rng)
         # Always three draws, so that turning one jitter off leaves the others' draws unchanged.
         b, c, s = (1.0 + rng.uniform(-r, r) for r in (self.brightness, self.contrast, self.saturation))
         if b != 1.0:
@@ -302,6 +309,25 @@ class Augment:
         if self.normal_dropout > 0 and rng.random() < self.normal_dropout:
             normals = torch.zeros_like(normals)
         return {**sample, "rgb": rgb.clamp(0.0, 1.0), "normals": normals}
+
+
+def zoom_crop(rgb: torch.Tensor, normals: torch.Tensor, sample: dict, factor: float,
+              rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """A random crop of 1/``factor`` of the sample's width and height, resized back to its size.
+
+    Image bilinear, normals bilinear and renormalised (:func:`resize_normals`),
+    labels and the valid mask nearest. The crop's corner is uniform over the
+    positions that keep it inside the image.
+    """
+    h, w = rgb.shape[-2:]
+    cw, ch = max(1, round(w / factor)), max(1, round(h / factor))
+    if (cw, ch) == (w, h):
+        return rgb, normals, sample
+    x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
+    box = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+    return (resize_rgb(rgb[:, box[0], box[1]], w, h), resize_normals(normals[:, box[0], box[1]], w, h),
+            {**sample, "label": resize_mask(sample["label"][box], w, h),
+             "valid": resize_mask(sample["valid"][box], w, h)})
 
 
 # --------------------------------------------------------------------------- dataset

@@ -111,6 +111,7 @@ class TrainConfig:
                                                 # "camera" (+ white balance, sensor noise, blur)
     real_appearance: float = 0.0                # chance that a training sample of ``data`` takes its colours
                                                 # from a real frame of ``rgb_data`` (workflows/appearance.py)
+    zoom: float = 0.0                           # random zoom crops up to 1 + zoom (Augment.zoom); 0 = none
 
     def resolved_weights(self) -> list[float]:
         check_levels(self.levels)  # before anything is sized by it
@@ -290,7 +291,7 @@ def _augment(cfg: TrainConfig) -> Augment | bool:
         raise ValueError(f"normal_dropout must be in [0, 1], got {cfg.normal_dropout}")
     if not cfg.augment:
         return False
-    return Augment(normal_dropout=cfg.normal_dropout, **APPEARANCE[cfg.appearance])
+    return Augment(normal_dropout=cfg.normal_dropout, zoom=cfg.zoom, **APPEARANCE[cfg.appearance])
 
 
 def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset | MixedDataset, RoadDataset]:
@@ -492,6 +493,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         raise ValueError(f"real_appearance must be a number in [0, 1], got {ra!r}")
     if ra and not cfg.rgb_data:
         raise ValueError("real_appearance takes the colours of the rgb_data frames: pass rgb_data too")
+    z = cfg.zoom
+    if isinstance(z, bool) or not isinstance(z, (int, float)) or not 0.0 <= z <= 1.0:
+        raise ValueError(f"zoom must be a number in [0, 1] (the largest zoom minus 1), got {z!r}")
     if cfg.missing_normals not in MISSING_NORMALS:  # before any data is read
         raise ValueError(f"missing_normals must be one of {MISSING_NORMALS}, got {cfg.missing_normals!r}")
     device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
