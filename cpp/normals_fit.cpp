@@ -727,18 +727,18 @@ void min3_row(const float* __restrict f, std::int64_t cols, int r, float* __rest
 }
 
 #if defined(SNEROADSEG_AVX2_PATHS)
-constexpr unsigned char kDone = 1, kCentreTested = 2;
+constexpr unsigned char kDone = 1, kCentreTested = 2, kNoShifted = 3;
 
 // Pass 2's common case, four pixels at a time: a pixel without depth, or one
 // whose centred window of radius R is good (the first test of choose()), is
 // written here and marked kDone in done[]; the others (about half the pixels
 // on real depth) are marked kCentreTested, and the last cols % 4 are left
-// untested (0). The same operations as choose() and
-// orient() in the same order, so the same bits.
+// untested (0). Each pixel's threshold on rho^2 goes to thr_out[]. The same
+// operations as choose() and orient() in the same order, so the same bits.
 __attribute__((target("avx2"))) void centred_windows_avx2(
     const double* wrow, const float* hm, const float* hm_up, const float* hm_dn, const float* fr,
     const float* fn, const double* tl, const double* rxs, double ry, std::int64_t cols,
-    double tau2, double kappa2, double floor2, float* out, unsigned char* done) {
+    double tau2, double kappa2, double floor2, float* out, unsigned char* done, double* thr_out) {
   const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
   const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
   const __m256d vtau2 = _mm256_set1_pd(tau2), vkappa2 = _mm256_set1_pd(kappa2);
@@ -754,6 +754,7 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     m = _mm_blendv_ps(m, dn, _mm_cmplt_ps(dn, m));
     const __m256d x = _mm256_add_pd(_mm256_mul_pd(vkappa2, _mm256_cvtps_pd(m)), vfloor2);
     const __m256d thr = _mm256_blendv_pd(vtau2, x, _mm256_cmp_pd(x, vtau2, _CMP_LT_OQ));
+    _mm256_storeu_pd(thr_out + c, thr);
     __m256d good = _mm256_cmp_pd(_mm256_cvtps_pd(_mm_loadu_ps(fr + c)), thr, _CMP_LE_OQ);
     __m128 a0 = _mm_loadu_ps(fn + 4 * c), a1 = _mm_loadu_ps(fn + 4 * c + 4);
     __m128 a2 = _mm_loadu_ps(fn + 4 * c + 8), a3 = _mm_loadu_ps(fn + 4 * c + 12);
@@ -788,6 +789,80 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     }
   }
   for (; c < cols; ++c) done[c] = 0;
+}
+
+// The rest of choose(strict) for the kCentreTested pixels of row v, four
+// neighbouring pixels at a time: their eight shifted windows of radius R
+// are, shift by shift, four neighbouring windows, so each test is four
+// contiguous loads (like the centred test) rather than eight gathers per
+// pixel. Columns [c0, c1) with R <= c0, c1 <= cols - R and R <= v < rows - R
+// (every shifted window in the image). A pixel with a good window is written
+// and marked kDone, one without is marked kNoShifted (radius 1 next). The
+// good window with the smallest rho^2, the first of equals in choose()'s
+// order, as shifted_windows_avx2 picks it; the same bits.
+__attribute__((target("avx2"))) void shifted_windows_row_avx2(
+    const float* fitn, const float* fitr, const double* tol, std::int64_t cols, std::int64_t v, int R,
+    std::int64_t c0, std::int64_t c1, const double* wrow, const double* thr_row, const double* rxs,
+    double ry, float* out, unsigned char* done) {
+  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
+  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
+  const __m256d vry = _mm256_set1_pd(ry);
+  const __m128 zf = _mm_setzero_ps();
+  for (std::int64_t c = c0; c + 4 <= c1; c += 4) {
+    if (done[c] != kCentreTested && done[c + 1] != kCentreTested && done[c + 2] != kCentreTested &&
+        done[c + 3] != kCentreTested)
+      continue;
+    const __m256d wp = _mm256_loadu_pd(wrow + c), rx = _mm256_loadu_pd(rxs + c);
+    const __m256d thr = _mm256_loadu_pd(thr_row + c);
+    __m256d best = inf, b0 = zero, b1 = zero, b2 = zero, bdot = zero;
+    for (int dv = -R; dv <= R; dv += R) {
+      for (int du = -R; du <= R; du += R) {
+        if (dv == 0 && du == 0) continue;
+        const std::int64_t i = (v + dv) * cols + c + du;
+        __m128 a0 = _mm_loadu_ps(fitn + 4 * i), a1 = _mm_loadu_ps(fitn + 4 * i + 4);
+        __m128 a2 = _mm_loadu_ps(fitn + 4 * i + 8), a3 = _mm_loadu_ps(fitn + 4 * i + 12);
+        _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
+        const __m256d q0 = _mm256_cvtps_pd(a0), q1 = _mm256_cvtps_pd(a1), q2 = _mm256_cvtps_pd(a2);
+        const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q0, rx), _mm256_mul_pd(q1, vry)), q2);
+        const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), dot);
+        const __m256d dev =
+            _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), wp), one), absmask);
+        const __m256d rho = _mm256_cvtps_pd(_mm_loadu_ps(fitr + i));
+        const __m256d good = _mm256_and_pd(_mm256_cmp_pd(rho, thr, _CMP_LE_OQ),
+                                           _mm256_cmp_pd(dev, _mm256_loadu_pd(tol + i), _CMP_LE_OQ));
+        // Strictly smaller only: the first of equals stays. A good rho^2 is
+        // at most the finite threshold, so +inf marks "none yet".
+        const __m256d take = _mm256_cmp_pd(_mm256_blendv_pd(inf, rho, good), best, _CMP_LT_OQ);
+        best = _mm256_blendv_pd(best, rho, take);
+        b0 = _mm256_blendv_pd(b0, q0, take);
+        b1 = _mm256_blendv_pd(b1, q1, take);
+        b2 = _mm256_blendv_pd(b2, q2, take);
+        bdot = _mm256_blendv_pd(bdot, dot, take);
+      }
+    }
+    const int any = _mm256_movemask_pd(_mm256_cmp_pd(best, thr, _CMP_LE_OQ));
+    const __m256d flip = _mm256_or_pd(_mm256_cmp_pd(bdot, zero, _CMP_GT_OQ),
+                                      _mm256_and_pd(_mm256_cmp_pd(bdot, zero, _CMP_EQ_OQ),
+                                                    _mm256_cmp_pd(b2, zero, _CMP_GT_OQ)));
+    const __m256d sign = _mm256_and_pd(flip, _mm256_castsi256_pd(_mm256_set1_epi64x(INT64_MIN)));
+    alignas(16) float o[3][4];
+    _mm_store_ps(o[0], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(b0, sign)), zf));
+    _mm_store_ps(o[1], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(b1, sign)), zf));
+    _mm_store_ps(o[2], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(b2, sign)), zf));
+    for (int j = 0; j < 4; ++j) {
+      if (done[c + j] != kCentreTested) continue;
+      if (!((any >> j) & 1)) {
+        done[c + j] = kNoShifted;
+        continue;
+      }
+      float* px = out + 3 * (c + j);
+      px[0] = o[0][j];
+      px[1] = o[1][j];
+      px[2] = o[2][j];
+      done[c + j] = kDone;
+    }
+  }
 }
 
 // choose(strict) for a pixel whose centred window of radius R is not good and
@@ -970,11 +1045,16 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       done.assign(static_cast<std::size_t>(cols), 0);
 #if defined(SNEROADSEG_AVX2_PATHS)
       if (two && avx2) {
+        thread_local std::vector<double> thr_row;
+        thr_row.resize(static_cast<std::size_t>(cols));
         const float* hm = hmin + v * cols;
         centred_windows_avx2(W.at(v, 0), hm, v - R >= 0 ? hm - R * cols : hm,
                              v + R < rows ? hm + R * cols : hm, fitr + v * cols,
                              fitn + 4 * v * cols, tol + v * cols, rxs.data(), ry, cols, tau2,
-                             kappa2, floor2, out + 3 * v * cols, done.data());
+                             kappa2, floor2, out + 3 * v * cols, done.data(), thr_row.data());
+        if (v >= R && v + R < rows)
+          shifted_windows_row_avx2(fitn, fitr, tol, cols, v, R, R, cols - R, W.at(v, 0),
+                                   thr_row.data(), rxs.data(), ry, out + 3 * v * cols, done.data());
       }
 #endif
       for (std::int64_t c = 0; c < cols; ++c) {
@@ -988,6 +1068,11 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         const double rx = rxs[c];
         const float* fn = fitn;
         std::int64_t best = -1;
+#if defined(SNEROADSEG_AVX2_PATHS)
+        if (done[c] == kNoShifted) {
+          fn = fitn1;  // no good window of radius R (shifted_windows_row_avx2)
+        } else
+#endif
         if (two) {
           float m = hmin[v * cols + c];
           if (v - R >= 0 && hmin[(v - R) * cols + c] < m) m = hmin[(v - R) * cols + c];

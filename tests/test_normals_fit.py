@@ -157,7 +157,12 @@ def test_real_depth_road_plane_deviation(kitti_root):
         K = intrinsics_from_calib(train / "calib" / f"{frame}.txt")
         cat, num = frame.split("_")
         road, _ = read_gt(train / "gt_image_2" / f"{cat}_road_{num}.png")
-        fit[frame] = road_plane_deviation(estimate_normals(z, K, METHOD, radius=10), z, K, road)
+        est = estimate_normals(z, K, METHOD, radius=10)
+        # Real depth takes every path of the window choice (about half of its
+        # pixels need a shifted window or radius 1): the same bits there too.
+        ref = reference.estimate_normals(z, K, METHOD, radius=10)
+        assert np.array_equal(est.view(np.uint32), ref.view(np.uint32)), frame
+        fit[frame] = road_plane_deviation(est, z, K, road)
         sne[frame] = road_plane_deviation(estimate_normals(z, K), z, K, road)
         assert fit[frame] < 0.7 * sne[frame], (frame, fit, sne)
     # The real scan densified by the project; the two depth_u16 maps on average.
