@@ -729,6 +729,45 @@ void min3_row(const float* __restrict f, std::int64_t cols, int r, float* __rest
 #if defined(SNEROADSEG_AVX2_PATHS)
 constexpr unsigned char kDone = 1, kCentreTested = 2, kNoShifted = 3;
 
+// Four neighbouring windows (from flat index i) tested at four pixels: their
+// unit normals q0..q2, n . (rx, ry, 1) of each pixel's ray, and the pixel's
+// |w_pred / w - 1| (inlier() of choose(), the same operations).
+struct Planes4 {
+  __m256d q0, q1, q2, dot, dev;
+};
+
+__attribute__((target("avx2"), always_inline)) inline Planes4 planes4_avx2(
+    const float* fitn, std::int64_t i, __m256d rx, __m256d ry, __m256d wp) {
+  const __m256d one = _mm256_set1_pd(1.0);
+  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  __m128 a0 = _mm_loadu_ps(fitn + 4 * i), a1 = _mm_loadu_ps(fitn + 4 * i + 4);
+  __m128 a2 = _mm_loadu_ps(fitn + 4 * i + 8), a3 = _mm_loadu_ps(fitn + 4 * i + 12);
+  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
+  Planes4 p;
+  p.q0 = _mm256_cvtps_pd(a0);
+  p.q1 = _mm256_cvtps_pd(a1);
+  p.q2 = _mm256_cvtps_pd(a2);
+  p.dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(p.q0, rx), _mm256_mul_pd(p.q1, ry)), p.q2);
+  const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), p.dot);
+  p.dev = _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), wp), one), absmask);
+  return p;
+}
+
+// orient() of four normals (flip where n . (rx, ry, 1) > 0, or = 0 with
+// nz > 0), as floats (-0 made +0) into o[component][lane].
+__attribute__((target("avx2"), always_inline)) inline void oriented4_avx2(
+    __m256d q0, __m256d q1, __m256d q2, __m256d dot, float (*o)[4]) {
+  const __m256d zero = _mm256_setzero_pd();
+  const __m128 zf = _mm_setzero_ps();
+  const __m256d flip = _mm256_or_pd(_mm256_cmp_pd(dot, zero, _CMP_GT_OQ),
+                                    _mm256_and_pd(_mm256_cmp_pd(dot, zero, _CMP_EQ_OQ),
+                                                  _mm256_cmp_pd(q2, zero, _CMP_GT_OQ)));
+  const __m256d sign = _mm256_and_pd(flip, _mm256_castsi256_pd(_mm256_set1_epi64x(INT64_MIN)));
+  _mm_store_ps(o[0], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q0, sign)), zf));
+  _mm_store_ps(o[1], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q1, sign)), zf));
+  _mm_store_ps(o[2], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q2, sign)), zf));
+}
+
 // Pass 2's common case, four pixels at a time: a pixel without depth, or one
 // whose centred window of radius R is good (the first test of choose()), is
 // written here and marked kDone in done[]; the others (about half the pixels
@@ -739,11 +778,9 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     const double* wrow, const float* hm, const float* hm_up, const float* hm_dn, const float* fr,
     const float* fn, const double* tl, const double* rxs, double ry, std::int64_t cols,
     double tau2, double kappa2, double floor2, float* out, unsigned char* done, double* thr_out) {
-  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
-  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  const __m256d zero = _mm256_setzero_pd();
   const __m256d vtau2 = _mm256_set1_pd(tau2), vkappa2 = _mm256_set1_pd(kappa2);
   const __m256d vfloor2 = _mm256_set1_pd(floor2), vry = _mm256_set1_pd(ry);
-  const __m128 zf = _mm_setzero_ps();
   std::int64_t c = 0;
   for (; c + 4 <= cols; c += 4) {
     const __m256d wp = _mm256_loadu_pd(wrow + c);
@@ -756,29 +793,13 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     const __m256d thr = _mm256_blendv_pd(vtau2, x, _mm256_cmp_pd(x, vtau2, _CMP_LT_OQ));
     _mm256_storeu_pd(thr_out + c, thr);
     __m256d good = _mm256_cmp_pd(_mm256_cvtps_pd(_mm_loadu_ps(fr + c)), thr, _CMP_LE_OQ);
-    __m128 a0 = _mm_loadu_ps(fn + 4 * c), a1 = _mm_loadu_ps(fn + 4 * c + 4);
-    __m128 a2 = _mm_loadu_ps(fn + 4 * c + 8), a3 = _mm_loadu_ps(fn + 4 * c + 12);
-    _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
-    const __m256d q0 = _mm256_cvtps_pd(a0), q1 = _mm256_cvtps_pd(a1);
-    const __m256d q2 = _mm256_cvtps_pd(a2), q3 = _mm256_cvtps_pd(a3);
-    const __m256d rx = _mm256_loadu_pd(rxs + c);
-    const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q0, rx), _mm256_mul_pd(q1, vry)), q2);
-    const __m256d pred = _mm256_mul_pd(q3, dot);
-    const __m256d dev =
-        _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), wp), one), absmask);
-    good = _mm256_and_pd(good, _mm256_cmp_pd(dev, _mm256_loadu_pd(tl + c), _CMP_LE_OQ));
+    const Planes4 p = planes4_avx2(fn, c, _mm256_loadu_pd(rxs + c), vry, wp);
+    good = _mm256_and_pd(good, _mm256_cmp_pd(p.dev, _mm256_loadu_pd(tl + c), _CMP_LE_OQ));
     const __m256d valid = _mm256_cmp_pd(wp, zero, _CMP_GT_OQ);
     good = _mm256_and_pd(good, valid);
     const int g = _mm256_movemask_pd(good), ok = _mm256_movemask_pd(valid);
-    // orient(): flip where (n . (rx, ry, 1)) > 0, or = 0 with nz > 0.
-    const __m256d flip = _mm256_or_pd(_mm256_cmp_pd(dot, zero, _CMP_GT_OQ),
-                                      _mm256_and_pd(_mm256_cmp_pd(dot, zero, _CMP_EQ_OQ),
-                                                    _mm256_cmp_pd(q2, zero, _CMP_GT_OQ)));
-    const __m256d sign = _mm256_and_pd(flip, _mm256_castsi256_pd(_mm256_set1_epi64x(INT64_MIN)));
     alignas(16) float o[3][4];
-    _mm_store_ps(o[0], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q0, sign)), zf));
-    _mm_store_ps(o[1], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q1, sign)), zf));
-    _mm_store_ps(o[2], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q2, sign)), zf));
+    oriented4_avx2(p.q0, p.q1, p.q2, p.dot, o);
     for (int j = 0; j < 4; ++j) {
       const bool is_good = (g >> j) & 1, has_depth = (ok >> j) & 1;
       done[c + j] = (is_good || !has_depth) ? kDone : kCentreTested;
@@ -804,11 +825,9 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
     const float* fitn, const float* fitr, const double* tol, std::int64_t cols, std::int64_t v, int R,
     std::int64_t c0, std::int64_t c1, const double* wrow, const double* thr_row, const double* rxs,
     double ry, float* out, unsigned char* done) {
-  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
-  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  const __m256d zero = _mm256_setzero_pd();
   const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
   const __m256d vry = _mm256_set1_pd(ry);
-  const __m128 zf = _mm_setzero_ps();
   for (std::int64_t c = c0; c + 4 <= c1; c += 4) {
     if (done[c] != kCentreTested && done[c + 1] != kCentreTested && done[c + 2] != kCentreTested &&
         done[c + 3] != kCentreTested)
@@ -820,36 +839,23 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
       for (int du = -R; du <= R; du += R) {
         if (dv == 0 && du == 0) continue;
         const std::int64_t i = (v + dv) * cols + c + du;
-        __m128 a0 = _mm_loadu_ps(fitn + 4 * i), a1 = _mm_loadu_ps(fitn + 4 * i + 4);
-        __m128 a2 = _mm_loadu_ps(fitn + 4 * i + 8), a3 = _mm_loadu_ps(fitn + 4 * i + 12);
-        _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
-        const __m256d q0 = _mm256_cvtps_pd(a0), q1 = _mm256_cvtps_pd(a1), q2 = _mm256_cvtps_pd(a2);
-        const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q0, rx), _mm256_mul_pd(q1, vry)), q2);
-        const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), dot);
-        const __m256d dev =
-            _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), wp), one), absmask);
+        const Planes4 p = planes4_avx2(fitn, i, rx, vry, wp);
         const __m256d rho = _mm256_cvtps_pd(_mm_loadu_ps(fitr + i));
         const __m256d good = _mm256_and_pd(_mm256_cmp_pd(rho, thr, _CMP_LE_OQ),
-                                           _mm256_cmp_pd(dev, _mm256_loadu_pd(tol + i), _CMP_LE_OQ));
+                                           _mm256_cmp_pd(p.dev, _mm256_loadu_pd(tol + i), _CMP_LE_OQ));
         // Strictly smaller only: the first of equals stays. A good rho^2 is
         // at most the finite threshold, so +inf marks "none yet".
         const __m256d take = _mm256_cmp_pd(_mm256_blendv_pd(inf, rho, good), best, _CMP_LT_OQ);
         best = _mm256_blendv_pd(best, rho, take);
-        b0 = _mm256_blendv_pd(b0, q0, take);
-        b1 = _mm256_blendv_pd(b1, q1, take);
-        b2 = _mm256_blendv_pd(b2, q2, take);
-        bdot = _mm256_blendv_pd(bdot, dot, take);
+        b0 = _mm256_blendv_pd(b0, p.q0, take);
+        b1 = _mm256_blendv_pd(b1, p.q1, take);
+        b2 = _mm256_blendv_pd(b2, p.q2, take);
+        bdot = _mm256_blendv_pd(bdot, p.dot, take);
       }
     }
     const int any = _mm256_movemask_pd(_mm256_cmp_pd(best, thr, _CMP_LE_OQ));
-    const __m256d flip = _mm256_or_pd(_mm256_cmp_pd(bdot, zero, _CMP_GT_OQ),
-                                      _mm256_and_pd(_mm256_cmp_pd(bdot, zero, _CMP_EQ_OQ),
-                                                    _mm256_cmp_pd(b2, zero, _CMP_GT_OQ)));
-    const __m256d sign = _mm256_and_pd(flip, _mm256_castsi256_pd(_mm256_set1_epi64x(INT64_MIN)));
     alignas(16) float o[3][4];
-    _mm_store_ps(o[0], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(b0, sign)), zf));
-    _mm_store_ps(o[1], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(b1, sign)), zf));
-    _mm_store_ps(o[2], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(b2, sign)), zf));
+    oriented4_avx2(b0, b1, b2, bdot, o);
     for (int j = 0; j < 4; ++j) {
       if (done[c + j] != kCentreTested) continue;
       if (!((any >> j) & 1)) {
