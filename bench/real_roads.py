@@ -22,7 +22,7 @@ confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
 MaxF threshold) to ``OUT/<recipe>/``.
 
     PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
-        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P] [--zoom Z] [--lidar-range-noise 0.02]
+        [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P] [--zoom Z] [--paved-verges P] [--lidar-range-noise 0.02]
         [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
 """
 from __future__ import annotations
@@ -38,12 +38,15 @@ RECIPES = ("demo", "lidar", "real", "camera")
 
 
 def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], seed: int, depth: str,
-                   range_noise: float = 0.02):
+                   range_noise: float = 0.02, paved: float = 0.0):
     from sneroadseg.synth import SceneConfig, write_dataset
 
-    cfg = SceneConfig(size=size, depth_noise="lidar" if depth == "lidar" else "none", lidar_range_noise=range_noise)
+    cfg = SceneConfig(size=size, depth_noise="lidar" if depth == "lidar" else "none", lidar_range_noise=range_noise,
+                      paved_verges=paved)
     if depth == "lidar" and range_noise != 0.02:
         depth = f"lidar_{range_noise:g}m"
+    if paved:
+        depth += f"_paved{paved:g}"
     tr, va = out / f"synth_{depth}" / "train", out / f"synth_{depth}" / "val"
     for root, n, s in ((tr, n_train, seed), (va, n_val, seed + 1_000_003)):
         if not (root / "training" / "scenes.json").is_file():
@@ -58,7 +61,7 @@ def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
     later = RECIPES.index(recipe)
     depth = "lidar" if later >= 1 else "exact"
     tr, va = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, depth,
-                            args.lidar_range_noise)
+                            args.lidar_range_noise, args.paved_verges)
     run = args.out / recipe / "model"
     shutil.rmtree(run, ignore_errors=True)
     epochs, limit = (args.epochs, None) if args.epochs else (200, 60 * args.minutes)
@@ -114,6 +117,9 @@ def main(argv=None) -> int:
     p.add_argument("--real-appearance", type=float, default=0.0, metavar="P",
                    help="recipes with real frames: chance that a synthetic sample takes its colours from a "
                         "real training frame (TrainConfig.real_appearance; default 0)")
+    p.add_argument("--paved-verges", type=float, default=0.0, metavar="P",
+                   help="synthetic scenes: chance that a road-level side is paved beyond its shoulder "
+                        "(SceneConfig.paved_verges; default 0)")
     p.add_argument("--zoom", type=float, default=0.0, metavar="Z",
                    help="every recipe: random zoom crops up to 1 + Z (TrainConfig.zoom; default 0)")
     p.add_argument("--lidar-range-noise", type=float, default=0.02, metavar="M",

@@ -137,6 +137,28 @@ def test_texture_only_edges_share_the_road_plane():
     assert not frame.freespace.ravel()[verge].any()
 
 
+def test_paved_verges_are_flat_like_the_road_and_not_road():
+    paved = SceneConfig(size=SMALL.size, paved_verges=1.0)
+    seed = next(i for i in range(40) if sample_scene(i, SMALL).meta["edge_style"] == "road_level")
+    plain, scene = sample_scene(seed, SMALL), sample_scene(seed, paved)
+    # A stream of its own: only the verges change.
+    assert {k: v for k, v in plain.meta.items() if k != "sides"} == {k: v for k, v in scene.meta.items() if k != "sides"}
+    for a, b in zip(plain.meta["sides"], scene.meta["sides"]):
+        assert b["verge"] == ("sidewalk" if b["style"] == "road_level" else a["verge"])
+        assert {k: v for k, v in a.items() if k != "verge"} == {k: v for k, v in b.items() if k != "verge"}
+    frame = render(scene)
+    n, mat = frame.normals.reshape(-1, 3), frame.material.ravel()
+    p = scene.to_road(_backproject(frame.depth, frame.K))
+    at_grade = (mat == g.SIDEWALK) & (np.abs(p[:, 1]) < 1e-6)
+    assert at_grade.sum() > 100
+    assert np.abs(n[at_grade] - _road_normal_cam(scene)).max() < 1e-6  # geometry cannot tell them apart
+    assert not frame.freespace.ravel()[at_grade].any()
+    assert sample_scene(seed, SceneConfig(size=SMALL.size, paved_verges=0.0)).meta == plain.meta
+    for bad in (-0.1, 1.5, True, "1"):
+        with pytest.raises(ValueError, match="paved_verges"):
+            SceneConfig(paved_verges=bad)
+
+
 def test_same_seed_same_frame_and_different_seeds_differ():
     a, b = render(sample_scene(5, SMALL)), render(sample_scene(5, SMALL))
     for field in ("rgb", "depth", "normals", "freespace", "valid"):

@@ -140,6 +140,14 @@ def test_cli_writes_a_set(tmp_path, capsys):
     assert rc == 0
     assert len(list((tmp_path / "training" / "image_2").glob("*.png"))) == 2
     assert "wrote 2 frames" in capsys.readouterr().out
+    # --paved-verges reaches the scenes: every road-level side paved.
+    rc = main(["synth", "--out", str(tmp_path / "paved"), "--count", "6", "--seed", "9", "--size", "96x32",
+               "--paved-verges", "1", "--quiet"])
+    written = json.loads((tmp_path / "paved" / "training" / "scenes.json").read_text())
+    sides = [s for frame in written["frames"] for s in frame["sides"]]
+    assert rc == 0 and written["config"]["paved_verges"] == 1.0
+    assert any(s["style"] == "road_level" for s in sides)
+    assert all(s["verge"] == "sidewalk" for s in sides if s["style"] == "road_level")
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -147,6 +155,7 @@ def test_cli_writes_a_set(tmp_path, capsys):
     (["--count", "1", "--seed", "-2"], "--seed"),
     (["--count", "1", "--noise-coeff", "-1"], "noise_coeff"),
     (["--count", "1", "--size", "4x4"], "size"),
+    (["--count", "1", "--paved-verges", "2"], "paved_verges"),
 ])
 def test_cli_reports_bad_arguments(tmp_path, capsys, argv, message):
     assert main(["synth", "--out", str(tmp_path)] + argv) == 2

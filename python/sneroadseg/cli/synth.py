@@ -29,6 +29,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--max-range", type=float, default=60.0, help="no depth beyond this (dropout), m")
     p.add_argument("--lidar-range-noise", type=float, default=0.02, metavar="M",
                    help="standard deviation of the simulated LiDAR's ranges, m (default 0.02)")
+    p.add_argument("--paved-verges", type=float, default=0.0, metavar="P",
+                   help="chance that a road-level side is paved beyond its shoulder (flat, not road; default 0)")
     p.add_argument("--split", default="training", help="split folder name (default training)")
     p.add_argument("--workers", type=int, default=1, help="render in this many processes")
     p.add_argument("--lidar", action="store_true", help="also simulate a LiDAR scan per frame (velodyne/)")
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         config = SceneConfig(size=args.size, depth_noise=args.depth_noise, noise_coeff=args.noise_coeff,
                              hole_fraction=args.hole_fraction, max_range=args.max_range,
                              obstacles=not args.no_obstacles, weather=not args.clear,
-                             lidar_range_noise=args.lidar_range_noise)
+                             lidar_range_noise=args.lidar_range_noise, paved_verges=args.paved_verges)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     from ._paths import check_output

@@ -53,7 +53,10 @@ class SceneConfig:
     ``c`` in ``sigma = c z^2`` (0.0026 ~ a 0.54 m stereo rig with 1 px
     disparity noise at KITTI's focal length). ``lidar_range_noise`` is the
     standard deviation (m) of the simulated LiDAR's ranges (``depth_noise=
-    "lidar"`` and ``--lidar`` scans).
+    "lidar"`` and ``--lidar`` scans). ``paved_verges`` is the chance that a
+    road-level side is paved beyond its shoulder (a flush sidewalk, a plaza
+    or a car park: flat like the road, not road), drawn from a stream of its
+    own, so the scenes are otherwise the same as with 0.
     """
 
     size: tuple[int, int] = KITTI_SIZE
@@ -64,6 +67,7 @@ class SceneConfig:
     obstacles: bool = True
     weather: bool = True
     lidar_range_noise: float = 0.02
+    paved_verges: float = 0.0
 
     def __post_init__(self):
         if len(self.size) != 2 or min(int(v) for v in self.size) < 8:
@@ -86,6 +90,9 @@ class SceneConfig:
         rn = self.lidar_range_noise
         if isinstance(rn, bool) or not isinstance(rn, (int, float)) or not (np.isfinite(rn) and 0 <= rn <= 1):
             raise ValueError(f"lidar_range_noise must be a number of metres in [0, 1], got {rn!r}")
+        pv = self.paved_verges
+        if isinstance(pv, bool) or not isinstance(pv, (int, float)) or not 0 <= pv <= 1:
+            raise ValueError(f"paved_verges must be a chance in [0, 1], got {pv!r}")
 
     def intrinsics(self) -> np.ndarray:
         w, h = self.size
@@ -278,6 +285,14 @@ def _sample_sides(rng, width):
     return str(style), sides
 
 
+def _pave_verges(rng, sides: list[RoadSide], chance: float) -> None:
+    """Pave each road-level side beyond its shoulder with ``chance``: at-grade surfaces that are
+    not road, which the normals cannot tell from the road and the image must."""
+    for side in sides:
+        if rng.uniform() < chance and not side.raised:
+            side.verge = g.SIDEWALK
+
+
 def _sample_walls(rng, sides: list[RoadSide]) -> list[dict]:
     """Building fronts along the sides that have walls: segments with gaps, random heights."""
     walls, tint = [], 0
@@ -417,6 +432,9 @@ def sample_scene(seed: int | Sequence[int], config: SceneConfig | None = None) -
     T = np.array([0.0, -height, 0.0])
     layout, category, lanes, marked = _sample_road(rng)
     edge_style, sides = _sample_sides(rng, layout.width)
+    if config.paved_verges > 0:
+        _pave_verges(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,))), sides,
+                     config.paved_verges)
     walls = _sample_walls(rng, sides)
     prims = [RoadSurface(material=g.ROAD, layout=layout, sides=tuple(sides))]
     objects, n_on_road = [], 0
