@@ -727,7 +727,7 @@ void min3_row(const float* __restrict f, std::int64_t cols, int r, float* __rest
 }
 
 #if defined(SNEROADSEG_AVX2_PATHS)
-constexpr unsigned char kDone = 1, kCentreTested = 2, kNoShifted = 3;
+constexpr unsigned char kDone = 1, kCentreTested = 2;
 
 // Four neighbouring windows (from flat index i) tested at four pixels: their
 // unit normals q0..q2, n . (rx, ry, 1) of each pixel's ray, and the pixel's
@@ -751,6 +751,17 @@ __attribute__((target("avx2"), always_inline)) inline Planes4 planes4_avx2(
   const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), p.dot);
   p.dev = _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), wp), one), absmask);
   return p;
+}
+
+// The unit normals of four neighbouring windows (from flat index i).
+__attribute__((target("avx2"), always_inline)) inline void normals4_avx2(const float* fitn, std::int64_t i,
+                                                                      __m256d* q) {
+  __m128 a0 = _mm_loadu_ps(fitn + 4 * i), a1 = _mm_loadu_ps(fitn + 4 * i + 4);
+  __m128 a2 = _mm_loadu_ps(fitn + 4 * i + 8), a3 = _mm_loadu_ps(fitn + 4 * i + 12);
+  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
+  q[0] = _mm256_cvtps_pd(a0);
+  q[1] = _mm256_cvtps_pd(a1);
+  q[2] = _mm256_cvtps_pd(a2);
 }
 
 // orient() of four normals (flip where n . (rx, ry, 1) > 0, or = 0 with
@@ -812,19 +823,56 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
   for (; c < cols; ++c) done[c] = 0;
 }
 
-// The rest of choose(strict) for the kCentreTested pixels of row v, four
+// choose(not strict) at radius 1 for four neighbouring pixels (flat index
+// i0 of the first; all their 3 x 3 neighbours in the image), as
+// near_windows_avx2 picks for each: the centred window if its rho^2 is at
+// most tau^2, else the smallest rho^2 of the nine, centre first, then
+// choose()'s order (+inf counts, NaN = no fit does not). Returns the lanes
+// that have a window; their normals go to q[0..2].
+__attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float* fitn1,
+                                                                 const float* fitr1,
+                                                                 std::int64_t cols, std::int64_t i0,
+                                                                 double tau2, __m256d* q) {
+  const __m256d rc = _mm256_cvtps_pd(_mm_loadu_ps(fitr1 + i0));
+  __m256d has = _mm256_cmp_pd(rc, rc, _CMP_ORD_Q), best = rc;
+  normals4_avx2(fitn1, i0, q);
+  const __m256d centre[3] = {q[0], q[1], q[2]};
+  for (int dv = -1; dv <= 1; ++dv) {
+    for (int du = -1; du <= 1; ++du) {
+      if (dv == 0 && du == 0) continue;
+      const std::int64_t i = i0 + dv * cols + du;
+      const __m256d rho = _mm256_cvtps_pd(_mm_loadu_ps(fitr1 + i));
+      const __m256d valid = _mm256_cmp_pd(rho, rho, _CMP_ORD_Q);
+      // The first valid window, then strictly smaller ones only (NaN compares false).
+      const __m256d take = _mm256_or_pd(_mm256_andnot_pd(has, valid), _mm256_cmp_pd(rho, best, _CMP_LT_OQ));
+      if (_mm256_movemask_pd(take) == 0) continue;
+      __m256d n[3];
+      normals4_avx2(fitn1, i, n);
+      best = _mm256_blendv_pd(best, rho, take);
+      has = _mm256_or_pd(has, valid);
+      for (int k = 0; k < 3; ++k) q[k] = _mm256_blendv_pd(q[k], n[k], take);
+    }
+  }
+  const __m256d keep = _mm256_cmp_pd(rc, _mm256_set1_pd(tau2), _CMP_LE_OQ);  // false for NaN
+  for (int k = 0; k < 3; ++k) q[k] = _mm256_blendv_pd(q[k], centre[k], keep);
+  return _mm256_movemask_pd(has);
+}
+
+// The rest of choose() for the kCentreTested pixels of row v, four
 // neighbouring pixels at a time: their eight shifted windows of radius R
 // are, shift by shift, four neighbouring windows, so each test is four
 // contiguous loads (like the centred test) rather than eight gathers per
-// pixel. Columns [c0, c1) with R <= c0, c1 <= cols - R and R <= v < rows - R
-// (every shifted window in the image). A pixel with a good window is written
-// and marked kDone, one without is marked kNoShifted (radius 1 next). The
-// good window with the smallest rho^2, the first of equals in choose()'s
-// order, as shifted_windows_avx2 picks it; the same bits.
+// pixel; the pixels without a good one go on to radius 1 (near4_avx2).
+// Columns [c0, c1) with R <= c0, c1 <= cols - R and R <= v < rows - R
+// (every shifted window in the image). Every kCentreTested pixel is written
+// and marked kDone. Radius R: the good window with the smallest rho^2, the
+// first of equals in choose()'s order, as shifted_windows_avx2 picks it; the
+// same bits.
 __attribute__((target("avx2"))) void shifted_windows_row_avx2(
-    const float* fitn, const float* fitr, const double* tol, std::int64_t cols, std::int64_t v, int R,
-    std::int64_t c0, std::int64_t c1, const double* wrow, const double* thr_row, const double* rxs,
-    double ry, float* out, unsigned char* done) {
+    const float* fitn, const float* fitr, const double* tol, const float* fitn1, const float* fitr1,
+    std::int64_t cols, std::int64_t v, int R, std::int64_t c0, std::int64_t c1, const double* wrow,
+    const double* thr_row, const double* rxs, double ry, double tau2, float* out,
+    unsigned char* done) {
   const __m256d zero = _mm256_setzero_pd();
   const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
   const __m256d vry = _mm256_set1_pd(ry);
@@ -856,10 +904,11 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
     const int any = _mm256_movemask_pd(_mm256_cmp_pd(best, thr, _CMP_LE_OQ));
     alignas(16) float o[3][4];
     oriented4_avx2(b0, b1, b2, bdot, o);
+    int near = 0;  // lanes for radius 1
     for (int j = 0; j < 4; ++j) {
       if (done[c + j] != kCentreTested) continue;
       if (!((any >> j) & 1)) {
-        done[c + j] = kNoShifted;
+        near |= 1 << j;
         continue;
       }
       float* px = out + 3 * (c + j);
@@ -867,6 +916,20 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
       px[1] = o[1][j];
       px[2] = o[2][j];
       done[c + j] = kDone;
+    }
+    if (!near) continue;
+    __m256d q[3];
+    const int found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, q);
+    const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], rx), _mm256_mul_pd(q[1], vry)), q[2]);
+    oriented4_avx2(q[0], q[1], q[2], dot, o);
+    for (int j = 0; j < 4; ++j) {
+      if (!((near >> j) & 1)) continue;
+      done[c + j] = kDone;
+      if (!((found >> j) & 1)) continue;  // no fit at all: stays 0 (the centred test wrote it)
+      float* px = out + 3 * (c + j);
+      px[0] = o[0][j];
+      px[1] = o[1][j];
+      px[2] = o[2][j];
     }
   }
 }
@@ -1059,8 +1122,9 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
                              fitn + 4 * v * cols, tol + v * cols, rxs.data(), ry, cols, tau2,
                              kappa2, floor2, out + 3 * v * cols, done.data(), thr_row.data());
         if (v >= R && v + R < rows)
-          shifted_windows_row_avx2(fitn, fitr, tol, cols, v, R, R, cols - R, W.at(v, 0),
-                                   thr_row.data(), rxs.data(), ry, out + 3 * v * cols, done.data());
+          shifted_windows_row_avx2(fitn, fitr, tol, fitn1, fitr1, cols, v, R, R, cols - R, W.at(v, 0),
+                                   thr_row.data(), rxs.data(), ry, tau2, out + 3 * v * cols,
+                                   done.data());
       }
 #endif
       for (std::int64_t c = 0; c < cols; ++c) {
@@ -1074,11 +1138,6 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         const double rx = rxs[c];
         const float* fn = fitn;
         std::int64_t best = -1;
-#if defined(SNEROADSEG_AVX2_PATHS)
-        if (done[c] == kNoShifted) {
-          fn = fitn1;  // no good window of radius R (shifted_windows_row_avx2)
-        } else
-#endif
         if (two) {
           float m = hmin[v * cols + c];
           if (v - R >= 0 && hmin[(v - R) * cols + c] < m) m = hmin[(v - R) * cols + c];

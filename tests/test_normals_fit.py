@@ -49,7 +49,10 @@ def test_same_bits_as_reference(radius):
     cases = [punch_holes(smooth_depth(radius, (70, 150)), 1, 0.2),
              3.0 + rng.uniform(-1, 1, (66, 140)),                      # pure noise
              road_scene()[0],
-             plane_depth((0.3, -0.8, -0.5), 3.0, (50, 131)).astype(np.float32)]
+             plane_depth((0.3, -0.8, -0.5), 3.0, (50, 131)).astype(np.float32),
+             # Sparse noise: radius 1 decides most pixels, among windows of
+             # three samples (rho^2 = +inf, ties) and of fewer (no fit).
+             punch_holes(3.0 + rng.uniform(-1, 1, (64, 133)), radius, 0.6)]
     for z in cases:
         cpp = estimate_normals(z, K_SMALL, METHOD, radius=radius)
         ref = reference.estimate_normals(z, K_SMALL, METHOD, radius=radius)
