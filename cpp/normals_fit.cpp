@@ -665,14 +665,14 @@ __attribute__((always_inline)) inline std::int64_t choose(const float* fitn, con
                                                           std::int64_t c, int r, double thr,
                                                           bool strict, double wp, double rx,
                                                           double ry) {
-  // The pixel lies on the window's plane: |w_pred / w - 1| <= kInlier rho + floor.
+  // The pixel lies on the window's plane: |w_pred / w - 1| <= kInlier rho +
+  // floor, tested as |w_pred - w| <= tol w (w > 0): no division.
   auto inlier = [&](std::int64_t i) {
     const float* q = fitn + 4 * i;
     const double pred = static_cast<double>(q[3]) *
                         ((static_cast<double>(q[0]) * rx + static_cast<double>(q[1]) * ry) +
                          static_cast<double>(q[2]));
-    const double dev = std::fabs(std::fabs(pred) / wp - 1.0);
-    return dev <= tol[i];
+    return std::fabs(std::fabs(pred) - wp) <= tol[i] * wp;
   };
   auto good = [&](std::int64_t i, float rho2) {
     return static_cast<double>(rho2) <= thr && (!strict || inlier(i));
@@ -730,15 +730,15 @@ void min3_row(const float* __restrict f, std::int64_t cols, int r, float* __rest
 constexpr unsigned char kDone = 1, kCentreTested = 2;
 
 // Four neighbouring windows (from flat index i) tested at four pixels: their
-// unit normals q0..q2, n . (rx, ry, 1) of each pixel's ray, and the pixel's
-// |w_pred / w - 1| (inlier() of choose(), the same operations).
+// unit normals q0..q2, n . (rx, ry, 1) of each pixel's ray, and whether each
+// pixel lies on its window's plane (inlier() of choose(), the same
+// operations).
 struct Planes4 {
-  __m256d q0, q1, q2, dot, dev;
+  __m256d q0, q1, q2, dot, on;
 };
 
 __attribute__((target("avx2"), always_inline)) inline Planes4 planes4_avx2(
-    const float* fitn, std::int64_t i, __m256d rx, __m256d ry, __m256d wp) {
-  const __m256d one = _mm256_set1_pd(1.0);
+    const float* fitn, const double* tol, std::int64_t i, __m256d rx, __m256d ry, __m256d wp) {
   const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
   __m128 a0 = _mm_loadu_ps(fitn + 4 * i), a1 = _mm_loadu_ps(fitn + 4 * i + 4);
   __m128 a2 = _mm_loadu_ps(fitn + 4 * i + 8), a3 = _mm_loadu_ps(fitn + 4 * i + 12);
@@ -749,7 +749,8 @@ __attribute__((target("avx2"), always_inline)) inline Planes4 planes4_avx2(
   p.q2 = _mm256_cvtps_pd(a2);
   p.dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(p.q0, rx), _mm256_mul_pd(p.q1, ry)), p.q2);
   const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), p.dot);
-  p.dev = _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), wp), one), absmask);
+  const __m256d dev = _mm256_and_pd(_mm256_sub_pd(_mm256_and_pd(pred, absmask), wp), absmask);
+  p.on = _mm256_cmp_pd(dev, _mm256_mul_pd(_mm256_loadu_pd(tol + i), wp), _CMP_LE_OQ);
   return p;
 }
 
@@ -804,8 +805,8 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     const __m256d thr = _mm256_blendv_pd(vtau2, x, _mm256_cmp_pd(x, vtau2, _CMP_LT_OQ));
     _mm256_storeu_pd(thr_out + c, thr);
     __m256d good = _mm256_cmp_pd(_mm256_cvtps_pd(_mm_loadu_ps(fr + c)), thr, _CMP_LE_OQ);
-    const Planes4 p = planes4_avx2(fn, c, _mm256_loadu_pd(rxs + c), vry, wp);
-    good = _mm256_and_pd(good, _mm256_cmp_pd(p.dev, _mm256_loadu_pd(tl + c), _CMP_LE_OQ));
+    const Planes4 p = planes4_avx2(fn, tl, c, _mm256_loadu_pd(rxs + c), vry, wp);
+    good = _mm256_and_pd(good, p.on);
     const __m256d valid = _mm256_cmp_pd(wp, zero, _CMP_GT_OQ);
     good = _mm256_and_pd(good, valid);
     const int g = _mm256_movemask_pd(good), ok = _mm256_movemask_pd(valid);
@@ -824,11 +825,11 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
 }
 
 // choose(not strict) at radius 1 for four neighbouring pixels (flat index
-// i0 of the first; all their 3 x 3 neighbours in the image), as
-// near_windows_avx2 picks for each: the centred window if its rho^2 is at
-// most tau^2, else the smallest rho^2 of the nine, centre first, then
-// choose()'s order (+inf counts, NaN = no fit does not). Returns the lanes
-// that have a window; their normals go to q[0..2].
+// i0 of the first; all their 3 x 3 neighbours in the image): the centred
+// window if its rho^2 is at most tau^2, else the smallest rho^2 of the nine,
+// the first of equals with the centre first, then choose()'s order (+inf
+// counts, NaN = no fit does not). Returns the lanes that have a window;
+// their normals go to q[0..2].
 __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float* fitn1,
                                                                  const float* fitr1,
                                                                  std::int64_t cols, std::int64_t i0,
@@ -858,6 +859,37 @@ __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float
   return _mm256_movemask_pd(has);
 }
 
+// Pass 2 at radius 1 (R = 1) for row v (1 <= v < rows - 1), four pixels at
+// a time over columns [1, cols - 1): near4_avx2 for every pixel with depth.
+// The pixels done are marked kDone; the others (the last columns) are left 0.
+__attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, const float* fitr1,
+                                                   std::int64_t cols, std::int64_t v,
+                                                   const double* wrow, const double* rxs, double ry,
+                                                   double tau2, float* out, unsigned char* done) {
+  const __m256d zero = _mm256_setzero_pd(), vry = _mm256_set1_pd(ry);
+  for (std::int64_t c = 1; c + 4 <= cols - 1; c += 4) {
+    const int depth = _mm256_movemask_pd(_mm256_cmp_pd(_mm256_loadu_pd(wrow + c), zero, _CMP_GT_OQ));
+    int found = 0;
+    alignas(16) float o[3][4];
+    if (depth) {
+      __m256d q[3];
+      found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, q) & depth;
+      const __m256d rx = _mm256_loadu_pd(rxs + c);
+      const __m256d dot =
+          _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], rx), _mm256_mul_pd(q[1], vry)), q[2]);
+      oriented4_avx2(q[0], q[1], q[2], dot, o);
+    }
+    for (int j = 0; j < 4; ++j) {
+      const bool f = (found >> j) & 1;
+      float* px = out + 3 * (c + j);
+      px[0] = f ? o[0][j] : 0.0f;
+      px[1] = f ? o[1][j] : 0.0f;
+      px[2] = f ? o[2][j] : 0.0f;
+      done[c + j] = kDone;
+    }
+  }
+}
+
 // The rest of choose() for the kCentreTested pixels of row v, four
 // neighbouring pixels at a time: their eight shifted windows of radius R
 // are, shift by shift, four neighbouring windows, so each test is four
@@ -866,8 +898,7 @@ __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float
 // Columns [c0, c1) with R <= c0, c1 <= cols - R and R <= v < rows - R
 // (every shifted window in the image). Every kCentreTested pixel is written
 // and marked kDone. Radius R: the good window with the smallest rho^2, the
-// first of equals in choose()'s order, as shifted_windows_avx2 picks it; the
-// same bits.
+// first of equals in choose()'s order; the same bits as choose().
 __attribute__((target("avx2"))) void shifted_windows_row_avx2(
     const float* fitn, const float* fitr, const double* tol, const float* fitn1, const float* fitr1,
     std::int64_t cols, std::int64_t v, int R, std::int64_t c0, std::int64_t c1, const double* wrow,
@@ -887,10 +918,9 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
       for (int du = -R; du <= R; du += R) {
         if (dv == 0 && du == 0) continue;
         const std::int64_t i = (v + dv) * cols + c + du;
-        const Planes4 p = planes4_avx2(fitn, i, rx, vry, wp);
+        const Planes4 p = planes4_avx2(fitn, tol, i, rx, vry, wp);
         const __m256d rho = _mm256_cvtps_pd(_mm_loadu_ps(fitr + i));
-        const __m256d good = _mm256_and_pd(_mm256_cmp_pd(rho, thr, _CMP_LE_OQ),
-                                           _mm256_cmp_pd(p.dev, _mm256_loadu_pd(tol + i), _CMP_LE_OQ));
+        const __m256d good = _mm256_and_pd(_mm256_cmp_pd(rho, thr, _CMP_LE_OQ), p.on);
         // Strictly smaller only: the first of equals stays. A good rho^2 is
         // at most the finite threshold, so +inf marks "none yet".
         const __m256d take = _mm256_cmp_pd(_mm256_blendv_pd(inf, rho, good), best, _CMP_LT_OQ);
@@ -934,75 +964,6 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
   }
 }
 
-// choose(strict) for a pixel whose centred window of radius R is not good and
-// whose eight shifted windows all lie in the image (i0 = the pixel's flat
-// index): the eight tests side by side in two vectors, then the smallest
-// rho^2 among the good ones, the first of equals in choose()'s order.
-__attribute__((target("avx2"))) std::int64_t shifted_windows_avx2(
-    const float* fitn, const float* fitr, const double* tol, std::int64_t cols, std::int64_t i0,
-    int R, double thr, double wp, double rx, double ry) {
-  const std::int64_t s = R * cols;
-  const std::int64_t idx[8] = {i0 - s - R, i0 - s, i0 - s + R, i0 - R,
-                               i0 + R,     i0 + s - R, i0 + s, i0 + s + R};
-  const __m256d one = _mm256_set1_pd(1.0), vthr = _mm256_set1_pd(thr), vwp = _mm256_set1_pd(wp);
-  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
-  const __m256d vrx = _mm256_set1_pd(rx), vry = _mm256_set1_pd(ry);
-  const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
-  __m256d cand[2];  // rho^2 of the good windows, +inf for the others
-  for (int h = 0; h < 2; ++h) {
-    const std::int64_t* id = idx + 4 * h;
-    __m128 a0 = _mm_loadu_ps(fitn + 4 * id[0]), a1 = _mm_loadu_ps(fitn + 4 * id[1]);
-    __m128 a2 = _mm_loadu_ps(fitn + 4 * id[2]), a3 = _mm_loadu_ps(fitn + 4 * id[3]);
-    _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
-    const __m256d dot = _mm256_add_pd(
-        _mm256_add_pd(_mm256_mul_pd(_mm256_cvtps_pd(a0), vrx), _mm256_mul_pd(_mm256_cvtps_pd(a1), vry)),
-        _mm256_cvtps_pd(a2));
-    const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), dot);
-    const __m256d dev =
-        _mm256_and_pd(_mm256_sub_pd(_mm256_div_pd(_mm256_and_pd(pred, absmask), vwp), one), absmask);
-    const __m256d t = _mm256_set_pd(tol[id[3]], tol[id[2]], tol[id[1]], tol[id[0]]);
-    const __m256d rho = _mm256_cvtps_pd(_mm_set_ps(fitr[id[3]], fitr[id[2]], fitr[id[1]], fitr[id[0]]));
-    const __m256d g = _mm256_and_pd(_mm256_cmp_pd(rho, vthr, _CMP_LE_OQ), _mm256_cmp_pd(dev, t, _CMP_LE_OQ));
-    cand[h] = _mm256_blendv_pd(inf, rho, g);
-  }
-  // Without branches (which of the eight wins is unpredictable): the
-  // smallest candidate, then the first lane that holds it. A good window's
-  // rho^2 is at most the (finite) threshold, so +inf marks "none".
-  __m256d m = _mm256_min_pd(cand[0], cand[1]);
-  m = _mm256_min_pd(m, _mm256_permute4x64_pd(m, 0x4e));
-  m = _mm256_min_pd(m, _mm256_permute_pd(m, 0x5));
-  const int at = _mm256_movemask_pd(_mm256_cmp_pd(cand[0], m, _CMP_EQ_OQ)) |
-                 (_mm256_movemask_pd(_mm256_cmp_pd(cand[1], m, _CMP_EQ_OQ)) << 4);
-  const bool any = _mm_cvtsd_f64(_mm256_castpd256_pd128(m)) <= thr;
-  return any ? idx[__builtin_ctz(static_cast<unsigned>(at) | 0x100u)] : -1;
-}
-
-// choose(not strict) at radius 1 for a pixel whose 3 x 3 neighbours all lie
-// in the image: the centred window if its rho^2 is at most tau^2, else the
-// smallest rho^2 of the nine (centre first, then choose()'s order; a window
-// with rho^2 = +inf still counts, NaN = no fit does not).
-__attribute__((target("avx2"))) std::int64_t near_windows_avx2(const float* fitr,
-                                                               std::int64_t cols,
-                                                               std::int64_t i0, double tau2) {
-  const float rc = fitr[i0];
-  if (static_cast<double>(rc) <= tau2) return i0;  // false for NaN
-  const std::int64_t idx[8] = {i0 - cols - 1, i0 - cols, i0 - cols + 1, i0 - 1,
-                               i0 + 1,        i0 + cols - 1, i0 + cols, i0 + cols + 1};
-  const __m256 r = _mm256_set_ps(fitr[idx[7]], fitr[idx[6]], fitr[idx[5]], fitr[idx[4]],
-                                 fitr[idx[3]], fitr[idx[2]], fitr[idx[1]], fitr[idx[0]]);
-  const int valid = _mm256_movemask_ps(_mm256_cmp_ps(r, r, _CMP_ORD_Q));
-  const __m256 inf = _mm256_set1_ps(std::numeric_limits<float>::infinity());
-  // NaN lanes become +inf for the minimum; a valid +inf lane can still win.
-  __m256 m = _mm256_blendv_ps(r, inf, _mm256_cmp_ps(r, r, _CMP_UNORD_Q));
-  m = _mm256_min_ps(m, _mm256_permute2f128_ps(m, m, 1));
-  m = _mm256_min_ps(m, _mm256_permute_ps(m, 0x4e));
-  m = _mm256_min_ps(m, _mm256_permute_ps(m, 0xb1));
-  const float low = _mm_cvtss_f32(_mm256_castps256_ps128(m));
-  const int at = _mm256_movemask_ps(_mm256_cmp_ps(r, m, _CMP_EQ_OQ)) & valid;
-  const bool centre = rc == rc;
-  if (centre && !(low < rc)) return i0;  // the centre wins ties: it comes first
-  return at ? idx[__builtin_ctz(static_cast<unsigned>(at))] : (centre ? i0 : -1);
-}
 #endif
 
 }  // namespace
@@ -1096,9 +1057,9 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   // pixel lies on, the centred one first. Else, as for R = 1: the centred
   // 3 x 3 window unless it straddles an edge (rho > tolerance), then the
   // best of the nine 3 x 3 windows that hold the pixel. With AVX2 the same
-  // tests run side by side (the centred windows of four pixels at a time,
-  // then the shifted windows of one pixel at a time), with choose() at the
-  // image border and without AVX2; the same bits either way.
+  // tests run for four neighbouring pixels at a time (the centred windows,
+  // then the shifted ones, then radius 1), with choose() at the image border
+  // and without AVX2; the same bits either way.
 #if defined(SNEROADSEG_AVX2_PATHS)
   const bool avx2 = cpu_has_avx2();
 #endif
@@ -1125,6 +1086,9 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
           shifted_windows_row_avx2(fitn, fitr, tol, fitn1, fitr1, cols, v, R, R, cols - R, W.at(v, 0),
                                    thr_row.data(), rxs.data(), ry, tau2, out + 3 * v * cols,
                                    done.data());
+      } else if (avx2 && v >= 1 && v + 1 < rows) {
+        near_row_avx2(fitn1, fitr1, cols, v, W.at(v, 0), rxs.data(), ry, tau2, out + 3 * v * cols,
+                      done.data());
       }
 #endif
       for (std::int64_t c = 0; c < cols; ++c) {
@@ -1144,22 +1108,10 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
           if (v + R < rows && hmin[(v + R) * cols + c] < m) m = hmin[(v + R) * cols + c];
           const double noise = static_cast<double>(m);
           const double thr = std::min(tau2, kappa2 * noise + floor2);
-#if defined(SNEROADSEG_AVX2_PATHS)
-          if (done[c] == kCentreTested && v >= R && v + R < rows && c >= R && c + R < cols)
-            best = shifted_windows_avx2(fitn, fitr, tol, cols, v * cols + c, R, thr, wp, rx, ry);
-          else
-#endif
-            best = choose(fitn, fitr, tol, rows, cols, v, c, R, thr, true, wp, rx, ry);
+          best = choose(fitn, fitr, tol, rows, cols, v, c, R, thr, true, wp, rx, ry);
           if (best < 0) fn = fitn1;
         }
-        if (best < 0) {
-#if defined(SNEROADSEG_AVX2_PATHS)
-          if (avx2 && v >= 1 && v + 1 < rows && c >= 1 && c + 1 < cols)
-            best = near_windows_avx2(fitr1, cols, v * cols + c, tau2);
-          else
-#endif
-            best = choose(fitn1, fitr1, nullptr, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
-        }
+        if (best < 0) best = choose(fitn1, fitr1, nullptr, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
         if (best < 0) continue;
         double nx = fn[4 * best], ny = fn[4 * best + 1], nz = fn[4 * best + 2];
         orient(nx, ny, nz, rx, ry);

@@ -326,8 +326,9 @@ def _choose(fit, r: int, thr, strict: bool, wp, rx, ry):
             q = n4.astype(np.float64)
             with np.errstate(invalid="ignore", divide="ignore"):
                 pred = q[..., 3] * ((q[..., 0] * rx + q[..., 1] * ry) + q[..., 2])
-                dev = np.abs(np.abs(pred) / wp - 1.0)
-                ok = ok & (dev <= INLIER_FACTOR * np.sqrt(rho.astype(np.float64)) + NOISE_FLOOR)
+                # |pred / w - 1| <= tol, as |pred - w| <= tol w (w > 0): no division
+                tol = INLIER_FACTOR * np.sqrt(rho.astype(np.float64)) + NOISE_FLOOR
+                ok = ok & (np.abs(np.abs(pred) - wp) <= tol * wp)
         return ok
 
     valid = ~np.isnan(fitr)
