@@ -162,7 +162,8 @@ def main(argv=None) -> int:
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}, "
           f"{'no gradient clipping' if args.grad_clip is None else f'gradient norm clipped to {args.grad_clip:g}'}, "
           f"missing normals {args.missing_normals}, normals {args.normals.label}, "
-          f"real appearance {args.real_appearance:g}, LiDAR range noise {args.lidar_range_noise:g} m; "
+          f"real appearance {args.real_appearance:g}, LiDAR range noise {args.lidar_range_noise:g} m, "
+          f"zoom {args.zoom:g}, paved verges {args.paved_verges:g}; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
     print("| recipe | epochs | train s | level | RGB-D MaxF persp | RGB-D MaxF BEV | RGB-D AP persp | RGB-D AP BEV "
           "| held-out MaxF persp | held-out MaxF BEV | held-out AP persp | held-out AP BEV "
