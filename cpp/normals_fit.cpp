@@ -829,14 +829,18 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
 // window if its rho^2 is at most tau^2, else the smallest rho^2 of the nine,
 // the first of equals with the centre first, then choose()'s order (+inf
 // counts, NaN = no fit does not). Returns the lanes that have a window;
-// their normals go to q[0..2].
+// their normals go to q[0..2]. Only the lanes in `want` are needed: where
+// all of them keep their centred window (the common case on smooth
+// surfaces) the neighbours are not looked at.
 __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float* fitn1,
                                                                  const float* fitr1,
                                                                  std::int64_t cols, std::int64_t i0,
-                                                                 double tau2, __m256d* q) {
+                                                                 double tau2, int want, __m256d* q) {
   const __m256d rc = _mm256_cvtps_pd(_mm_loadu_ps(fitr1 + i0));
   __m256d has = _mm256_cmp_pd(rc, rc, _CMP_ORD_Q), best = rc;
   normals4_avx2(fitn1, i0, q);
+  const __m256d keep = _mm256_cmp_pd(rc, _mm256_set1_pd(tau2), _CMP_LE_OQ);  // false for NaN
+  if ((_mm256_movemask_pd(keep) & want) == want) return _mm256_movemask_pd(has);
   const __m256d centre[3] = {q[0], q[1], q[2]};
   for (int dv = -1; dv <= 1; ++dv) {
     for (int du = -1; du <= 1; ++du) {
@@ -854,7 +858,6 @@ __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float
       for (int k = 0; k < 3; ++k) q[k] = _mm256_blendv_pd(q[k], n[k], take);
     }
   }
-  const __m256d keep = _mm256_cmp_pd(rc, _mm256_set1_pd(tau2), _CMP_LE_OQ);  // false for NaN
   for (int k = 0; k < 3; ++k) q[k] = _mm256_blendv_pd(q[k], centre[k], keep);
   return _mm256_movemask_pd(has);
 }
@@ -873,7 +876,7 @@ __attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, const flo
     alignas(16) float o[3][4];
     if (depth) {
       __m256d q[3];
-      found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, q) & depth;
+      found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, depth, q) & depth;
       const __m256d rx = _mm256_loadu_pd(rxs + c);
       const __m256d dot =
           _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], rx), _mm256_mul_pd(q[1], vry)), q[2]);
@@ -949,7 +952,7 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
     }
     if (!near) continue;
     __m256d q[3];
-    const int found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, q);
+    const int found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, near, q);
     const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], rx), _mm256_mul_pd(q[1], vry)), q[2]);
     oriented4_avx2(q[0], q[1], q[2], dot, o);
     for (int j = 0; j < 4; ++j) {
