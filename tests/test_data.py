@@ -15,8 +15,16 @@ import torch
 
 from sneroadseg import io as sio
 from sneroadseg.calib import write_calib
-from sneroadseg.data import (Augment, RoadDataset, check_size, list_frames, resize_mask, resize_normals, resize_rgb,
-                             split_frames)
+from sneroadseg.data import (
+    Augment,
+    RoadDataset,
+    check_size,
+    list_frames,
+    resize_mask,
+    resize_normals,
+    resize_rgb,
+    split_frames,
+)
 
 FX, U0, V0, CAM_H = 100.0, 63.5, 20.0, 1.65
 
