@@ -1,8 +1,9 @@
-"""Checks of integer options before they reach the C++ bindings.
+"""Checks of options that raise a ``ValueError`` naming the option.
 
-pybind11 turns an integer that does not fit the C++ type into a TypeError
-that prints every argument (whole arrays); these checks raise a
-``ValueError`` naming the option first.
+Integer options are checked before they reach the C++ bindings: pybind11
+turns an integer that does not fit the C++ type into a TypeError that
+prints every argument (whole arrays). Chances and other numbers in [0, 1]
+are checked where a config is built, before any data is read.
 """
 from __future__ import annotations
 
@@ -26,3 +27,11 @@ def check_threads(value, name: str = "num_threads") -> int:
     if value is None:
         return 0
     return check_int(value, name, 0, MAX_THREADS)
+
+
+def check_unit_interval(value, name: str, what: str = "a number", note: str = "") -> float:
+    """``value`` (an int or float, not a bool) in ``[0, 1]``, else ``ValueError``:
+    "``name`` must be ``what`` in [0, 1]``note``, got ...". NaN is refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise ValueError(f"{name} must be {what} in [0, 1]{note}, got {value!r}")
+    return float(value)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._checks import check_unit_interval
 from . import geometry as g
 from .raycast import Hits, cast_primitives
 from .road import RoadSide, RoadSurface
@@ -87,12 +88,8 @@ class SceneConfig:
             raise ValueError(f"hole_fraction must be in [0, 1), got {self.hole_fraction!r}")
         if not (np.isfinite(self.max_range) and self.max_range > 0):
             raise ValueError(f"max_range must be finite and > 0, got {self.max_range!r}")
-        rn = self.lidar_range_noise
-        if isinstance(rn, bool) or not isinstance(rn, (int, float)) or not (np.isfinite(rn) and 0 <= rn <= 1):
-            raise ValueError(f"lidar_range_noise must be a number of metres in [0, 1], got {rn!r}")
-        pv = self.paved_verges
-        if isinstance(pv, bool) or not isinstance(pv, (int, float)) or not 0 <= pv <= 1:
-            raise ValueError(f"paved_verges must be a chance in [0, 1], got {pv!r}")
+        check_unit_interval(self.lidar_range_noise, "lidar_range_noise", "a number of metres")
+        check_unit_interval(self.paved_verges, "paved_verges", "a chance")
 
     def intrinsics(self) -> np.ndarray:
         w, h = self.size

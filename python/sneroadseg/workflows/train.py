@@ -476,7 +476,7 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     for name in ("epochs", "batch_size", "lr_step"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
-    from .._checks import check_int
+    from .._checks import check_int, check_unit_interval
 
     check_int(cfg.workers, "workers", 0, 64)  # DataLoader processes: more would only fork-bomb the machine
     numbers = {"lr": cfg.lr, "momentum": cfg.momentum, "weight_decay": cfg.weight_decay, "lr_gamma": cfg.lr_gamma}
@@ -488,14 +488,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     if cfg.grad_clip is not None and (isinstance(cfg.grad_clip, bool) or not isinstance(cfg.grad_clip, (int, float))
                                       or not math.isfinite(cfg.grad_clip) or cfg.grad_clip <= 0):
         raise ValueError(f"grad_clip must be None or a finite number > 0, got {cfg.grad_clip!r}")
-    ra = cfg.real_appearance
-    if isinstance(ra, bool) or not isinstance(ra, (int, float)) or not 0.0 <= ra <= 1.0:
-        raise ValueError(f"real_appearance must be a number in [0, 1], got {ra!r}")
-    if ra and not cfg.rgb_data:
+    if check_unit_interval(cfg.real_appearance, "real_appearance") and not cfg.rgb_data:
         raise ValueError("real_appearance takes the colours of the rgb_data frames: pass rgb_data too")
-    z = cfg.zoom
-    if isinstance(z, bool) or not isinstance(z, (int, float)) or not 0.0 <= z <= 1.0:
-        raise ValueError(f"zoom must be a number in [0, 1] (the largest zoom minus 1), got {z!r}")
+    check_unit_interval(cfg.zoom, "zoom", note=" (the largest zoom minus 1)")
     if cfg.missing_normals not in MISSING_NORMALS:  # before any data is read
         raise ValueError(f"missing_normals must be one of {MISSING_NORMALS}, got {cfg.missing_normals!r}")
     device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
