@@ -17,6 +17,8 @@
 // (depth near 0) from leaving a rounding residue in the sums of a whole row.
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 #include <vector>
 #if defined(__x86_64__)
@@ -441,6 +443,7 @@ struct FitBuffers {
   std::vector<double> w, tol;
   std::vector<float> n, r, n1, r1, m;
   std::vector<std::int64_t> lo, hi;
+  std::vector<unsigned char> state;  // pass 2's progress per pixel (AVX2, R > 1)
 };
 
 // w = 1/z of the image in a zero frame of `pad` pixels, and per row the
@@ -555,6 +558,119 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
       vertical_r1(h0, h1, h2, cols, sp);
       fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, cols,
               fitn + 4 * v * cols, fitr + v * cols);
+    }
+  });
+}
+
+// Pass 1 at radius 1 for R > 1, only where pass 2 will look: the windows
+// within one pixel (the 3 x 3 neighbourhood) of a pixel that the windows of
+// radius R left undecided (state[] not kDone, written by the first half of
+// pass 2). Those are a small part of the image on real depth (about a sixth
+// of the pixels at R = 10), and each fit is a pure function of its 3 x 3
+// samples (direct sums), so the windows computed get the same bits as
+// fit_windows_r1 gives them; the others are never read. The work goes by
+// chunks of kNearChunk columns: a row's fits are computed over the runs of
+// chunks that some undecided pixel reaches.
+constexpr std::int64_t kNearChunk = 16;
+
+void fit_windows_r1_where(const Inverse& W, std::int64_t rows, std::int64_t cols,
+                          const Intrinsics& K, const unsigned char* state, unsigned char done_mark,
+                          float* fitn, float* fitr, int num_threads) {
+  const std::int64_t chunks = (cols + kNearChunk - 1) / kNearChunk;
+  share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
+    thread_local std::vector<double> hbuf, sbuf, cu;
+    thread_local std::vector<unsigned char> flags;
+    hbuf.resize(static_cast<std::size_t>(3 * kH * cols));
+    sbuf.resize(static_cast<std::size_t>(kM * cols));
+    cu.resize(static_cast<std::size_t>(cols));
+    for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
+    const Block blk = block(job, rows, kJobRows);
+    const std::int64_t b0 = blk.begin, nb = blk.end - blk.begin;
+    // Chunk flags, one row of `chunks` each: touch for rows b0 - 1 .. b0 + nb
+    // (the row has an undecided pixel whose 3 x 3 neighbourhood reaches the
+    // chunk), need for the output rows b0 .. b0 + nb - 1 (touch of the row
+    // and its two neighbours), and hsum for rows b0 - 1 .. b0 + nb (need of
+    // the output rows whose windows use the row's horizontal sums).
+    flags.assign(static_cast<std::size_t>((3 * nb + 4) * chunks), 0);
+    unsigned char* const touch = flags.data();
+    unsigned char* const need = touch + (nb + 2) * chunks;
+    unsigned char* const hsum = need + nb * chunks;
+    for (std::int64_t y = std::max<std::int64_t>(b0 - 1, 0); y < std::min<std::int64_t>(rows, blk.end + 1); ++y) {
+      const unsigned char* st = state + y * cols;
+      unsigned char* t = touch + (y - b0 + 1) * chunks;
+      for (std::int64_t k = 0; k < chunks; ++k) {
+        const std::int64_t ca = k * kNearChunk, cb = std::min(cols, ca + kNearChunk);
+        unsigned char open = 0;
+        for (std::int64_t c = ca; c < cb; ++c) open |= static_cast<unsigned char>(st[c] ^ done_mark);
+        if (!open) continue;
+        t[k] = 1;
+        if (k > 0 && st[ca] != done_mark) t[k - 1] = 1;
+        if (k + 1 < chunks && st[cb - 1] != done_mark) t[k + 1] = 1;
+      }
+    }
+    for (std::int64_t j = 0; j < nb; ++j) {
+      const unsigned char* t = touch + j * chunks;  // row b0 + j - 1
+      unsigned char* n = need + j * chunks;
+      unsigned char* h = hsum + j * chunks;  // hsum row b0 + j - 1; rows j + 1, j + 2 follow
+      for (std::int64_t k = 0; k < chunks; ++k) {
+        n[k] = t[k] | t[chunks + k] | t[2 * chunks + k];
+        h[k] |= n[k];
+        h[chunks + k] |= n[k];
+        h[2 * chunks + k] |= n[k];
+      }
+    }
+    // Calls f(column from, column to) for each run of flagged chunks.
+    auto runs = [&](const unsigned char* flag, auto f) {
+      for (std::int64_t k = 0; k < chunks;) {
+        if (!flag[k]) {
+          ++k;
+          continue;
+        }
+        const std::int64_t ka = k;
+        while (k < chunks && flag[k]) ++k;
+        f(ka * kNearChunk, std::min(cols, k * kNearChunk));
+      }
+    };
+    // Horizontal sums of row y where hsum says, in a ring of three.
+    double* hp[3 * kH];
+    for (int j = 0; j < 3; ++j)
+      for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
+    std::int64_t cached[3] = {-3, -3, -3};
+    auto hrow = [&](std::int64_t y) {
+      const int slot = static_cast<int>(((y % 3) + 3) % 3);
+      double* const* h = hp + slot * kH;
+      if (cached[slot] != y) {
+        runs(hsum + (y - b0 + 1) * chunks, [&](std::int64_t ca, std::int64_t cb) {
+          double* hs[kH];
+          for (int p = 0; p < kH; ++p) hs[p] = h[p] + ca;
+          horizontal_r1(W.at(y, ca), cb - ca, hs);
+        });
+        cached[slot] = y;
+      }
+      return h;
+    };
+    for (std::int64_t v = blk.begin; v < blk.end; ++v) {
+      const bool empty = W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1);
+      double* const* h0 = empty ? nullptr : hrow(v - 1);
+      double* const* h1 = empty ? nullptr : hrow(v);
+      double* const* h2 = empty ? nullptr : hrow(v + 1);
+      runs(need + (v - b0) * chunks, [&](std::int64_t ca, std::int64_t cb) {
+             const std::int64_t idx = v * cols + ca;
+             if (empty) {
+               no_fit(cb - ca, fitn + 4 * idx, fitr + idx, nullptr);
+               return;
+             }
+             double *a[kH], *b[kH], *d[kH], *sp[kM];
+             for (int p = 0; p < kH; ++p) {
+               a[p] = h0[p] + ca;
+               b[p] = h1[p] + ca;
+               d[p] = h2[p] + ca;
+             }
+             for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols + ca;
+             vertical_r1(a, b, d, cb - ca, sp);
+             fit_row(sp, cu.data() + ca, static_cast<double>(v) - K.v0, K.fx, K.fy, cb - ca,
+                     fitn + 4 * idx, fitr + idx);
+           });
     }
   });
 }
@@ -727,7 +843,7 @@ void min3_row(const float* __restrict f, std::int64_t cols, int r, float* __rest
 }
 
 #if defined(SNEROADSEG_AVX2_PATHS)
-constexpr unsigned char kDone = 1, kCentreTested = 2;
+constexpr unsigned char kDone = 1, kCentreTested = 2, kNear = 3;
 
 // Four neighbouring windows (from flat index i) tested at four pixels: their
 // unit normals q0..q2, n . (rx, ry, 1) of each pixel's ray, and whether each
@@ -897,16 +1013,15 @@ __attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, const flo
 // neighbouring pixels at a time: their eight shifted windows of radius R
 // are, shift by shift, four neighbouring windows, so each test is four
 // contiguous loads (like the centred test) rather than eight gathers per
-// pixel; the pixels without a good one go on to radius 1 (near4_avx2).
-// Columns [c0, c1) with R <= c0, c1 <= cols - R and R <= v < rows - R
-// (every shifted window in the image). Every kCentreTested pixel is written
-// and marked kDone. Radius R: the good window with the smallest rho^2, the
-// first of equals in choose()'s order; the same bits as choose().
+// pixel. Columns [c0, c1) with R <= c0, c1 <= cols - R and R <= v < rows - R
+// (every shifted window in the image). Every kCentreTested pixel with a
+// good window is written and marked kDone, the others are marked kNear (for
+// radius 1, near_rest_row_avx2). Radius R: the good window with the smallest
+// rho^2, the first of equals in choose()'s order; the same bits as choose().
 __attribute__((target("avx2"))) void shifted_windows_row_avx2(
-    const float* fitn, const float* fitr, const double* tol, const float* fitn1, const float* fitr1,
-    std::int64_t cols, std::int64_t v, int R, std::int64_t c0, std::int64_t c1, const double* wrow,
-    const double* thr_row, const double* rxs, double ry, double tau2, float* out,
-    unsigned char* done) {
+    const float* fitn, const float* fitr, const double* tol, std::int64_t cols, std::int64_t v, int R,
+    std::int64_t c0, std::int64_t c1, const double* wrow, const double* thr_row, const double* rxs,
+    double ry, float* out, unsigned char* done) {
   const __m256d zero = _mm256_setzero_pd();
   const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
   const __m256d vry = _mm256_set1_pd(ry);
@@ -937,11 +1052,10 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
     const int any = _mm256_movemask_pd(_mm256_cmp_pd(best, thr, _CMP_LE_OQ));
     alignas(16) float o[3][4];
     oriented4_avx2(b0, b1, b2, bdot, o);
-    int near = 0;  // lanes for radius 1
     for (int j = 0; j < 4; ++j) {
       if (done[c + j] != kCentreTested) continue;
       if (!((any >> j) & 1)) {
-        near |= 1 << j;
+        done[c + j] = kNear;  // radius 1, in near_rest_row_avx2
         continue;
       }
       float* px = out + 3 * (c + j);
@@ -950,10 +1064,28 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
       px[2] = o[2][j];
       done[c + j] = kDone;
     }
+  }
+}
+
+// The radius-1 fallback of pass 2 (R > 1) for the pixels of row v that
+// shifted_windows_row_avx2 marked kNear, four neighbouring pixels at a time
+// over the same columns [c0, c1); each is written and marked kDone. Runs
+// after fit_windows_r1_where has computed the radius-1 windows they need.
+__attribute__((target("avx2"))) void near_rest_row_avx2(const float* fitn1, const float* fitr1,
+                                                        std::int64_t cols, std::int64_t v,
+                                                        std::int64_t c0, std::int64_t c1,
+                                                        const double* rxs, double ry, double tau2,
+                                                        float* out, unsigned char* done) {
+  const __m256d vry = _mm256_set1_pd(ry);
+  for (std::int64_t c = c0; c + 4 <= c1; c += 4) {
+    int near = 0;
+    for (int j = 0; j < 4; ++j) near |= (done[c + j] == kNear) << j;
     if (!near) continue;
     __m256d q[3];
     const int found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, near, q);
+    const __m256d rx = _mm256_loadu_pd(rxs + c);
     const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], rx), _mm256_mul_pd(q[1], vry)), q[2]);
+    alignas(16) float o[3][4];
     oriented4_avx2(q[0], q[1], q[2], dot, o);
     for (int j = 0; j < 4; ++j) {
       if (!((near >> j) & 1)) continue;
@@ -1042,9 +1174,18 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       buf.hi[v] = hi;
     }
   });
+#if defined(SNEROADSEG_AVX2_PATHS)
+  const bool avx2 = cpu_has_avx2();
+#else
+  const bool avx2 = false;
+#endif
+  // With AVX2 and R > 1, pass 2 first decides every pixel it can with the
+  // windows of radius R, and the windows of radius 1 are computed only
+  // around the pixels left (fit_windows_r1_where).
+  const bool r1_where = two && avx2;
   if (two) {
     fit_windows_wide(W, rows, cols, K, R, fitn, fitr, tol, num_threads);
-    fit_windows_r1(W, rows, cols, K, fitn1, fitr1, num_threads);
+    if (!r1_where) fit_windows_r1(W, rows, cols, K, fitn1, fitr1, num_threads);
     share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
       const Block blk = block(job, rows, kJobRows);
       for (std::int64_t v = blk.begin; v < blk.end; ++v)
@@ -1063,13 +1204,92 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   // tests run for four neighbouring pixels at a time (the centred windows,
   // then the shifted ones, then radius 1), with choose() at the image border
   // and without AVX2; the same bits either way.
+  //
+  // finish() is choose() and orient() for the pixels of row v not yet marked
+  // kDone in done[] (without AVX2: all of them).
+  auto finish = [&](std::int64_t v, const unsigned char* done) {
+    (void)done;
+    const double ry = (static_cast<double>(v) - K.v0) / K.fy;
+    for (std::int64_t c = 0; c < cols; ++c) {
 #if defined(SNEROADSEG_AVX2_PATHS)
-  const bool avx2 = cpu_has_avx2();
+      // Most pixels are done: skip them eight at a time.
+      static_assert(kDone == 1, "eight kDone bytes are 0x0101010101010101");
+      std::uint64_t eight;
+      if (c + 8 <= cols && (std::memcpy(&eight, done + c, 8), eight == 0x0101010101010101ULL)) {
+        c += 7;
+        continue;
+      }
+      if (done[c] == kDone) continue;
+#endif
+      float* px = out + 3 * (v * cols + c);
+      px[0] = px[1] = px[2] = 0.0f;
+      const double wp = *W.at(v, c);
+      if (!(wp > 0)) continue;
+      const double rx = rxs[c];
+      const float* fn = fitn;
+      std::int64_t best = -1;
+      if (two) {
+        float m = hmin[v * cols + c];
+        if (v - R >= 0 && hmin[(v - R) * cols + c] < m) m = hmin[(v - R) * cols + c];
+        if (v + R < rows && hmin[(v + R) * cols + c] < m) m = hmin[(v + R) * cols + c];
+        const double noise = static_cast<double>(m);
+        const double thr = std::min(tau2, kappa2 * noise + floor2);
+        best = choose(fitn, fitr, tol, rows, cols, v, c, R, thr, true, wp, rx, ry);
+        if (best < 0) fn = fitn1;
+      }
+      if (best < 0) best = choose(fitn1, fitr1, nullptr, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
+      if (best < 0) continue;
+      double nx = fn[4 * best], ny = fn[4 * best + 1], nz = fn[4 * best + 2];
+      orient(nx, ny, nz, rx, ry);
+      px[0] = static_cast<float>(nx) + 0.0f;
+      px[1] = static_cast<float>(ny) + 0.0f;
+      px[2] = static_cast<float>(nz) + 0.0f;
+    }
+  };
+#if defined(SNEROADSEG_AVX2_PATHS)
+  if (r1_where) {
+    buf.state.resize(np);
+    unsigned char* const state = buf.state.data();
+    share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
+      const Block blk = block(job, rows, kJobRows);
+      for (std::int64_t v = blk.begin; v < blk.end; ++v) {
+        unsigned char* done = state + v * cols;
+        if (W.empty(v, 0, cols - 1)) {
+          std::fill(out + 3 * v * cols, out + 3 * (v + 1) * cols, 0.0f);
+          std::fill(done, done + cols, kDone);
+          continue;
+        }
+        const double ry = (static_cast<double>(v) - K.v0) / K.fy;
+        thread_local std::vector<double> thr_row;
+        thr_row.resize(static_cast<std::size_t>(cols));
+        const float* hm = hmin + v * cols;
+        centred_windows_avx2(W.at(v, 0), hm, v - R >= 0 ? hm - R * cols : hm,
+                             v + R < rows ? hm + R * cols : hm, fitr + v * cols,
+                             fitn + 4 * v * cols, tol + v * cols, rxs.data(), ry, cols, tau2,
+                             kappa2, floor2, out + 3 * v * cols, done, thr_row.data());
+        if (v >= R && v + R < rows)
+          shifted_windows_row_avx2(fitn, fitr, tol, cols, v, R, R, cols - R, W.at(v, 0),
+                                   thr_row.data(), rxs.data(), ry, out + 3 * v * cols, done);
+      }
+    });
+    fit_windows_r1_where(W, rows, cols, K, state, kDone, fitn1, fitr1, num_threads);
+    share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
+      const Block blk = block(job, rows, kJobRows);
+      for (std::int64_t v = blk.begin; v < blk.end; ++v) {
+        if (W.empty(v, 0, cols - 1)) continue;
+        unsigned char* done = state + v * cols;
+        if (v >= R && v + R < rows)
+          near_rest_row_avx2(fitn1, fitr1, cols, v, R, cols - R, rxs.data(),
+                             (static_cast<double>(v) - K.v0) / K.fy, tau2, out + 3 * v * cols, done);
+        finish(v, done);
+      }
+    });
+    return;
+  }
 #endif
   share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
     const Block blk = block(job, rows, kJobRows);
     for (std::int64_t v = blk.begin; v < blk.end; ++v) {
-      const double ry = (static_cast<double>(v) - K.v0) / K.fy;
       if (W.empty(v, 0, cols - 1)) {
         std::fill(out + 3 * v * cols, out + 3 * (v + 1) * cols, 0.0f);
         continue;
@@ -1077,51 +1297,11 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       thread_local std::vector<unsigned char> done;
       done.assign(static_cast<std::size_t>(cols), 0);
 #if defined(SNEROADSEG_AVX2_PATHS)
-      if (two && avx2) {
-        thread_local std::vector<double> thr_row;
-        thr_row.resize(static_cast<std::size_t>(cols));
-        const float* hm = hmin + v * cols;
-        centred_windows_avx2(W.at(v, 0), hm, v - R >= 0 ? hm - R * cols : hm,
-                             v + R < rows ? hm + R * cols : hm, fitr + v * cols,
-                             fitn + 4 * v * cols, tol + v * cols, rxs.data(), ry, cols, tau2,
-                             kappa2, floor2, out + 3 * v * cols, done.data(), thr_row.data());
-        if (v >= R && v + R < rows)
-          shifted_windows_row_avx2(fitn, fitr, tol, fitn1, fitr1, cols, v, R, R, cols - R, W.at(v, 0),
-                                   thr_row.data(), rxs.data(), ry, tau2, out + 3 * v * cols,
-                                   done.data());
-      } else if (avx2 && v >= 1 && v + 1 < rows) {
-        near_row_avx2(fitn1, fitr1, cols, v, W.at(v, 0), rxs.data(), ry, tau2, out + 3 * v * cols,
-                      done.data());
-      }
+      if (avx2 && !two && v >= 1 && v + 1 < rows)
+        near_row_avx2(fitn1, fitr1, cols, v, W.at(v, 0), rxs.data(),
+                      (static_cast<double>(v) - K.v0) / K.fy, tau2, out + 3 * v * cols, done.data());
 #endif
-      for (std::int64_t c = 0; c < cols; ++c) {
-#if defined(SNEROADSEG_AVX2_PATHS)
-        if (done[c] == kDone) continue;
-#endif
-        float* px = out + 3 * (v * cols + c);
-        px[0] = px[1] = px[2] = 0.0f;
-        const double wp = *W.at(v, c);
-        if (!(wp > 0)) continue;
-        const double rx = rxs[c];
-        const float* fn = fitn;
-        std::int64_t best = -1;
-        if (two) {
-          float m = hmin[v * cols + c];
-          if (v - R >= 0 && hmin[(v - R) * cols + c] < m) m = hmin[(v - R) * cols + c];
-          if (v + R < rows && hmin[(v + R) * cols + c] < m) m = hmin[(v + R) * cols + c];
-          const double noise = static_cast<double>(m);
-          const double thr = std::min(tau2, kappa2 * noise + floor2);
-          best = choose(fitn, fitr, tol, rows, cols, v, c, R, thr, true, wp, rx, ry);
-          if (best < 0) fn = fitn1;
-        }
-        if (best < 0) best = choose(fitn1, fitr1, nullptr, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
-        if (best < 0) continue;
-        double nx = fn[4 * best], ny = fn[4 * best + 1], nz = fn[4 * best + 2];
-        orient(nx, ny, nz, rx, ry);
-        px[0] = static_cast<float>(nx) + 0.0f;
-        px[1] = static_cast<float>(ny) + 0.0f;
-        px[2] = static_cast<float>(nz) + 0.0f;
-      }
+      finish(v, done.data());
     }
   });
 }
