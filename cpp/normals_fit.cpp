@@ -439,6 +439,17 @@ void no_fit(std::int64_t count, float* nrm, float* rho2, double* tol) {
   if (tol) std::fill(tol, tol + count, std::numeric_limits<double>::quiet_NaN());
 }
 
+// w = 1/z of one row, 0 where there is no valid depth. Valid depth spans
+// 1e-150 .. 1e150 m, so that w^2 stays finite and normal.
+template <typename T>
+SNEROADSEG_CLONES void inverse_row(const T* __restrict z, std::int64_t n, double* __restrict w) {
+  for (std::int64_t c = 0; c < n; ++c) {
+    const double d = static_cast<double>(z[c]);
+    const bool ok = d >= 1e-150 && d <= 1e150;
+    w[c] = ok ? 1.0 / (ok ? d : 1.0) : 0.0;
+  }
+}
+
 struct FitBuffers {
   std::vector<double> w, tol;
   std::vector<float> n, r, n1, r1, m;
@@ -720,7 +731,14 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
       first = std::min(first, y);
       last = y;
     }
+    // A window without depth has no fit; it is written only where pass 2
+    // can look at it: from a pixel with depth in the same row or r rows
+    // away, in the tile's columns or r columns away (a third of the image
+    // or more is empty rows on real depth).
     auto skip_row = [&](std::int64_t v) {
+      if (W.empty(v - r, c0 - r, c1 + r - 1) && W.empty(v, c0 - r, c1 + r - 1) &&
+          W.empty(v + r, c0 - r, c1 + r - 1))
+        return;
       const std::int64_t idx = v * cols + c0;
       no_fit(n, fitn + 4 * idx, fitr + idx, tol + idx);
     };
@@ -1110,7 +1128,8 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   const std::int64_t stride = cols + 2 * R;
   // w = 1/z in a zero frame of R pixels (0 = no depth); per window centre
   // and radius (R, and 1 where R > 1) the unit normal (unoriented) and
-  // rho^2 (NaN = no fit). Every element is written before it is read. The
+  // rho^2 (NaN = no fit). Every element that pass 2 reads is written before
+  // (the fits of windows that no pixel with depth looks at are not). The
   // buffers of images up to kKeepBytes stay with the calling thread: a
   // fresh allocation costs more in page faults than the whole estimate.
   const std::size_t nw = static_cast<std::size_t>((rows + 2 * R) * stride);
@@ -1159,17 +1178,11 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       }
       std::fill(row, row + R, 0.0);
       std::fill(row + R + cols, row + stride, 0.0);
-      std::int64_t lo = cols, hi = -1;
-      for (std::int64_t c = 0; c < cols; ++c) {
-        const double z = static_cast<double>(depth[v * cols + c]);
-        // Valid depth spans 1e-150 .. 1e150 m, so that w^2 stays finite and normal.
-        const bool ok = z >= 1e-150 && z <= 1e150;
-        row[R + c] = ok ? 1.0 / z : 0.0;
-        if (ok) {
-          lo = std::min(lo, c);
-          hi = c;
-        }
-      }
+      inverse_row(depth + v * cols, cols, row + R);
+      std::int64_t lo = 0;
+      while (lo < cols && !(row[R + lo] > 0)) ++lo;
+      std::int64_t hi = lo < cols ? cols - 1 : -1;  // none: lo > hi
+      while (hi > lo && !(row[R + hi] > 0)) --hi;
       buf.lo[v] = lo;
       buf.hi[v] = hi;
     }
@@ -1188,8 +1201,11 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
     if (!r1_where) fit_windows_r1(W, rows, cols, K, fitn1, fitr1, num_threads);
     share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
       const Block blk = block(job, rows, kJobRows);
-      for (std::int64_t v = blk.begin; v < blk.end; ++v)
+      for (std::int64_t v = blk.begin; v < blk.end; ++v) {
+        // Read only for pixels with depth in rows v and v +- R.
+        if (W.empty(v - R, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + R, 0, cols - 1)) continue;
         min3_row(fitr + v * cols, cols, R, hmin + v * cols);
+      }
     });
   } else {
     fit_windows_r1(W, rows, cols, K, fitn, fitr, num_threads);
