@@ -1096,6 +1096,9 @@ __attribute__((target("avx2"))) void near_rest_row_avx2(const float* fitn1, cons
                                                         float* out, unsigned char* done) {
   const __m256d vry = _mm256_set1_pd(ry);
   for (std::int64_t c = c0; c + 4 <= c1; c += 4) {
+    std::uint32_t four;
+    std::memcpy(&four, done + c, 4);
+    if (four == 0x01010101U) continue;  // all kDone, the common case
     int near = 0;
     for (int j = 0; j < 4; ++j) near |= (done[c + j] == kNear) << j;
     if (!near) continue;
