@@ -60,15 +60,21 @@ long long now_ns(clockid_t clock) {
 // thread; this keeps that to at most one job per call.
 constexpr long long kLostNs = 200000;
 
-// After a call in which the helpers cost more than they saved (the call
-// took longer than its jobs would have taken the caller alone, at the pace
-// its own jobs took in CPU time), calls run on the caller alone for this
-// long, then try the helpers again. CPU time, because a woken helper may be
+// After kStrikes calls in a row in which the helpers cost more than they
+// saved (the call took longer than its jobs would have taken the caller
+// alone, at the pace its own jobs took in CPU time), calls run on the caller
+// alone for this long, then try the helpers again. CPU time, because a woken helper may be
 // run on the caller's own CPU and keep the caller waiting off it.
 // On a machine whose other cores are busy this keeps the calls from paying
 // for helpers again and again; one call in every ~100 ms finds out whether
 // the cores are free again.
 constexpr long long kCooldownNs = 100000000;
+
+// Two, not one: on a busy machine nearly every call is such a call, while on
+// a quiet one a single call now and then is (the host took the helper's core
+// for a moment), and resting after each of those made a kernel of several
+// passes (inverse_depth_fit) about 15 % slower in a loop of calls.
+constexpr int kStrikes = 2;
 
 // SNEROADSEG_HELPERS_ALWAYS=1 turns both rules off (helpers keep taking jobs
 // and are never rested), so that tests exercise the shared jobs even on a
@@ -136,8 +142,14 @@ class Pool {
     // caller's CPU pace. Only a speed decision; no result depends on it.
     const long long t2 = now_ns(CLOCK_MONOTONIC);
     const double alone = static_cast<double>(c1 - c0) / std::max(mine, 1) * n;
-    if (n > mine && static_cast<double>(t2 - t0) > alone && !helpers_always())
-      cooldown_until_.store(t2 + kCooldownNs, std::memory_order_relaxed);
+    if (n > mine && !helpers_always()) {
+      if (static_cast<double>(t2 - t0) <= alone) {
+        strikes_ = 0;
+      } else if (++strikes_ >= kStrikes) {
+        strikes_ = 0;
+        cooldown_until_.store(t2 + kCooldownNs, std::memory_order_relaxed);
+      }
+    }
     std::exception_ptr error;
     {
       std::lock_guard<std::mutex> lk(mu_);
@@ -156,6 +168,7 @@ class Pool {
   unsigned long generation_ = 0;
   std::atomic<int> next_{0}, busy_{0};
   std::atomic<long long> cooldown_until_{0};
+  int strikes_ = 0;  // consecutive calls the helpers made slower (under run_mu_)
   std::exception_ptr error_;
 
   // Claims and runs jobs until none is left. An exception stops the claiming
