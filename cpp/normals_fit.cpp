@@ -573,117 +573,119 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
   });
 }
 
-// Pass 1 at radius 1 for R > 1, only where pass 2 will look: the windows
-// within one pixel (the 3 x 3 neighbourhood) of a pixel that the windows of
-// radius R left undecided (state[] not kDone, written by the first half of
-// pass 2). Those are a small part of the image on real depth (about a sixth
-// of the pixels at R = 10), and each fit is a pure function of its 3 x 3
-// samples (direct sums), so the windows computed get the same bits as
-// fit_windows_r1 gives them; the others are never read. The work goes by
-// chunks of kNearChunk columns: a row's fits are computed over the runs of
-// chunks that some undecided pixel reaches.
+// Radius-1 windows for R > 1, only where pass 2 will look, for the pixels of
+// rows b0 .. b1 - 1: the windows within one pixel (the 3 x 3 neighbourhood)
+// of a pixel that the windows of radius R left undecided (state[] not
+// done_mark). Those are a small part of the image on real depth (about a
+// sixth of the pixels at R = 10), and each fit is a pure function of its
+// 3 x 3 samples (direct sums), so the windows computed get the same bits as
+// fit_windows_r1 gives them; the others are never read. Rows b0 - 1 .. b1 go
+// to fitn / fitr, which hold those rows only (row b0 - 1 first), so that
+// they stay in the calling thread's cache for the rest of pass 2. The work
+// goes by chunks of kNearChunk columns: a row's fits are computed over the
+// runs of chunks that an undecided pixel reaches.
 constexpr std::int64_t kNearChunk = 16;
 
-void fit_windows_r1_where(const Inverse& W, std::int64_t rows, std::int64_t cols,
-                          const Intrinsics& K, const unsigned char* state, unsigned char done_mark,
-                          float* fitn, float* fitr, int num_threads) {
+void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
+                   const unsigned char* state, unsigned char done_mark, std::int64_t b0,
+                   std::int64_t b1, float* fitn, float* fitr) {
   const std::int64_t chunks = (cols + kNearChunk - 1) / kNearChunk;
-  share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
-    thread_local std::vector<double> hbuf, sbuf, cu;
-    thread_local std::vector<unsigned char> flags;
-    hbuf.resize(static_cast<std::size_t>(3 * kH * cols));
-    sbuf.resize(static_cast<std::size_t>(kM * cols));
-    cu.resize(static_cast<std::size_t>(cols));
-    for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
-    const Block blk = block(job, rows, kJobRows);
-    const std::int64_t b0 = blk.begin, nb = blk.end - blk.begin;
-    // Chunk flags, one row of `chunks` each: touch for rows b0 - 1 .. b0 + nb
-    // (the row has an undecided pixel whose 3 x 3 neighbourhood reaches the
-    // chunk), need for the output rows b0 .. b0 + nb - 1 (touch of the row
-    // and its two neighbours), and hsum for rows b0 - 1 .. b0 + nb (need of
-    // the output rows whose windows use the row's horizontal sums).
-    flags.assign(static_cast<std::size_t>((3 * nb + 4) * chunks), 0);
-    unsigned char* const touch = flags.data();
-    unsigned char* const need = touch + (nb + 2) * chunks;
-    unsigned char* const hsum = need + nb * chunks;
-    for (std::int64_t y = std::max<std::int64_t>(b0 - 1, 0); y < std::min<std::int64_t>(rows, blk.end + 1); ++y) {
-      const unsigned char* st = state + y * cols;
-      unsigned char* t = touch + (y - b0 + 1) * chunks;
-      for (std::int64_t k = 0; k < chunks; ++k) {
-        const std::int64_t ca = k * kNearChunk, cb = std::min(cols, ca + kNearChunk);
-        unsigned char open = 0;
-        for (std::int64_t c = ca; c < cb; ++c) open |= static_cast<unsigned char>(st[c] ^ done_mark);
-        if (!open) continue;
-        t[k] = 1;
-        if (k > 0 && st[ca] != done_mark) t[k - 1] = 1;
-        if (k + 1 < chunks && st[cb - 1] != done_mark) t[k + 1] = 1;
-      }
+  const std::int64_t nb = b1 - b0;
+  thread_local std::vector<double> hbuf, sbuf, cu;
+  thread_local std::vector<unsigned char> flags;
+  hbuf.resize(static_cast<std::size_t>(3 * kH * cols));
+  sbuf.resize(static_cast<std::size_t>(kM * cols));
+  cu.resize(static_cast<std::size_t>(cols));
+  for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
+  // Chunk flags, one row of `chunks` each: touch for the rows b0 .. b1 - 1
+  // (an undecided pixel's 3 x 3 neighbourhood reaches the chunk), need for
+  // the fit rows b0 - 1 .. b1 (touch of the row and its two neighbours), hsum
+  // for rows b0 - 2 .. b1 + 1 (need of the fit rows that use the row's
+  // horizontal sums).
+  flags.assign(static_cast<std::size_t>((3 * nb + 6) * chunks), 0);
+  unsigned char* const touch = flags.data();
+  unsigned char* const need = touch + nb * chunks;
+  unsigned char* const hsum = need + (nb + 2) * chunks;
+  for (std::int64_t j = 0; j < nb; ++j) {
+    const unsigned char* st = state + (b0 + j) * cols;
+    unsigned char* t = touch + j * chunks;
+    for (std::int64_t k = 0; k < chunks; ++k) {
+      const std::int64_t ca = k * kNearChunk, cb = std::min(cols, ca + kNearChunk);
+      unsigned char open = 0;
+      for (std::int64_t c = ca; c < cb; ++c) open |= static_cast<unsigned char>(st[c] ^ done_mark);
+      if (!open) continue;
+      t[k] = 1;
+      if (k > 0 && st[ca] != done_mark) t[k - 1] = 1;
+      if (k + 1 < chunks && st[cb - 1] != done_mark) t[k + 1] = 1;
     }
-    for (std::int64_t j = 0; j < nb; ++j) {
-      const unsigned char* t = touch + j * chunks;  // row b0 + j - 1
-      unsigned char* n = need + j * chunks;
-      unsigned char* h = hsum + j * chunks;  // hsum row b0 + j - 1; rows j + 1, j + 2 follow
-      for (std::int64_t k = 0; k < chunks; ++k) {
-        n[k] = t[k] | t[chunks + k] | t[2 * chunks + k];
-        h[k] |= n[k];
-        h[chunks + k] |= n[k];
-        h[2 * chunks + k] |= n[k];
-      }
+  }
+  for (std::int64_t j = 0; j < nb; ++j) {  // pixel row b0 + j: fit rows j .. j + 2 (b0 + j - 1 ..)
+    const unsigned char* t = touch + j * chunks;
+    for (std::int64_t k = 0; k < chunks; ++k) {
+      if (!t[k]) continue;
+      for (int d = 0; d < 3; ++d) need[(j + d) * chunks + k] = 1;
     }
-    // Calls f(column from, column to) for each run of flagged chunks.
-    auto runs = [&](const unsigned char* flag, auto f) {
-      for (std::int64_t k = 0; k < chunks;) {
-        if (!flag[k]) {
-          ++k;
-          continue;
-        }
-        const std::int64_t ka = k;
-        while (k < chunks && flag[k]) ++k;
-        f(ka * kNearChunk, std::min(cols, k * kNearChunk));
-      }
-    };
-    // Horizontal sums of row y where hsum says, in a ring of three.
-    double* hp[3 * kH];
-    for (int j = 0; j < 3; ++j)
-      for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
-    std::int64_t cached[3] = {-3, -3, -3};
-    auto hrow = [&](std::int64_t y) {
-      const int slot = static_cast<int>(((y % 3) + 3) % 3);
-      double* const* h = hp + slot * kH;
-      if (cached[slot] != y) {
-        runs(hsum + (y - b0 + 1) * chunks, [&](std::int64_t ca, std::int64_t cb) {
-          double* hs[kH];
-          for (int p = 0; p < kH; ++p) hs[p] = h[p] + ca;
-          horizontal_r1(W.at(y, ca), cb - ca, hs);
-        });
-        cached[slot] = y;
-      }
-      return h;
-    };
-    for (std::int64_t v = blk.begin; v < blk.end; ++v) {
-      const bool empty = W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1);
-      double* const* h0 = empty ? nullptr : hrow(v - 1);
-      double* const* h1 = empty ? nullptr : hrow(v);
-      double* const* h2 = empty ? nullptr : hrow(v + 1);
-      runs(need + (v - b0) * chunks, [&](std::int64_t ca, std::int64_t cb) {
-             const std::int64_t idx = v * cols + ca;
-             if (empty) {
-               no_fit(cb - ca, fitn + 4 * idx, fitr + idx, nullptr);
-               return;
-             }
-             double *a[kH], *b[kH], *d[kH], *sp[kM];
-             for (int p = 0; p < kH; ++p) {
-               a[p] = h0[p] + ca;
-               b[p] = h1[p] + ca;
-               d[p] = h2[p] + ca;
-             }
-             for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols + ca;
-             vertical_r1(a, b, d, cb - ca, sp);
-             fit_row(sp, cu.data() + ca, static_cast<double>(v) - K.v0, K.fx, K.fy, cb - ca,
-                     fitn + 4 * idx, fitr + idx);
-           });
+  }
+  for (std::int64_t j = 0; j < nb + 2; ++j) {  // fit row b0 + j - 1: hsum rows j .. j + 2 (b0 + j - 2 ..)
+    const unsigned char* n = need + j * chunks;
+    for (std::int64_t k = 0; k < chunks; ++k) {
+      if (!n[k]) continue;
+      for (int d = 0; d < 3; ++d) hsum[(j + d) * chunks + k] = 1;
     }
-  });
+  }
+  // Calls f(column from, column to) for each run of flagged chunks.
+  auto runs = [&](const unsigned char* flag, auto f) {
+    for (std::int64_t k = 0; k < chunks;) {
+      if (!flag[k]) {
+        ++k;
+        continue;
+      }
+      const std::int64_t ka = k;
+      while (k < chunks && flag[k]) ++k;
+      f(ka * kNearChunk, std::min(cols, k * kNearChunk));
+    }
+  };
+  // Horizontal sums of row y where hsum says, in a ring of three.
+  double* hp[3 * kH];
+  for (int j = 0; j < 3; ++j)
+    for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
+  std::int64_t cached[3] = {-3, -3, -3};
+  auto hrow = [&](std::int64_t y) {
+    const int slot = static_cast<int>(((y % 3) + 3) % 3);
+    double* const* h = hp + slot * kH;
+    if (cached[slot] != y) {
+      runs(hsum + (y - b0 + 2) * chunks, [&](std::int64_t ca, std::int64_t cb) {
+        double* hs[kH];
+        for (int p = 0; p < kH; ++p) hs[p] = h[p] + ca;
+        horizontal_r1(W.at(y, ca), cb - ca, hs);
+      });
+      cached[slot] = y;
+    }
+    return h;
+  };
+  for (std::int64_t v = std::max<std::int64_t>(b0 - 1, 0); v < std::min(rows, b1 + 1); ++v) {
+    const bool empty = W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1);
+    double* const* h0 = empty ? nullptr : hrow(v - 1);
+    double* const* h1 = empty ? nullptr : hrow(v);
+    double* const* h2 = empty ? nullptr : hrow(v + 1);
+    runs(need + (v - b0 + 1) * chunks, [&](std::int64_t ca, std::int64_t cb) {
+      const std::int64_t idx = (v - b0 + 1) * cols + ca;
+      if (empty) {
+        no_fit(cb - ca, fitn + 4 * idx, fitr + idx, nullptr);
+        return;
+      }
+      double *a[kH], *b[kH], *d[kH], *sp[kM];
+      for (int p = 0; p < kH; ++p) {
+        a[p] = h0[p] + ca;
+        b[p] = h1[p] + ca;
+        d[p] = h2[p] + ca;
+      }
+      for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols + ca;
+      vertical_r1(a, b, d, cb - ca, sp);
+      fit_row(sp, cu.data() + ca, static_cast<double>(v) - K.v0, K.fx, K.fy, cb - ca,
+              fitn + 4 * idx, fitr + idx);
+    });
+  }
 }
 
 // Pass 1 for a radius r > 1: the moments of every window of radius r, its
@@ -791,14 +793,15 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
 // offsets of r from it: the centred one if it is good (rho^2 <= thr, and
 // with `strict` the pixel an inlier of its plane), else the smallest rho^2
 // of the shifted ones; with `strict`, only good windows count at all.
-// Returns the flat index of the window or -1.
-// `tol` (strict only) holds each window's pixel-on-plane tolerance.
+// Returns the index of the window in fitn / fitr, which hold the rows from
+// row0 on, or -1. `tol` (strict only) holds each window's pixel-on-plane
+// tolerance.
 __attribute__((always_inline)) inline std::int64_t choose(const float* fitn, const float* fitr,
-                                                          const double* tol, std::int64_t rows,
-                                                          std::int64_t cols, std::int64_t v,
-                                                          std::int64_t c, int r, double thr,
-                                                          bool strict, double wp, double rx,
-                                                          double ry) {
+                                                          const double* tol, std::int64_t row0,
+                                                          std::int64_t rows, std::int64_t cols,
+                                                          std::int64_t v, std::int64_t c, int r,
+                                                          double thr, bool strict, double wp,
+                                                          double rx, double ry) {
   // The pixel lies on the window's plane: |w_pred / w - 1| <= kInlier rho +
   // floor, tested as |w_pred - w| <= tol w (w > 0): no division.
   auto inlier = [&](std::int64_t i) {
@@ -811,7 +814,7 @@ __attribute__((always_inline)) inline std::int64_t choose(const float* fitn, con
   auto good = [&](std::int64_t i, float rho2) {
     return static_cast<double>(rho2) <= thr && (!strict || inlier(i));
   };
-  const std::int64_t centre = v * cols + c;
+  const std::int64_t centre = (v - row0) * cols + c;
   std::int64_t best = -1;
   float best_rho = 0;
   const float rc = fitr[centre];
@@ -827,7 +830,7 @@ __attribute__((always_inline)) inline std::int64_t choose(const float* fitn, con
     for (int du = -r; du <= r; du += r) {
       const std::int64_t vv = v + dv, cc = c + du;
       if ((dv == 0 && du == 0) || vv < 0 || vv >= rows || cc < 0 || cc >= cols) continue;
-      const std::int64_t i = vv * cols + cc;
+      const std::int64_t i = (vv - row0) * cols + cc;
       const float rho = fitr[i];
       if (std::isnan(rho) || (strict && !good(i, rho))) continue;
       if (best < 0 || rho < best_rho) {
@@ -1085,10 +1088,11 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
   }
 }
 
-// The radius-1 fallback of pass 2 (R > 1) for the pixels of row v that
+// The radius-1 fallback of pass 2 (R > 1) for the pixels of a row that
 // shifted_windows_row_avx2 marked kNear, four neighbouring pixels at a time
-// over the same columns [c0, c1); each is written and marked kDone. Runs
-// after fit_windows_r1_where has computed the radius-1 windows they need.
+// over the same columns [c0, c1); each is written and marked kDone. v is the
+// row's index in fitn1 / fitr1, where fit_r1_around has put the radius-1
+// windows they need.
 __attribute__((target("avx2"))) void near_rest_row_avx2(const float* fitn1, const float* fitr1,
                                                         std::int64_t cols, std::int64_t v,
                                                         std::int64_t c0, std::int64_t c1,
@@ -1147,12 +1151,23 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   buf.n.resize(4 * np);
   buf.r.resize(np);
   const bool two = R > 1;
-  // About 30 ns per pixel at radius 1 and 70 above on one thread, whatever
-  // the radius (sliding sums).
-  num_threads = threads_for(num_threads, 1e-6 * (two ? 70.0 : 30.0) * static_cast<double>(np));
+  // About 15 ns per pixel at radius 1 and 25 above on one thread (AMD EPYC,
+  // real depth), whatever the radius (sliding sums).
+  num_threads = threads_for(num_threads, 1e-6 * (two ? 25.0 : 15.0) * static_cast<double>(np));
+#if defined(SNEROADSEG_AVX2_PATHS)
+  const bool avx2 = cpu_has_avx2();
+#else
+  const bool avx2 = false;
+#endif
+  // With AVX2 and R > 1, pass 2 first decides every pixel it can with the
+  // windows of radius R, and the windows of radius 1 are computed only
+  // around the pixels left, block by block (fit_r1_around).
+  const bool r1_where = two && avx2;
   if (two) {
-    buf.n1.resize(4 * np);
-    buf.r1.resize(np);
+    if (!r1_where) {
+      buf.n1.resize(4 * np);
+      buf.r1.resize(np);
+    }
     buf.m.resize(np);
     buf.tol.resize(np);
   }
@@ -1161,7 +1176,7 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   double* const tol = two ? buf.tol.data() : nullptr;
   float* const fitn = buf.n.data();
   float* const fitr = buf.r.data();
-  float* const fitn1 = two ? buf.n1.data() : fitn;
+  float* const fitn1 = two ? buf.n1.data() : fitn;  // unused with r1_where
   float* const fitr1 = two ? buf.r1.data() : fitr;
   std::vector<double> rxs(static_cast<std::size_t>(cols));
   for (std::int64_t c = 0; c < cols; ++c) rxs[c] = (static_cast<double>(c) - K.u0) / K.fx;
@@ -1190,15 +1205,6 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       buf.hi[v] = hi;
     }
   });
-#if defined(SNEROADSEG_AVX2_PATHS)
-  const bool avx2 = cpu_has_avx2();
-#else
-  const bool avx2 = false;
-#endif
-  // With AVX2 and R > 1, pass 2 first decides every pixel it can with the
-  // windows of radius R, and the windows of radius 1 are computed only
-  // around the pixels left (fit_windows_r1_where).
-  const bool r1_where = two && avx2;
   if (two) {
     fit_windows_wide(W, rows, cols, K, R, fitn, fitr, tol, num_threads);
     if (!r1_where) fit_windows_r1(W, rows, cols, K, fitn1, fitr1, num_threads);
@@ -1225,8 +1231,10 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   // and without AVX2; the same bits either way.
   //
   // finish() is choose() and orient() for the pixels of row v not yet marked
-  // kDone in done[] (without AVX2: all of them).
-  auto finish = [&](std::int64_t v, const unsigned char* done) {
+  // kDone in done[] (without AVX2: all of them); n1 / r1 hold the radius-1
+  // windows of the rows from row0 on.
+  auto finish = [&](std::int64_t v, const unsigned char* done, const float* n1, const float* r1,
+                    std::int64_t row0) {
     (void)done;
     const double ry = (static_cast<double>(v) - K.v0) / K.fy;
     for (std::int64_t c = 0; c < cols; ++c) {
@@ -1253,10 +1261,10 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         if (v + R < rows && hmin[(v + R) * cols + c] < m) m = hmin[(v + R) * cols + c];
         const double noise = static_cast<double>(m);
         const double thr = std::min(tau2, kappa2 * noise + floor2);
-        best = choose(fitn, fitr, tol, rows, cols, v, c, R, thr, true, wp, rx, ry);
-        if (best < 0) fn = fitn1;
+        best = choose(fitn, fitr, tol, 0, rows, cols, v, c, R, thr, true, wp, rx, ry);
+        if (best < 0) fn = n1;
       }
-      if (best < 0) best = choose(fitn1, fitr1, nullptr, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
+      if (best < 0) best = choose(n1, r1, nullptr, row0, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
       if (best < 0) continue;
       double nx = fn[4 * best], ny = fn[4 * best + 1], nz = fn[4 * best + 2];
       orient(nx, ny, nz, rx, ry);
@@ -1291,16 +1299,22 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
                                    thr_row.data(), rxs.data(), ry, out + 3 * v * cols, done);
       }
     });
-    fit_windows_r1_where(W, rows, cols, K, state, kDone, fitn1, fitr1, num_threads);
+    // The radius-1 windows around the pixels left and the fallback to them,
+    // one block of rows at a time.
     share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
       const Block blk = block(job, rows, kJobRows);
+      const std::int64_t row0 = blk.begin - 1;
+      thread_local std::vector<float> n1, r1;
+      n1.resize(static_cast<std::size_t>(4 * (kJobRows + 2) * cols));
+      r1.resize(static_cast<std::size_t>((kJobRows + 2) * cols));
+      fit_r1_around(W, rows, cols, K, state, kDone, blk.begin, blk.end, n1.data(), r1.data());
       for (std::int64_t v = blk.begin; v < blk.end; ++v) {
         if (W.empty(v, 0, cols - 1)) continue;
         unsigned char* done = state + v * cols;
         if (v >= R && v + R < rows)
-          near_rest_row_avx2(fitn1, fitr1, cols, v, R, cols - R, rxs.data(),
+          near_rest_row_avx2(n1.data(), r1.data(), cols, v - row0, R, cols - R, rxs.data(),
                              (static_cast<double>(v) - K.v0) / K.fy, tau2, out + 3 * v * cols, done);
-        finish(v, done);
+        finish(v, done, n1.data(), r1.data(), row0);
       }
     });
     return;
@@ -1320,7 +1334,7 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         near_row_avx2(fitn1, fitr1, cols, v, W.at(v, 0), rxs.data(),
                       (static_cast<double>(v) - K.v0) / K.fy, tau2, out + 3 * v * cols, done.data());
 #endif
-      finish(v, done.data());
+      finish(v, done.data(), fitn1, fitr1, 0);
     }
   });
 }
