@@ -356,8 +356,10 @@ void slide(double* const* in, double* const* out, int r, std::int64_t n, double*
 }
 
 // The planes of n windows of one row (moments s[p][k]): unit normals (not
-// yet oriented) into nrm[4k..4k+2], the length of (a fx, b fy, c + a u0 +
-// b v0) into nrm[4k+3] (the plane predicts w = len * n . (rx, ry, 1)), and the unbiased relative residual
+// yet oriented) into nrm[k], nrm[ps + k], nrm[2 ps + k] (planes, so that pass
+// 2 loads four neighbouring windows' components without a transpose), the
+// length of (a fx, b fy, c + a u0 + b v0) into nrm[3 ps + k] (the plane
+// predicts w = len * n . (rx, ry, 1)), and the unbiased relative residual
 // rho^2 = SSR / ((n - 3) wbar^2) into rho2[k] (+inf for n = 3, NaN where the
 // valid pixels are collinear or fewer than three: no fit). cu[k] = c - u0 of
 // each window centre, rv = v - v0. With kTol, also the pixel-on-plane
@@ -368,7 +370,8 @@ void slide(double* const* in, double* const* out, int r, std::int64_t n, double*
 template <bool kTol>
 __attribute__((always_inline)) inline void fit_row_body(
     double* const* s, const double* __restrict cu, double rv, double fx, double fy,
-    std::int64_t count, float* __restrict nrm, float* __restrict rho2, double* __restrict tol) {
+    std::int64_t count, float* __restrict nrm, std::int64_t ps, float* __restrict rho2,
+    double* __restrict tol) {
   constexpr double kSnap = 1e-10;  // sliding-sum residues (~1e-16): an exact wall gives an exact axis
   constexpr double kInf = std::numeric_limits<double>::infinity();
   constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
@@ -406,10 +409,10 @@ __attribute__((always_inline)) inline void fit_row_body(
     x = std::fabs(x) < kSnap ? 0.0 : x;
     y = std::fabs(y) < kSnap ? 0.0 : y;
     z = std::fabs(z) < kSnap ? 0.0 : z;
-    nrm[4 * k] = ok ? static_cast<float>(x) : 0.0f;
-    nrm[4 * k + 1] = ok ? static_cast<float>(y) : 0.0f;
-    nrm[4 * k + 2] = ok ? static_cast<float>(z) : 0.0f;
-    nrm[4 * k + 3] = ok ? static_cast<float>(len) : 0.0f;
+    nrm[k] = ok ? static_cast<float>(x) : 0.0f;
+    nrm[ps + k] = ok ? static_cast<float>(y) : 0.0f;
+    nrm[2 * ps + k] = ok ? static_cast<float>(z) : 0.0f;
+    nrm[3 * ps + k] = ok ? static_cast<float>(len) : 0.0f;
     const double nssr = (n * msww[k] - sw * sw) - (a * Fu + b * Fv);
     const float q = static_cast<float>((nssr * n) / ((n - 3.0) * (sw * sw)));
     const float rho = n > 3 ? (q == q ? q : static_cast<float>(kInf)) : static_cast<float>(kInf);
@@ -421,20 +424,20 @@ __attribute__((always_inline)) inline void fit_row_body(
 
 SNEROADSEG_CLONES
 void fit_row(double* const* s, const double* cu, double rv, double fx, double fy,
-             std::int64_t count, float* nrm, float* rho2) {
-  fit_row_body<false>(s, cu, rv, fx, fy, count, nrm, rho2, nullptr);
+             std::int64_t count, float* nrm, std::int64_t ps, float* rho2) {
+  fit_row_body<false>(s, cu, rv, fx, fy, count, nrm, ps, rho2, nullptr);
 }
 
 SNEROADSEG_CLONES
 void fit_row_tol(double* const* s, const double* cu, double rv, double fx, double fy,
-                 std::int64_t count, float* nrm, float* rho2, double* tol) {
-  fit_row_body<true>(s, cu, rv, fx, fy, count, nrm, rho2, tol);
+                 std::int64_t count, float* nrm, std::int64_t ps, float* rho2, double* tol) {
+  fit_row_body<true>(s, cu, rv, fx, fy, count, nrm, ps, rho2, tol);
 }
 
 // What fit_row gives a window without a valid pixel (no fit), for runs of
 // windows whose every row is empty.
-void no_fit(std::int64_t count, float* nrm, float* rho2, double* tol) {
-  std::fill(nrm, nrm + 4 * count, 0.0f);
+void no_fit(std::int64_t count, float* nrm, std::int64_t ps, float* rho2, double* tol) {
+  for (int p = 0; p < 4; ++p) std::fill(nrm + p * ps, nrm + p * ps + count, 0.0f);
   std::fill(rho2, rho2 + count, std::numeric_limits<float>::quiet_NaN());
   if (tol) std::fill(tol, tol + count, std::numeric_limits<double>::quiet_NaN());
 }
@@ -560,15 +563,15 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
     const Block blk = block(job, rows, kJobRows);
     for (std::int64_t v = blk.begin; v < blk.end; ++v) {
       if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1)) {
-        no_fit(cols, fitn + 4 * v * cols, fitr + v * cols, nullptr);
+        no_fit(cols, fitn + v * cols, rows * cols, fitr + v * cols, nullptr);
         continue;
       }
       double* const* h0 = hrow(v - 1);
       double* const* h1 = hrow(v);
       double* const* h2 = hrow(v + 1);
       vertical_r1(h0, h1, h2, cols, sp);
-      fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, cols,
-              fitn + 4 * v * cols, fitr + v * cols);
+      fit_row(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, cols, fitn + v * cols,
+              rows * cols, fitr + v * cols);
     }
   });
 }
@@ -588,7 +591,7 @@ constexpr std::int64_t kNearChunk = 16;
 
 void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                    const unsigned char* state, unsigned char done_mark, std::int64_t b0,
-                   std::int64_t b1, float* fitn, float* fitr) {
+                   std::int64_t b1, float* fitn, std::int64_t ps, float* fitr) {
   const std::int64_t chunks = (cols + kNearChunk - 1) / kNearChunk;
   const std::int64_t nb = b1 - b0;
   thread_local std::vector<double> hbuf, sbuf, cu;
@@ -671,7 +674,7 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
     runs(need + (v - b0 + 1) * chunks, [&](std::int64_t ca, std::int64_t cb) {
       const std::int64_t idx = (v - b0 + 1) * cols + ca;
       if (empty) {
-        no_fit(cb - ca, fitn + 4 * idx, fitr + idx, nullptr);
+        no_fit(cb - ca, fitn + idx, ps, fitr + idx, nullptr);
         return;
       }
       double *a[kH], *b[kH], *d[kH], *sp[kM];
@@ -682,8 +685,8 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
       }
       for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols + ca;
       vertical_r1(a, b, d, cb - ca, sp);
-      fit_row(sp, cu.data() + ca, static_cast<double>(v) - K.v0, K.fx, K.fy, cb - ca,
-              fitn + 4 * idx, fitr + idx);
+      fit_row(sp, cu.data() + ca, static_cast<double>(v) - K.v0, K.fx, K.fy, cb - ca, fitn + idx,
+              ps, fitr + idx);
     });
   }
 }
@@ -742,7 +745,7 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
           W.empty(v + r, c0 - r, c1 + r - 1))
         return;
       const std::int64_t idx = v * cols + c0;
-      no_fit(n, fitn + 4 * idx, fitr + idx, tol + idx);
+      no_fit(n, fitn + idx, rows * cols, fitr + idx, tol + idx);
     };
     if (first > last) {
       for (std::int64_t v = b0; v < b1; ++v) skip_row(v);
@@ -783,8 +786,8 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
       }
       started = true;
       const std::int64_t idx = v * cols + c0;
-      fit_row_tol(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + 4 * idx,
-                  fitr + idx, tol + idx);
+      fit_row_tol(sp, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, n, fitn + idx,
+                  rows * cols, fitr + idx, tol + idx);
     }
   });
 }
@@ -796,8 +799,9 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
 // Returns the index of the window in fitn / fitr, which hold the rows from
 // row0 on, or -1. `tol` (strict only) holds each window's pixel-on-plane
 // tolerance.
-__attribute__((always_inline)) inline std::int64_t choose(const float* fitn, const float* fitr,
-                                                          const double* tol, std::int64_t row0,
+__attribute__((always_inline)) inline std::int64_t choose(const float* fitn, std::int64_t ps,
+                                                          const float* fitr, const double* tol,
+                                                          std::int64_t row0,
                                                           std::int64_t rows, std::int64_t cols,
                                                           std::int64_t v, std::int64_t c, int r,
                                                           double thr, bool strict, double wp,
@@ -805,10 +809,10 @@ __attribute__((always_inline)) inline std::int64_t choose(const float* fitn, con
   // The pixel lies on the window's plane: |w_pred / w - 1| <= kInlier rho +
   // floor, tested as |w_pred - w| <= tol w (w > 0): no division.
   auto inlier = [&](std::int64_t i) {
-    const float* q = fitn + 4 * i;
-    const double pred = static_cast<double>(q[3]) *
-                        ((static_cast<double>(q[0]) * rx + static_cast<double>(q[1]) * ry) +
-                         static_cast<double>(q[2]));
+    const float* q = fitn + i;
+    const double pred = static_cast<double>(q[3 * ps]) *
+                        ((static_cast<double>(q[0]) * rx + static_cast<double>(q[ps]) * ry) +
+                         static_cast<double>(q[2 * ps]));
     return std::fabs(std::fabs(pred) - wp) <= tol[i] * wp;
   };
   auto good = [&](std::int64_t i, float rho2) {
@@ -875,15 +879,14 @@ struct Planes4 {
 };
 
 __attribute__((target("avx2"), always_inline)) inline Planes4 planes4_avx2(
-    const float* fitn, const double* tol, std::int64_t i, __m256d rx, __m256d ry, __m256d wp) {
+    const float* fitn, std::int64_t ps, const double* tol, std::int64_t i, __m256d rx, __m256d ry,
+    __m256d wp) {
   const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
-  __m128 a0 = _mm_loadu_ps(fitn + 4 * i), a1 = _mm_loadu_ps(fitn + 4 * i + 4);
-  __m128 a2 = _mm_loadu_ps(fitn + 4 * i + 8), a3 = _mm_loadu_ps(fitn + 4 * i + 12);
-  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
   Planes4 p;
-  p.q0 = _mm256_cvtps_pd(a0);
-  p.q1 = _mm256_cvtps_pd(a1);
-  p.q2 = _mm256_cvtps_pd(a2);
+  p.q0 = _mm256_cvtps_pd(_mm_loadu_ps(fitn + i));
+  p.q1 = _mm256_cvtps_pd(_mm_loadu_ps(fitn + ps + i));
+  p.q2 = _mm256_cvtps_pd(_mm_loadu_ps(fitn + 2 * ps + i));
+  const __m128 a3 = _mm_loadu_ps(fitn + 3 * ps + i);
   p.dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(p.q0, rx), _mm256_mul_pd(p.q1, ry)), p.q2);
   const __m256d pred = _mm256_mul_pd(_mm256_cvtps_pd(a3), p.dot);
   const __m256d dev = _mm256_and_pd(_mm256_sub_pd(_mm256_and_pd(pred, absmask), wp), absmask);
@@ -892,14 +895,11 @@ __attribute__((target("avx2"), always_inline)) inline Planes4 planes4_avx2(
 }
 
 // The unit normals of four neighbouring windows (from flat index i).
-__attribute__((target("avx2"), always_inline)) inline void normals4_avx2(const float* fitn, std::int64_t i,
-                                                                      __m256d* q) {
-  __m128 a0 = _mm_loadu_ps(fitn + 4 * i), a1 = _mm_loadu_ps(fitn + 4 * i + 4);
-  __m128 a2 = _mm_loadu_ps(fitn + 4 * i + 8), a3 = _mm_loadu_ps(fitn + 4 * i + 12);
-  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
-  q[0] = _mm256_cvtps_pd(a0);
-  q[1] = _mm256_cvtps_pd(a1);
-  q[2] = _mm256_cvtps_pd(a2);
+__attribute__((target("avx2"), always_inline)) inline void normals4_avx2(const float* fitn, std::int64_t ps,
+                                                                      std::int64_t i, __m256d* q) {
+  q[0] = _mm256_cvtps_pd(_mm_loadu_ps(fitn + i));
+  q[1] = _mm256_cvtps_pd(_mm_loadu_ps(fitn + ps + i));
+  q[2] = _mm256_cvtps_pd(_mm_loadu_ps(fitn + 2 * ps + i));
 }
 
 // orient() of four normals (flip where n . (rx, ry, 1) > 0, or = 0 with
@@ -925,7 +925,7 @@ __attribute__((target("avx2"), always_inline)) inline void oriented4_avx2(
 // operations as choose() and orient() in the same order, so the same bits.
 __attribute__((target("avx2"))) void centred_windows_avx2(
     const double* wrow, const float* hm, const float* hm_up, const float* hm_dn, const float* fr,
-    const float* fn, const double* tl, const double* rxs, double ry, std::int64_t cols,
+    const float* fn, std::int64_t ps, const double* tl, const double* rxs, double ry, std::int64_t cols,
     double tau2, double kappa2, double floor2, float* out, unsigned char* done, double* thr_out) {
   const __m256d zero = _mm256_setzero_pd();
   const __m256d vtau2 = _mm256_set1_pd(tau2), vkappa2 = _mm256_set1_pd(kappa2);
@@ -942,7 +942,7 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     const __m256d thr = _mm256_blendv_pd(vtau2, x, _mm256_cmp_pd(x, vtau2, _CMP_LT_OQ));
     _mm256_storeu_pd(thr_out + c, thr);
     __m256d good = _mm256_cmp_pd(_mm256_cvtps_pd(_mm_loadu_ps(fr + c)), thr, _CMP_LE_OQ);
-    const Planes4 p = planes4_avx2(fn, tl, c, _mm256_loadu_pd(rxs + c), vry, wp);
+    const Planes4 p = planes4_avx2(fn, ps, tl, c, _mm256_loadu_pd(rxs + c), vry, wp);
     good = _mm256_and_pd(good, p.on);
     const __m256d valid = _mm256_cmp_pd(wp, zero, _CMP_GT_OQ);
     good = _mm256_and_pd(good, valid);
@@ -969,13 +969,13 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
 // their normals go to q[0..2]. Only the lanes in `want` are needed: where
 // all of them keep their centred window (the common case on smooth
 // surfaces) the neighbours are not looked at.
-__attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float* fitn1,
+__attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float* fitn1, std::int64_t ps,
                                                                  const float* fitr1,
                                                                  std::int64_t cols, std::int64_t i0,
                                                                  double tau2, int want, __m256d* q) {
   const __m256d rc = _mm256_cvtps_pd(_mm_loadu_ps(fitr1 + i0));
   __m256d has = _mm256_cmp_pd(rc, rc, _CMP_ORD_Q), best = rc;
-  normals4_avx2(fitn1, i0, q);
+  normals4_avx2(fitn1, ps, i0, q);
   const __m256d keep = _mm256_cmp_pd(rc, _mm256_set1_pd(tau2), _CMP_LE_OQ);  // false for NaN
   if ((_mm256_movemask_pd(keep) & want) == want) return _mm256_movemask_pd(has);
   const __m256d centre[3] = {q[0], q[1], q[2]};
@@ -989,7 +989,7 @@ __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float
       const __m256d take = _mm256_or_pd(_mm256_andnot_pd(has, valid), _mm256_cmp_pd(rho, best, _CMP_LT_OQ));
       if (_mm256_movemask_pd(take) == 0) continue;
       __m256d n[3];
-      normals4_avx2(fitn1, i, n);
+      normals4_avx2(fitn1, ps, i, n);
       best = _mm256_blendv_pd(best, rho, take);
       has = _mm256_or_pd(has, valid);
       for (int k = 0; k < 3; ++k) q[k] = _mm256_blendv_pd(q[k], n[k], take);
@@ -1002,8 +1002,8 @@ __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float
 // Pass 2 at radius 1 (R = 1) for row v (1 <= v < rows - 1), four pixels at
 // a time over columns [1, cols - 1): near4_avx2 for every pixel with depth.
 // The pixels done are marked kDone; the others (the last columns) are left 0.
-__attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, const float* fitr1,
-                                                   std::int64_t cols, std::int64_t v,
+__attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, std::int64_t ps,
+                                                   const float* fitr1, std::int64_t cols, std::int64_t v,
                                                    const double* wrow, const double* rxs, double ry,
                                                    double tau2, float* out, unsigned char* done) {
   const __m256d zero = _mm256_setzero_pd(), vry = _mm256_set1_pd(ry);
@@ -1013,7 +1013,7 @@ __attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, const flo
     alignas(16) float o[3][4];
     if (depth) {
       __m256d q[3];
-      found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, depth, q) & depth;
+      found = near4_avx2(fitn1, ps, fitr1, cols, v * cols + c, tau2, depth, q) & depth;
       const __m256d rx = _mm256_loadu_pd(rxs + c);
       const __m256d dot =
           _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], rx), _mm256_mul_pd(q[1], vry)), q[2]);
@@ -1040,7 +1040,8 @@ __attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, const flo
 // radius 1, near_rest_row_avx2). Radius R: the good window with the smallest
 // rho^2, the first of equals in choose()'s order; the same bits as choose().
 __attribute__((target("avx2"))) void shifted_windows_row_avx2(
-    const float* fitn, const float* fitr, const double* tol, std::int64_t cols, std::int64_t v, int R,
+    const float* fitn, std::int64_t ps, const float* fitr, const double* tol, std::int64_t cols,
+    std::int64_t v, int R,
     std::int64_t c0, std::int64_t c1, const double* wrow, const double* thr_row, const double* rxs,
     double ry, float* out, unsigned char* done) {
   const __m256d zero = _mm256_setzero_pd();
@@ -1057,7 +1058,7 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
       for (int du = -R; du <= R; du += R) {
         if (dv == 0 && du == 0) continue;
         const std::int64_t i = (v + dv) * cols + c + du;
-        const Planes4 p = planes4_avx2(fitn, tol, i, rx, vry, wp);
+        const Planes4 p = planes4_avx2(fitn, ps, tol, i, rx, vry, wp);
         const __m256d rho = _mm256_cvtps_pd(_mm_loadu_ps(fitr + i));
         const __m256d good = _mm256_and_pd(_mm256_cmp_pd(rho, thr, _CMP_LE_OQ), p.on);
         // Strictly smaller only: the first of equals stays. A good rho^2 is
@@ -1093,8 +1094,9 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
 // over the same columns [c0, c1); each is written and marked kDone. v is the
 // row's index in fitn1 / fitr1, where fit_r1_around has put the radius-1
 // windows they need.
-__attribute__((target("avx2"))) void near_rest_row_avx2(const float* fitn1, const float* fitr1,
-                                                        std::int64_t cols, std::int64_t v,
+__attribute__((target("avx2"))) void near_rest_row_avx2(const float* fitn1, std::int64_t ps,
+                                                        const float* fitr1, std::int64_t cols,
+                                                        std::int64_t v,
                                                         std::int64_t c0, std::int64_t c1,
                                                         const double* rxs, double ry, double tau2,
                                                         float* out, unsigned char* done) {
@@ -1107,7 +1109,7 @@ __attribute__((target("avx2"))) void near_rest_row_avx2(const float* fitn1, cons
     for (int j = 0; j < 4; ++j) near |= (done[c + j] == kNear) << j;
     if (!near) continue;
     __m256d q[3];
-    const int found = near4_avx2(fitn1, fitr1, cols, v * cols + c, tau2, near, q);
+    const int found = near4_avx2(fitn1, ps, fitr1, cols, v * cols + c, tau2, near, q);
     const __m256d rx = _mm256_loadu_pd(rxs + c);
     const __m256d dot = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], rx), _mm256_mul_pd(q[1], vry)), q[2]);
     alignas(16) float o[3][4];
@@ -1141,6 +1143,7 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   // fresh allocation costs more in page faults than the whole estimate.
   const std::size_t nw = static_cast<std::size_t>((rows + 2 * R) * stride);
   const std::size_t np = static_cast<std::size_t>(rows * cols);
+  const std::int64_t planes = rows * cols;  // plane stride of the image-sized fits (nx, ny, nz, len)
   constexpr std::size_t kKeepBytes = std::size_t(96) << 20;
   thread_local FitBuffers kept;
   FitBuffers local;
@@ -1232,9 +1235,9 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   //
   // finish() is choose() and orient() for the pixels of row v not yet marked
   // kDone in done[] (without AVX2: all of them); n1 / r1 hold the radius-1
-  // windows of the rows from row0 on.
-  auto finish = [&](std::int64_t v, const unsigned char* done, const float* n1, const float* r1,
-                    std::int64_t row0) {
+  // windows of the rows from row0 on (plane stride ps1).
+  auto finish = [&](std::int64_t v, const unsigned char* done, const float* n1, std::int64_t ps1,
+                    const float* r1, std::int64_t row0) {
     (void)done;
     const double ry = (static_cast<double>(v) - K.v0) / K.fy;
     for (std::int64_t c = 0; c < cols; ++c) {
@@ -1254,19 +1257,22 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       if (!(wp > 0)) continue;
       const double rx = rxs[c];
       const float* fn = fitn;
-      std::int64_t best = -1;
+      std::int64_t ps = planes, best = -1;
       if (two) {
         float m = hmin[v * cols + c];
         if (v - R >= 0 && hmin[(v - R) * cols + c] < m) m = hmin[(v - R) * cols + c];
         if (v + R < rows && hmin[(v + R) * cols + c] < m) m = hmin[(v + R) * cols + c];
         const double noise = static_cast<double>(m);
         const double thr = std::min(tau2, kappa2 * noise + floor2);
-        best = choose(fitn, fitr, tol, 0, rows, cols, v, c, R, thr, true, wp, rx, ry);
-        if (best < 0) fn = n1;
+        best = choose(fitn, planes, fitr, tol, 0, rows, cols, v, c, R, thr, true, wp, rx, ry);
       }
-      if (best < 0) best = choose(n1, r1, nullptr, row0, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
+      if (best < 0) {
+        fn = n1;
+        ps = ps1;
+        best = choose(n1, ps1, r1, nullptr, row0, rows, cols, v, c, 1, tau2, false, wp, rx, ry);
+      }
       if (best < 0) continue;
-      double nx = fn[4 * best], ny = fn[4 * best + 1], nz = fn[4 * best + 2];
+      double nx = fn[best], ny = fn[ps + best], nz = fn[2 * ps + best];
       orient(nx, ny, nz, rx, ry);
       px[0] = static_cast<float>(nx) + 0.0f;
       px[1] = static_cast<float>(ny) + 0.0f;
@@ -1292,10 +1298,10 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
         const float* hm = hmin + v * cols;
         centred_windows_avx2(W.at(v, 0), hm, v - R >= 0 ? hm - R * cols : hm,
                              v + R < rows ? hm + R * cols : hm, fitr + v * cols,
-                             fitn + 4 * v * cols, tol + v * cols, rxs.data(), ry, cols, tau2,
+                             fitn + v * cols, planes, tol + v * cols, rxs.data(), ry, cols, tau2,
                              kappa2, floor2, out + 3 * v * cols, done, thr_row.data());
         if (v >= R && v + R < rows)
-          shifted_windows_row_avx2(fitn, fitr, tol, cols, v, R, R, cols - R, W.at(v, 0),
+          shifted_windows_row_avx2(fitn, planes, fitr, tol, cols, v, R, R, cols - R, W.at(v, 0),
                                    thr_row.data(), rxs.data(), ry, out + 3 * v * cols, done);
       }
     });
@@ -1305,16 +1311,17 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       const Block blk = block(job, rows, kJobRows);
       const std::int64_t row0 = blk.begin - 1;
       thread_local std::vector<float> n1, r1;
-      n1.resize(static_cast<std::size_t>(4 * (kJobRows + 2) * cols));
-      r1.resize(static_cast<std::size_t>((kJobRows + 2) * cols));
-      fit_r1_around(W, rows, cols, K, state, kDone, blk.begin, blk.end, n1.data(), r1.data());
+      const std::int64_t ps1 = (kJobRows + 2) * cols;  // the block's rows and their neighbours
+      n1.resize(static_cast<std::size_t>(4 * ps1));
+      r1.resize(static_cast<std::size_t>(ps1));
+      fit_r1_around(W, rows, cols, K, state, kDone, blk.begin, blk.end, n1.data(), ps1, r1.data());
       for (std::int64_t v = blk.begin; v < blk.end; ++v) {
         if (W.empty(v, 0, cols - 1)) continue;
         unsigned char* done = state + v * cols;
         if (v >= R && v + R < rows)
-          near_rest_row_avx2(n1.data(), r1.data(), cols, v - row0, R, cols - R, rxs.data(),
+          near_rest_row_avx2(n1.data(), ps1, r1.data(), cols, v - row0, R, cols - R, rxs.data(),
                              (static_cast<double>(v) - K.v0) / K.fy, tau2, out + 3 * v * cols, done);
-        finish(v, done, n1.data(), r1.data(), row0);
+        finish(v, done, n1.data(), ps1, r1.data(), row0);
       }
     });
     return;
@@ -1331,10 +1338,10 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       done.assign(static_cast<std::size_t>(cols), 0);
 #if defined(SNEROADSEG_AVX2_PATHS)
       if (avx2 && !two && v >= 1 && v + 1 < rows)
-        near_row_avx2(fitn1, fitr1, cols, v, W.at(v, 0), rxs.data(),
+        near_row_avx2(fitn1, planes, fitr1, cols, v, W.at(v, 0), rxs.data(),
                       (static_cast<double>(v) - K.v0) / K.fy, tau2, out + 3 * v * cols, done.data());
 #endif
-      finish(v, done.data(), fitn1, fitr1, 0);
+      finish(v, done.data(), fitn1, planes, fitr1, 0);
     }
   });
 }
