@@ -434,13 +434,10 @@ void fit_row_tol(double* const* s, const double* cu, double rv, double fx, doubl
   fit_row_body<true>(s, cu, rv, fx, fy, count, nrm, ps, rho2, tol);
 }
 
-// What fit_row gives a window without a valid pixel (no fit), for runs of
-// windows whose every row is empty.
-void no_fit(std::int64_t count, float* nrm, std::int64_t ps, float* rho2, double* tol) {
-  for (int p = 0; p < 4; ++p) std::fill(nrm + p * ps, nrm + p * ps + count, 0.0f);
-  std::fill(rho2, rho2 + count, std::numeric_limits<float>::quiet_NaN());
-  if (tol) std::fill(tol, tol + count, std::numeric_limits<double>::quiet_NaN());
-}
+// A window without depth has no fit, and no pass reads it: every window
+// that pass 2 looks at for a pixel (centred on it or shifted by the radius)
+// holds that pixel, so it has depth. Such windows are neither computed nor
+// written; their entries in the buffers keep whatever an earlier call left.
 
 // w = 1/z of one row, 0 where there is no valid depth. Valid depth spans
 // 1e-150 .. 1e150 m, so that w^2 stays finite and normal.
@@ -562,10 +559,8 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
     };
     const Block blk = block(job, rows, kJobRows);
     for (std::int64_t v = blk.begin; v < blk.end; ++v) {
-      if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1)) {
-        no_fit(cols, fitn + v * cols, rows * cols, fitr + v * cols, nullptr);
-        continue;
-      }
+      if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1))
+        continue;  // windows without depth: not written (see above)
       double* const* h0 = hrow(v - 1);
       double* const* h1 = hrow(v);
       double* const* h2 = hrow(v + 1);
@@ -667,16 +662,13 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
     return h;
   };
   for (std::int64_t v = std::max<std::int64_t>(b0 - 1, 0); v < std::min(rows, b1 + 1); ++v) {
-    const bool empty = W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1);
-    double* const* h0 = empty ? nullptr : hrow(v - 1);
-    double* const* h1 = empty ? nullptr : hrow(v);
-    double* const* h2 = empty ? nullptr : hrow(v + 1);
+    if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1))
+      continue;  // windows without depth: not written
+    double* const* h0 = hrow(v - 1);
+    double* const* h1 = hrow(v);
+    double* const* h2 = hrow(v + 1);
     runs(need + (v - b0 + 1) * chunks, [&](std::int64_t ca, std::int64_t cb) {
       const std::int64_t idx = (v - b0 + 1) * cols + ca;
-      if (empty) {
-        no_fit(cb - ca, fitn + idx, ps, fitr + idx, nullptr);
-        return;
-      }
       double *a[kH], *b[kH], *d[kH], *sp[kM];
       for (int p = 0; p < kH; ++p) {
         a[p] = h0[p] + ca;
@@ -699,8 +691,8 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
 // row are exact zeros (sums of +0), so they are written as zeros; while the
 // window has seen only empty rows every vertical sum is still +0, so the
 // sums start from zeros at the first row that brings depth, as the full
-// computation would; and once only empty rows remain, the window's count is
-// an exact 0 (sums of 0/1 masks), which fit_row turns into no fit.
+// computation would; and the windows that see no depth at all are neither
+// computed nor written (nothing reads them, see above).
 void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                       int r, float* fitn, float* fitr, double* tol, int num_threads) {
   const std::int64_t row_blocks = (rows + kRowBlock - 1) / kRowBlock;
@@ -736,21 +728,7 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
       first = std::min(first, y);
       last = y;
     }
-    // A window without depth has no fit; it is written only where pass 2
-    // can look at it: from a pixel with depth in the same row or r rows
-    // away, in the tile's columns or r columns away (a third of the image
-    // or more is empty rows on real depth).
-    auto skip_row = [&](std::int64_t v) {
-      if (W.empty(v - r, c0 - r, c1 + r - 1) && W.empty(v, c0 - r, c1 + r - 1) &&
-          W.empty(v + r, c0 - r, c1 + r - 1))
-        return;
-      const std::int64_t idx = v * cols + c0;
-      no_fit(n, fitn + idx, rows * cols, fitr + idx, tol + idx);
-    };
-    if (first > last) {
-      for (std::int64_t v = b0; v < b1; ++v) skip_row(v);
-      return;
-    }
+    if (first > last) return;  // no window of the tile has depth: none is written
     // Horizontal sums of rows b0 - r .. b1 + r - 1 (zero rows outside the
     // image), kGroup rows at a time; rows past the last are zeros.
     const std::int64_t need = (b1 - b0) + 2 * r;
@@ -771,10 +749,7 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
     bool started = false;
     for (std::int64_t v = b0; v < b1; ++v) {
       const std::int64_t j = v - b0;  // hrow index of row v - r
-      if (v + r < first || v - r > last) {
-        skip_row(v);
-        continue;
-      }
+      if (v + r < first || v - r > last) continue;  // a window without depth: not written
       if (v == b0) {
         for (int i = 0; i <= 2 * r; ++i) window[i] = hptr.data() + (j + i) * kH;
         vertical_direct(window.data(), r, n, sp);

@@ -3,6 +3,8 @@ reference and for any thread count, robustness to noise, no smearing across
 depth edges, sliding-sum restarts, and the real KITTI depth it is made for."""
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -76,6 +78,34 @@ def test_empty_row_bands_give_the_same_bits_as_reference(radius):
     ref = reference.estimate_normals(z, K_SMALL, METHOD, radius=radius)
     assert np.array_equal(cpp.view(np.uint32), ref.view(np.uint32))
     assert (np.abs(cpp[:75]) == 0).all() and (np.abs(cpp[150:205]).sum(-1) > 0).mean() > 0.8
+
+
+@pytest.mark.parametrize("radius", [3, 10])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_same_bits_whatever_the_call_before_left_behind(radius, threads):
+    # The buffers stay with the calling thread between calls, and fits that
+    # no pixel with depth looks at are not computed (radius 1: only in the
+    # 16-column chunks that the pixels undecided at radius R reach): a call
+    # must not depend on what the one before left there. A fresh thread has
+    # fresh buffers; before the second call, an image whose every window has
+    # a fit. One-pixel poles at the first column of a chunk need the chunk
+    # before it, where no pixel is undecided.
+    b = smooth_depth(radius, (150, 200))
+    b[:60] = 0.0
+    b[60:80, :100] = 0.0
+    for c in (64, 128):
+        b[90:140, c] -= 1.0
+    full = 3.0 + np.random.default_rng(1).uniform(-1, 1, b.shape)
+    fresh = {}
+    worker = threading.Thread(target=lambda: fresh.update(
+        n=estimate_normals(b, K_SMALL, METHOD, radius=radius, num_threads=threads)))
+    worker.start()
+    worker.join()
+    estimate_normals(full, K_SMALL, METHOD, radius=radius, num_threads=threads)
+    after = estimate_normals(b, K_SMALL, METHOD, radius=radius, num_threads=threads)
+    assert np.array_equal(fresh["n"].view(np.uint32), after.view(np.uint32))
+    ref = reference.estimate_normals(b, K_SMALL, METHOD, radius=radius)
+    assert np.array_equal(after.view(np.uint32), ref.view(np.uint32))
 
 
 @pytest.mark.parametrize("radius", [1, 10])
