@@ -63,8 +63,9 @@ constexpr long long kLostNs = 200000;
 // After kStrikes calls in a row in which the helpers cost more than they
 // saved (the call took longer than its jobs would have taken the caller
 // alone, at the pace its own jobs took in CPU time), calls run on the caller
-// alone for this long, then try the helpers again. CPU time, because a woken helper may be
-// run on the caller's own CPU and keep the caller waiting off it.
+// alone for this long, then try the helpers again. CPU time, because a woken
+// helper may be run on the caller's own CPU and keep the caller waiting off
+// it.
 // On a machine whose other cores are busy this keeps the calls from paying
 // for helpers again and again; one call in every ~100 ms finds out whether
 // the cores are free again.
@@ -73,7 +74,8 @@ constexpr long long kCooldownNs = 100000000;
 // Two, not one: on a busy machine nearly every call is such a call, while on
 // a quiet one a single call now and then is (the host took the helper's core
 // for a moment), and resting after each of those made a kernel of several
-// passes (inverse_depth_fit) about 15 % slower in a loop of calls.
+// passes (inverse_depth_fit) in a loop of calls 6 % slower in the median and
+// 10 % at the 90th percentile.
 constexpr int kStrikes = 2;
 
 // SNEROADSEG_HELPERS_ALWAYS=1 turns both rules off (helpers keep taking jobs

@@ -52,8 +52,9 @@ int threads_for(int num_threads, double work_ms);
 // to num_threads - 1 helpers (num_threads = 0: default_threads()), and
 // returns when all have finished. num_threads is an upper bound: after two
 // calls in a row whose helpers cost the caller more time than they saved it
-// (their cores were busy), calls run on the caller alone for 100 ms. Jobs are claimed in order, and a job may
-// wait for one claimed before it (never after). Which thread runs a job must
+// (their cores were busy), calls run on the caller alone for 100 ms. Jobs
+// are claimed in order, and a job may wait for one claimed before it (never
+// after). Which thread runs a job must
 // not change its result. If a job throws, the jobs not yet started are
 // skipped and the first exception is rethrown here (a job that others wait
 // for must therefore release them before throwing).
