@@ -624,7 +624,7 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
       for (int d = 0; d < 3; ++d) need[(j + d) * chunks + k] = 1;
     }
   }
-  for (std::int64_t j = 0; j < nb + 2; ++j) {  // fit row b0 + j - 1: hsum rows j .. j + 2 (b0 + j - 2 ..)
+  for (std::int64_t j = 0; j < nb + 2; ++j) {  // fit row b0 + j - 1: hsum rows j .. j + 2
     const unsigned char* n = need + j * chunks;
     for (std::int64_t k = 0; k < chunks; ++k) {
       if (!n[k]) continue;
@@ -870,7 +870,8 @@ __attribute__((target("avx2"), always_inline)) inline Planes4 planes4_avx2(
 }
 
 // The unit normals of four neighbouring windows (from flat index i).
-__attribute__((target("avx2"), always_inline)) inline void normals4_avx2(const float* fitn, std::int64_t ps,
+__attribute__((target("avx2"), always_inline)) inline void normals4_avx2(const float* fitn,
+                                                                      std::int64_t ps,
                                                                       std::int64_t i, __m256d* q) {
   q[0] = _mm256_cvtps_pd(_mm_loadu_ps(fitn + i));
   q[1] = _mm256_cvtps_pd(_mm_loadu_ps(fitn + ps + i));
@@ -900,8 +901,9 @@ __attribute__((target("avx2"), always_inline)) inline void oriented4_avx2(
 // operations as choose() and orient() in the same order, so the same bits.
 __attribute__((target("avx2"))) void centred_windows_avx2(
     const double* wrow, const float* hm, const float* hm_up, const float* hm_dn, const float* fr,
-    const float* fn, std::int64_t ps, const double* tl, const double* rxs, double ry, std::int64_t cols,
-    double tau2, double kappa2, double floor2, float* out, unsigned char* done, double* thr_out) {
+    const float* fn, std::int64_t ps, const double* tl, const double* rxs, double ry,
+    std::int64_t cols, double tau2, double kappa2, double floor2, float* out, unsigned char* done,
+    double* thr_out) {
   const __m256d zero = _mm256_setzero_pd();
   const __m256d vtau2 = _mm256_set1_pd(tau2), vkappa2 = _mm256_set1_pd(kappa2);
   const __m256d vfloor2 = _mm256_set1_pd(floor2), vry = _mm256_set1_pd(ry);
@@ -944,7 +946,8 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
 // their normals go to q[0..2]. Only the lanes in `want` are needed: where
 // all of them keep their centred window (the common case on smooth
 // surfaces) the neighbours are not looked at.
-__attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float* fitn1, std::int64_t ps,
+__attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float* fitn1,
+                                                                 std::int64_t ps,
                                                                  const float* fitr1,
                                                                  std::int64_t cols, std::int64_t i0,
                                                                  double tau2, int want, __m256d* q) {
@@ -978,7 +981,8 @@ __attribute__((target("avx2"), always_inline)) inline int near4_avx2(const float
 // a time over columns [1, cols - 1): near4_avx2 for every pixel with depth.
 // The pixels done are marked kDone; the others (the last columns) are left 0.
 __attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, std::int64_t ps,
-                                                   const float* fitr1, std::int64_t cols, std::int64_t v,
+                                                   const float* fitr1, std::int64_t cols,
+                                                   std::int64_t v,
                                                    const double* wrow, const double* rxs, double ry,
                                                    double tau2, float* out, unsigned char* done) {
   const __m256d zero = _mm256_setzero_pd(), vry = _mm256_set1_pd(ry);
@@ -1190,7 +1194,8 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
       const Block blk = block(job, rows, kJobRows);
       for (std::int64_t v = blk.begin; v < blk.end; ++v) {
         // Read only for pixels with depth in rows v and v +- R.
-        if (W.empty(v - R, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + R, 0, cols - 1)) continue;
+        if (W.empty(v - R, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + R, 0, cols - 1))
+          continue;
         min3_row(fitr + v * cols, cols, R, hmin + v * cols);
       }
     });
