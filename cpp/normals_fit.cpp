@@ -1020,9 +1020,8 @@ __attribute__((target("avx2"))) void near_row_avx2(const float* fitn1, std::int6
 // rho^2, the first of equals in choose()'s order; the same bits as choose().
 __attribute__((target("avx2"))) void shifted_windows_row_avx2(
     const float* fitn, std::int64_t ps, const float* fitr, const double* tol, std::int64_t cols,
-    std::int64_t v, int R,
-    std::int64_t c0, std::int64_t c1, const double* wrow, const double* thr_row, const double* rxs,
-    double ry, float* out, unsigned char* done) {
+    std::int64_t v, int R, std::int64_t c0, std::int64_t c1, const double* wrow,
+    const double* thr_row, const double* rxs, double ry, float* out, unsigned char* done) {
   const __m256d zero = _mm256_setzero_pd();
   const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
   const __m256d vry = _mm256_set1_pd(ry);
@@ -1133,9 +1132,9 @@ void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, con
   buf.n.resize(4 * np);
   buf.r.resize(np);
   const bool two = R > 1;
-  // About 15 ns per pixel at radius 1 and 25 above on one thread (AMD EPYC,
-  // real depth), whatever the radius (sliding sums).
-  num_threads = threads_for(num_threads, 1e-6 * (two ? 25.0 : 15.0) * static_cast<double>(np));
+  // About 14 ns per pixel at radius 1 and 24 above on one thread (AMD EPYC,
+  // real depth, bench/real_normals.py), whatever the radius (sliding sums).
+  num_threads = threads_for(num_threads, 1e-6 * (two ? 24.0 : 14.0) * static_cast<double>(np));
 #if defined(SNEROADSEG_AVX2_PATHS)
   const bool avx2 = cpu_has_avx2();
 #else
