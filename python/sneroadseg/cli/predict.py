@@ -21,6 +21,12 @@ beside the checkpoint (best.pt.L3-1248x384-<key>.onnx, keyed by the
 checkpoint's content, so a retrained checkpoint is exported again).
 --engine torch runs PyTorch instead.
 
+--tta averages the prediction over more views of each frame: the mirrored
+frame (flip), the frame without its normals (normals: the RGB-only
+prediction of a model trained with normal dropout or on RGB-only frames), or
+all four combinations (flip+normals); what each
+gains on the real frames (docs/training.md, Prediction).
+
 The normal input is made with the estimator the checkpoint was trained on
 (recorded in it; SNE+ for older checkpoints). --normals / --normal-radius
 override it, with a warning: the network never saw such normals.
@@ -61,6 +67,10 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                    help="auto (default: on the CPU winograd for one thread, else onnxruntime when installed, "
                         "else torch), torch, onnxruntime (the ONNX model is exported once and cached beside "
                         "the checkpoint) or winograd (NNPACK's Winograd convolutions, CPU)")
+    p.add_argument("--tta", default="none", choices=("none", "flip", "normals", "flip+normals"),
+                   help="test-time augmentation: the mean prediction over the mirrored input (flip), over the "
+                        "input with and without its normals (normals), or both; one forward pass per view "
+                        "(default none)")
     p.add_argument("--cache-dir", help="normals cache folder")
     add_normal_options(p, from_checkpoint=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -94,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
                           cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames,
                           overlay_threshold=threshold, info=info, engine=args.engine,
-                          skip_missing_depth=not args.require_depth, normals=_normals(args))
+                          skip_missing_depth=not args.require_depth, normals=_normals(args), tta=args.tta)
     print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
     for line in info:
         print(line)

@@ -9,15 +9,18 @@ import torch
 
 @torch.no_grad()
 def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None, *, frames=None,
-                    rgb_only: bool = False) -> dict:
+                    rgb_only: bool = False, tta: str = "none") -> dict:
     """Per level: perspective and BEV metrics on the validation root, plus what the figures need.
 
     ``normals``: the :class:`~sneroadseg.normals.NormalChoice` the model was trained on (SNE+);
-    ``frames``: only these frames; ``rgb_only``: frames without depth count too, with zero normals."""
+    ``frames``: only these frames; ``rgb_only``: frames without depth count too, with zero normals;
+    ``tta``: test-time augmentation, one of :data:`sneroadseg.model.tta.TTA_MODES`."""
     from ..kitti import Accumulator, Calibration, to_bev
     from ..model.inference import confidence_map, level_probabilities
+    from ..model.tta import check_tta, tta_mean
     from .data import RoadDataset, required_file, to_network_sample
 
+    check_tta(tta)
     ds = RoadDataset(val_root, size=size, normals=normals, frames=frames, rgb_only=rgb_only)
     model.eval()
     persp = [Accumulator() for _ in range(model.levels)]
@@ -29,7 +32,7 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None, 
         h, w = nat.rgb.shape[:2]
         if nat.road is None or nat.valid is None:
             raise ValueError(f"{nat.frame.name}: no ground truth (gt_image_2) to evaluate against")
-        probs = level_probabilities(model(s["rgb"][None], s["normals"][None]))
+        probs = tta_mean(lambda r, n: level_probabilities(model(r, n)), s["rgb"][None], s["normals"][None], tta)
         calib = Calibration.from_file(required_file(nat.frame, "calib"))
         # BEV cells copy one image pixel each, so the BEV of the decoded masks is
         # the decoded BEV of the colour ground truth (cells outside the image: invalid).

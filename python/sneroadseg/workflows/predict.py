@@ -142,11 +142,15 @@ def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.
 
 
 @torch.no_grad()
-def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device) -> tuple[np.ndarray, NativeSample]:
-    """(native-size uint8 confidence, native sample) of frame ``i``; the frame is decoded once."""
+def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device,
+                  tta: str = "none") -> tuple[np.ndarray, NativeSample]:
+    """(native-size uint8 confidence, native sample) of frame ``i``; the frame is decoded once.
+    ``tta``: test-time augmentation, see :mod:`sneroadseg.model.tta`."""
+    from ..model.tta import tta_mean
+
     nat = dataset.load_native(i)
     s = to_network_sample(nat, dataset.size, i)
-    prob = model.predict(s["rgb"][None].to(device), s["normals"][None].to(device))[0]
+    prob = tta_mean(model.predict, s["rgb"][None].to(device), s["normals"][None].to(device), tta)[0]
     h, w = nat.rgb.shape[:2]
     return confidence_map(prob, h, w), nat
 
@@ -157,7 +161,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 cache_dir: str | os.PathLike | None = None, progress: bool = True,
                 frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
                 info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False,
-                normals: NormalChoice | None = None) -> list[Path]:
+                normals: NormalChoice | None = None, tta: str = "none") -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
     ``engine``: ``"auto"`` (on the CPU winograd for one thread, else
@@ -173,10 +177,16 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     checkpoint was trained on (``extra["normals"]``, SNE+ for older
     checkpoints). Another choice is used as asked, with a warning line in
     ``info`` (on stderr without ``info``): the network never saw such normals.
+    ``tta``: test-time augmentation, one of :data:`sneroadseg.model.tta.TTA_MODES`
+    (``"none"``, ``"flip"``, ``"normals"``, ``"flip+normals"``): the mean over
+    mirrored inputs and/or over the prediction with and without the normals,
+    one forward pass per view.
     """
     from ..kitti import Accumulator, Calibration, to_bev, write_confidence
+    from ..model.tta import check_tta
 
     spec = parse_overlay_threshold(overlay_threshold)
+    check_tta(tta)
 
     from ..device import resolve_device
 
@@ -199,14 +209,14 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
         info.append(skipped_note(ds.skipped))
     model.prepare()  # the ONNX export (if any) once the data has been found
     if info is not None:
-        info.append(model.describe())
+        info.append(model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
     out = Path(out)
     written = []
     acc = Accumulator()
     drawn = _OverlayQueue(out / "overlay")
     fixed = None if spec == "maxf" else overlay_threshold_index(spec)
     for i in progress_bar(range(len(ds)), desc="predict", enabled=progress):
-        conf, nat = predict_frame(model, ds, i, dev)
+        conf, nat = predict_frame(model, ds, i, dev, tta)
         frame = nat.frame
         path = out / frame.gt_file
         write_confidence(path, conf)

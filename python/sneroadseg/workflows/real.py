@@ -71,21 +71,22 @@ def rgbd_test_root(kitti: str | os.PathLike, out: str | os.PathLike, split: str 
 
 
 def score_real(model, kitti: str | os.PathLike, work: str | os.PathLike, size: tuple[int, int],
-               normals=None, rgbd_without_normals: bool = False) -> dict:
+               normals=None, rgbd_without_normals: bool = False, tta: str = "none") -> dict:
     """Per-level metrics of ``model`` on the real RGB-D test frames (normals from their real depth)
     and on the held-out RGB-only frames (zero normals): ``{"rgbd": ..., "rgb": ...}``, each what
     :func:`sneroadseg.workflows.evaluation.evaluate_levels` returns; with ``rgbd_without_normals``
-    also ``"rgbd_rgb"``: the RGB-D frames scored with zero normals, as RGB-only frames."""
+    also ``"rgbd_rgb"``: the RGB-D frames scored with zero normals, as RGB-only frames. ``tta``:
+    test-time augmentation (:mod:`sneroadseg.model.tta`)."""
     from ..kitti import KittiRoad
     from .evaluation import evaluate_levels
 
     _, held_out = real_splits([f.name for f in KittiRoad(kitti)])
-    rgbd = evaluate_levels(model, rgbd_test_root(kitti, work), size, normals)
-    rgb = evaluate_levels(model, Path(kitti), size, normals, frames=held_out, rgb_only=True)
+    rgbd = evaluate_levels(model, rgbd_test_root(kitti, work), size, normals, tta=tta)
+    rgb = evaluate_levels(model, Path(kitti), size, normals, frames=held_out, rgb_only=True, tta=tta)
     out = {"rgbd": rgbd, "rgb": rgb}
     if rgbd_without_normals:
         bare = rgbd_test_root(kitti, Path(work).with_name(Path(work).name + "_rgb"), with_depth=False)
-        out["rgbd_rgb"] = evaluate_levels(model, bare, size, normals, rgb_only=True)
+        out["rgbd_rgb"] = evaluate_levels(model, bare, size, normals, rgb_only=True, tta=tta)
     return out
 
 
