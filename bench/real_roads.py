@@ -23,7 +23,13 @@ MaxF threshold) to ``OUT/<recipe>/``.
 
     PYTHONPATH=python .venv/bin/python bench/real_roads.py [--minutes 8] [--recipes demo,lidar,real,camera]
         [--epochs N] [--train 40] [--val 12] [--size 320x96] [--normals sne_plus:1] [--real-appearance P] [--zoom Z] [--paved-verges P] [--lidar-range-noise 0.02]
-        [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads]
+        [--kitti ../shared/data/kitti_road] [--out bench/out/real_roads] [--tta none,flip,normals,flip+normals]
+    PYTHONPATH=python .venv/bin/python bench/real_roads.py --score bench/out/real_roads/camera/model/best.pt [--tta ...]
+
+``--tta`` adds a table of the level-3 MaxF of ``best.pt`` and ``last.pt``
+under each test-time augmentation (:mod:`sneroadseg.model.tta`); ``--score``
+prints that table for existing checkpoints without training (``--size`` and
+``--normals`` must match how they were trained).
 """
 from __future__ import annotations
 
@@ -96,6 +102,24 @@ def score(checkpoint: Path, kitti: Path, size, out: Path, normals) -> dict:
     return s
 
 
+def tta_table(checkpoints: list[Path], modes: list[str], kitti: Path, size, work: Path, normals) -> None:
+    """Level-3 MaxF (perspective / BEV) of each checkpoint under each test-time augmentation."""
+    from sneroadseg.model.checkpoint import model_from_checkpoint
+    from sneroadseg.workflows.real import score_real
+
+    print("\n| checkpoint | test-time augmentation | RGB-D MaxF persp | RGB-D MaxF BEV | held-out MaxF persp "
+          "| held-out MaxF BEV | RGB-D as RGB-only MaxF persp | RGB-D as RGB-only MaxF BEV |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for ck in checkpoints:
+        model = model_from_checkpoint(ck).eval()
+        lv = min(3, model.levels) - 1
+        for mode in modes:
+            s = score_real(model, kitti, work / "rgbd_test", size, normals, rgbd_without_normals=True, tta=mode)
+            cells = [100 * s[k][v][lv].maxf for k in ("rgbd", "rgb", "rgbd_rgb") for v in ("perspective", "bev")]
+            print(f"| {ck.parent.parent.name}/{ck.name} | {mode} | " + " | ".join(f"{c:.1f}" for c in cells) + " |",
+                  flush=True)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--kitti", type=Path, default=REPO.parent / "shared" / "data" / "kitti_road")
@@ -127,8 +151,19 @@ def main(argv=None) -> int:
     p.add_argument("--normals", default="sne_plus:1",
                    help="normal estimator of the network input, METHOD:RADIUS, for training and the "
                         "real test frames alike (default sne_plus:1)")
+    p.add_argument("--tta", default="", metavar="MODES",
+                   help="also score best.pt and last.pt at level 3 under these test-time augmentations "
+                        "(comma-separated, of none, flip, normals, flip+normals; sneroadseg.model.tta)")
+    p.add_argument("--score", default="", metavar="CHECKPOINTS",
+                   help="train nothing: print the --tta table (default: every mode) for these checkpoints "
+                        "(comma-separated)")
     args = p.parse_args(argv)
+    from sneroadseg.model.tta import TTA_MODES
     from sneroadseg.normals import NormalChoice
+
+    modes = [m for m in args.tta.split(",") if m] or (list(TTA_MODES) if args.score else [])
+    if any(m not in TTA_MODES for m in modes):
+        p.error(f"--tta modes are {', '.join(TTA_MODES)}")
 
     method, _, radius = args.normals.partition(":")
     try:
@@ -145,6 +180,13 @@ def main(argv=None) -> int:
     from sneroadseg.kitti import KittiRoad
     from sneroadseg.workflows.real import real_splits
 
+    if args.score:
+        cks = [Path(c) for c in args.score.split(",") if c]
+        missing = [str(c) for c in cks if not c.is_file()]
+        if missing:
+            p.error(f"--score: no such checkpoint: {', '.join(missing)}")
+        tta_table(cks, modes, kitti, args.size, args.out, args.normals)
+        return 0
     real_train, held_out = real_splits([f.name for f in KittiRoad(kitti)])
     rows = {}
     for recipe in recipes:
@@ -176,6 +218,9 @@ def main(argv=None) -> int:
                   f"| {100 * m[0].ap:.1f} | {100 * m[1].ap:.1f} | {100 * m[2].maxf:.1f} | {100 * m[3].maxf:.1f} "
                   f"| {100 * m[2].ap:.1f} | {100 * m[3].ap:.1f} | {100 * s['rgbd_rgb']['perspective'][lv].maxf:.1f} "
                   f"| {100 * s['rgbd_rgb']['bev'][lv].maxf:.1f} |")
+    if modes:
+        cks = [args.out / r / "model" / n for r in rows for n in ("best.pt", "last.pt")]
+        tta_table([c for c in cks if c.is_file()], modes, kitti, args.size, args.out, args.normals)
     return 0
 
 
