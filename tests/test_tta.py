@@ -83,6 +83,15 @@ def test_the_network_with_and_without_normals() -> None:
     assert all(0 <= float(f.min()) and float(f.max()) <= 1 for f in flipped)
 
 
+def test_the_cli_offers_every_mode() -> None:
+    # the parser names the modes itself (building it imports no torch): they must stay the same
+    from sneroadseg.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.choices and "predict" in a.choices)
+    tta = next(a for a in sub.choices["predict"]._actions if "--tta" in a.option_strings)
+    assert tuple(tta.choices) == TTA_MODES and tta.default == "none"
+
+
 def test_predict_option(tmp_path: Path, capsys) -> None:
     synth_root(tmp_path / "data", 2, 5, (96, 32))
     torch.manual_seed(0)

@@ -77,15 +77,13 @@ def tta_mean(predict: Callable[[torch.Tensor, torch.Tensor], Prediction], rgb: t
     if len(vs) == 1:
         return predict(rgb, normals)
     acc: list[torch.Tensor] = []
-    single = False
     for r, n, flipped in vs:
         y = predict(r, n)
-        single = isinstance(y, torch.Tensor)
-        ys: list[torch.Tensor] = [y] if isinstance(y, torch.Tensor) else list(y)
+        ys = [y] if isinstance(y, torch.Tensor) else list(y)
         ys = [p.flip(-1) if flipped else p for p in ys]
-        acc = ys if not acc else [a + p for a, p in zip(acc, ys)]
+        acc = [a + p for a, p in zip(acc, ys)] if acc else ys
     mean = [a / len(vs) for a in acc]
-    return mean[0] if single else mean
+    return mean[0] if isinstance(y, torch.Tensor) else mean
 
 
 __all__ = ["TTA_MODES", "check_tta", "flip_normals", "tta_mean", "views"]

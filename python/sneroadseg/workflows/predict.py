@@ -34,6 +34,7 @@ import torch
 
 from .. import io as sio
 from ..model.inference import confidence_map
+from ..model.tta import check_tta, tta_mean
 from ..normals.choice import NormalChoice
 from ..progress import progress_bar
 from .data import NativeSample, RoadDataset, required_file, to_network_sample
@@ -146,8 +147,6 @@ def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device,
                   tta: str = "none") -> tuple[np.ndarray, NativeSample]:
     """(native-size uint8 confidence, native sample) of frame ``i``; the frame is decoded once.
     ``tta``: test-time augmentation, see :mod:`sneroadseg.model.tta`."""
-    from ..model.tta import tta_mean
-
     nat = dataset.load_native(i)
     s = to_network_sample(nat, dataset.size, i)
     prob = tta_mean(model.predict, s["rgb"][None].to(device), s["normals"][None].to(device), tta)[0]
@@ -183,7 +182,6 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     one forward pass per view.
     """
     from ..kitti import Accumulator, Calibration, to_bev, write_confidence
-    from ..model.tta import check_tta
 
     spec = parse_overlay_threshold(overlay_threshold)
     check_tta(tta)
