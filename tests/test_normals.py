@@ -31,6 +31,7 @@ from sneroadseg.normals import (
     sne_plus,
 )
 from sneroadseg.normals.normal_gt import read_png_rgb16
+from sneroadseg.normals.reference import estimate_normals as reference_estimate
 
 ORIENTATIONS = [unit(n) for n in [(0, 0, -1), (0.3, -0.2, -1), (0, -1, -0.2), (0.9, 0.1, -0.3),
                                   (-0.5, -0.5, -0.6), (0.05, -0.99, 0.1), (-0.7, 0.2, -0.3),
@@ -132,6 +133,16 @@ class EstimatorContract:
     def test_fronto_parallel_wall_is_minus_z(self):
         n = estimate_normals(np.full((6, 7), 3.5, np.float32), K_SMALL, self.method)
         assert np.array_equal(n[1:-1, 1:-1], np.broadcast_to([0, 0, -1], (4, 5, 3)).astype(np.float32))
+
+    @pytest.mark.parametrize("dtype", [np.float32, np.float64])
+    def test_input_left_untouched(self, dtype):
+        # Depth already of the estimator's type goes to C++ without a copy: it must only be read.
+        z = punch_holes(smooth_depth(2, (20, 24)), 4, 0.2).astype(dtype)
+        z[3, 5], z[7, 2], z[9, 9] = np.nan, -1.0, np.inf
+        before = z.copy()
+        for estimate in (estimate_normals, reference_estimate):
+            estimate(z, K_SMALL, self.method, radius=2)
+            assert np.array_equal(z, before, equal_nan=True)
 
     @pytest.mark.parametrize("dtype", [np.float32, np.float64])
     def test_bit_identical_across_thread_counts(self, dtype):

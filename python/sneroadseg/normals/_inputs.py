@@ -43,7 +43,8 @@ def as_depth(depth, depth_scale: float | None = None) -> np.ndarray:
         raise ValueError(f"depth must be a float or integer array, got dtype {arr.dtype}")
     dtype = np.float64 if arr.dtype.kind == "f" and arr.dtype.itemsize >= 8 else np.float32
     with np.errstate(over="ignore", invalid="ignore"):
-        z = arr.astype(dtype)
+        # No copy where the input already is the estimator's type: it is only read.
+        z = arr.astype(dtype, copy=False)
         if depth_scale is not None:
             z = z / dtype(depth_scale)
     return np.ascontiguousarray(z, dtype=dtype)
