@@ -526,6 +526,145 @@ void vertical_r1(double* const* h0, double* const* h1, double* const* h2, std::i
   direct3(h0[HbWW], h1[HbWW], h2[HbWW], 1.0, 1.0, 1.0, n, s[SWW]);
 }
 
+// The radius-1 window centred at (v, c) on its own: the direct sums of
+// horizontal_r1 and vertical_r1 for that one window, then fit_row, so the
+// same bits as fit_windows_r1 gives it. Its unit normal goes to n[0], n[ps],
+// n[2 ps], its rho^2 to *rho2: the last windows of a run that fit4_r1_avx2,
+// four at a time, leaves.
+void fit_r1_at(const Inverse& W, const double* cu, double rv, double fx, double fy,
+               std::int64_t v, std::int64_t c, float* n, std::int64_t ps, float* rho2) {
+  double h[3][kH];
+  for (int j = 0; j < 3; ++j) {
+    const double* x = W.at(v - 1 + j, c);
+    const double a = x[-1], b = x[0], d = x[1];
+    const double ma = a > 0 ? 1.0 : 0.0, mb = b > 0 ? 1.0 : 0.0, md = d > 0 ? 1.0 : 0.0;
+    h[j][HbM] = ((0.0 + 1.0 * ma) + 1.0 * mb) + 1.0 * md;
+    h[j][HrM] = ((0.0 + -1.0 * ma) + 0.0 * mb) + 1.0 * md;
+    h[j][HqM] = ((0.0 + 1.0 * ma) + 0.0 * mb) + 1.0 * md;
+    h[j][HbW] = ((0.0 + 1.0 * a) + 1.0 * b) + 1.0 * d;
+    h[j][HrW] = ((0.0 + -1.0 * a) + 0.0 * b) + 1.0 * d;
+    h[j][HbWW] = ((0.0 + a * a) + b * b) + d * d;
+  }
+  auto d3 = [&](int p, double ca, double cb, double cd) {
+    return ((0.0 + ca * h[0][p]) + cb * h[1][p]) + cd * h[2][p];
+  };
+  double m[kM];
+  m[N] = d3(HbM, 1.0, 1.0, 1.0);
+  m[SU] = d3(HrM, 1.0, 1.0, 1.0);
+  m[SUU] = d3(HqM, 1.0, 1.0, 1.0);
+  m[SV] = d3(HbM, -1.0, 0.0, 1.0);
+  m[SUV] = d3(HrM, -1.0, 0.0, 1.0);
+  m[SVV] = d3(HbM, 1.0, 0.0, 1.0);
+  m[SW] = d3(HbW, 1.0, 1.0, 1.0);
+  m[SWU] = d3(HrW, 1.0, 1.0, 1.0);
+  m[SWV] = d3(HbW, -1.0, 0.0, 1.0);
+  m[SWW] = d3(HbWW, 1.0, 1.0, 1.0);
+  double* sp[kM];
+  for (int p = 0; p < kM; ++p) sp[p] = m + p;
+  fit_row_body<false>(sp, cu + c, rv, fx, fy, 1, n, ps, rho2, nullptr);
+}
+
+#if defined(SNEROADSEG_AVX2_PATHS)
+__attribute__((target("avx2"))) inline __m256d vmul(__m256d a, __m256d b) { return _mm256_mul_pd(a, b); }
+__attribute__((target("avx2"))) inline __m256d vsub(__m256d a, __m256d b) { return _mm256_sub_pd(a, b); }
+__attribute__((target("avx2"))) inline __m256d vadd(__m256d a, __m256d b) { return _mm256_add_pd(a, b); }
+
+// fit_r1_at for the four windows centred at (v, c .. c + 3), in AVX2, with
+// the same bits. The direct sums drop the terms that cannot change a bit:
+// no sum here is ever -0 (masks and w are +0 or positive, and x - x is +0),
+// so 0 + x = x, x + 0 y = x (y finite), (0 - x) + y = y - x and 1 x = x,
+// exactly. What is left is, along each row, the box m_-1 + m_0 + m_1, the
+// ramp m_1 - m_-1 and the quad m_-1 + m_1 (the same for w, and the box of
+// w^2), and down the rows the same three forms. Unit normals go to n[0..3],
+// n[ps ..], n[2 ps ..] (the plane's length, n[3 ps], is not written: only
+// the pixel-on-plane test of radius R reads it), rho^2 to rho2[0..3].
+// Reads columns c - 1 .. c + 4 of rows v - 1 .. v + 1 of W.
+__attribute__((target("avx2"), always_inline)) inline void fit4_r1_avx2(
+    const Inverse& W, const double* cu, double rv, double fx, double fy, std::int64_t v,
+    std::int64_t c, float* n, std::int64_t ps, float* rho2) {
+  const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
+  // The ten moments, row by row: ((h0 + h1) + h2), (h2 - h0), (h0 + h2).
+  __m256d nn, su, suu, sv, suv, svv, sw, swu, swv, sww;
+  __m256d bm0 = zero, rm0 = zero, bw0 = zero;  // the first row's box and ramps (for the v terms)
+  for (int j = 0; j < 3; ++j) {
+    const double* x = W.at(v - 1 + j, c);
+    const __m256d a = _mm256_loadu_pd(x - 1), b = _mm256_loadu_pd(x), d = _mm256_loadu_pd(x + 1);
+    const __m256d ma = _mm256_and_pd(_mm256_cmp_pd(a, zero, _CMP_GT_OQ), one);
+    const __m256d mb = _mm256_and_pd(_mm256_cmp_pd(b, zero, _CMP_GT_OQ), one);
+    const __m256d md = _mm256_and_pd(_mm256_cmp_pd(d, zero, _CMP_GT_OQ), one);
+    const __m256d hbm = _mm256_add_pd(_mm256_add_pd(ma, mb), md);
+    const __m256d hrm = _mm256_sub_pd(md, ma);
+    const __m256d hqm = _mm256_add_pd(ma, md);
+    const __m256d hbw = _mm256_add_pd(_mm256_add_pd(a, b), d);
+    const __m256d hrw = _mm256_sub_pd(d, a);
+    const __m256d hww = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(a, a), _mm256_mul_pd(b, b)),
+                                      _mm256_mul_pd(d, d));
+    if (j == 0) {
+      nn = hbm, su = hrm, suu = hqm, sw = hbw, swu = hrw, sww = hww;
+      bm0 = hbm, rm0 = hrm, bw0 = hbw;
+    } else {
+      nn = _mm256_add_pd(nn, hbm), su = _mm256_add_pd(su, hrm), suu = _mm256_add_pd(suu, hqm);
+      sw = _mm256_add_pd(sw, hbw), swu = _mm256_add_pd(swu, hrw), sww = _mm256_add_pd(sww, hww);
+    }
+    if (j == 2) {
+      sv = _mm256_sub_pd(hbm, bm0), suv = _mm256_sub_pd(hrm, rm0), svv = _mm256_add_pd(bm0, hbm);
+      swv = _mm256_sub_pd(hbw, bw0);
+    }
+  }
+  // fit_row_body, term by term.
+  const __m256d A = vsub(vmul(nn, suu), vmul(su, su));
+  const __m256d B = vsub(vmul(nn, suv), vmul(su, sv));
+  const __m256d C = vsub(vmul(nn, svv), vmul(sv, sv));
+  const __m256d det = vsub(vmul(A, C), vmul(B, B));
+  const __m256d Fu = vsub(vmul(nn, swu), vmul(su, sw));
+  const __m256d Fv = vsub(vmul(nn, swv), vmul(sv, sw));
+  const __m256d idet = _mm256_div_pd(one, det), in = _mm256_div_pd(one, nn);
+  const __m256d a = vmul(vsub(vmul(C, Fu), vmul(B, Fv)), idet);
+  const __m256d b = vmul(vsub(vmul(A, Fv), vmul(B, Fu)), idet);
+  const __m256d nx = vmul(a, _mm256_set1_pd(fx)), ny = vmul(b, _mm256_set1_pd(fy));
+  const __m256d nz = vsub(vsub(vmul(sw, in), vmul(a, vadd(_mm256_loadu_pd(cu + c), vmul(su, in)))),
+                         vmul(b, vadd(_mm256_set1_pd(rv), vmul(sv, in))));
+  const __m256d len = _mm256_sqrt_pd(vadd(vadd(vmul(nx, nx), vmul(ny, ny)), vmul(nz, nz)));
+  const __m256d ok = _mm256_and_pd(
+      _mm256_and_pd(_mm256_cmp_pd(det, zero, _CMP_GT_OQ), _mm256_cmp_pd(len, zero, _CMP_GT_OQ)),
+      _mm256_cmp_pd(len, _mm256_set1_pd(std::numeric_limits<double>::max()), _CMP_LE_OQ));
+  const __m256d il = _mm256_div_pd(one, len);
+  const __m256d absmask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+  const __m256d snap = _mm256_set1_pd(1e-10);  // fit_row_body's kSnap
+  const __m256d comp[3] = {nx, ny, nz};
+  for (int k = 0; k < 3; ++k) {
+    const __m256d x = vmul(comp[k], il);
+    const __m256d keep = _mm256_cmp_pd(_mm256_and_pd(x, absmask), snap, _CMP_NLT_UQ);  // !(|x| < snap)
+    _mm_storeu_ps(n + ps * k, _mm256_cvtpd_ps(_mm256_and_pd(_mm256_and_pd(x, keep), ok)));
+  }
+  const __m256d nssr = vsub(vsub(vmul(nn, sww), vmul(sw, sw)), vadd(vmul(a, Fu), vmul(b, Fv)));
+  const __m128 q = _mm256_cvtpd_ps(
+      _mm256_div_pd(vmul(nssr, nn), vmul(vsub(nn, _mm256_set1_pd(3.0)), vmul(sw, sw))));
+  const __m128 inf = _mm_set1_ps(std::numeric_limits<float>::infinity());
+  const __m128 more = _mm256_cvtpd_ps(_mm256_and_pd(_mm256_cmp_pd(nn, _mm256_set1_pd(3.0), _CMP_GT_OQ), one));
+  __m128 rho = _mm_blendv_ps(inf, q, _mm_cmpord_ps(q, q));
+  rho = _mm_blendv_ps(inf, rho, _mm_cmpgt_ps(more, _mm_setzero_ps()));
+  const __m128 okf = _mm256_cvtpd_ps(_mm256_and_pd(ok, one));
+  rho = _mm_blendv_ps(_mm_set1_ps(std::numeric_limits<float>::quiet_NaN()), rho,
+                      _mm_cmpgt_ps(okf, _mm_setzero_ps()));
+  _mm_storeu_ps(rho2, rho);
+}
+
+// The radius-1 windows centred at (v, c0 .. c1 - 1), four at a time, the
+// last c1 - c0 mod 4 one by one; fits to fitn[c] (plane stride ps), rho^2
+// to fitr[c]. The sums and the solve of each window in one go: nothing is
+// stored in between, and the direct sums lose their zero terms.
+__attribute__((target("avx2"))) void fit_run_r1_avx2(const Inverse& W, const double* cu, double rv,
+                                                     double fx, double fy, std::int64_t v,
+                                                     std::int64_t c0, std::int64_t c1, float* fitn,
+                                                     std::int64_t ps, float* fitr) {
+  std::int64_t c = c0;
+  for (; c + 4 <= c1; c += 4) fit4_r1_avx2(W, cu, rv, fx, fy, v, c, fitn + c, ps, fitr + c);
+  for (; c < c1; ++c) fit_r1_at(W, cu, rv, fx, fy, v, c, fitn + c, ps, fitr + c);
+}
+
+#endif
+
 // Rows per job of the row-wise passes: 32 rows of a 1242-pixel image are
 // about 0.2 ms of work.
 constexpr std::int64_t kJobRows = 32;
@@ -533,6 +672,9 @@ constexpr std::int64_t kJobRows = 32;
 // Pass 1 at radius 1, jobs of kJobRows rows.
 void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                     float* fitn, float* fitr, int num_threads) {
+#if defined(SNEROADSEG_AVX2_PATHS)
+  const bool avx2 = cpu_has_avx2();
+#endif
   share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
     // Per-thread buffers, kept between calls.
     thread_local std::vector<double> hbuf, sbuf, cu;
@@ -561,6 +703,13 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
     for (std::int64_t v = blk.begin; v < blk.end; ++v) {
       if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1))
         continue;  // windows without depth: not written (see above)
+#if defined(SNEROADSEG_AVX2_PATHS)
+      if (avx2) {
+        fit_run_r1_avx2(W, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, v, 0, cols,
+                        fitn + v * cols, rows * cols, fitr + v * cols);
+        continue;
+      }
+#endif
       double* const* h0 = hrow(v - 1);
       double* const* h1 = hrow(v);
       double* const* h2 = hrow(v + 1);
@@ -571,17 +720,18 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
   });
 }
 
+#if defined(SNEROADSEG_AVX2_PATHS)
 // Radius-1 windows for R > 1, only where pass 2 will look, for the pixels of
 // rows b0 .. b1 - 1: the windows within one pixel (the 3 x 3 neighbourhood)
 // of a pixel that the windows of radius R left undecided (state[] not
 // done_mark). Those are a small part of the image on real depth (about a
 // sixth of the pixels at R = 10), and each fit is a pure function of its
-// 3 x 3 samples (direct sums), so the windows computed get the same bits as
-// fit_windows_r1 gives them; the others are never read. Rows b0 - 1 .. b1 go
-// to fitn / fitr, which hold those rows only (row b0 - 1 first), so that
-// they stay in the calling thread's cache for the rest of pass 2. The work
-// goes by chunks of kNearChunk columns: a row's fits are computed over the
-// runs of chunks that an undecided pixel reaches.
+// 3 x 3 samples (direct sums, fit_run_r1_avx2), so the windows computed get
+// the same bits as fit_windows_r1 gives them; the others are never read.
+// Rows b0 - 1 .. b1 go to fitn / fitr, which hold those rows only (row
+// b0 - 1 first), so that they stay in the calling thread's cache for the
+// rest of pass 2. The work goes by chunks of kNearChunk columns: a row's
+// fits are computed over the runs of chunks that an undecided pixel reaches.
 constexpr std::int64_t kNearChunk = 16;
 
 void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
@@ -589,21 +739,16 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
                    std::int64_t b1, float* fitn, std::int64_t ps, float* fitr) {
   const std::int64_t chunks = (cols + kNearChunk - 1) / kNearChunk;
   const std::int64_t nb = b1 - b0;
-  thread_local std::vector<double> hbuf, sbuf, cu;
+  thread_local std::vector<double> cu;
   thread_local std::vector<unsigned char> flags;
-  hbuf.resize(static_cast<std::size_t>(3 * kH * cols));
-  sbuf.resize(static_cast<std::size_t>(kM * cols));
   cu.resize(static_cast<std::size_t>(cols));
   for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
   // Chunk flags, one row of `chunks` each: touch for the rows b0 .. b1 - 1
   // (an undecided pixel's 3 x 3 neighbourhood reaches the chunk), need for
-  // the fit rows b0 - 1 .. b1 (touch of the row and its two neighbours), hsum
-  // for rows b0 - 2 .. b1 + 1 (need of the fit rows that use the row's
-  // horizontal sums).
-  flags.assign(static_cast<std::size_t>((3 * nb + 6) * chunks), 0);
+  // the fit rows b0 - 1 .. b1 (touch of the row and its two neighbours).
+  flags.assign(static_cast<std::size_t>((2 * nb + 2) * chunks), 0);
   unsigned char* const touch = flags.data();
   unsigned char* const need = touch + nb * chunks;
-  unsigned char* const hsum = need + (nb + 2) * chunks;
   for (std::int64_t j = 0; j < nb; ++j) {
     const unsigned char* st = state + (b0 + j) * cols;
     unsigned char* t = touch + j * chunks;
@@ -624,13 +769,6 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
       for (int d = 0; d < 3; ++d) need[(j + d) * chunks + k] = 1;
     }
   }
-  for (std::int64_t j = 0; j < nb + 2; ++j) {  // fit row b0 + j - 1: hsum rows j .. j + 2
-    const unsigned char* n = need + j * chunks;
-    for (std::int64_t k = 0; k < chunks; ++k) {
-      if (!n[k]) continue;
-      for (int d = 0; d < 3; ++d) hsum[(j + d) * chunks + k] = 1;
-    }
-  }
   // Calls f(column from, column to) for each run of flagged chunks.
   auto runs = [&](const unsigned char* flag, auto f) {
     for (std::int64_t k = 0; k < chunks;) {
@@ -643,45 +781,17 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
       f(ka * kNearChunk, std::min(cols, k * kNearChunk));
     }
   };
-  // Horizontal sums of row y where hsum says, in a ring of three.
-  double* hp[3 * kH];
-  for (int j = 0; j < 3; ++j)
-    for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
-  std::int64_t cached[3] = {-3, -3, -3};
-  auto hrow = [&](std::int64_t y) {
-    const int slot = static_cast<int>(((y % 3) + 3) % 3);
-    double* const* h = hp + slot * kH;
-    if (cached[slot] != y) {
-      runs(hsum + (y - b0 + 2) * chunks, [&](std::int64_t ca, std::int64_t cb) {
-        double* hs[kH];
-        for (int p = 0; p < kH; ++p) hs[p] = h[p] + ca;
-        horizontal_r1(W.at(y, ca), cb - ca, hs);
-      });
-      cached[slot] = y;
-    }
-    return h;
-  };
   for (std::int64_t v = std::max<std::int64_t>(b0 - 1, 0); v < std::min(rows, b1 + 1); ++v) {
     if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1))
       continue;  // windows without depth: not written
-    double* const* h0 = hrow(v - 1);
-    double* const* h1 = hrow(v);
-    double* const* h2 = hrow(v + 1);
+    const std::int64_t row = (v - b0 + 1) * cols;
     runs(need + (v - b0 + 1) * chunks, [&](std::int64_t ca, std::int64_t cb) {
-      const std::int64_t idx = (v - b0 + 1) * cols + ca;
-      double *a[kH], *b[kH], *d[kH], *sp[kM];
-      for (int p = 0; p < kH; ++p) {
-        a[p] = h0[p] + ca;
-        b[p] = h1[p] + ca;
-        d[p] = h2[p] + ca;
-      }
-      for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols + ca;
-      vertical_r1(a, b, d, cb - ca, sp);
-      fit_row(sp, cu.data() + ca, static_cast<double>(v) - K.v0, K.fx, K.fy, cb - ca, fitn + idx,
-              ps, fitr + idx);
+      fit_run_r1_avx2(W, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, v, ca, cb,
+                      fitn + row, ps, fitr + row);
     });
   }
 }
+#endif
 
 // Pass 1 for a radius r > 1: the moments of every window of radius r, its
 // plane and its pixel-on-plane tolerance, one job per (row block, column
