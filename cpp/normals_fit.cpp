@@ -418,7 +418,9 @@ __attribute__((always_inline)) inline void fit_row_body(
     const float rho = n > 3 ? (q == q ? q : static_cast<float>(kInf)) : static_cast<float>(kInf);
     const float out = ok ? rho : static_cast<float>(kNaN);
     rho2[k] = out;
-    if (kTol) tol[k] = kInlierFactor * std::sqrt(static_cast<double>(out)) + kNoiseFloor;
+    // The square root in single precision (rho^2 is a float): a quarter of the
+    // double one's cost, and the solve is bound by the divider.
+    if (kTol) tol[k] = kInlierFactor * static_cast<double>(std::sqrt(out)) + kNoiseFloor;
   }
 }
 

@@ -327,7 +327,7 @@ def _choose(fit, r: int, thr, strict: bool, wp, rx, ry):
             with np.errstate(invalid="ignore", divide="ignore"):
                 pred = q[..., 3] * ((q[..., 0] * rx + q[..., 1] * ry) + q[..., 2])
                 # |pred / w - 1| <= tol, as |pred - w| <= tol w (w > 0): no division
-                tol = INLIER_FACTOR * np.sqrt(rho.astype(np.float64)) + NOISE_FLOOR
+                tol = INLIER_FACTOR * np.sqrt(rho).astype(np.float64) + NOISE_FLOOR  # float32 root
                 ok = ok & (np.abs(np.abs(pred) - wp) <= tol * wp)
         return ok
 
