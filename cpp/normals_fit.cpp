@@ -1005,6 +1005,66 @@ __attribute__((target("avx2"), always_inline)) inline void oriented4_avx2(
   _mm_store_ps(o[2], _mm_add_ps(_mm256_cvtpd_ps(_mm256_xor_pd(q2, sign)), zf));
 }
 
+// Per set of four lanes (bit j: lane j): a float mask of the lanes, and
+// four state bytes that hold `byte` in the lanes of the set and 0 elsewhere.
+struct LaneMasks {
+  alignas(16) float of[16][4];
+  LaneMasks() : of() {
+    for (int m = 0; m < 16; ++m)
+      for (int j = 0; j < 4; ++j) {
+        const std::uint32_t bits = ((m >> j) & 1) ? 0xffffffffU : 0U;
+        std::memcpy(&of[m][j], &bits, 4);
+      }
+  }
+};
+const LaneMasks kLaneMasks;
+struct LaneBytes {
+  std::uint32_t of[16];
+  explicit constexpr LaneBytes(unsigned char byte) : of() {
+    for (int m = 0; m < 16; ++m)
+      for (int j = 0; j < 4; ++j)
+        if ((m >> j) & 1) of[m] |= std::uint32_t(byte) << (8 * j);  // byte j of a little-endian word
+  }
+};
+constexpr LaneBytes kAllBytes(0xff), kDoneBytes(kDone), kTestedBytes(kCentreTested), kNearBytes(kNear);
+
+// Four state bytes at p: the lanes in m set to `to` (a LaneBytes), the others kept.
+inline void set_lanes(unsigned char* p, int m, const LaneBytes& to) {
+  std::uint32_t four;
+  std::memcpy(&four, p, 4);
+  four = (four & ~kAllBytes.of[m]) | to.of[m];
+  std::memcpy(p, &four, 4);
+}
+
+// Four pixels' (x, y, z) from the normals o of the lanes in m (zeros in the
+// other lanes), interleaved as the output holds them:
+// x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3.
+__attribute__((target("avx2"), always_inline)) inline void interleave_xyz4(const float (*o)[4], int m,
+                                                                          __m128* v) {
+  const __m128 keep = _mm_load_ps(kLaneMasks.of[m]);
+  const __m128 x = _mm_and_ps(_mm_load_ps(o[0]), keep), y = _mm_and_ps(_mm_load_ps(o[1]), keep);
+  const __m128 z = _mm_and_ps(_mm_load_ps(o[2]), keep);
+  const __m128 a = _mm_unpacklo_ps(x, y);                          // x0 y0 x1 y1
+  const __m128 b = _mm_unpackhi_ps(x, y);                          // x2 y2 x3 y3
+  const __m128 t = _mm_shuffle_ps(z, a, _MM_SHUFFLE(2, 2, 0, 0));  // z0 z0 x1 x1
+  const __m128 u = _mm_shuffle_ps(a, z, _MM_SHUFFLE(1, 1, 3, 3));  // y1 y1 z1 z1
+  const __m128 w = _mm_shuffle_ps(z, b, _MM_SHUFFLE(3, 2, 2, 2));  // z2 z2 x3 y3
+  const __m128 e = _mm_shuffle_ps(b, z, _MM_SHUFFLE(3, 3, 3, 3));  // y3 y3 z3 z3
+  v[0] = _mm_shuffle_ps(a, t, _MM_SHUFFLE(2, 0, 1, 0));
+  v[1] = _mm_shuffle_ps(u, b, _MM_SHUFFLE(1, 0, 2, 0));
+  v[2] = _mm_shuffle_ps(w, e, _MM_SHUFFLE(2, 0, 2, 0));
+}
+
+// The normals o of the lanes in m into four pixels of the output (dst, 12
+// floats), the other pixels kept: those of m hold zeros (the centred test
+// wrote them), so a bitwise or puts the new values in.
+__attribute__((target("avx2"), always_inline)) inline void merge_xyz4(float* dst, const float (*o)[4],
+                                                                     int m) {
+  __m128 v[3];
+  interleave_xyz4(o, m, v);
+  for (int i = 0; i < 3; ++i) _mm_storeu_ps(dst + 4 * i, _mm_or_ps(_mm_loadu_ps(dst + 4 * i), v[i]));
+}
+
 // Pass 2's common case, four pixels at a time: a pixel without depth, or one
 // whose centred window of radius R is good (the first test of choose()), is
 // written here and marked kDone in done[]; the others (about half the pixels
@@ -1038,14 +1098,12 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     const int g = _mm256_movemask_pd(good), ok = _mm256_movemask_pd(valid);
     alignas(16) float o[3][4];
     oriented4_avx2(p.q0, p.q1, p.q2, p.dot, o);
-    for (int j = 0; j < 4; ++j) {
-      const bool is_good = (g >> j) & 1, has_depth = (ok >> j) & 1;
-      done[c + j] = (is_good || !has_depth) ? kDone : kCentreTested;
-      float* px = out + 3 * (c + j);
-      px[0] = is_good ? o[0][j] : 0.0f;
-      px[1] = is_good ? o[1][j] : 0.0f;
-      px[2] = is_good ? o[2][j] : 0.0f;
-    }
+    __m128 xyz[3];
+    interleave_xyz4(o, g, xyz);
+    for (int i = 0; i < 3; ++i) _mm_storeu_ps(out + 3 * c + 4 * i, xyz[i]);
+    const int finished = g | (~ok & 15);  // good, or no depth
+    const std::uint32_t four = kDoneBytes.of[finished] | kTestedBytes.of[~finished & 15];
+    std::memcpy(done + c, &four, 4);
   }
   for (; c < cols; ++c) done[c] = 0;
 }
@@ -1138,9 +1196,9 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
   const __m256d inf = _mm256_set1_pd(std::numeric_limits<double>::infinity());
   const __m256d vry = _mm256_set1_pd(ry);
   for (std::int64_t c = c0; c + 4 <= c1; c += 4) {
-    if (done[c] != kCentreTested && done[c + 1] != kCentreTested && done[c + 2] != kCentreTested &&
-        done[c + 3] != kCentreTested)
-      continue;
+    int tested = 0;
+    for (int j = 0; j < 4; ++j) tested |= (done[c + j] == kCentreTested) << j;
+    if (!tested) continue;
     const __m256d wp = _mm256_loadu_pd(wrow + c), rx = _mm256_loadu_pd(rxs + c);
     const __m256d thr = _mm256_loadu_pd(thr_row + c);
     __m256d best = inf, b0 = zero, b1 = zero, b2 = zero, bdot = zero;
@@ -1164,18 +1222,10 @@ __attribute__((target("avx2"))) void shifted_windows_row_avx2(
     const int any = _mm256_movemask_pd(_mm256_cmp_pd(best, thr, _CMP_LE_OQ));
     alignas(16) float o[3][4];
     oriented4_avx2(b0, b1, b2, bdot, o);
-    for (int j = 0; j < 4; ++j) {
-      if (done[c + j] != kCentreTested) continue;
-      if (!((any >> j) & 1)) {
-        done[c + j] = kNear;  // radius 1, in near_rest_row_avx2
-        continue;
-      }
-      float* px = out + 3 * (c + j);
-      px[0] = o[0][j];
-      px[1] = o[1][j];
-      px[2] = o[2][j];
-      done[c + j] = kDone;
-    }
+    const int take = tested & any;
+    merge_xyz4(out + 3 * c, o, take);
+    set_lanes(done + c, take, kDoneBytes);
+    set_lanes(done + c, tested & ~any, kNearBytes);  // radius 1, in near_rest_row_avx2
   }
 }
 
