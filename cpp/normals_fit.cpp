@@ -795,6 +795,42 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
 }
 #endif
 
+#if defined(SNEROADSEG_AVX2_PATHS)
+__attribute__((target("avx2"))) void transpose_group_avx2(const Inverse& W, std::int64_t y0, int valid,
+                                                          std::int64_t x0, std::int64_t m,
+                                                          double* tile) {
+  static_assert(kGroup == 8, "two blocks of four rows");
+  for (int j0 = 0; j0 < kGroup; j0 += 4) {
+    static const double kZeros[kTileCols + 2 * kMaxRadius] = {};  // the rows past `valid`
+    const double* row[4];
+    for (int j = 0; j < 4; ++j) row[j] = j0 + j < valid ? W.at(y0 + j0 + j, x0) : kZeros;
+    std::int64_t c = 0;
+    for (; c + 4 <= m; c += 4) {
+      const __m256d r0 = _mm256_loadu_pd(row[0] + c), r1 = _mm256_loadu_pd(row[1] + c);
+      const __m256d r2 = _mm256_loadu_pd(row[2] + c), r3 = _mm256_loadu_pd(row[3] + c);
+      const __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1);
+      const __m256d t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);
+      double* out = tile + c * kGroup + j0;
+      _mm256_storeu_pd(out, _mm256_permute2f128_pd(t0, t2, 0x20));
+      _mm256_storeu_pd(out + kGroup, _mm256_permute2f128_pd(t1, t3, 0x20));
+      _mm256_storeu_pd(out + 2 * kGroup, _mm256_permute2f128_pd(t0, t2, 0x31));
+      _mm256_storeu_pd(out + 3 * kGroup, _mm256_permute2f128_pd(t1, t3, 0x31));
+    }
+    for (; c < m; ++c)
+      for (int j = 0; j < 4; ++j) tile[c * kGroup + j0 + j] = row[j][c];
+  }
+}
+#endif
+
+void transpose_group(const Inverse& W, std::int64_t y0, int valid, std::int64_t x0, std::int64_t m,
+                     double* tile) {
+#if defined(SNEROADSEG_AVX2_PATHS)
+  if (cpu_has_avx2()) return transpose_group_avx2(W, y0, valid, x0, m, tile);
+#endif
+  for (std::int64_t c = 0; c < m; ++c)
+    for (int j = 0; j < kGroup; ++j) tile[c * kGroup + j] = j < valid ? *W.at(y0 + j, x0 + c) : 0.0;
+}
+
 // Pass 1 for a radius r > 1: the moments of every window of radius r, its
 // plane and its pixel-on-plane tolerance, one job per (row block, column
 // tile).
@@ -850,11 +886,8 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
         std::fill(hptr[g * kH], hptr[g * kH] + kGroup * kH * kTileCols, 0.0);
         continue;
       }
-      for (std::int64_t c = 0; c < n + 2 * r; ++c) {
-        for (int j = 0; j < kGroup; ++j) {
-          tile[c * kGroup + j] = (g + j < need) ? *W.at(y0 + j, c0 - r + c) : 0.0;
-        }
-      }
+      transpose_group(W, y0, static_cast<int>(std::min<std::int64_t>(kGroup, need - g)), c0 - r,
+                      n + 2 * r, tile.data());
       horizontal(tile.data(), c0, c1, r, hptr.data() + g * kH);
     }
     for (std::int64_t k = 0; k < n; ++k) cu[k] = static_cast<double>(c0 + k) - K.u0;
