@@ -257,17 +257,9 @@ template <>
 void interleave3(const float* x, const float* y, const float* z, float* out, std::int64_t n) {
   std::int64_t u = 0;
   for (; u + 4 <= n; u += 4) {
-    const __m128 X = _mm_loadu_ps(x + u), Y = _mm_loadu_ps(y + u), Z = _mm_loadu_ps(z + u);
-    const __m128 xy01 = _mm_unpacklo_ps(X, Y);                       // x0 y0 x1 y1
-    const __m128 xy23 = _mm_unpackhi_ps(X, Y);                       // x2 y2 x3 y3
-    const __m128 z0x1 = _mm_shuffle_ps(Z, X, _MM_SHUFFLE(1, 1, 0, 0));  // z0 z0 x1 x1
-    const __m128 y1z1 = _mm_shuffle_ps(xy01, Z, _MM_SHUFFLE(1, 1, 3, 3));  // y1 y1 z1 z1
-    const __m128 z2x3 = _mm_shuffle_ps(Z, xy23, _MM_SHUFFLE(2, 2, 2, 2));  // z2 z2 x3 x3
-    const __m128 y3z3 = _mm_shuffle_ps(xy23, Z, _MM_SHUFFLE(3, 3, 3, 3));  // y3 y3 z3 z3
-    float* o = out + 3 * u;
-    _mm_storeu_ps(o + 0, _mm_shuffle_ps(xy01, z0x1, _MM_SHUFFLE(2, 0, 1, 0)));  // x0 y0 z0 x1
-    _mm_storeu_ps(o + 4, _mm_shuffle_ps(y1z1, xy23, _MM_SHUFFLE(1, 0, 2, 0)));  // y1 z1 x2 y2
-    _mm_storeu_ps(o + 8, _mm_shuffle_ps(z2x3, y3z3, _MM_SHUFFLE(2, 0, 2, 0)));  // z2 x3 y3 z3
+    __m128 v[3];
+    detail::interleave_xyz4(_mm_loadu_ps(x + u), _mm_loadu_ps(y + u), _mm_loadu_ps(z + u), v);
+    for (int i = 0; i < 3; ++i) _mm_storeu_ps(out + 3 * u + 4 * i, v[i]);
   }
   for (; u < n; ++u) {
     out[3 * u + 0] = x[u];

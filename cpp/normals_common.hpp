@@ -1,8 +1,12 @@
-// Internals shared by the normal estimators (normals.cpp, normals_baselines.cpp):
+// Internals shared by the normal estimators (normals.cpp, normals_baselines.cpp,
+// normals_fit.cpp):
 // the zero-padded depth image and the inverse-depth gradient. Not public API.
 #pragma once
 #include <cstdint>
 #include <vector>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "normals.hpp"
 
@@ -55,6 +59,23 @@ inline void orient(T& nx, T& ny, T& nz, T rx, T ry) {
     nz = -nz;
   }
 }
+
+#if defined(__SSE2__)
+// Four pixels' normals from component vectors (x0..x3, y0..y3, z0..z3) into
+// the interleaved layout of the output: v[0] = x0 y0 z0 x1, v[1] = y1 z1 x2
+// y2, v[2] = z2 x3 y3 z3. Pure data movement.
+inline void interleave_xyz4(__m128 x, __m128 y, __m128 z, __m128* v) {
+  const __m128 xy01 = _mm_unpacklo_ps(x, y);                           // x0 y0 x1 y1
+  const __m128 xy23 = _mm_unpackhi_ps(x, y);                           // x2 y2 x3 y3
+  const __m128 z0x1 = _mm_shuffle_ps(z, x, _MM_SHUFFLE(1, 1, 0, 0));     // z0 z0 x1 x1
+  const __m128 y1z1 = _mm_shuffle_ps(xy01, z, _MM_SHUFFLE(1, 1, 3, 3));  // y1 y1 z1 z1
+  const __m128 z2x3 = _mm_shuffle_ps(z, xy23, _MM_SHUFFLE(2, 2, 2, 2));  // z2 z2 x3 x3
+  const __m128 y3z3 = _mm_shuffle_ps(xy23, z, _MM_SHUFFLE(3, 3, 3, 3));  // y3 y3 z3 z3
+  v[0] = _mm_shuffle_ps(xy01, z0x1, _MM_SHUFFLE(2, 0, 1, 0));
+  v[1] = _mm_shuffle_ps(y1z1, xy23, _MM_SHUFFLE(1, 0, 2, 0));
+  v[2] = _mm_shuffle_ps(z2x3, y3z3, _MM_SHUFFLE(2, 0, 2, 0));
+}
+#endif
 
 // Per-row estimators of the baselines (normals_baselines.cpp). They write
 // rows x 3 floats of the row `v` into `out_row`; gu, gv, ok as above.

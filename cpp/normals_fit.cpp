@@ -1070,22 +1070,12 @@ inline void set_lanes(unsigned char* p, int m, const LaneBytes& to) {
 }
 
 // Four pixels' (x, y, z) from the normals o of the lanes in m (zeros in the
-// other lanes), interleaved as the output holds them:
-// x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3.
-__attribute__((target("avx2"), always_inline)) inline void interleave_xyz4(const float (*o)[4], int m,
-                                                                          __m128* v) {
+// other lanes), interleaved as the output holds them (interleave_xyz4).
+__attribute__((target("avx2"), always_inline)) inline void lanes_xyz4(const float (*o)[4], int m,
+                                                                     __m128* v) {
   const __m128 keep = _mm_load_ps(kLaneMasks.of[m]);
-  const __m128 x = _mm_and_ps(_mm_load_ps(o[0]), keep), y = _mm_and_ps(_mm_load_ps(o[1]), keep);
-  const __m128 z = _mm_and_ps(_mm_load_ps(o[2]), keep);
-  const __m128 a = _mm_unpacklo_ps(x, y);                          // x0 y0 x1 y1
-  const __m128 b = _mm_unpackhi_ps(x, y);                          // x2 y2 x3 y3
-  const __m128 t = _mm_shuffle_ps(z, a, _MM_SHUFFLE(2, 2, 0, 0));  // z0 z0 x1 x1
-  const __m128 u = _mm_shuffle_ps(a, z, _MM_SHUFFLE(1, 1, 3, 3));  // y1 y1 z1 z1
-  const __m128 w = _mm_shuffle_ps(z, b, _MM_SHUFFLE(3, 2, 2, 2));  // z2 z2 x3 y3
-  const __m128 e = _mm_shuffle_ps(b, z, _MM_SHUFFLE(3, 3, 3, 3));  // y3 y3 z3 z3
-  v[0] = _mm_shuffle_ps(a, t, _MM_SHUFFLE(2, 0, 1, 0));
-  v[1] = _mm_shuffle_ps(u, b, _MM_SHUFFLE(1, 0, 2, 0));
-  v[2] = _mm_shuffle_ps(w, e, _MM_SHUFFLE(2, 0, 2, 0));
+  interleave_xyz4(_mm_and_ps(_mm_load_ps(o[0]), keep), _mm_and_ps(_mm_load_ps(o[1]), keep),
+                  _mm_and_ps(_mm_load_ps(o[2]), keep), v);
 }
 
 // The normals o of the lanes in m into four pixels of the output (dst, 12
@@ -1094,7 +1084,7 @@ __attribute__((target("avx2"), always_inline)) inline void interleave_xyz4(const
 __attribute__((target("avx2"), always_inline)) inline void merge_xyz4(float* dst, const float (*o)[4],
                                                                      int m) {
   __m128 v[3];
-  interleave_xyz4(o, m, v);
+  lanes_xyz4(o, m, v);
   for (int i = 0; i < 3; ++i) _mm_storeu_ps(dst + 4 * i, _mm_or_ps(_mm_loadu_ps(dst + 4 * i), v[i]));
 }
 
@@ -1132,7 +1122,7 @@ __attribute__((target("avx2"))) void centred_windows_avx2(
     alignas(16) float o[3][4];
     oriented4_avx2(p.q0, p.q1, p.q2, p.dot, o);
     __m128 xyz[3];
-    interleave_xyz4(o, g, xyz);
+    lanes_xyz4(o, g, xyz);
     for (int i = 0; i < 3; ++i) _mm_storeu_ps(out + 3 * c + 4 * i, xyz[i]);
     const int finished = g | (~ok & 15);  // good, or no depth
     const std::uint32_t four = kDoneBytes.of[finished] | kTestedBytes.of[~finished & 15];
