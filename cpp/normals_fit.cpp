@@ -528,6 +528,7 @@ void vertical_r1(double* const* h0, double* const* h1, double* const* h2, std::i
   direct3(h0[HbWW], h1[HbWW], h2[HbWW], 1.0, 1.0, 1.0, n, s[SWW]);
 }
 
+#if defined(SNEROADSEG_AVX2_PATHS)
 // The radius-1 window centred at (v, c) on its own: the direct sums of
 // horizontal_r1 and vertical_r1 for that one window, then fit_row, so the
 // same bits as fit_windows_r1 gives it. Its unit normal goes to n[0], n[ps],
@@ -566,7 +567,6 @@ void fit_r1_at(const Inverse& W, const double* cu, double rv, double fx, double 
   fit_row_body<false>(sp, cu + c, rv, fx, fy, 1, n, ps, rho2, nullptr);
 }
 
-#if defined(SNEROADSEG_AVX2_PATHS)
 __attribute__((target("avx2"))) inline __m256d vmul(__m256d a, __m256d b) { return _mm256_mul_pd(a, b); }
 __attribute__((target("avx2"))) inline __m256d vsub(__m256d a, __m256d b) { return _mm256_sub_pd(a, b); }
 __attribute__((target("avx2"))) inline __m256d vadd(__m256d a, __m256d b) { return _mm256_add_pd(a, b); }
