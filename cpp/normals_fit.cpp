@@ -567,9 +567,11 @@ void fit_r1_at(const Inverse& W, const double* cu, double rv, double fx, double 
   fit_row_body<false>(sp, cu + c, rv, fx, fy, 1, n, ps, rho2, nullptr);
 }
 
-__attribute__((target("avx2"))) inline __m256d vmul(__m256d a, __m256d b) { return _mm256_mul_pd(a, b); }
-__attribute__((target("avx2"))) inline __m256d vsub(__m256d a, __m256d b) { return _mm256_sub_pd(a, b); }
-__attribute__((target("avx2"))) inline __m256d vadd(__m256d a, __m256d b) { return _mm256_add_pd(a, b); }
+#define SNEROADSEG_AVX2 __attribute__((target("avx2"))) inline
+SNEROADSEG_AVX2 __m256d vmul(__m256d a, __m256d b) { return _mm256_mul_pd(a, b); }
+SNEROADSEG_AVX2 __m256d vsub(__m256d a, __m256d b) { return _mm256_sub_pd(a, b); }
+SNEROADSEG_AVX2 __m256d vadd(__m256d a, __m256d b) { return _mm256_add_pd(a, b); }
+#undef SNEROADSEG_AVX2
 
 // fit_r1_at for the four windows centred at (v, c .. c + 3), in AVX2, with
 // the same bits. The direct sums drop the terms that cannot change a bit:
@@ -636,14 +638,16 @@ __attribute__((target("avx2"), always_inline)) inline void fit4_r1_avx2(
   const __m256d comp[3] = {nx, ny, nz};
   for (int k = 0; k < 3; ++k) {
     const __m256d x = vmul(comp[k], il);
-    const __m256d keep = _mm256_cmp_pd(_mm256_and_pd(x, absmask), snap, _CMP_NLT_UQ);  // !(|x| < snap)
+    // !(|x| < snap)
+    const __m256d keep = _mm256_cmp_pd(_mm256_and_pd(x, absmask), snap, _CMP_NLT_UQ);
     _mm_storeu_ps(n + ps * k, _mm256_cvtpd_ps(_mm256_and_pd(_mm256_and_pd(x, keep), ok)));
   }
   const __m256d nssr = vsub(vsub(vmul(nn, sww), vmul(sw, sw)), vadd(vmul(a, Fu), vmul(b, Fv)));
+  const __m256d three = _mm256_set1_pd(3.0);
   const __m128 q = _mm256_cvtpd_ps(
-      _mm256_div_pd(vmul(nssr, nn), vmul(vsub(nn, _mm256_set1_pd(3.0)), vmul(sw, sw))));
+      _mm256_div_pd(vmul(nssr, nn), vmul(vsub(nn, three), vmul(sw, sw))));
   const __m128 inf = _mm_set1_ps(std::numeric_limits<float>::infinity());
-  const __m128 more = _mm256_cvtpd_ps(_mm256_and_pd(_mm256_cmp_pd(nn, _mm256_set1_pd(3.0), _CMP_GT_OQ), one));
+  const __m128 more = _mm256_cvtpd_ps(_mm256_and_pd(_mm256_cmp_pd(nn, three, _CMP_GT_OQ), one));
   __m128 rho = _mm_blendv_ps(inf, q, _mm_cmpord_ps(q, q));
   rho = _mm_blendv_ps(inf, rho, _mm_cmpgt_ps(more, _mm_setzero_ps()));
   const __m128 okf = _mm256_cvtpd_ps(_mm256_and_pd(ok, one));
@@ -796,9 +800,9 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
 #endif
 
 #if defined(SNEROADSEG_AVX2_PATHS)
-__attribute__((target("avx2"))) void transpose_group_avx2(const Inverse& W, std::int64_t y0, int valid,
-                                                          std::int64_t x0, std::int64_t m,
-                                                          double* tile) {
+__attribute__((target("avx2"))) void transpose_group_avx2(const Inverse& W, std::int64_t y0,
+                                                          int valid, std::int64_t x0,
+                                                          std::int64_t m, double* tile) {
   static_assert(kGroup == 8, "two blocks of four rows");
   for (int j0 = 0; j0 < kGroup; j0 += 4) {
     static const double kZeros[kTileCols + 2 * kMaxRadius] = {};  // the rows past `valid`
@@ -1056,10 +1060,11 @@ struct LaneBytes {
   explicit constexpr LaneBytes(unsigned char byte) : of() {
     for (int m = 0; m < 16; ++m)
       for (int j = 0; j < 4; ++j)
-        if ((m >> j) & 1) of[m] |= std::uint32_t(byte) << (8 * j);  // byte j of a little-endian word
+        if ((m >> j) & 1) of[m] |= std::uint32_t(byte) << (8 * j);  // byte j, little-endian
   }
 };
-constexpr LaneBytes kAllBytes(0xff), kDoneBytes(kDone), kTestedBytes(kCentreTested), kNearBytes(kNear);
+constexpr LaneBytes kAllBytes(0xff), kDoneBytes(kDone), kTestedBytes(kCentreTested);
+constexpr LaneBytes kNearBytes(kNear);
 
 // Four state bytes at p: the lanes in m set to `to` (a LaneBytes), the others kept.
 inline void set_lanes(unsigned char* p, int m, const LaneBytes& to) {
@@ -1081,11 +1086,12 @@ __attribute__((target("avx2"), always_inline)) inline void lanes_xyz4(const floa
 // The normals o of the lanes in m into four pixels of the output (dst, 12
 // floats), the other pixels kept: those of m hold zeros (the centred test
 // wrote them), so a bitwise or puts the new values in.
-__attribute__((target("avx2"), always_inline)) inline void merge_xyz4(float* dst, const float (*o)[4],
-                                                                     int m) {
+__attribute__((target("avx2"), always_inline)) inline void merge_xyz4(float* dst,
+                                                                     const float (*o)[4], int m) {
   __m128 v[3];
   lanes_xyz4(o, m, v);
-  for (int i = 0; i < 3; ++i) _mm_storeu_ps(dst + 4 * i, _mm_or_ps(_mm_loadu_ps(dst + 4 * i), v[i]));
+  for (int i = 0; i < 3; ++i)
+    _mm_storeu_ps(dst + 4 * i, _mm_or_ps(_mm_loadu_ps(dst + 4 * i), v[i]));
 }
 
 // Pass 2's common case, four pixels at a time: a pixel without depth, or one
