@@ -56,6 +56,14 @@ for w in (263, 262, 257, 17, 9, 1):
     for r in (1, 2, 4):
         for k in ("central", "sobel", "scharr"):
             h.update(estimate_normals(d32[:, :w], (200.0, 200.0, 130.0, 70.0), "sne_plus", k, r).tobytes())
+# The inverse-depth fit on the same depth (its radius-1 windows' direct sums
+# drop terms that the plain code adds: the same bits for any depth), float32
+# and float64, widths that end mid-vector.
+for dd in (d32, d32.astype(np.float64) * 1e-140, d32.astype(np.float64) * 1e140):
+    for w in (263, 258, 13, 6):
+        for r in (1, 3):
+            h.update(estimate_normals(dd[:, :w], (200.0, 200.0, 130.0, 70.0), "inverse_depth_fit",
+                                      radius=r).tobytes())
 print(h.hexdigest())
 '''
 
