@@ -103,6 +103,18 @@ void horizontal_group(const double* __restrict x, std::int64_t c0, std::int64_t 
   }
 }
 
+// The mask sums of a window row in which every sample has depth: box
+// 2r + 1, ramp 0, quad sum i^2 (i = -r .. r). The sliding and direct sums
+// compute these small integers exactly (and the zero ramp as +0: no term is
+// -0 once added to the +0 they start from), so writing them is the same
+// bits as summing them.
+struct MaskConstants {
+  double box, quad;
+};
+inline MaskConstants masks_full(int r) {
+  return {2.0 * r + 1.0, static_cast<double>(r) * (r + 1) * (2 * r + 1) / 3.0};
+}
+
 #if defined(SNEROADSEG_AVX2_PATHS)
 // horizontal_group for four rows (lanes j0 .. j0 + 3 of the tile) in AVX2:
 // the same operations in the same order, so the same bits. Four columns of
@@ -110,8 +122,8 @@ void horizontal_group(const double* __restrict x, std::int64_t c0, std::int64_t 
 // gets whole-vector stores instead of one scalar store per value.
 __attribute__((target("avx2"))) inline void flush_quad(const double (*buf)[4][4],
                                                       double* const* h, std::int64_t k0,
-                                                      int cols) {
-  for (int p = 0; p < kH; ++p) {
+                                                      int cols, int p0) {
+  for (int p = p0; p < kH; ++p) {
     const __m256d a = _mm256_load_pd(buf[p][0]), b = _mm256_load_pd(buf[p][1]);
     const __m256d c = _mm256_load_pd(buf[p][2]), d = _mm256_load_pd(buf[p][3]);
     const __m256d t0 = _mm256_unpacklo_pd(a, b), t1 = _mm256_unpackhi_pd(a, b);
@@ -131,6 +143,9 @@ __attribute__((target("avx2"))) inline void flush_quad(const double (*buf)[4][4]
   }
 }
 
+// kMasks false: every sample of the tile has depth, so the mask sums are the
+// constants of a full window (masks_full); only the three sums of w run.
+template <bool kMasks>
 __attribute__((target("avx2"))) void horizontal_quad_avx2(const double* __restrict x,
                                                           std::int64_t c0, std::int64_t c1, int r,
                                                           int j0, double* const* h) {
@@ -148,10 +163,12 @@ __attribute__((target("avx2"))) void horizontal_quad_avx2(const double* __restri
       for (int i = -r; i <= r; ++i) {
         const __m256d di = _mm256_set1_pd(i), dii = _mm256_set1_pd(double(i * i));
         const __m256d xv = _mm256_loadu_pd(centre + i * kGroup);
-        const __m256d m = _mm256_and_pd(_mm256_cmp_pd(xv, zero, _CMP_GT_OQ), one);
-        sm = _mm256_add_pd(sm, m);
-        rm = _mm256_add_pd(rm, _mm256_mul_pd(di, m));
-        qm = _mm256_add_pd(qm, _mm256_mul_pd(dii, m));
+        if (kMasks) {
+          const __m256d m = _mm256_and_pd(_mm256_cmp_pd(xv, zero, _CMP_GT_OQ), one);
+          sm = _mm256_add_pd(sm, m);
+          rm = _mm256_add_pd(rm, _mm256_mul_pd(di, m));
+          qm = _mm256_add_pd(qm, _mm256_mul_pd(dii, m));
+        }
         sw = _mm256_add_pd(sw, xv);
         rw = _mm256_add_pd(rw, _mm256_mul_pd(di, xv));
         sww = _mm256_add_pd(sww, _mm256_mul_pd(xv, xv));
@@ -159,41 +176,59 @@ __attribute__((target("avx2"))) void horizontal_quad_avx2(const double* __restri
     } else {
       const __m256d xi = _mm256_loadu_pd(centre + r * kGroup);
       const __m256d xo = _mm256_loadu_pd(centre - (r + 1) * kGroup);
-      const __m256d mi = _mm256_and_pd(_mm256_cmp_pd(xi, zero, _CMP_GT_OQ), one);
-      const __m256d mo = _mm256_and_pd(_mm256_cmp_pd(xo, zero, _CMP_GT_OQ), one);
-      sm = _mm256_sub_pd(_mm256_add_pd(sm, mi), mo);
-      rm = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(rm, sm), _mm256_mul_pd(r1, mi)), _mm256_mul_pd(rr, mo));
-      qm = _mm256_sub_pd(_mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(qm, _mm256_mul_pd(two, rm)), sm),
-                                       _mm256_mul_pd(r1sq, mi)),
-                         _mm256_mul_pd(rsq, mo));
+      if (kMasks) {
+        const __m256d mi = _mm256_and_pd(_mm256_cmp_pd(xi, zero, _CMP_GT_OQ), one);
+        const __m256d mo = _mm256_and_pd(_mm256_cmp_pd(xo, zero, _CMP_GT_OQ), one);
+        sm = _mm256_sub_pd(_mm256_add_pd(sm, mi), mo);
+        rm = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(rm, sm), _mm256_mul_pd(r1, mi)),
+                           _mm256_mul_pd(rr, mo));
+        qm = _mm256_sub_pd(_mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(qm, _mm256_mul_pd(two, rm)), sm),
+                                         _mm256_mul_pd(r1sq, mi)),
+                           _mm256_mul_pd(rsq, mo));
+      }
       sw = _mm256_sub_pd(_mm256_add_pd(sw, xi), xo);
       rw = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(rw, sw), _mm256_mul_pd(r1, xi)), _mm256_mul_pd(rr, xo));
       sww = _mm256_sub_pd(_mm256_add_pd(sww, _mm256_mul_pd(xi, xi)), _mm256_mul_pd(xo, xo));
     }
     const int q = static_cast<int>(k & 3);
-    _mm256_store_pd(buf[HbM][q], sm);
-    _mm256_store_pd(buf[HrM][q], rm);
-    _mm256_store_pd(buf[HqM][q], qm);
+    if (kMasks) {
+      _mm256_store_pd(buf[HbM][q], sm);
+      _mm256_store_pd(buf[HrM][q], rm);
+      _mm256_store_pd(buf[HqM][q], qm);
+    }
     _mm256_store_pd(buf[HbW][q], sw);
     _mm256_store_pd(buf[HrW][q], rw);
     _mm256_store_pd(buf[HbWW][q], sww);
-    if (q == 3) flush_quad(buf, h, k - 3, 4);
+    if (q == 3) flush_quad(buf, h, k - 3, 4, kMasks ? 0 : HbW);
   }
   const std::int64_t n = c1 - c0;
-  if (n & 3) flush_quad(buf, h, n & ~std::int64_t(3), static_cast<int>(n & 3));
+  if (n & 3) flush_quad(buf, h, n & ~std::int64_t(3), static_cast<int>(n & 3), kMasks ? 0 : HbW);
+  if (!kMasks) {
+    const MaskConstants k = masks_full(r);
+    for (int j = 0; j < 4; ++j) {
+      std::fill(h[j * kH + HbM], h[j * kH + HbM] + n, k.box);
+      std::fill(h[j * kH + HrM], h[j * kH + HrM] + n, 0.0);
+      std::fill(h[j * kH + HqM], h[j * kH + HqM] + n, k.quad);
+    }
+  }
 }
 #endif
 
 // Horizontal sums of one group of tile rows: AVX2 where the CPU has it.
-void horizontal(const double* x, std::int64_t c0, std::int64_t c1, int r, double* const* h) {
+// full: every sample of the tile has depth (the AVX2 path then writes the
+// mask sums as constants; the plain path sums them anyway).
+void horizontal(const double* x, std::int64_t c0, std::int64_t c1, int r, double* const* h,
+                bool full) {
 #if defined(SNEROADSEG_AVX2_PATHS)
   if (cpu_has_avx2()) {
     static_assert(kGroup == 8, "two quads of rows per group");
-    horizontal_quad_avx2(x, c0, c1, r, 0, h);
-    horizontal_quad_avx2(x, c0, c1, r, 4, h + 4 * kH);
+    auto quad = full ? horizontal_quad_avx2<false> : horizontal_quad_avx2<true>;
+    quad(x, c0, c1, r, 0, h);
+    quad(x, c0, c1, r, 4, h + 4 * kH);
     return;
   }
 #endif
+  (void)full;
   horizontal_group(x, c0, c1, r, h);
 }
 
@@ -296,7 +331,11 @@ void vertical_slide(double* const* in, double* const* out, int r, std::int64_t n
 __attribute__((target("avx2"))) inline __m256d L(const double* p) { return _mm256_loadu_pd(p); }
 
 // vertical_slide in AVX2, four columns at a time: the same operations in
-// the same order (GCC does not vectorise the plain loop: 22 streams).
+// the same order (GCC does not vectorise the plain loop: 22 streams). kMasks
+// false: every window of the tile is full, its six mask moments are the
+// constants already in s (sliding would leave them unchanged), and only the
+// four moments of w slide.
+template <bool kMasks>
 __attribute__((target("avx2"))) void vertical_slide_avx2(double* const* in, double* const* out,
                                                          int r, std::int64_t n, double* const* s) {
   const __m256d r1 = _mm256_set1_pd(r + 1), rr = _mm256_set1_pd(r);
@@ -304,22 +343,24 @@ __attribute__((target("avx2"))) void vertical_slide_avx2(double* const* in, doub
   const __m256d two = _mm256_set1_pd(2.0);
   std::int64_t k = 0;
   for (; k + 4 <= n; k += 4) {
-    const __m256d bi = L(in[HbM] + k), bo = L(out[HbM] + k);
-    const __m256d rmi = L(in[HrM] + k), rmo = L(out[HrM] + k);
-    const __m256d nn = _mm256_sub_pd(_mm256_add_pd(L(s[N] + k), bi), bo);
-    const __m256d uu = _mm256_sub_pd(_mm256_add_pd(L(s[SU] + k), rmi), rmo);
-    _mm256_storeu_pd(s[N] + k, nn);
-    _mm256_storeu_pd(s[SU] + k, uu);
-    _mm256_storeu_pd(s[SUU] + k, _mm256_sub_pd(_mm256_add_pd(L(s[SUU] + k), L(in[HqM] + k)), L(out[HqM] + k)));
-    const __m256d vv = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(L(s[SV] + k), nn), _mm256_mul_pd(r1, bi)),
-                                     _mm256_mul_pd(rr, bo));
-    _mm256_storeu_pd(s[SV] + k, vv);
-    _mm256_storeu_pd(s[SVV] + k,
-                     _mm256_sub_pd(_mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(L(s[SVV] + k), _mm256_mul_pd(two, vv)), nn),
-                                                 _mm256_mul_pd(r1sq, bi)),
-                                   _mm256_mul_pd(rsq, bo)));
-    _mm256_storeu_pd(s[SUV] + k, _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(L(s[SUV] + k), uu), _mm256_mul_pd(r1, rmi)),
-                                               _mm256_mul_pd(rr, rmo)));
+    if (kMasks) {
+      const __m256d bi = L(in[HbM] + k), bo = L(out[HbM] + k);
+      const __m256d rmi = L(in[HrM] + k), rmo = L(out[HrM] + k);
+      const __m256d nn = _mm256_sub_pd(_mm256_add_pd(L(s[N] + k), bi), bo);
+      const __m256d uu = _mm256_sub_pd(_mm256_add_pd(L(s[SU] + k), rmi), rmo);
+      _mm256_storeu_pd(s[N] + k, nn);
+      _mm256_storeu_pd(s[SU] + k, uu);
+      _mm256_storeu_pd(s[SUU] + k, _mm256_sub_pd(_mm256_add_pd(L(s[SUU] + k), L(in[HqM] + k)), L(out[HqM] + k)));
+      const __m256d vv = _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(L(s[SV] + k), nn), _mm256_mul_pd(r1, bi)),
+                                       _mm256_mul_pd(rr, bo));
+      _mm256_storeu_pd(s[SV] + k, vv);
+      _mm256_storeu_pd(s[SVV] + k,
+                       _mm256_sub_pd(_mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(L(s[SVV] + k), _mm256_mul_pd(two, vv)), nn),
+                                                   _mm256_mul_pd(r1sq, bi)),
+                                     _mm256_mul_pd(rsq, bo)));
+      _mm256_storeu_pd(s[SUV] + k, _mm256_add_pd(_mm256_add_pd(_mm256_sub_pd(L(s[SUV] + k), uu), _mm256_mul_pd(r1, rmi)),
+                                                 _mm256_mul_pd(rr, rmo)));
+    }
     const __m256d wi = L(in[HbW] + k), wo = L(out[HbW] + k);
     const __m256d ww = _mm256_sub_pd(_mm256_add_pd(L(s[SW] + k), wi), wo);
     _mm256_storeu_pd(s[SW] + k, ww);
@@ -345,13 +386,16 @@ __attribute__((target("avx2"))) void vertical_slide_avx2(double* const* in, doub
 #endif
 
 // One row down: AVX2 where the CPU has it.
-void slide(double* const* in, double* const* out, int r, std::int64_t n, double* const* s) {
+// full: every window of the tile is full (see vertical_slide_avx2).
+void slide(double* const* in, double* const* out, int r, std::int64_t n, double* const* s,
+           bool full) {
 #if defined(SNEROADSEG_AVX2_PATHS)
   if (cpu_has_avx2()) {
-    vertical_slide_avx2(in, out, r, n, s);
+    (full ? vertical_slide_avx2<false> : vertical_slide_avx2<true>)(in, out, r, n, s);
     return;
   }
 #endif
+  (void)full;
   vertical_slide(in, out, r, n, s);
 }
 
@@ -799,19 +843,37 @@ void fit_r1_around(const Inverse& W, std::int64_t rows, std::int64_t cols, const
 }
 #endif
 
+// The tile of horizontal(): w of rows y0 .. y0 + kGroup - 1 (the first
+// `valid` of them, zeros for the others), columns x0 .. x0 + m - 1, as
+// tile[c * kGroup + j] (row j, column x0 + c). In AVX2, 4 x 4 blocks
+// transposed in registers. Returns whether every sample of the `valid` rows
+// has depth.
 #if defined(SNEROADSEG_AVX2_PATHS)
-__attribute__((target("avx2"))) void transpose_group_avx2(const Inverse& W, std::int64_t y0,
+__attribute__((target("avx2"))) bool transpose_group_avx2(const Inverse& W, std::int64_t y0,
                                                           int valid, std::int64_t x0,
                                                           std::int64_t m, double* tile) {
   static_assert(kGroup == 8, "two blocks of four rows");
+  const __m256d zero = _mm256_setzero_pd(), ones = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+  __m256d all = ones;  // every sample so far has depth
+  bool full = true;
   for (int j0 = 0; j0 < kGroup; j0 += 4) {
     static const double kZeros[kTileCols + 2 * kMaxRadius] = {};  // the rows past `valid`
     const double* row[4];
-    for (int j = 0; j < 4; ++j) row[j] = j0 + j < valid ? W.at(y0 + j0 + j, x0) : kZeros;
+    __m256d ignore[4];  // the rows past `valid` do not count for the result
+    for (int j = 0; j < 4; ++j) {
+      const bool has = j0 + j < valid;
+      row[j] = has ? W.at(y0 + j0 + j, x0) : kZeros;
+      ignore[j] = has ? zero : ones;
+    }
     std::int64_t c = 0;
     for (; c + 4 <= m; c += 4) {
       const __m256d r0 = _mm256_loadu_pd(row[0] + c), r1 = _mm256_loadu_pd(row[1] + c);
       const __m256d r2 = _mm256_loadu_pd(row[2] + c), r3 = _mm256_loadu_pd(row[3] + c);
+      const __m256d d01 = _mm256_and_pd(_mm256_or_pd(_mm256_cmp_pd(r0, zero, _CMP_GT_OQ), ignore[0]),
+                                        _mm256_or_pd(_mm256_cmp_pd(r1, zero, _CMP_GT_OQ), ignore[1]));
+      const __m256d d23 = _mm256_and_pd(_mm256_or_pd(_mm256_cmp_pd(r2, zero, _CMP_GT_OQ), ignore[2]),
+                                        _mm256_or_pd(_mm256_cmp_pd(r3, zero, _CMP_GT_OQ), ignore[3]));
+      all = _mm256_and_pd(all, _mm256_and_pd(d01, d23));
       const __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1);
       const __m256d t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);
       double* out = tile + c * kGroup + j0;
@@ -821,18 +883,27 @@ __attribute__((target("avx2"))) void transpose_group_avx2(const Inverse& W, std:
       _mm256_storeu_pd(out + 3 * kGroup, _mm256_permute2f128_pd(t1, t3, 0x31));
     }
     for (; c < m; ++c)
-      for (int j = 0; j < 4; ++j) tile[c * kGroup + j0 + j] = row[j][c];
+      for (int j = 0; j < 4; ++j) {
+        tile[c * kGroup + j0 + j] = row[j][c];
+        if (j0 + j < valid && !(row[j][c] > 0)) full = false;
+      }
   }
+  return full && _mm256_movemask_pd(all) == 0xf;
 }
 #endif
 
-void transpose_group(const Inverse& W, std::int64_t y0, int valid, std::int64_t x0, std::int64_t m,
+bool transpose_group(const Inverse& W, std::int64_t y0, int valid, std::int64_t x0, std::int64_t m,
                      double* tile) {
 #if defined(SNEROADSEG_AVX2_PATHS)
   if (cpu_has_avx2()) return transpose_group_avx2(W, y0, valid, x0, m, tile);
 #endif
+  bool full = true;
   for (std::int64_t c = 0; c < m; ++c)
-    for (int j = 0; j < kGroup; ++j) tile[c * kGroup + j] = j < valid ? *W.at(y0 + j, x0 + c) : 0.0;
+    for (int j = 0; j < kGroup; ++j) {
+      tile[c * kGroup + j] = j < valid ? *W.at(y0 + j, x0 + c) : 0.0;
+      if (j < valid && !(tile[c * kGroup + j] > 0)) full = false;
+    }
+  return full;
 }
 
 // Pass 1 for a radius r > 1: the moments of every window of radius r, its
@@ -883,16 +954,23 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
     if (first > last) return;  // no window of the tile has depth: none is written
     // Horizontal sums of rows b0 - r .. b1 + r - 1 (zero rows outside the
     // image), kGroup rows at a time; rows past the last are zeros.
+    // full: every sample the tile's windows hold has depth, so every window's
+    // six mask moments are those of a full window (MaskConstants) and only
+    // the sums of w need computing.
     const std::int64_t need = (b1 - b0) + 2 * r;
+    bool full = true;
     for (std::int64_t g = 0; g < need; g += kGroup) {
       const std::int64_t y0 = b0 - r + g;  // the group's first row
       if (y0 + kGroup - 1 < first || y0 > last) {
         std::fill(hptr[g * kH], hptr[g * kH] + kGroup * kH * kTileCols, 0.0);
+        full = false;
         continue;
       }
-      transpose_group(W, y0, static_cast<int>(std::min<std::int64_t>(kGroup, need - g)), c0 - r,
-                      n + 2 * r, tile.data());
-      horizontal(tile.data(), c0, c1, r, hptr.data() + g * kH);
+      const bool group_full = transpose_group(
+          W, y0, static_cast<int>(std::min<std::int64_t>(kGroup, need - g)), c0 - r, n + 2 * r,
+          tile.data());
+      full = full && group_full;
+      horizontal(tile.data(), c0, c1, r, hptr.data() + g * kH, group_full);
     }
     for (std::int64_t k = 0; k < n; ++k) cu[k] = static_cast<double>(c0 + k) - K.u0;
     bool started = false;
@@ -906,7 +984,7 @@ void fit_windows_wide(const Inverse& W, std::int64_t rows, std::int64_t cols, co
         if (!started) {
           for (double* p : sp) std::fill(p, p + n, 0.0);
         }
-        slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp);
+        slide(hptr.data() + (j + 2 * r) * kH, hptr.data() + (j - 1) * kH, r, n, sp, full);
       }
       started = true;
       const std::int64_t idx = v * cols + c0;
