@@ -728,15 +728,29 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
   share_jobs(block_count(rows, kJobRows), num_threads, [&](int job) {
     // Per-thread buffers, kept between calls.
     thread_local std::vector<double> hbuf, sbuf, cu;
+    cu.resize(static_cast<std::size_t>(cols));
+    for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
+    const Block blk = block(job, rows, kJobRows);
+    // Windows without depth are not written (see above).
+    auto no_depth = [&](std::int64_t v) {
+      return W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1);
+    };
+#if defined(SNEROADSEG_AVX2_PATHS)
+    if (avx2) {  // each window summed and solved in one go: no row buffers
+      for (std::int64_t v = blk.begin; v < blk.end; ++v)
+        if (!no_depth(v))
+          fit_run_r1_avx2(W, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, v, 0, cols,
+                          fitn + v * cols, rows * cols, fitr + v * cols);
+      return;
+    }
+#endif
     hbuf.resize(static_cast<std::size_t>(3 * kH * cols));
     sbuf.resize(static_cast<std::size_t>(kM * cols));
-    cu.resize(static_cast<std::size_t>(cols));
     double* hp[3 * kH];
     for (int j = 0; j < 3; ++j)
       for (int p = 0; p < kH; ++p) hp[j * kH + p] = hbuf.data() + (j * kH + p) * cols;
     double* sp[kM];
     for (int p = 0; p < kM; ++p) sp[p] = sbuf.data() + p * cols;
-    for (std::int64_t c = 0; c < cols; ++c) cu[c] = static_cast<double>(c) - K.u0;
     // The horizontal sums of a row serve three output rows: a ring of three,
     // slot = row mod 3, filled afresh by each job (a pure function of the
     // row, so a job's first rows recomputed by the next give the same sums).
@@ -749,17 +763,8 @@ void fit_windows_r1(const Inverse& W, std::int64_t rows, std::int64_t cols, cons
       }
       return hp + slot * kH;
     };
-    const Block blk = block(job, rows, kJobRows);
     for (std::int64_t v = blk.begin; v < blk.end; ++v) {
-      if (W.empty(v - 1, 0, cols - 1) && W.empty(v, 0, cols - 1) && W.empty(v + 1, 0, cols - 1))
-        continue;  // windows without depth: not written (see above)
-#if defined(SNEROADSEG_AVX2_PATHS)
-      if (avx2) {
-        fit_run_r1_avx2(W, cu.data(), static_cast<double>(v) - K.v0, K.fx, K.fy, v, 0, cols,
-                        fitn + v * cols, rows * cols, fitr + v * cols);
-        continue;
-      }
-#endif
+      if (no_depth(v)) continue;
       double* const* h0 = hrow(v - 1);
       double* const* h1 = hrow(v);
       double* const* h2 = hrow(v + 1);
@@ -1123,16 +1128,13 @@ __attribute__((target("avx2"), always_inline)) inline void oriented4_avx2(
 // Per set of four lanes (bit j: lane j): a float mask of the lanes, and
 // four state bytes that hold `byte` in the lanes of the set and 0 elsewhere.
 struct LaneMasks {
-  alignas(16) float of[16][4];
-  LaneMasks() : of() {
+  alignas(16) std::uint32_t of[16][4];
+  constexpr LaneMasks() : of() {
     for (int m = 0; m < 16; ++m)
-      for (int j = 0; j < 4; ++j) {
-        const std::uint32_t bits = ((m >> j) & 1) ? 0xffffffffU : 0U;
-        std::memcpy(&of[m][j], &bits, 4);
-      }
+      for (int j = 0; j < 4; ++j) of[m][j] = ((m >> j) & 1) ? 0xffffffffU : 0U;
   }
 };
-const LaneMasks kLaneMasks;
+constexpr LaneMasks kLaneMasks{};
 struct LaneBytes {
   std::uint32_t of[16];
   explicit constexpr LaneBytes(unsigned char byte) : of() {
@@ -1156,7 +1158,8 @@ inline void set_lanes(unsigned char* p, int m, const LaneBytes& to) {
 // other lanes), interleaved as the output holds them (interleave_xyz4).
 __attribute__((target("avx2"), always_inline)) inline void lanes_xyz4(const float (*o)[4], int m,
                                                                      __m128* v) {
-  const __m128 keep = _mm_load_ps(kLaneMasks.of[m]);
+  const __m128 keep =
+      _mm_castsi128_ps(_mm_load_si128(reinterpret_cast<const __m128i*>(kLaneMasks.of[m])));
   interleave_xyz4(_mm_and_ps(_mm_load_ps(o[0]), keep), _mm_and_ps(_mm_load_ps(o[1]), keep),
                   _mm_and_ps(_mm_load_ps(o[2]), keep), v);
 }

@@ -54,9 +54,10 @@ int threads_for(int num_threads, double work_ms);
 // calls in a row whose helpers cost the caller more time than they saved it
 // (their cores were busy), calls run on the caller alone for 100 ms. Jobs
 // are claimed in order, and a job may wait for one claimed before it (never
-// after). Which thread runs a job must not change its result. If a job throws, the jobs not yet started are
-// skipped and the first exception is rethrown here (a job that others wait
-// for must therefore release them before throwing).
+// after). Which thread runs a job must not change its result. If a job
+// throws, the jobs not yet started are skipped and the first exception is
+// rethrown here (a job that others wait for must therefore release them
+// before throwing).
 void share_jobs(int n, int num_threads, const std::function<void(int)>& job);
 
 // The same, also passing the index of the thread that runs the job: the

@@ -24,8 +24,8 @@ checkpoint's content, so a retrained checkpoint is exported again).
 --tta averages the prediction over more views of each frame: the mirrored
 frame (flip), the frame without its normals (normals: the RGB-only
 prediction of a model trained with normal dropout or on RGB-only frames), or
-all four combinations (flip+normals); what each
-gains on the real frames (docs/training.md, Prediction).
+all four combinations (flip+normals). docs/training.md gives what each gains
+on the real frames.
 
 The normal input is made with the estimator the checkpoint was trained on
 (recorded in it; SNE+ for older checkpoints). --normals / --normal-radius
