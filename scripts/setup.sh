@@ -2,9 +2,10 @@
 # Installs everything sneroadseg needs on a Debian machine, idempotently:
 # system packages (Eigen, a C++ compiler), a virtual environment in
 # .venv, the CPU build of PyTorch, and the package itself with its test and
-# export extras. Safe to run again; it skips what is already there, and the
+# export extras. Every Python package comes at the version pinned in
+# constraints.txt (pip's -c), so a fresh machine gets what CI got. Safe to run again; it skips what is already there, and the
 # package build too when nothing it is built from changed since the last
-# install (a hash of cpp/, python/, CMakeLists.txt and pyproject.toml, kept in
+# install (a hash of cpp/, python/, CMakeLists.txt, pyproject.toml and constraints.txt, kept in
 # .venv/sneroadseg-build.sha256). Each step says what it does, about how long
 # it takes on a 2-core machine, and how long it took.
 #
@@ -41,20 +42,21 @@ if [ ! -x .venv/bin/python ]; then
   took
 fi
 PIP=(.venv/bin/python -m pip --disable-pip-version-check -q)
+PINS=(-c constraints.txt)
 # Silence the mirror's "Location ... is ignored" noise, keep real errors.
 pip_() { "${PIP[@]}" "$@" 2> >(grep -v "is ignored: it is neither" >&2); }
 
 # The pinned CPU build first: an unpinned torch makes pip pull a CUDA build of several GB.
 if ! .venv/bin/python -c 'import torch' >/dev/null 2>&1; then
   step "installing torch==2.13.0, CPU build (a download of about 200 MB: 1-5 minutes)"
-  pip_ install "torch==2.13.0"
+  pip_ install "${PINS[@]}" "torch==2.13.0"
   took
 fi
 
 # What the installed package is built from. The install is not editable, so the
 # Python sources count as much as the C++ ones.
 source_hash() {
-  { find cpp python CMakeLists.txt pyproject.toml -type f \
+  { find cpp python CMakeLists.txt pyproject.toml constraints.txt -type f \
       ! -name '*.so' ! -name '*.pyc' ! -name '.*' ! -path '*/__pycache__/*' -print0 | LC_ALL=C sort -z |
       xargs -0 sha256sum; echo "SNEROADSEG_NATIVE=${SNEROADSEG_NATIVE:-OFF}"; } | sha256sum | cut -d' ' -f1
 }
@@ -65,8 +67,11 @@ if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ] && .venv/bin/python -c 'im
 else
   rm -f "$STAMP"
   step "building and installing sneroadseg (C++ extension and the Python package: about 3-6 minutes)"
-  pip_ install scikit-build-core pybind11 ninja
-  pip_ install --no-build-isolation ".[test,export]"
+  # pip and setuptools first (the venv's own copies), then the build back-end, then
+  # the package: all at their pins, replacing any installed version that differs.
+  pip_ install "${PINS[@]}" pip setuptools
+  pip_ install "${PINS[@]}" scikit-build-core pybind11 ninja
+  pip_ install "${PINS[@]}" --no-build-isolation ".[test,export]"
   echo "$HASH" > "$STAMP"
   took
 fi

@@ -52,7 +52,8 @@ def _nearest_of_class(have: np.ndarray) -> np.ndarray:
     # (DIST_LABEL_PIXEL); np.flatnonzero lists them in the same order.
     _, labels = cv2.distanceTransformWithLabels((~have).astype(np.uint8), cv2.DIST_L2, 5,
                                                 labelType=cv2.DIST_LABEL_PIXEL)
-    return np.flatnonzero(have)[labels.ravel() - 1]
+    # The stubs type the labels as "integer or floating"; they are int32.
+    return np.flatnonzero(have)[np.asarray(labels, dtype=np.intp).ravel() - 1]
 
 
 def borrow_appearance(sample: dict, real: dict) -> dict:
