@@ -97,7 +97,8 @@ def test_training_with_real_appearance(tmp_path: Path) -> None:
     real = rgb_only_root(tmp_path / "r", 3, 9, (64, 32))
     common = dict(data=str(synth), size=(64, 32), levels=1, epochs=1, batch_size=2, device="cpu",
                   num_threads=1, progress=False, patience=None)
-    r = train(TrainConfig(**common, rgb_data=str(real), val=str(real), val_rgb_only=True, real_appearance=0.5,
+    r = train(TrainConfig(**common, rgb_data=str(real), val=str(real), val_rgb_only=True,
+                          allow_val_overlap=True, real_appearance=0.5,
                           normal_dropout=0.5, out=str(tmp_path / "run")))
     assert r.epochs_run == 1 and np.isfinite(r.best_maxf)
     from sneroadseg.model.checkpoint import load_checkpoint

@@ -92,7 +92,8 @@ def test_training_with_rgb_only_frames(tmp_path: Path) -> None:
 
     synth = synth_root(tmp_path / "s", 6, 0, (64, 32))
     real = rgb_only_root(tmp_path / "r", 3, 9, (64, 32))
-    r = train(TrainConfig(data=str(synth), rgb_data=str(real), val=str(real), val_rgb_only=True, size=(64, 32),
+    r = train(TrainConfig(data=str(synth), rgb_data=str(real), val=str(real), val_rgb_only=True,
+                          allow_val_overlap=True, size=(64, 32),
                           levels=1, epochs=1, batch_size=3, out=str(tmp_path / "run"), device="cpu",
                           num_threads=1, progress=False, patience=None, normal_dropout=0.5, appearance="camera"))
     assert r.epochs_run == 1 and np.isfinite(r.best_maxf)

@@ -132,7 +132,8 @@ def test_concurrent_trains_into_one_folder_are_refused(data, tmp_path):
         with pytest.raises(ValueError, match="another training run"):
             with lock_run_dir(out):
                 pass
-    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]       # nothing of the refused run
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]   # nothing of the refused run
+    assert not (out / LOCK_NAME).exists()                             # removed when released
     with lock_run_dir(out):  # released when the holder ends
         pass
 
@@ -589,9 +590,10 @@ def test_a_run_removes_its_stale_temp_files(data, tmp_path):
     assert not is_temp_name(".bashrc", RUN_FILES)
     out = tmp_path / "run"
     out.mkdir()
-    stale = [".last.pt.abcd1234.pt", ".best.pt.sneroadseg-tmp.k2j4h5g6.pt", ".log.csv.sneroadseg-tmp.q1w2e3r4.tmp",
-             ".curves.png.abcdefgh.tmp"]
-    for n in stale:
+    stale = [".best.pt.sneroadseg-tmp.k2j4h5g6.pt", ".log.csv.sneroadseg-tmp.q1w2e3r4.tmp"]
+    # Unmarked names like an older version's temporaries are a user's as far as a run can tell: they stay.
+    unmarked = [".last.pt.abcd1234.pt", ".curves.png.abcdefgh.tmp"]
+    for n in stale + unmarked:
         (out / n).write_bytes(b"partial")
     (out / ".keep-me").write_text("user file")
     (out / "normals_cache").mkdir()
@@ -601,10 +603,11 @@ def test_a_run_removes_its_stale_temp_files(data, tmp_path):
                                progress=False, val_fraction=0.34))
     assert result.epochs_run == 1
     assert not any((out / n).exists() for n in stale) and (out / ".keep-me").exists()
+    assert all((out / n).read_bytes() == b"partial" for n in unmarked)
     assert not cache_tmp.exists()
     assert HASH_KEY in load_checkpoint(out / "last.pt")
     (out / stale[0]).write_bytes(b"partial")
-    assert remove_stale_temps(out, RUN_FILES) == [out / stale[0]]
+    assert remove_stale_temps(out) == [out / stale[0]]
 
 
 def test_two_train_processes_into_one_new_folder(data, tmp_path):

@@ -281,7 +281,8 @@ def test_training_with_auto_threads_rechooses_them_every_epoch(pred_setup, tmp_p
     monkeypatch.setattr(threads, "auto_threads", lambda *a, **k: next(counts))
     before = torch.get_num_threads()
     try:
-        r = train(TrainConfig(data=str(pred_setup["data"]), val=str(pred_setup["data"]), size=INPUT, levels=1,
+        r = train(TrainConfig(data=str(pred_setup["data"]), val=str(pred_setup["data"]), allow_val_overlap=True,
+                              size=INPUT, levels=1,
                               epochs=3, out=str(tmp_path / "run"), num_threads="auto", progress=False, patience=None))
     finally:
         torch.set_num_threads(before)
@@ -401,6 +402,42 @@ def test_predict_skips_frames_without_depth_and_says_so(kitti_root: Path, kitti_
     assert "missing depth file for frame" in capsys.readouterr().err
 
 
+def test_predict_missing_depth_rgb_predicts_every_frame_and_evaluate_scores_them(
+        kitti_root: Path, tmp_path: Path, capsys) -> None:
+    """--missing-depth rgb: the frames without depth through the missing-normals path, so every
+    frame gets a map and the folder evaluates without --frames; skip names the options."""
+    torch.manual_seed(0)
+    ck = tmp_path / "ck.pt"
+    save_checkpoint(ck, RoadSegPlus("resnet18", levels=1, missing_normals="skip"), extra={"input_size": [64, 32]})
+    n_all = len(list((kitti_root / "training/image_2").glob("*.png")))
+    out = tmp_path / "pred"
+    base = ["predict", "--checkpoint", str(ck), "--data", str(kitti_root), "--levels", "1", "--quiet",
+            "--no-overlays"]
+    assert main(base + ["--out", str(out), "--missing-depth", "rgb"]) == 0
+    printed = capsys.readouterr().out
+    assert f"wrote {n_all} confidence maps" in printed
+    assert "network input 64 x 32 (the checkpoint's training size; --size WxH sets another)" in printed
+    assert f"predicted {n_all - 2} frame(s) without a depth map from RGB alone" in printed
+    assert "missing_normals='skip'" in printed
+    assert len(list(out.glob("*_road_*.png"))) == n_all
+    assert main(["evaluate", "--pred", str(out), "--kitti", str(kitti_root), "--quiet"]) == 0
+    assert "urban_road" in capsys.readouterr().out
+    # the default skips them and says what else it can do
+    assert main(base + ["--out", str(tmp_path / "skip")]) == 0
+    skip_line = [line for line in capsys.readouterr().out.splitlines() if line.startswith("skipped")][0]
+    assert "--missing-depth rgb" in skip_line and "--missing-depth fail" in skip_line
+    assert "sneroadseg depth --kitti" in skip_line
+    # evaluate and bev on the partial folder name --frames
+    assert main(["evaluate", "--pred", str(tmp_path / "skip"), "--kitti", str(kitti_root), "--quiet"]) == 2
+    assert "select those with --frames" in capsys.readouterr().err
+    assert main(["bev", "--pred", str(tmp_path / "skip"), "--kitti", str(kitti_root), "--out",
+                 str(tmp_path / "bev"), "--quiet"]) == 2
+    assert "select those with --frames" in capsys.readouterr().err
+    assert main(base + ["--out", str(tmp_path / "fail"), "--missing-depth", "fail"]) == 2
+    assert "missing depth file for frame" in capsys.readouterr().err
+    assert main(base + ["--out", str(tmp_path / "x"), "--missing-depth", "rgb", "--require-depth"]) == 2
+
+
 def test_evaluate_and_bev_score_a_subset_with_frames(kitti_root: Path, kitti_predictions, tmp_path: Path,
                                                      capsys) -> None:
     k = kitti_predictions
@@ -454,7 +491,8 @@ def test_time_limit_ahead_stops_before_an_epoch_that_would_overrun(pred_setup, t
         clock = itertools.count(0, 10)   # every reading of the clock is 10 s later
         monkeypatch.setattr(train_mod, "time", types.SimpleNamespace(perf_counter=lambda: float(next(clock))))
         return train_mod.train(train_mod.TrainConfig(
-            data=str(pred_setup["data"]), val=str(pred_setup["data"]), size=INPUT, levels=1, epochs=4,
+            data=str(pred_setup["data"]), val=str(pred_setup["data"]), allow_val_overlap=True,
+            size=INPUT, levels=1, epochs=4,
             out=str(tmp_path / out), progress=False, patience=None, time_limit_s=35.0, time_limit_ahead=ahead))
 
     behind, ahead = run(False, "a"), run(True, "b")

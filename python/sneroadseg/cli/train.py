@@ -70,11 +70,11 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     add_size_option(p, "network input WxH, multiples of 32 (default: the first frame's size rounded "
                     "to multiples of 32)")
     p.add_argument("--batch-size", type=int, default=2, help="samples per step (default 2)")
-    p.add_argument("--lr", type=float, default=1e-3, help="SGD learning rate (default 1e-3)")
+    p.add_argument("--lr", type=float, default=1e-3, help="SGD learning rate (default 1e-3, at most 1e9)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (default 0.9)")
-    p.add_argument("--weight-decay", type=float, default=5e-4, help="L2 weight decay (default 5e-4)")
+    p.add_argument("--weight-decay", type=float, default=5e-4, help="L2 weight decay (default 5e-4, at most 1e3)")
     p.add_argument("--lr-step", type=int, default=25, help="epochs between lr decays (25)")
-    p.add_argument("--lr-gamma", type=float, default=0.9, help="lr factor per decay (0.9)")
+    p.add_argument("--lr-gamma", type=float, default=0.9, help="lr factor per decay, at most 1 (0.9)")
     p.add_argument("--grad-clip", type=float, default=None, metavar="NORM",
                    help="clip each step's gradient to this global norm (default: no clipping; "
                         "10 keeps high learning rates from scratch stable)")
@@ -83,7 +83,16 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement "
                    "(default 20; 0 = never stop early)")
     add_out_option(p, "run folder: best.pt, last.pt, log.csv, curves.png", default="runs/roadseg")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from last.pt; it refuses another --data, --val, --split, "
+                        "--val-fraction, --frames, --val-frames, --rgb-data, --rgb-frames, --seed, --lr, "
+                        "--momentum, --weight-decay, --lr-step, --lr-gamma or --normalize than the run's")
+    p.add_argument("--allow-changes", action="store_true",
+                   help="with --resume: apply such changes instead (recorded in the checkpoint's changes; "
+                        "a changed validation split also restarts the choice of best.pt)")
+    p.add_argument("--allow-val-overlap", action="store_true",
+                   help="accept validation frames that are also training frames (--val on the --data root, "
+                        "overlapping --frames/--val-frames, --rgb-data holding them); refused by default")
     p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation (0)")
     p.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0)")
@@ -102,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.patience is not None and args.patience < 0:
         raise CLIError("--patience must be >= 0")
+    if args.allow_changes and not args.resume:
+        raise CLIError("--allow-changes applies to --resume only")
     from ._paths import check_output, kitti_inputs
 
     inputs = [("--data", args.data), ("--val", args.val), ("--pretrained", args.pretrained),
@@ -123,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         skip_missing_depth=not args.require_depth, rgb_data=args.rgb_data, rgb_frames=args.rgb_frames,
         val_frames=args.val_frames, val_rgb_only=args.val_rgb_only, normal_dropout=args.normal_dropout,
         missing_normals=args.missing_normals, appearance=args.appearance, real_appearance=args.real_appearance,
-        zoom=args.zoom)
+        zoom=args.zoom, allow_changes=args.allow_changes, allow_val_overlap=args.allow_val_overlap)
     choice = normal_choice(args)
     cfg.normal_method, cfg.normal_radius = choice.method, choice.radius
     result = train(cfg)

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .._checks import MAX_THREADS
+from .._lock import lock_folder
 from ..calib import Calibration
 from ..io import DEPTH_U16_SCALE, TEMP_MARK, _disk_full, _umask, atomic_path, write_depth_u16, write_png
 from ..progress import progress_bar
@@ -133,7 +134,10 @@ def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: Sce
     or mixed set (a run cut short leaves the previous state). An existing
     ``out_dir/split`` is refused unless it is empty, or it is a previous set
     (it has ``scenes.json``) and ``overwrite`` is given: then it is replaced
-    as a whole, so no stale frame of a larger set survives.
+    as a whole, so no stale frame of a larger set survives. The run holds
+    the lock of ``out_dir`` (:func:`sneroadseg._lock.lock_folder`, the one
+    ``train`` takes): a second writer into the same root is refused with a
+    ``ValueError`` while the first one runs.
     """
     config = config or SceneConfig()
     if not isinstance(config, SceneConfig):
@@ -149,13 +153,21 @@ def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: Sce
     final_dir = Path(out_dir) / split
     if final_dir.exists() and not final_dir.is_dir():
         raise ValueError(f"{final_dir}: exists and is not a folder")
+    # One writer per root (the lock train takes too): a second run would delete the first one's
+    # hidden set as stale, and the two renames would leave a mix of both.
+    with lock_folder(final_dir.parent, "synth"):
+        return _write_locked(final_dir, count, seed, config, lidar, stereo, progress, workers, overwrite)
+
+
+def _write_locked(final_dir: Path, count: int, seed: int, config: SceneConfig, lidar: bool, stereo: bool,
+                  progress: bool, workers: int, overwrite: bool) -> list[str]:
+    split = final_dir.name
     if final_dir.is_dir() and any(final_dir.iterdir()):
         if not (final_dir / "scenes.json").is_file():
             raise ValueError(f"{final_dir}: the folder is not empty and is not a synth set "
                              "(no scenes.json); choose another --out or --split")
         if not overwrite:
             raise ValueError(f"{final_dir}: already holds a scene set; pass --overwrite to replace it")
-    final_dir.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_sets(final_dir.parent, split)
     try:
         split_dir = Path(tempfile.mkdtemp(prefix=f".{split}{TEMP_MARK}.", dir=final_dir.parent))

@@ -47,6 +47,8 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from .._lock import LOCK_NAME as _LOCK_NAME
+from .._lock import lock_folder
 from ..device import resolve_device
 from ..io import atomic_path, remove_stale_temps
 from ..model.inference import level_probabilities, to_confidence_u8
@@ -94,7 +96,8 @@ class TrainConfig:
     progress: bool = True
     time_limit_s: float | None = None           # stop after the epoch that passes this wall time
     time_limit_ahead: bool = False              # ... or before an epoch that would end past it (by the
-                                                # mean epoch time so far): the limit then bounds the run
+                                                # slowest of the last 3 epochs), or during one (by its
+                                                # slowest step): the limit then bounds the run
     frames: Sequence[str] | None = None         # only these frames of ``data`` (and ``val``); None = all
     skip_missing_depth: bool = False            # leave out frames without depth (else an error)
     normal_method: str = "sne_plus"             # estimator of the normal input (recorded in checkpoints)
@@ -112,6 +115,8 @@ class TrainConfig:
     real_appearance: float = 0.0                # chance that a training sample of ``data`` takes its colours
                                                 # from a real frame of ``rgb_data`` (workflows/appearance.py)
     zoom: float = 0.0                           # random zoom crops up to 1 + zoom (Augment.zoom); 0 = none
+    allow_changes: bool = False                 # resume may change RESUME_TERMS (applied and recorded)
+    allow_val_overlap: bool = False             # validation frames may also be training frames
 
     def resolved_weights(self) -> list[float]:
         check_levels(self.levels)  # before anything is sized by it
@@ -329,7 +334,34 @@ def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset | MixedDataset, RoadDa
         train_ds = MixedDataset(train_ds, rgb)
     if not any(f.gt is not None for f in val_ds.frames):
         raise ValueError(f"{cfg.val or cfg.data}: the validation frames have no ground truth (gt_image_2)")
+    if not cfg.allow_val_overlap:
+        check_val_overlap(train_ds, val_ds, cfg.val or cfg.data)
     return train_ds, val_ds
+
+
+def _frame_key(frame) -> str:
+    """A frame's identity: the real path of its image (a root reached by two names is one root)."""
+    return os.path.realpath(frame.image if frame.image is not None else frame.name)
+
+
+def check_val_overlap(train_ds: RoadDataset | MixedDataset, val_ds: RoadDataset, val_root: str) -> None:
+    """``ValueError`` when a validation frame is also a training frame (the same image file).
+
+    Such a frame makes the validation MaxF, and the choice of ``best.pt``,
+    partly a score on training data: ``--val`` naming the ``--data`` root,
+    ``--val-frames`` that overlap ``--frames``, ``--rgb-data`` holding the
+    validation frames. ``TrainConfig.allow_val_overlap`` (``--allow-val-overlap``)
+    accepts it.
+    """
+    val = {_frame_key(f): f.name for f in val_ds.frames}
+    parts = train_ds.parts if isinstance(train_ds, MixedDataset) else [train_ds]
+    for option, part in zip(("--data", "--rgb-data"), parts):
+        shared = sorted({val[k] for k in map(_frame_key, part.frames) if k in val})
+        if shared:
+            raise ValueError(f"{val_root}: {len(shared)} of the {len(val)} validation frames are also training "
+                             f"frames of {option} {part.root} (e.g. {shared[0]}): validation would score frames "
+                             "the network learns from; use disjoint roots or --frames/--val-frames, or pass "
+                             "--allow-val-overlap")
 
 
 def _epoch_order(n: int, seed: int, epoch: int) -> list[int]:
@@ -367,8 +399,13 @@ def _average_bn_statistics(model: torch.nn.Module, world: int) -> None:
 
 #: Files a run writes into its folder (their stale temporary copies are removed when a run starts).
 RUN_FILES = ("best.pt", "last.pt", "log.csv", "curves.png")
-#: Lock file of a run folder: one training writes into a folder at a time.
-LOCK_NAME = ".sneroadseg-train.lock"
+#: Lock file of a run folder: one training (or synth) writes into a folder at a time (removed when released).
+LOCK_NAME = _LOCK_NAME
+
+
+#: Largest learning rate, weight decay and decay factor accepted (TrainConfig.lr, .weight_decay,
+#: .lr_gamma): torch's float32 step arithmetic overflows (a RuntimeError) far before float64 does.
+LIMITS = {"lr": 1e9, "weight_decay": 1e3, "lr_gamma": 1.0}
 
 
 class TrainingDiverged(ValueError):
@@ -377,25 +414,15 @@ class TrainingDiverged(ValueError):
 
 @contextlib.contextmanager
 def lock_run_dir(out: Path):
-    """Hold an exclusive ``flock`` on ``out/.sneroadseg-train.lock`` (the folder is created).
+    """Hold the exclusive lock of ``out`` (:func:`sneroadseg._lock.lock_folder`; the folder is created).
 
     A second run into the same folder fails at once instead of mixing its
     checkpoints and log with the first one's. The lock ends with the process,
-    so a killed run never leaves the folder locked.
+    so a killed run never leaves the folder locked; the lock file is removed
+    when the run ends.
     """
-    import fcntl
-
-    out.mkdir(parents=True, exist_ok=True)
-    fh = open(out / LOCK_NAME, "a+")
-    try:
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ValueError(f"{out}: another training run is writing to this folder "
-                             f"(it holds {out / LOCK_NAME}); wait for it or choose another --out") from None
+    with lock_folder(out, "training"):
         yield
-    finally:
-        fh.close()
 
 
 def _check_run_dir(out: Path, resume: bool) -> None:
@@ -407,29 +434,167 @@ def _check_run_dir(out: Path, resume: bool) -> None:
                          f"or choose another --out")
 
 
-def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict) -> dict:
+#: What a resumed run keeps (TrainConfig fields): the data and its split, the seed (split, data order,
+#: augmentation) and the optimisation terms that last.pt carries (the optimizer's and scheduler's
+#: state, the model's input normalisation). A resume that gives other values is refused unless
+#: ``allow_changes``; then they are applied and recorded (``extra["changes"]``).
+RESUME_TERMS = ("data", "val", "split", "val_fraction", "frames", "val_frames", "rgb_data", "rgb_frames",
+                "seed", "lr", "momentum", "weight_decay", "lr_step", "lr_gamma", "normalize")
+#: The terms that choose the validation frames (a change starts best.pt's choice afresh).
+SPLIT_TERMS = ("data", "val", "split", "val_fraction", "frames", "val_frames", "seed")
+_ROOTS = ("data", "val", "rgb_data")
+
+
+def _roots(cfg: TrainConfig) -> dict:
+    return {k: os.path.abspath(getattr(cfg, k)) for k in _ROOTS if getattr(cfg, k)}
+
+
+def _term(config: dict, roots: dict, name: str):
+    """The value of resume term ``name`` in a (recorded) train_config, roots as absolute paths."""
+    v = config.get(name)
+    if name in _ROOTS and v is not None:
+        return roots.get(name) or os.path.abspath(v)
+    return list(v) if isinstance(v, (tuple, list)) else v
+
+
+def _show(v) -> str:
+    if v is None:
+        return "(none)"
+    if isinstance(v, list):
+        return ",".join(map(str, v))
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def resume_changes(cfg: TrainConfig, extra: dict) -> list[tuple[str, object, object]]:
+    """``(term, recorded, given)`` for every :data:`RESUME_TERMS` entry that ``cfg`` changes.
+
+    Terms a checkpoint does not record (older versions) are not compared.
+    """
+    was_cfg = extra.get("train_config")
+    if not isinstance(was_cfg, dict):
+        return []
+    was_roots = extra.get("roots") if isinstance(extra.get("roots"), dict) else {}
+    now_cfg = {k: getattr(cfg, k) for k in RESUME_TERMS}
+    changes = []
+    for name in RESUME_TERMS:
+        if name not in was_cfg:
+            continue
+        was, now = _term(was_cfg, was_roots, name), _term(now_cfg, _roots(cfg), name)
+        if was != now:
+            changes.append((name, was, now))
+    return changes
+
+
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _apply_changes(changes, model, opt: torch.optim.Optimizer, sched) -> None:
+    """Make a resumed run use the changed optimisation terms (the data terms act through the datasets)."""
+    names = {n for n, _, _ in changes}
+    new = {n: v for n, _, v in changes}
+    if "normalize" in new:
+        model.normalize = new["normalize"]
+    if "lr_step" in new:
+        sched.step_size = int(new["lr_step"])
+    if "lr_gamma" in new:
+        sched.gamma = float(new["lr_gamma"])
+    if "lr" in new:
+        sched.base_lrs = [float(new["lr"]) for _ in opt.param_groups]
+    for group, base in zip(opt.param_groups, sched.base_lrs):
+        if "lr" in new:
+            group["initial_lr"] = base
+        if names & {"lr", "lr_step", "lr_gamma"}:
+            group["lr"] = base * sched.gamma ** (sched.last_epoch // sched.step_size)
+        for term in ("momentum", "weight_decay"):
+            if term in new:
+                group[term] = float(new[term])
+
+
+def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict, model=None, resumed_from: dict | None = None,
+           val_names: Sequence[str] = ()) -> dict:
     cfg_dict = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     cfg_dict["loss_weights"] = cfg.resolved_weights()
+    normalize = model.normalize if model is not None else cfg.normalize  # what the model applies
+    cfg_dict["normalize"] = normalize
+    if resumed_from is not None and "pretrained" in resumed_from:
+        cfg_dict["pretrained"] = resumed_from["pretrained"]  # a resume starts from last.pt, not these weights
     return {
         "input_size": [int(size[0]), int(size[1])],
-        "normalize": cfg.normalize,
+        "normalize": normalize,
         "seed": cfg.seed,
         "val_level": cfg.resolved_val_level(),
         "train_config": cfg_dict,
+        "roots": _roots(cfg),
+        "val_frames_used": list(val_names),
         "normals": NormalChoice(cfg.normal_method, cfg.normal_radius).to_record(),
         "torch_rng": torch.get_rng_state(),
         **state,
     }
 
 
+@contextlib.contextmanager
+def deferred_sigint():
+    """Hold Ctrl-C (SIGINT) back while the block runs, then raise ``KeyboardInterrupt`` if one came.
+
+    Around the epoch's checkpoint, log and plot writes: torch.save turns an
+    interrupt inside its writer into a ``RuntimeError`` ("unexpected pos")
+    and leaves a partial file; deferred, the files are complete and the run
+    then stops as on any other Ctrl-C. Outside the main thread (where no
+    signal handler can be set) the block runs as it is.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if got:
+        if old is signal.SIG_DFL:
+            os.kill(os.getpid(), signal.SIGINT)
+        elif callable(old):
+            old(signal.SIGINT, None)
+        elif old is None:
+            raise KeyboardInterrupt
+
+
+def _is_out_of_memory(exc: BaseException) -> bool:
+    if isinstance(exc, MemoryError):
+        return True
+    text = str(exc)
+    return isinstance(exc, RuntimeError) and any(
+        m in text for m in ("out of memory", "can't allocate memory", "Cannot allocate memory",
+                            "not enough memory", "Out of memory"))
+
+
+class _OutOfTime(Exception):
+    """The epoch in progress would end past the time limit (TrainConfig.time_limit_ahead)."""
+
+
 def _train_epoch(net: torch.nn.Module, loader, opt: torch.optim.Optimizer, weights: list[float],
                  device: torch.device, world: int, desc: str, show: bool,
-                 grad_clip: float | None = None) -> list[float]:
-    """One pass over ``loader``; returns [total, head 1, ..., head L] mean losses (over all ranks)."""
+                 grad_clip: float | None = None, over_time=None) -> list[float]:
+    """One pass over ``loader``; returns [total, head 1, ..., head L] mean losses (over all ranks).
+
+    ``over_time(now, slowest_step)``, if given, is asked before every step but
+    the first; when it says True the epoch is abandoned (:class:`_OutOfTime`).
+    """
     sums = torch.zeros(len(weights) + 2, dtype=torch.float64)   # losses..., sample count
     net.train()
     bar = progress_bar(loader, desc=desc, leave=False, enabled=show)
-    for batch in bar:
+    last, slowest = (time.perf_counter() if over_time is not None else 0.0), 0.0
+    for step, batch in enumerate(bar):
+        if over_time is not None and step > 0:
+            now = time.perf_counter()
+            slowest, last = max(slowest, now - last), now
+            if over_time(now, slowest):
+                raise _OutOfTime
         logits = net(batch["rgb"].to(device), batch["normals"].to(device))
         total, heads = deep_supervision_loss(logits, batch["label"].to(device), batch["valid"].to(device),
                                              weights)
@@ -467,6 +632,7 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     from .._checks import check_threads
     from ..model import RoadSegPlus
     from ..model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+    from ..model.roadseg import NORMALIZATIONS
 
     auto_threads = cfg.num_threads == "auto"
     if not auto_threads and check_threads(cfg.num_threads, "num_threads") > 0:
@@ -485,6 +651,11 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             raise ValueError(f"{name} must be a finite number, got {v!r}")
     if not (cfg.lr > 0 and 0 <= cfg.momentum < 1 and cfg.weight_decay >= 0 and cfg.lr_gamma > 0):
         raise ValueError("need lr > 0, 0 <= momentum < 1, weight_decay >= 0, lr_gamma > 0")
+    for name, top in LIMITS.items():  # past these the float32 arithmetic of a step overflows
+        if getattr(cfg, name) > top:
+            raise ValueError(f"{name} must be at most {top:g}, got {getattr(cfg, name):g}")
+    if cfg.normalize not in NORMALIZATIONS:
+        raise ValueError(f"normalize must be one of {NORMALIZATIONS}, got {cfg.normalize!r}")
     if cfg.grad_clip is not None and (isinstance(cfg.grad_clip, bool) or not isinstance(cfg.grad_clip, (int, float))
                                       or not math.isfinite(cfg.grad_clip) or cfg.grad_clip <= 0):
         raise ValueError(f"grad_clip must be None or a finite number > 0, got {cfg.grad_clip!r}")
@@ -499,9 +670,20 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     if rank == 0:
         held.enter_context(lock_run_dir(out))  # before the check: two runs cannot both pass it
         _check_run_dir(out, cfg.resume)
-        remove_stale_temps(out, RUN_FILES)
+        remove_stale_temps(out)  # only the atomic writer's marked names: never a user's ".best.pt.backup"
         if cfg.cache_dir is None:  # the run's own cache (a shared --cache-dir may have other writers)
             remove_stale_temps(out / "normals_cache")
+    ckpt: dict = {}
+    changes: list = []
+    if cfg.resume:  # the terms first: a changed split is refused before any data is read
+        ckpt = load_checkpoint(out / "last.pt")
+        changes = resume_changes(cfg, ckpt.get("extra") or {})
+        if changes and not cfg.allow_changes:
+            raise ValueError(f"{out / 'last.pt'}: the run was started with "
+                             + " and ".join(f"{_option(n)} {_show(w)}" for n, w, _ in changes) + ", not "
+                             + " and ".join(f"{_show(v)}" for _, _, v in changes)
+                             + ": resume with the run's values, or pass --allow-changes to apply the change "
+                             "(it is recorded in the checkpoint)")
     torch.manual_seed(cfg.seed)
     train_ds, val_ds = build_datasets(cfg)
     if rank == 0 and (train_ds.skipped or val_ds.skipped):
@@ -509,9 +691,8 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
 
         print(skipped_note(train_ds.skipped + val_ds.skipped), flush=True)  # before the epochs start
 
-    state = {"epoch": -1, "best_maxf": -1.0, "best_epoch": -1, "history": []}
+    state = {"epoch": -1, "best_maxf": -1.0, "best_epoch": -1, "history": [], "changes": []}
     if cfg.resume:
-        ckpt = load_checkpoint(out / "last.pt")
         missing = [k for k in ("optimizer", "scheduler", "epoch") if k not in ckpt]
         missing += [f"extra.{k}" for k in ("best_maxf", "best_epoch", "history") if k not in ckpt["extra"]]
         if missing:
@@ -533,8 +714,19 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         if was != train_ds.normals:
             raise ValueError(f"{out / 'last.pt'}: the run was trained on {was.label} normals, "
                              f"not {train_ds.normals.label}")
+        used = extra.get("val_frames_used")
+        if not changes and isinstance(used, list) and used and used != val_ds.names:
+            raise ValueError(f"{out / 'last.pt'}: the validation frames are not the run's although the options "
+                             f"are the same ({len(used)} were, {len(val_ds.names)} are; the frames under "
+                             f"{cfg.val or cfg.data} changed): resume with the run's data, or pass "
+                             "--allow-changes")
         state = {k: extra[k] for k in ("best_maxf", "best_epoch", "history")}
+        state["changes"] = list(extra.get("changes") or [])
         state["epoch"] = int(ckpt["epoch"])
+        state["changes"] += [{"epoch": state["epoch"] + 2, "option": _option(n), "was": w, "now": v}
+                             for n, w, v in changes]
+        if {n for n, _, _ in changes} & set(SPLIT_TERMS):
+            state["best_maxf"], state["best_epoch"] = -1.0, -1  # best.pt is chosen on one validation set
         if "torch_rng" in extra:
             torch.set_rng_state(extra["torch_rng"])
     else:
@@ -553,6 +745,8 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     if cfg.resume:
         opt.load_state_dict(ckpt["optimizer"])
         sched.load_state_dict(ckpt["scheduler"])
+        _apply_changes(changes, model, opt, sched)
+    recorded = (ckpt.get("extra") or {}).get("train_config") if cfg.resume else None
     net = model
     if world > 1:
         # With missing_normals="skip" a batch without normals leaves the normal stream unused.
@@ -565,6 +759,9 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     t_start = time.perf_counter()
     time_limited = False
     threads_used = []
+    ends = [0.0]        # seconds since t_start at the end of each epoch run here
+    reserve = 0.0       # the last epoch's seconds after its training steps (validation, files)
+    limit = cfg.time_limit_s
     for epoch in range(start, cfg.epochs):
         if cfg.patience is not None and state["best_epoch"] >= 0 and epoch - state["best_epoch"] > cfg.patience:
             break  # a resumed run that had already stopped early
@@ -578,15 +775,40 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         t0 = time.perf_counter()
         lr = opt.param_groups[0]["lr"]
         loader = _train_loader(train_ds, cfg, epoch, world)
-        losses = _train_epoch(net, loader, opt, weights, device, world,
-                              desc=f"epoch {epoch + 1}/{cfg.epochs}", show=show, grad_clip=cfg.grad_clip)
+        guard = None
+        if cfg.time_limit_ahead and limit is not None and world == 1 and len(ends) > 1:
+            def guard(now: float, slowest: float, _reserve: float = reserve) -> bool:
+                return now - t_start + slowest + _reserve > limit
+        try:
+            losses = _train_epoch(net, loader, opt, weights, device, world,
+                                  desc=f"epoch {epoch + 1}/{cfg.epochs}", show=show, grad_clip=cfg.grad_clip,
+                                  over_time=guard)
+        except _OutOfTime:
+            # The run stops with the last complete epoch: its checkpoint is the model returned.
+            model.load_state_dict(load_checkpoint(out / "last.pt")["state_dict"])
+            time_limited = True
+            if show:
+                tqdm.write(f"time limit of {limit:.0f} s would be passed: training stops during epoch "
+                           f"{epoch + 1} of {cfg.epochs} (that epoch is not kept)")
+            break
+        except (RuntimeError, MemoryError) as exc:
+            if not _is_out_of_memory(exc):
+                raise
+            raise ValueError(_oom_message(cfg, train_ds.size, device, f"training epoch {epoch + 1}")) from None
+        t_trained = time.perf_counter() if cfg.time_limit_ahead else 0.0
         sched.step()
         if world > 1:
             _average_bn_statistics(model, world)
 
         stop = torch.zeros(1)
         if rank == 0:
-            metrics = validate(model, val_ds, device, cfg.batch_size, progress=show)
+            try:
+                metrics = validate(model, val_ds, device, cfg.batch_size, progress=show)
+            except (RuntimeError, MemoryError) as exc:
+                if not _is_out_of_memory(exc):
+                    raise
+                raise ValueError(_oom_message(cfg, train_ds.size, device,
+                                              f"validating epoch {epoch + 1}")) from None
             row = {"epoch": epoch + 1, "loss": losses[0],
                    **{f"loss_y{i + 1}": v for i, v in enumerate(losses[1:])},
                    **{f"val_maxf_l{i + 1}": float(m.maxf) for i, m in enumerate(metrics)},
@@ -600,14 +822,18 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             if not all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point()):
                 raise TrainingDiverged(f"training diverged in epoch {epoch + 1}: the weights are not finite "
                                        f"(learning rate {lr:g}); nothing of this epoch was saved: lower --lr")
-            extra = _extra(cfg, train_ds.size, {k: state[k] for k in ("best_maxf", "best_epoch", "history")})
+            extra = _extra(cfg, train_ds.size, {k: state[k] for k in ("best_maxf", "best_epoch", "history",
+                                                                      "changes")},
+                           model=model, resumed_from=recorded, val_names=val_ds.names)
             # best.pt first: if the run dies between the two writes, last.pt
             # still describes the previous epoch and that epoch is redone.
-            if improved:
-                save_checkpoint(out / "best.pt", model, extra=extra, epoch=epoch)
-            save_checkpoint(out / "last.pt", model, extra=extra, optimizer=opt, scheduler=sched, epoch=epoch)
-            write_log_csv(out / "log.csv", state["history"])
-            plot_curves(out / "curves.png", state["history"])
+            # Ctrl-C waits until the files are complete (deferred_sigint).
+            with deferred_sigint():
+                if improved:
+                    save_checkpoint(out / "best.pt", model, extra=extra, epoch=epoch)
+                save_checkpoint(out / "last.pt", model, extra=extra, optimizer=opt, scheduler=sched, epoch=epoch)
+                write_log_csv(out / "log.csv", state["history"])
+                plot_curves(out / "curves.png", state["history"])
             if show:
                 tqdm.write(f"epoch {epoch + 1}: loss {losses[0]:.4f}  val MaxF " +
                            " ".join(f"L{i + 1} {100 * m.maxf:.2f}" for i, m in enumerate(metrics)) +
@@ -615,12 +841,16 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
             if cfg.patience is not None and epoch - state["best_epoch"] >= cfg.patience:
                 stop[0] = 1
             elapsed = time.perf_counter() - t_start
-            ahead = elapsed / (epoch + 1 - start) if cfg.time_limit_ahead else 0.0  # one more epoch
-            if cfg.time_limit_s is not None and elapsed + ahead > cfg.time_limit_s:
+            ends.append(elapsed)
+            if cfg.time_limit_ahead:
+                reserve = elapsed - (t_trained - t_start)
+            # One more epoch as slow as the slowest of the last three (a mean hides a slow one).
+            ahead = max([b - a for a, b in zip(ends, ends[1:])][-3:]) if cfg.time_limit_ahead else 0.0
+            if limit is not None and elapsed + ahead > limit:
                 if epoch + 1 < cfg.epochs and not stop[0]:
                     time_limited = True
                     if show:
-                        tqdm.write(f"time limit of {cfg.time_limit_s:.0f} s {'would be passed' if ahead else 'reached'}"
+                        tqdm.write(f"time limit of {limit:.0f} s {'would be passed' if ahead else 'reached'}"
                                    f": training stops after epoch {epoch + 1} of {cfg.epochs}")
                 stop[0] = 1
         if world > 1:
@@ -632,3 +862,8 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
                        epochs_run=len(state["history"]), out=out, model=model, history=state["history"],
                        epochs_planned=cfg.epochs, time_limited=time_limited, threads=threads_used,
                        skipped=train_ds.skipped + val_ds.skipped)
+
+
+def _oom_message(cfg: TrainConfig, size: tuple[int, int], device: torch.device, where: str) -> str:
+    return (f"out of memory while {where} at input size {size[0]}x{size[1]}, batch {cfg.batch_size} on "
+            f"{device}: try a smaller --size or --batch-size")
