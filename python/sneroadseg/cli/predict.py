@@ -27,6 +27,17 @@ prediction of a model trained with normal dropout or on RGB-only frames), or
 all four combinations (flip+normals). docs/training.md gives what each gains
 on the real frames.
 
+Frames without a depth map (most real KITTI road frames) have no normals.
+--missing-depth says what they get: skip (default: left out, with a line
+naming them), rgb (predicted from RGB alone: all-zero normals, which a model
+trained with --missing-normals skip keeps out of its normal stream) or fail
+(an error naming them). sneroadseg depth --kitti ROOT makes depth maps for
+the frames that have a Velodyne scan.
+
+The network runs at the checkpoint's training input size (printed; 256 x 64
+for the demo's model) unless --size says otherwise; the maps are upsampled
+to each frame's own size.
+
 The normal input is made with the estimator the checkpoint was trained on
 (recorded in it; SNE+ for older checkpoints). --normals / --normal-radius
 override it, with a warning: the network never saw such normals.
@@ -35,9 +46,9 @@ from __future__ import annotations
 
 import argparse
 
+from . import CLIError
 from ._args import (
     FRAMES_HELP,
-    REQUIRE_DEPTH_HELP,
     add_normal_options,
     add_out_option,
     add_size_option,
@@ -53,7 +64,10 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="KITTI-layout root")
     p.add_argument("--split", default="training", help="training or testing (default training)")
     p.add_argument("--frames", type=parse_frames, help=FRAMES_HELP)
-    p.add_argument("--require-depth", action="store_true", help=REQUIRE_DEPTH_HELP)
+    p.add_argument("--missing-depth", choices=("skip", "rgb", "fail"), default=None,
+                   help="frames without a depth map: skip (default: leave them out and name them), rgb "
+                        "(predict them from RGB alone, zero normals) or fail (an error naming them)")
+    p.add_argument("--require-depth", action="store_true", help="the same as --missing-depth fail")
     p.add_argument("--levels", type=int, default=3, help="network levels to run (1..5, default 3)")
     add_out_option(p, "output folder", required=True)
     p.add_argument("--bev", action="store_true", help="also write 400x800 BEV maps to OUT/bev/")
@@ -93,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
     from ..workflows.predict import parse_overlay_threshold, predict_dir
 
     threshold = parse_overlay_threshold(args.overlay_threshold)  # a bad value fails before any work
+    if args.require_depth and args.missing_depth not in (None, "fail"):
+        raise CLIError(f"--require-depth contradicts --missing-depth {args.missing_depth}")
+    missing_depth = "fail" if args.require_depth else args.missing_depth or "skip"
     from ._paths import check_output, kitti_inputs
 
     inputs = [("--checkpoint", args.checkpoint)] + kitti_inputs("--data", args.data, args.split)
@@ -104,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
                           cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames,
                           overlay_threshold=threshold, info=info, engine=args.engine,
-                          skip_missing_depth=not args.require_depth, normals=_normals(args), tta=args.tta)
+                          missing_depth=missing_depth, normals=_normals(args), tta=args.tta)
     print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
     for line in info:
         print(line)

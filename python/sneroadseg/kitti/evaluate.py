@@ -148,8 +148,11 @@ def find_predictions(pred_dir: PathLike, frames: Sequence[Frame]) -> dict[str, P
         raise ValueError(f"{pred_dir}: ambiguous, both {both[0]}.png and its _road_ name exist "
                          f"({len(both)} frame(s))")
     if missing:
+        hint = (f"; it has maps for {len(found)} of the {len(frames)} frames: select those with --frames "
+                "(frames= in Python), or predict the rest (sneroadseg predict --missing-depth rgb predicts "
+                "the frames without depth)") if found else ""
         raise FileNotFoundError(f"{pred_dir}: {len(missing)} prediction file(s) missing: "
-                                + ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else ""))
+                                + ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "") + hint)
     return found
 
 

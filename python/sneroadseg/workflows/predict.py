@@ -118,11 +118,36 @@ def overlay_threshold_index(spec, metrics=None) -> tuple[int, str]:
     return k, f"p >= {spec:.2f}"
 
 
-def skipped_note(names: list[str]) -> str:
+#: What ``predict`` does with a frame without a depth map (``--missing-depth``).
+MISSING_DEPTH = ("skip", "rgb", "fail")
+
+#: The end of predict's line about skipped frames: what else it can do with them.
+PREDICT_SKIP_HINT = ("--missing-depth rgb predicts them from RGB alone, --missing-depth fail makes this an "
+                     "error; sneroadseg depth --kitti ROOT makes depth maps for the frames with a "
+                     "Velodyne scan")
+
+
+def skipped_note(names: list[str], hint: str = "--require-depth makes this an error") -> str:
     """The line the commands print about frames left out for want of a depth map."""
     more = f" ... (+{len(names) - 3} more)" if len(names) > 3 else ""
     return (f"skipped {len(names)} frame(s) without a depth map (depth_u16/): {', '.join(names[:3])}{more}; "
-            "--require-depth makes this an error")
+            + hint)
+
+
+def rgb_only_note(names: list[str], missing_normals: str) -> str:
+    """The line ``predict --missing-depth rgb`` prints about the frames it predicted without normals."""
+    more = f" ... (+{len(names) - 3} more)" if len(names) > 3 else ""
+    how = ("no normal-stream term (the model's missing_normals='skip')" if missing_normals == "skip" else
+           "the zero map through the normal stream (the model's missing_normals='zeros')")
+    return (f"predicted {len(names)} frame(s) without a depth map from RGB alone, all-zero normals: {how}: "
+            f"{', '.join(names[:3])}{more}")
+
+
+def check_missing_depth(value: str) -> str:
+    """``value`` if it is one of :data:`MISSING_DEPTH`, else ``ValueError`` naming them."""
+    if value not in MISSING_DEPTH:
+        raise ValueError(f"missing_depth must be one of {', '.join(MISSING_DEPTH)}, got {value!r}")
+    return value
 
 
 def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.device):
@@ -160,7 +185,8 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 cache_dir: str | os.PathLike | None = None, progress: bool = True,
                 frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
                 info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False,
-                normals: NormalChoice | None = None, tta: str = "none") -> list[Path]:
+                normals: NormalChoice | None = None, tta: str = "none",
+                missing_depth: str | None = None) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
     ``engine``: ``"auto"`` (on the CPU winograd for one thread, else
@@ -170,8 +196,12 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     ``overlay_threshold``: ``"maxf"`` (default) or a probability, see the
     module docstring. When ``info`` is a list, a line naming the engine and
     one describing the overlay threshold are appended to it.
-    ``skip_missing_depth``: frames without a depth map are left out (and
-    counted in ``info``) instead of raising ``FileNotFoundError``.
+    ``missing_depth``: what a frame without a depth map gets: ``"fail"``
+    (``FileNotFoundError`` naming it), ``"skip"`` (left out, counted in
+    ``info``) or ``"rgb"`` (predicted from RGB alone: all-zero normals, which
+    a model trained with ``missing_normals="skip"`` keeps out of its normal
+    stream; see docs/model.md, "Frames without normals"). ``None`` follows
+    the older ``skip_missing_depth``: ``"skip"`` if it is true, else ``"fail"``.
     ``normals``: the estimator of the normal input; ``None`` = the one the
     checkpoint was trained on (``extra["normals"]``, SNE+ for older
     checkpoints). Another choice is used as asked, with a warning line in
@@ -185,6 +215,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
 
     spec = parse_overlay_threshold(overlay_threshold)
     check_tta(tta)
+    missing = check_missing_depth(missing_depth or ("skip" if skip_missing_depth else "fail"))
 
     from ..device import resolve_device
 
@@ -202,9 +233,18 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
         else:
             print(warning, file=sys.stderr)
     ds = RoadDataset(data, split=split, size=model.size, cache_dir=cache_dir, frames=frames,
-                     skip_missing_depth=skip_missing_depth, normals=normals or trained)
-    if ds.skipped and info is not None:
-        info.append(skipped_note(ds.skipped))
+                     skip_missing_depth=missing == "skip", rgb_only=missing == "rgb", normals=normals or trained)
+    if info is not None:
+        w, h = ds.size
+        how = ("as asked" if size is not None else "the checkpoint's training size; --size WxH sets another"
+               if model.size is not None else "the first frame's size in multiples of 32: the checkpoint "
+               "records no training size")
+        info.append(f"network input {w} x {h} ({how}); the maps are upsampled to each frame's own size")
+        if ds.skipped:
+            info.append(skipped_note(ds.skipped, PREDICT_SKIP_HINT))
+        rgb_frames = [f.name for f in ds.frames if f.depth is None]
+        if rgb_frames:
+            info.append(rgb_only_note(rgb_frames, getattr(model.model, "missing_normals", "zeros")))
     model.prepare()  # the ONNX export (if any) once the data has been found
     if info is not None:
         info.append(model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
