@@ -405,37 +405,38 @@ def test_predict_skips_frames_without_depth_and_says_so(kitti_root: Path, kitti_
 def test_predict_missing_depth_rgb_predicts_every_frame_and_evaluate_scores_them(
         kitti_root: Path, tmp_path: Path, capsys) -> None:
     """--missing-depth rgb: the frames without depth through the missing-normals path, so every
-    frame gets a map and the folder evaluates without --frames; skip names the options."""
+    frame gets a map and the folder evaluates; skip names the options, and evaluate and bev on
+    the partial folder name --frames. (Four frames, two with depth, to stay fast.)"""
     torch.manual_seed(0)
     ck = tmp_path / "ck.pt"
     save_checkpoint(ck, RoadSegPlus("resnet18", levels=1, missing_normals="skip"), extra={"input_size": [64, 32]})
-    n_all = len(list((kitti_root / "training/image_2").glob("*.png")))
+    frames = "um_000052,umm_000000,uu_000000,uu_000001"   # uu_000000 and uu_000001 have depth
     out = tmp_path / "pred"
     base = ["predict", "--checkpoint", str(ck), "--data", str(kitti_root), "--levels", "1", "--quiet",
-            "--no-overlays"]
+            "--no-overlays", "--frames", frames]
     assert main(base + ["--out", str(out), "--missing-depth", "rgb"]) == 0
     printed = capsys.readouterr().out
-    assert f"wrote {n_all} confidence maps" in printed
+    assert "wrote 4 confidence maps" in printed
     assert "network input 64 x 32 (the checkpoint's training size; --size WxH sets another)" in printed
-    assert f"predicted {n_all - 2} frame(s) without a depth map from RGB alone" in printed
+    assert "predicted 2 frame(s) without a depth map from RGB alone" in printed
     assert "missing_normals='skip'" in printed
-    assert len(list(out.glob("*_road_*.png"))) == n_all
-    assert main(["evaluate", "--pred", str(out), "--kitti", str(kitti_root), "--quiet"]) == 0
+    assert sorted(p.name for p in out.glob("*.png")) == [
+        "um_road_000052.png", "umm_road_000000.png", "uu_road_000000.png", "uu_road_000001.png"]
+    assert main(["evaluate", "--pred", str(out), "--kitti", str(kitti_root), "--quiet", "--frames", frames]) == 0
     assert "urban_road" in capsys.readouterr().out
     # the default skips them and says what else it can do
     assert main(base + ["--out", str(tmp_path / "skip")]) == 0
     skip_line = [line for line in capsys.readouterr().out.splitlines() if line.startswith("skipped")][0]
+    assert skip_line.startswith("skipped 2 frame(s) without a depth map")
     assert "--missing-depth rgb" in skip_line and "--missing-depth fail" in skip_line
     assert "sneroadseg depth --kitti" in skip_line
-    # evaluate and bev on the partial folder name --frames
-    assert main(["evaluate", "--pred", str(tmp_path / "skip"), "--kitti", str(kitti_root), "--quiet"]) == 2
-    assert "select those with --frames" in capsys.readouterr().err
-    assert main(["bev", "--pred", str(tmp_path / "skip"), "--kitti", str(kitti_root), "--out",
-                 str(tmp_path / "bev"), "--quiet"]) == 2
-    assert "select those with --frames" in capsys.readouterr().err
+    for cmd in (["evaluate", "--kitti", str(kitti_root)], ["bev", "--kitti", str(kitti_root), "--out", str(tmp_path / "b")]):
+        assert main(cmd + ["--pred", str(tmp_path / "skip"), "--quiet"]) == 2
+        assert "it has maps for 2 of the 127 frames: select those with --frames" in capsys.readouterr().err
     assert main(base + ["--out", str(tmp_path / "fail"), "--missing-depth", "fail"]) == 2
     assert "missing depth file for frame" in capsys.readouterr().err
     assert main(base + ["--out", str(tmp_path / "x"), "--missing-depth", "rgb", "--require-depth"]) == 2
+    assert "--require-depth contradicts --missing-depth rgb" in capsys.readouterr().err
 
 
 def test_evaluate_and_bev_score_a_subset_with_frames(kitti_root: Path, kitti_predictions, tmp_path: Path,
