@@ -54,10 +54,15 @@ def add_out_option(p: argparse.ArgumentParser, help: str, **kwargs) -> None:
 
 
 def parse_frames(text: str) -> list[str]:
-    """``"uu_000000,uu_000001"`` -> the names; an empty list is refused."""
+    """``"uu_000000,uu_000001"`` -> the names; an empty list or a name given twice is refused."""
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise argparse.ArgumentTypeError(f"expected comma-separated frame names, got {text!r}")
+    from collections import Counter
+
+    twice = sorted(n for n, k in Counter(names).items() if k > 1)
+    if twice:
+        raise argparse.ArgumentTypeError(f"frame {twice[0]} is listed twice in {text!r}")
     return names
 
 

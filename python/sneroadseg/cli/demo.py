@@ -22,7 +22,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     add_out_option(p, "report folder (default demo_report)", default="demo_report")
     p.add_argument("--overwrite", action="store_true",
                    help="write into a non-empty folder that is not a previous demo output "
-                        "(its files stay; the demo's data/ and model/ must not exist there)")
+                        "(its files stay: a folder that already holds a name the demo writes, data/, model/, "
+                        "real/, report.md or a figure, is refused)")
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds, poor accuracy)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenes and the training (default 0)")
     p.add_argument("--epochs", type=int, help="override the number of training epochs")

@@ -162,7 +162,8 @@ def stereo_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams |
     """Left disparity (float32 pixels, 1/16 px steps) of a rectified pair, 0 where no consistent match.
 
     ``left``, ``right``: ``H x W`` grey or ``H x W x 3`` RGB uint8 images of
-    one size. See the module docstring for the steps.
+    one size; two identical images are refused (``ValueError``: a pair of
+    one view has no depth). See the module docstring for the steps.
     """
     params = params or StereoParams()
     if not isinstance(params, StereoParams):
@@ -171,6 +172,9 @@ def stereo_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams |
     if gl.shape != gr.shape:
         raise ValueError(f"left and right images differ in size: {gl.shape[1]} x {gl.shape[0]} "
                          f"and {gr.shape[1]} x {gr.shape[0]}")
+    if np.array_equal(gl, gr):
+        raise ValueError("the left and right images are the same image: a pair of one view has zero disparity "
+                         "everywhere (no depth); give the left (camera 2) and right (camera 3) images")
     h, w = gl.shape
     n = params.disparities_for(w)
     if w <= n or h < params.block_size:
@@ -207,6 +211,9 @@ def depth_from_stereo_files(left: str | os.PathLike, right: str | os.PathLike, c
     if l_img.shape != r_img.shape:
         raise ValueError(f"{right}: {r_img.shape[1]} x {r_img.shape[0]} pixels, but the left image {left} "
                          f"is {l_img.shape[1]} x {l_img.shape[0]}")
+    if np.array_equal(l_img, r_img):
+        raise ValueError(f"{right}: the same image as the left one {left} (zero disparity everywhere, so no "
+                         "depth): give the right camera's image (image_3)")
     return depth_from_stereo(l_img, r_img, cal, params)
 
 

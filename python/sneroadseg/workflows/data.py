@@ -28,9 +28,10 @@ True
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,6 +121,11 @@ def list_frames(root: str | os.PathLike, split: str = "training",
             raise ValueError(f"{ds.dir}: unknown frames {unknown[:5]}")
         if not names:
             raise ValueError("frames is empty: nothing to load")
+        from collections import Counter
+
+        twice = sorted(n for n, k in Counter(names).items() if k > 1)
+        if twice:
+            raise ValueError(f"{ds.dir}: frame {twice[0]} is listed twice")
         frames = [ds[n] for n in names]
     out = []
     for f in frames:
@@ -400,6 +406,26 @@ def to_network_sample(nat: NativeSample, size: tuple[int, int], index: int = 0) 
     }
 
 
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block on one torch thread, as a DataLoader worker does.
+
+    Torch's resizing and element-wise kernels round a few values differently
+    with the number of threads that split them (a vectorised chunk and a
+    scalar tail); samples made in the main process (``workers=0``) therefore
+    use one thread too, so that every worker count gives the same bits.
+    """
+    n = torch.get_num_threads()
+    if n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
 class RoadDataset(torch.utils.data.Dataset):
     """RGB + SNE+ normals + road labels of a KITTI-layout root, at a network input size.
 
@@ -412,8 +438,9 @@ class RoadDataset(torch.utils.data.Dataset):
             ``None`` = all.
         augment: flip + jitter (``True`` = :class:`Augment` defaults, or an
             :class:`Augment`). Random draws depend only on ``seed``, the
-            epoch (:meth:`set_epoch`) and the index, so runs are reproducible
-            whatever the worker count.
+            epoch (:meth:`set_epoch`) and the index, and samples are made on
+            one torch thread (:func:`one_torch_thread`), so runs give the same
+            bits whatever the worker count.
         cache_dir: folder for cached normals (``.npy``), or ``None``.
         in_memory: keep decoded, resized samples in RAM (small sets, e.g. the demo).
         skip_missing_depth: leave out frames without a depth map (their names
@@ -483,12 +510,13 @@ class RoadDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict:
         if not 0 <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} frames")
-        sample = self.base_sample(i)
-        if self.borrow is not None:  # a stream of its own: the augmentation's draws stay as they were
-            sample = self.borrow(sample, np.random.default_rng([self.seed, self.epoch, i, 1]))
-        if self.augment is not None:
-            rng = np.random.default_rng([self.seed, self.epoch, i])
-            sample = self.augment(sample, rng)
+        with one_torch_thread():
+            sample = self.base_sample(i)
+            if self.borrow is not None:  # a stream of its own: the augmentation's draws stay as they were
+                sample = self.borrow(sample, np.random.default_rng([self.seed, self.epoch, i, 1]))
+            if self.augment is not None:
+                rng = np.random.default_rng([self.seed, self.epoch, i])
+                sample = self.augment(sample, rng)
         return sample
 
     def check_sizes(self) -> None:

@@ -381,16 +381,20 @@ def usable_cores() -> int:
 MARKER = ".sneroadseg-demo"
 #: What a demo creates in its folder (the only names it ever replaces or deletes).
 DEMO_SUBFOLDERS = ("data", "model", "real")
+#: The files a demo writes at the top of its folder (replaced by the next demo run in a demo folder).
+DEMO_FILES = ("report.md", "normals.png", "overlays.png", "pr_curves.png", "levels.png", "real_overlays.png")
 
 
 def prepare_out(out: str | Path, overwrite: bool = False) -> Path:
     """Check that the demo may write into ``out`` and mark it as a demo folder.
 
     ``out`` may be new, empty, or a previous demo's folder (it holds
-    :data:`MARKER`): the demo then replaces its own ``data/`` and ``model/``.
-    Any other non-empty folder is refused (``ValueError``) unless
-    ``overwrite``, and even then a ``data/`` or ``model/`` that is not the
-    demo's own is never deleted: the demo refuses instead.
+    :data:`MARKER`): the demo then replaces its own ``data/``, ``model/``,
+    report and figures. Any other non-empty folder is refused
+    (``ValueError``) unless ``overwrite``, and even then nothing of the
+    user's is replaced or deleted: a folder that already holds one of the
+    names the demo writes (:data:`DEMO_SUBFOLDERS`, :data:`DEMO_FILES`) is
+    refused instead; the other files stay as they are.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -400,10 +404,11 @@ def prepare_out(out: str | Path, overwrite: bool = False) -> Path:
         if entries and not overwrite:
             raise ValueError(f"{out}: the folder is not empty and is not a previous demo output "
                              f"(no {MARKER} in it); choose another --out or pass --overwrite")
-        mine = [n for n in DEMO_SUBFOLDERS if (out / n).exists()]
+        mine = [n + "/" for n in DEMO_SUBFOLDERS if (out / n).exists()]
+        mine += [n for n in DEMO_FILES if (out / n).exists() or (out / n).is_symlink()]
         if mine:
-            raise ValueError(f"{out}: holds {', '.join(n + '/' for n in mine)} that the demo did not create; "
-                             "it would have to delete them: choose another --out")
+            raise ValueError(f"{out}: holds {', '.join(mine)} that the demo did not create; "
+                             "it would have to replace them: choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     sio.write_text(out / MARKER, "sneroadseg demo output: data/, model/ and real/ are replaced by the next demo run\n")
     return out
