@@ -148,6 +148,10 @@ def write_dataset(out_dir: str | os.PathLike, count: int, seed: int, config: Sce
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     if int(workers) != workers or not 1 <= workers <= MAX_THREADS:
         raise ValueError(f"workers must be an integer from 1 to {MAX_THREADS}, got {workers!r}")
+    if workers > 1:  # a worker of a script without a main guard: it ends, its parent says why
+        from .._processes import exit_if_starting_worker
+
+        exit_if_starting_worker()
     if not split or "/" in split or split in (".", ".."):
         raise ValueError(f"split must be a plain folder name, got {split!r}")
     final_dir = Path(out_dir) / split
@@ -216,12 +220,11 @@ def _render_all(split_dir: Path, count: int, seed: int, config: SceneConfig, lid
         for job in jobs:
             metas.append(_work(job))
             bar.update()
-    else:
-        import multiprocessing as mp
+    else:  # fails fast, one line, when the workers die as they start (a script without a main guard)
+        from .._processes import map_in_processes
 
-        with mp.get_context("spawn").Pool(int(workers)) as pool:
-            for meta in pool.imap(_work, jobs):
-                metas.append(meta)
-                bar.update()
+        for meta in map_in_processes(_work, jobs, int(workers), f"write_dataset(workers={int(workers)})"):
+            metas.append(meta)
+            bar.update()
     bar.close()
     return metas
