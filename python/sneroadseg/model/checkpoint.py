@@ -165,21 +165,57 @@ def content_hash(ckpt: Mapping) -> str:
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Read a checkpoint with ``torch.load(weights_only=True)`` and check its layout.
+    """Read a checkpoint with ``torch.load(weights_only=True)``, verify its hash and check its layout.
 
     Returns the dict with ``config``, ``state_dict``, ``extra`` and, when
-    saved, ``optimizer``, ``scheduler``, ``epoch``.
+    saved, ``optimizer``, ``scheduler``, ``epoch``. Every reader of a
+    checkpoint file comes here (or to :func:`load_checkpoint_bytes`): the
+    structure is bounded (:func:`~sneroadseg.model.weights.check_structure`),
+    the stored :data:`HASH_KEY` must match and the layout must be RoadSeg+'s,
+    else a one-line ``ValueError`` naming the file.
     """
+    path = _existing(path)
+    return _verified(path, safe_load(path, "checkpoint", map_location))
+
+
+def load_checkpoint_bytes(path: str | os.PathLike) -> tuple[bytes, dict]:
+    """``(the file's bytes, the verified checkpoint they hold)``, read once (as :func:`load_checkpoint`).
+
+    For a cache keyed by the file's contents: the key is of the very bytes
+    that were loaded and verified.
+    """
+    path = _existing(path)
+    with open(path, "rb") as f:
+        data = f.read()
+    return data, _verified(path, safe_load(path, "checkpoint", "cpu", data=data))
+
+
+def _existing(path: str | os.PathLike) -> str:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: no such checkpoint file")
-    ckpt = safe_load(path, "checkpoint", map_location)
-    _check_layout(ckpt, path)
+    return path
+
+
+def _verified(path: str, ckpt) -> dict:
+    """``ckpt`` once its stored hash (when it has one) matches and its layout is a checkpoint's."""
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a sneroadseg RoadSeg+ checkpoint")
     stored = ckpt.get(HASH_KEY)
     if stored is not None and stored != content_hash(ckpt):  # files of older versions have no hash
         raise ValueError(f"{path}: the checkpoint's contents do not match its stored hash (the file "
                          "is corrupt: a changed byte); use another copy")
+    _check_layout(ckpt, path)
     return ckpt
+
+
+#: The type each config entry must have (exact: a bool is not a level count).
+_CONFIG_TYPES = {"backbone": str, "levels": int, "normal_channels": int, "normalize": str, "missing_normals": str}
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def _check_layout(ckpt, where: str) -> None:
@@ -189,7 +225,11 @@ def _check_layout(ckpt, where: str) -> None:
         raise ValueError(f"{where}: checkpoint version {ckpt.get('version')!r}, this library reads {VERSION}")
     config = ckpt.get("config")
     if not isinstance(config, dict) or any(k not in config for k in _CONFIG_KEYS):
-        raise ValueError(f"{where}: checkpoint config must have keys {_CONFIG_KEYS}, got {config!r}")
+        raise ValueError(f"{where}: checkpoint config must have keys {_CONFIG_KEYS}, got {_short(config)}")
+    for key, kind in _CONFIG_TYPES.items():
+        if key in config and type(config[key]) is not kind:
+            raise ValueError(f"{where}: checkpoint config {key!r} must be a {kind.__name__}, "
+                             f"got {type(config[key]).__name__} {_short(config[key])}")
     state = ckpt.get("state_dict")
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError(f"{where}: checkpoint has no state_dict of tensors")
@@ -230,7 +270,7 @@ def model_from_checkpoint(path_or_ckpt: str | os.PathLike | dict, levels: int | 
             expected = RoadSegPlus(**config).state_dict()
     except ValueError as exc:
         raise ValueError(f"{where}: bad checkpoint config: {exc}") from None
-    problem = describe_mismatch(expected, ckpt["state_dict"])
+    problem = describe_mismatch(expected, ckpt["state_dict"], dtypes=True)
     if problem:
         raise ValueError(f"{where}: weights do not fit a {config['backbone']} RoadSeg+ with "
                          f"{config['levels']} levels and {config['normal_channels']} normal channels: {problem}")
@@ -260,7 +300,7 @@ def load_weights(model: nn.Module, path_or_ckpt: str | os.PathLike | dict) -> di
         diff = {k: (theirs[k], target.config[k]) for k in theirs if theirs[k] != target.config[k]}
         raise ValueError("checkpoint config differs from the model: " +
                          ", ".join(f"{k}: checkpoint {a!r} vs model {b!r}" for k, (a, b) in diff.items()))
-    problem = describe_mismatch(target.state_dict(), ckpt["state_dict"])
+    problem = describe_mismatch(target.state_dict(), ckpt["state_dict"], dtypes=True)
     if problem:
         raise ValueError(f"checkpoint weights do not fit the model: {problem}")
     target.load_state_dict(ckpt["state_dict"], strict=True)

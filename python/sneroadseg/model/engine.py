@@ -38,13 +38,14 @@ Example:
 """
 from __future__ import annotations
 
+import contextlib
 import glob
 import hashlib
-import io
 import json
 import os
+import re
 import statistics
-import tempfile
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -189,8 +190,31 @@ class OnnxRuntimeRunner:
 
     def __init__(self, model: str | os.PathLike | bytes, num_threads: int | None = None) -> None:
         self.session = ort_session(model, num_threads)
+        shapes = {i.name: i.shape for i in self.session.get_inputs()}
+        self.channels = {name: (shape[1] if len(shape) == 4 and isinstance(shape[1], int) else None)
+                         for name, shape in shapes.items()}
+
+    def check_inputs(self, rgb: torch.Tensor, normals: torch.Tensor) -> None:
+        """ValueError unless rgb/normals are B x C x H x W of the model's channels, H and W multiples of 32.
+
+        The exported graph keeps height and width dynamic: fed another size
+        it would return a map of a size other than the input's.
+        """
+        from .roadseg import check_input_shape
+
+        for name, t in (("rgb", rgb), ("normals", normals)):
+            c = self.channels.get(name)
+            if not isinstance(t, torch.Tensor) or t.ndim != 4 or (c is not None and t.shape[1] != c):
+                got = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+                raise ValueError(f"{name} must be a B x {c if c is not None else 'C'} x H x W tensor, got {got}")
+        if rgb.shape[0] != normals.shape[0] or rgb.shape[2:] != normals.shape[2:]:
+            raise ValueError(f"rgb and normals differ in batch or size: {tuple(rgb.shape)} vs {tuple(normals.shape)}")
+        if rgb.shape[0] == 0:
+            raise ValueError(f"rgb and normals are empty (shape {tuple(rgb.shape)}); nothing to predict")
+        check_input_shape(int(rgb.shape[2]), int(rgb.shape[3]))
 
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        self.check_inputs(rgb, normals)
         feeds = {"rgb": np.ascontiguousarray(rgb.detach().cpu().numpy(), np.float32),
                  "normals": np.ascontiguousarray(normals.detach().cpu().numpy(), np.float32)}
         (prob,) = self.session.run(["prob"], feeds)
@@ -200,17 +224,14 @@ class OnnxRuntimeRunner:
 def onnx_bytes(model: RoadSegPlus, levels: int, size: tuple[int, int]) -> bytes:
     """The ``levels``-level network as an ONNX model in memory, exported at ``size = (W, H)``.
 
-    Uses :func:`sneroadseg.model.export.export_onnx` through a temporary
-    file; the export checks onnxruntime against PyTorch to :data:`PARITY_TOL`.
+    :func:`sneroadseg.model.export.onnx_model_bytes`: nothing is written to
+    disk (no ``$TMPDIR``); the export checks onnxruntime against PyTorch to
+    :data:`PARITY_TOL`.
     """
-    from .export import export_onnx
+    from .export import onnx_model_bytes
 
     w, h = size
-    with tempfile.TemporaryDirectory(prefix="sneroadseg-onnx-") as tmp:
-        path = os.path.join(tmp, "model.onnx")
-        export_onnx(model, path, levels=levels, size=(h, w), check=True)
-        with open(path, "rb") as f:
-            return f.read()
+    return onnx_model_bytes(model, levels, (h, w), check=True)[0]
 
 
 # --------------------------------------------------------------------------- cache
@@ -228,18 +249,84 @@ def cache_key(checkpoint_bytes: bytes, levels: int, size: tuple[int, int]) -> st
     return digest.hexdigest()
 
 
-def cache_path(checkpoint: str | os.PathLike, key: str, levels: int, size: tuple[int, int]) -> Path:
-    """Where the ONNX model of ``checkpoint`` at these settings is cached (beside it)."""
+def content_tag(key: str, data: bytes) -> str:
+    """The 16 hex digits a cached model's name carries: SHA-256 of its key and its bytes.
+
+    The file is served only when its bytes and the key of what it was made
+    from give the tag in its name: a flipped bit, a truncated file or
+    another model copied over it do not.
+    """
+    return hashlib.sha256(key.encode() + data).hexdigest()[:16]
+
+
+def cache_path(checkpoint: str | os.PathLike, key: str, levels: int, size: tuple[int, int],
+               tag: str) -> Path:
+    """Where the ONNX model (content tag ``tag``) of ``checkpoint`` at these settings is cached (beside it)."""
     ck = Path(checkpoint)
     w, h = size
-    return ck.with_name(f"{ck.name}.L{levels}-{w}x{h}-{key[:20]}.onnx")
+    return ck.with_name(f"{ck.name}.L{levels}-{w}x{h}-{key[:20]}-{tag}.onnx")
+
+
+def _cache_re(checkpoint: Path, levels: int | None = None, size: tuple[int, int] | None = None,
+              key: str | None = None) -> re.Pattern:
+    """The exact names of cached models of ``checkpoint`` (this version's and the untagged older ones)."""
+    lv = r"\d+" if levels is None else str(int(levels))
+    wh = r"\d+x\d+" if size is None else f"{int(size[0])}x{int(size[1])}"
+    k = "[0-9a-f]{20}" if key is None else re.escape(key[:20])
+    return re.compile(re.escape(checkpoint.name) + rf"\.L{lv}-{wh}-{k}(-[0-9a-f]{{16}})?\.onnx")
+
+
+def _cached(checkpoint: Path, key: str, levels: int, size: tuple[int, int]) -> list[Path]:
+    """This version's cache files of exactly this checkpoint name, key, levels and size."""
+    w, h = size
+    pattern = f"{glob.escape(checkpoint.name)}.L{levels}-{w}x{h}-{key[:20]}-*.onnx"
+    exact = _cache_re(checkpoint, levels, size, key)
+    return sorted(p for p in checkpoint.parent.glob(pattern)
+                  if (m := exact.fullmatch(p.name)) is not None and m.group(1) is not None)
+
+
+def read_cached_onnx(checkpoint: str | os.PathLike, key: str, levels: int,
+                     size: tuple[int, int]) -> tuple[Path, bytes] | None:
+    """The cached model of ``checkpoint`` at these settings whose content matches its name, or None.
+
+    A file under a cache name whose bytes do not give its tag (a changed
+    byte, a truncated file, another model copied over it) is reported in one
+    line on stderr and removed: it was written by this module (the name is
+    exactly one it makes), and the caller exports the model again.
+    """
+    ck = Path(checkpoint)
+    for path in _cached(ck, key, levels, size):
+        try:
+            data = path.read_bytes()
+        except OSError:
+            continue
+        if path.name.endswith(f"-{content_tag(key, data)}.onnx"):
+            return path, data
+        print(f"warning: {path}: the cached ONNX model does not match its hash (a changed or replaced "
+              "file); exporting it again", file=sys.stderr)
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return None
 
 
 def _stale(checkpoint: Path, levels: int, size: tuple[int, int], keep: Path) -> list[Path]:
-    """Cached models of earlier contents of ``checkpoint`` at the same levels and size."""
-    w, h = size
-    pattern = f"{glob.escape(checkpoint.name)}.L{levels}-{w}x{h}-*.onnx"
-    return [p for p in checkpoint.parent.glob(pattern) if p != keep]
+    """Cached models of earlier contents of ``checkpoint`` at the same levels and size.
+
+    Only the exact names :func:`cache_path` makes (and older versions made)
+    are matched: a user's ``best.pt.L3-128x64-my_export.onnx`` is not one.
+    """
+    exact = _cache_re(checkpoint, levels, size)
+    return [p for p in checkpoint.parent.glob(f"{glob.escape(checkpoint.name)}.L*.onnx")
+            if p != keep and exact.fullmatch(p.name)]
+
+
+def _stale_temps(checkpoint: Path) -> list[Path]:
+    """Temporary files of cached models of ``checkpoint`` that a killed run left (exact names only)."""
+    from ..io import TEMP_MARK
+
+    exact = re.compile(r"\." + _cache_re(checkpoint).pattern + re.escape(TEMP_MARK) + r"\.[a-z0-9_]{8}\.onnx")
+    return [p for p in checkpoint.parent.glob(f".{glob.escape(checkpoint.name)}.L*.onnx{TEMP_MARK}.*")
+            if exact.fullmatch(p.name) and p.is_file() and not p.is_symlink()]
 
 
 def write_cached_onnx(checkpoint: str | os.PathLike, key: str, model: RoadSegPlus, levels: int,
@@ -248,13 +335,17 @@ def write_cached_onnx(checkpoint: str | os.PathLike, key: str, model: RoadSegPlu
 
     A folder that cannot be written (read-only, full) gives a warning and an
     uncached model for this run. Cached models of earlier contents of the
-    checkpoint at the same levels and size are removed.
+    checkpoint at the same levels and size are removed, and so are the
+    temporary files of its cached models that a killed run left.
     """
     from ..io import atomic_path
 
     ck = Path(checkpoint)
-    path = cache_path(ck, key, levels, size)
     data = onnx_bytes(model, levels, size)
+    path = cache_path(ck, key, levels, size, content_tag(key, data))
+    for old in _stale_temps(ck):
+        with contextlib.suppress(OSError):
+            old.unlink()
     try:
         with atomic_path(path, suffix=".onnx") as tmp, open(tmp, "wb") as f:
             f.write(data)
@@ -306,13 +397,13 @@ class Predictor:
         checkpoint, data, num_threads = self._source
         export_size = self.size or (1248, 384)
         key = cache_key(data, self.levels, export_size)
-        path = cache_path(checkpoint, key, self.levels, export_size)
-        if path.is_file():
-            try:
-                self.runner, self.onnx_path = OnnxRuntimeRunner(path, num_threads), path
+        found = read_cached_onnx(checkpoint, key, self.levels, export_size)
+        if found is not None:
+            try:  # the verified bytes, not the file again: what was checked is what runs
+                self.runner, self.onnx_path = OnnxRuntimeRunner(found[1], num_threads), found[0]
                 self._source = None
                 return self
-            except Exception:  # a truncated or foreign file under the cache name: export again
+            except Exception:  # a model this onnxruntime cannot open: export again
                 pass
         self.onnx_path, blob = write_cached_onnx(checkpoint, key, self.model, self.levels, export_size)
         self.runner, self.exported, self._source = OnnxRuntimeRunner(blob, num_threads), True, None
@@ -337,23 +428,6 @@ class Predictor:
         return f"engine: onnxruntime (ONNX model {how} {self.onnx_path})"
 
 
-def _load_checkpoint_bytes(checkpoint: str | os.PathLike) -> tuple[bytes, dict]:
-    """The checkpoint's bytes and the dict they hold (read once: the key is of what was loaded)."""
-    from .checkpoint import _check_layout
-
-    path = os.fspath(checkpoint)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: no such checkpoint file")
-    with open(path, "rb") as f:
-        data = f.read()
-    try:
-        ckpt = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as exc:  # corrupt file, truncated file, pickled code, ...
-        raise ValueError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
-    _check_layout(ckpt, path)
-    return data, ckpt
-
-
 def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, device: str | torch.device = "cpu",
                    engine: str = "auto", size: tuple[int, int] | None = None,
                    num_threads: int | None = None, prepare: bool = True) -> Predictor:
@@ -365,12 +439,12 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
     ``num_threads``: onnxruntime's intra-op threads (default: torch's).
     ``prepare=False`` leaves the ONNX export and session to the first call.
     """
-    from .checkpoint import model_from_checkpoint
+    from .checkpoint import load_checkpoint_bytes, model_from_checkpoint
     from .roadseg import check_size
 
     device = torch.device(device)
     engine = resolve_engine(engine, device, num_threads)
-    data, ckpt = _load_checkpoint_bytes(checkpoint)
+    data, ckpt = load_checkpoint_bytes(checkpoint)  # verified: hash, structure, layout
     full = int(ckpt["config"]["levels"])
     if levels is not None and (isinstance(levels, bool) or not isinstance(levels, int) or not 1 <= levels <= full):
         raise ValueError(f"levels must be in 1..{full} for {checkpoint}, got {levels}")

@@ -26,6 +26,8 @@ from .roadseg import RoadSegPlus, check_input_shape, check_levels
 from .subpixel import subpixel_heads, subpixel_probability
 
 ONNX_OPSET = 17
+#: The opsets :func:`export_onnx` accepts (those the TorchScript exporter writes this network in).
+ONNX_OPSETS = range(11, 21)
 #: Largest max |reloaded TorchScript - PyTorch| the export accepts (BatchNorm folding changes the rounding).
 TORCHSCRIPT_TOL = 1e-4
 
@@ -73,15 +75,76 @@ def _suffix(path: str | os.PathLike) -> str:
     return os.path.splitext(os.fspath(path))[1]
 
 
+def check_opset(opset) -> int:
+    """``opset`` as an int in :data:`ONNX_OPSETS`, else a one-line ValueError."""
+    if isinstance(opset, bool) or not isinstance(opset, int) or opset not in ONNX_OPSETS:
+        raise ValueError(f"opset must be a whole number in {ONNX_OPSETS.start}..{ONNX_OPSETS.stop - 1} "
+                         f"(the ONNX opsets this exporter writes for RoadSeg+), got {opset!r}")
+    return opset
+
+
+def is_out_of_memory(exc: BaseException) -> bool:
+    """True for MemoryError and for the allocation failures torch and onnxruntime raise as other types."""
+    if isinstance(exc, MemoryError):
+        return True
+    text = str(exc)
+    return any(s in text for s in ("not enough memory", "can't allocate memory", "Failed to allocate memory",
+                                   "bad_alloc", "out of memory", "Cannot allocate memory"))
+
+
+def out_of_memory(exc: BaseException, what: str) -> MemoryError:
+    """A MemoryError saying that ``what`` ran out of memory, with the allocator's first line."""
+    first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+    return MemoryError(f"{what} ran out of memory ({first})")
+
+
+def onnx_model_bytes(model: RoadSegPlus, levels: int | None = None, size: tuple[int, int] = (384, 1248), *,
+                     opset: int = ONNX_OPSET, check: bool = True,
+                     where: str | None = None) -> tuple[bytes, float | None]:
+    """``(the ONNX model, max |onnxruntime - PyTorch| or None)``: :func:`export_onnx` in memory.
+
+    Nothing is written to disk (no temporary folder, no ``$TMPDIR``). Running
+    out of memory is a ``MemoryError`` naming the export and the size;
+    ``where`` names the model in the check's messages.
+    """
+    opset = check_opset(opset)
+    h, w = check_input_shape(*size)
+    wrapper = ProbabilityModel(model, levels)
+    what = f"the ONNX export at {w}x{h}"
+    try:
+        rgb, normals = _example_inputs(model, (h, w))
+        buf = io.BytesIO()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+            torch.onnx.export(
+                wrapper, (rgb, normals), buf, dynamo=False, opset_version=opset,
+                input_names=["rgb", "normals"], output_names=["prob"],
+                dynamic_axes={"rgb": {0: "batch", 2: "height", 3: "width"},
+                              "normals": {0: "batch", 2: "height", 3: "width"},
+                              "prob": {0: "batch", 1: "height", 2: "width"}})
+        data = buf.getvalue()
+        del buf
+        if not check:
+            return data, None
+        reference = ProbabilityModel(model, levels, fold=False, subpixel=False)
+        return data, check_onnx(reference, data, rgb, normals, where=where)
+    except Exception as exc:
+        if is_out_of_memory(exc):
+            raise out_of_memory(exc, what) from None
+        raise
+
+
 def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None = None,
                 size: tuple[int, int] = (384, 1248), *, opset: int = ONNX_OPSET, check: bool = True) -> float | None:
     """Write the ``levels``-level network to ONNX at ``path`` (atomically).
 
     ``size = (H, W)`` is the example input; batch, height and width stay
     dynamic in the graph (any multiple of 32). With ``check`` and
-    onnxruntime installed, the file is run on the example input and the
+    onnxruntime installed, the model is run on the example input and the
     maximum absolute difference to PyTorch is returned (None otherwise);
-    above 1e-4 raises RuntimeError.
+    above 1e-4 raises RuntimeError (and nothing is written). ``opset``
+    outside :data:`ONNX_OPSETS` is a ValueError, running out of memory a
+    MemoryError saying so.
 
     Example:
         >>> import tempfile, os
@@ -90,37 +153,32 @@ def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None 
         >>> err is None or err <= 1e-4
         True
     """
-    wrapper = ProbabilityModel(model, levels)
-    rgb, normals = _example_inputs(model, size)
-    with atomic_path(path, suffix=_suffix(path)) as tmp, warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-        torch.onnx.export(
-            wrapper, (rgb, normals), tmp, dynamo=False, opset_version=opset,
-            input_names=["rgb", "normals"], output_names=["prob"],
-            dynamic_axes={"rgb": {0: "batch", 2: "height", 3: "width"},
-                          "normals": {0: "batch", 2: "height", 3: "width"},
-                          "prob": {0: "batch", 1: "height", 2: "width"}})
-    if not check:
-        return None
-    return check_onnx(ProbabilityModel(model, levels, fold=False, subpixel=False), os.fspath(path), rgb, normals)
+    data, err = onnx_model_bytes(model, levels, size, opset=opset, check=check, where=os.fspath(path))
+    with atomic_path(path, suffix=_suffix(path)) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+    return err
 
 
-def check_onnx(reference: nn.Module, path: str, rgb: torch.Tensor, normals: torch.Tensor,
-               tol: float = 1e-4) -> float | None:
-    """Max |onnxruntime - PyTorch reference| on one input, or None without onnxruntime."""
+def check_onnx(reference: nn.Module, model: str | bytes, rgb: torch.Tensor, normals: torch.Tensor,
+               tol: float = 1e-4, where: str | None = None) -> float | None:
+    """Max |onnxruntime - PyTorch reference| on one input, or None without onnxruntime.
+
+    ``model`` is an ONNX file or its bytes; ``where`` names it in messages.
+    """
     try:
         import onnxruntime as ort
     except ImportError:
         return None
-    sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    where = where or (model if isinstance(model, str) else "the ONNX model")
+    sess = ort.InferenceSession(model, providers=["CPUExecutionProvider"])
     (got,) = sess.run(["prob"], {"rgb": rgb.numpy(), "normals": normals.numpy()})
     with torch.no_grad():
         want = reference.eval()(rgb, normals).numpy()
     if got.shape != want.shape:
-        raise RuntimeError(f"{path}: ONNX output shape {got.shape} differs from PyTorch {want.shape}")
+        raise RuntimeError(f"{where}: ONNX output shape {got.shape} differs from PyTorch {want.shape}")
     err = float(np.max(np.abs(got - want)))
     if not err <= tol:  # NaN-safe: a NaN difference fails the check
-        raise RuntimeError(f"{path}: ONNX output differs from PyTorch by {err:.3g} > {tol}")
+        raise RuntimeError(f"{where}: ONNX output differs from PyTorch by {err:.3g} > {tol}")
     return err
 
 

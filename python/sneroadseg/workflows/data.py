@@ -29,8 +29,11 @@ True
 from __future__ import annotations
 
 import contextlib
+import glob
 import hashlib
 import os
+import re
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,11 +183,46 @@ def _image_size(path: Path) -> tuple[int, int]:
 
 
 def _file_digest(*paths: Path, choice: NormalChoice = DEFAULT_NORMALS) -> str:
+    """The cache key of normals made from ``paths`` by ``choice``: SHA-1 of the contents, 16 hex digits."""
     h = hashlib.sha1(NORMALS_CACHE_VERSION.encode())
     h.update(choice.label.encode())
     for p in paths:
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
+
+
+def _normals_tag(key: str, normals: np.ndarray) -> str:
+    """SHA-256 of a cache entry's key, shape and bytes (16 hex digits): the tag its name carries."""
+    h = hashlib.sha256(f"{key}:{normals.dtype.str}:{normals.shape}".encode())
+    h.update(np.ascontiguousarray(normals).data)
+    return h.hexdigest()[:16]
+
+
+def _cache_entries(cache_dir: Path, name: str, key: str) -> list[Path]:
+    """Entries ``<name>.<key>.<tag>.npy`` in ``cache_dir`` (exactly the names :func:`frame_normals` writes)."""
+    exact = re.compile(re.escape(f"{name}.{key}.") + "[0-9a-f]{16}" + re.escape(".npy"))
+    return sorted(p for p in cache_dir.glob(f"{glob.escape(name)}.{key}.*.npy") if exact.fullmatch(p.name))
+
+
+def _read_cached_normals(cache_dir: Path, name: str, key: str, shape: tuple[int, ...]) -> np.ndarray | None:
+    """The cached normals of a frame whose content matches the tag in their name, or None.
+
+    An entry that does not match (a changed byte, a truncated or replaced
+    file, the wrong shape) is reported in one line on stderr and removed.
+    """
+    for path in _cache_entries(cache_dir, name, key):
+        try:
+            n = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError):
+            n = None
+        if (isinstance(n, np.ndarray) and n.shape == shape and n.dtype == np.float32
+                and path.name == f"{name}.{key}.{_normals_tag(key, n)}.npy"):
+            return n
+        print(f"warning: {path}: the cached normals do not match their hash (a changed or replaced "
+              "file); computing them again", file=sys.stderr)
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return None
 
 
 def compute_normals(depth: np.ndarray, K: np.ndarray, choice: NormalChoice = DEFAULT_NORMALS) -> np.ndarray:
@@ -199,21 +237,22 @@ def frame_normals(frame: Frame, depth: np.ndarray, K: np.ndarray,
 
     The cache key hashes the depth and calib file contents, the estimator
     and radius and the method version, so an edited depth map or calibration
-    never serves stale normals, nor one estimator another's.
+    never serves stale normals, nor one estimator another's. An entry is
+    ``<frame>.<key>.<tag>.npy``, ``tag`` a SHA-256 of the key and the
+    normals: an entry whose content does not give its tag is reported in
+    one line on stderr, removed and computed again.
     """
     depth_file, calib_file = required_file(frame, "depth"), required_file(frame, "calib")
     if cache_dir is None:
         return compute_normals(depth, K, choice)
-    cache = Path(cache_dir) / f"{frame.name}.{_file_digest(depth_file, calib_file, choice=choice)}.npy"
-    if cache.is_file():
-        try:
-            n = np.load(cache)
-            if n.shape == depth.shape + (3,) and n.dtype == np.float32:
-                return n
-        except (OSError, ValueError):
-            pass  # a corrupt cache entry is recomputed below
+    cache_dir = Path(cache_dir)
+    key = _file_digest(depth_file, calib_file, choice=choice)
+    cached = _read_cached_normals(cache_dir, frame.name, key, depth.shape + (3,))
+    if cached is not None:
+        return cached
     n = compute_normals(depth, K, choice)
-    with sio.atomic_path(cache) as tmp, open(tmp, "wb") as fh:
+    entry = cache_dir / f"{frame.name}.{key}.{_normals_tag(key, n)}.npy"
+    with sio.atomic_path(entry) as tmp, open(tmp, "wb") as fh:
         np.save(fh, n)
     return n
 
