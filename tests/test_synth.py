@@ -11,7 +11,7 @@ SMALL = SceneConfig(size=(320, 96))
 
 
 def _backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """The surface_normals.md back-projection of every pixel, float64, (H*W) x 3."""
+    """Back-projection z * ((u - u0)/fx, (v - v0)/fy, 1) of every pixel (zero-based u, v), float64, (H*W) x 3."""
     h, w = depth.shape
     v, u = np.mgrid[0:h, 0:w]
     z = depth.astype(np.float64)

@@ -87,7 +87,7 @@ def test_bev_of_the_freespace_mask_is_the_road_region(tmp_path):
     calib.write(tmp_path / "c.txt")
     bev = to_bev(frame.freespace.astype(np.uint8) * 255, Calibration.from_file(tmp_path / "c.txt"))
     inside = to_bev(np.full(frame.freespace.shape, 255, np.uint8), calib) > 0
-    # Which pixel each cell samples (kitti_road.md: float32 centres, 1-based u, v), and where
+    # Which pixel each cell samples (the devkit's rule, docs/kitti.md: float32 centres, 1-based u, v), and where
     # that pixel's ray meets the road plane, computed here from the calib alone.
     X = (-10 + 0.025 + 0.05 * np.arange(400)).astype(np.float32).astype(np.float64)
     Z = (46 - 0.025 - 0.05 * np.arange(800)).astype(np.float32).astype(np.float64)

@@ -12,5 +12,5 @@ the renderer) are subpackages imported on demand::
 
 __version__ = "0.1.0"
 
-# normals (issue 2): SNE+ and every estimator, C++-backed.
+# normals: SNE+ and every estimator, C++-backed.
 from .normals import angular_error, estimate_normals, sne_plus  # noqa: E402,F401

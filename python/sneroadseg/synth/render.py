@@ -3,7 +3,7 @@
 One ray per pixel through the pixel's centre as the project defines it:
 pixel ``(u, v)`` (zero-based) looks along ``((u - u0) / fx, (v - v0) / fy, 1)``.
 With ``d_z = 1`` the ray parameter of a hit *is* its z-depth, so back-
-projecting ``depth`` with ``K`` (surface_normals.md) lands on the surface hit.
+projecting ``depth`` with ``K`` (``z * ((u - u0) / fx, (v - v0) / fy, 1)``) lands on the surface hit.
 
 >>> from sneroadseg.synth import SceneConfig, sample_scene
 >>> f = render(sample_scene(0, SceneConfig(size=(104, 32))))
