@@ -89,9 +89,15 @@ def test_normals_cache_is_used_and_keyed_by_content(root: Path, tmp_path: Path) 
     a = RoadDataset(root, size=(64, 32), cache_dir=cache)[1]["normals"]
     files = sorted(cache.glob("um_000001.*.npy"))
     assert len(files) == 1
-    # A poisoned cache entry is what the dataset serves: proof that it reads the cache.
+    # A poisoned cache entry, renamed to the tag of its content, is what the dataset serves:
+    # proof that it reads the cache (an entry whose name does not match is computed again).
+    from sneroadseg.workflows.data import _normals_tag
+
     n = np.load(files[0])
-    np.save(files[0], np.full_like(n, 0.5))
+    frame, key, _, _ = files[0].name.split(".")
+    poisoned = np.full_like(n, 0.5)
+    files[0].unlink()
+    np.save(cache / f"{frame}.{key}.{_normals_tag(key, poisoned)}.npy", poisoned)
     b = RoadDataset(root, size=(64, 32), cache_dir=cache)[1]["normals"]
     assert not torch.allclose(a, b)
     # Editing the depth map changes the key: fresh normals, a second cache file.

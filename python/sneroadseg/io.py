@@ -13,12 +13,16 @@ rename, so an interrupted run never leaves a half-written PNG behind.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
 import functools
+import glob
 import os
 import re
 import struct
+import sys
 import tempfile
+import threading
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
@@ -44,7 +48,7 @@ class DiskFullError(OSError):
     """Writing ``filename`` failed because its file system is full (nothing was left behind)."""
 
     def __str__(self) -> str:
-        return f"{self.filename}: cannot write, the disk is full (nothing was written)"
+        return f"{self.filename}: cannot write: disk full (no space left on device); nothing was written"
 
 
 def check_pixels(width: int, height: int, where: str) -> None:
@@ -220,11 +224,76 @@ def _decode(path: PathLike, refuse=None) -> tuple[np.ndarray, int, int]:
     except ValueError:
         check_png(path)  # missing rows are named as such ("truncated PNG ... (5 of 10 rows)")
         raise
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    with _quiet_libpng():
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         check_png(path)  # the exact message for image data with missing rows
         raise ValueError(f"{path}: corrupt PNG image data (the decoder refused it)")
     return img, depth, colour
+
+
+@functools.cache
+def _c_stderr() -> tuple[ctypes.c_void_p, int] | None:
+    """C's ``stderr`` (the stdio variable) and a stdio stream on the null device; None where
+    the C library does not export ``stderr`` by that name (not glibc or musl)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None)
+        var = ctypes.c_void_p.in_dll(libc, "stderr")
+        libc.fopen.restype = ctypes.c_void_p
+        libc.fopen.argtypes = [ctypes.c_char_p, ctypes.c_char_p]
+        null = libc.fopen(os.devnull.encode(), b"w")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return (var, null) if null else None
+
+
+_quiet_lock = threading.Lock()
+_quiet_users = 0
+_quiet_saved: int | None = None
+
+
+@contextlib.contextmanager
+def _quiet_libpng() -> Iterator[None]:
+    """Keep libpng's own report of a damaged PNG off the terminal while OpenCV decodes.
+
+    libpng prints ``libpng error: Not enough image data`` (and warnings) on C's
+    ``stderr`` before OpenCV gives up, beside the one-line error the caller
+    raises for the same file. While a decode runs, that stdio stream points
+    at the null device. Python's ``sys.stderr`` writes to file descriptor 2
+    directly, so messages and progress bars, of this thread or another, are
+    not affected; decodes in several threads share one switch (counted).
+    """
+    global _quiet_users, _quiet_saved
+    handle = _c_stderr()
+    if handle is None:
+        yield
+        return
+    var, null = handle
+    with _quiet_lock:
+        if _quiet_users == 0:
+            _quiet_saved, var.value = var.value, null
+        _quiet_users += 1
+    try:
+        yield
+    finally:
+        with _quiet_lock:
+            _quiet_users -= 1
+            if _quiet_users == 0:
+                var.value = _quiet_saved
+
+
+def _quiet_reset_in_child() -> None:
+    """A child forked while another thread decoded gets C's ``stderr`` back (and a free lock)."""
+    global _quiet_users, _quiet_lock
+    handle = _c_stderr() if _quiet_users else None
+    if handle is not None:
+        handle[0].value = _quiet_saved
+    _quiet_users, _quiet_lock = 0, threading.Lock()
+
+
+os.register_at_fork(after_in_child=_quiet_reset_in_child)
 
 
 def read_rgb(path: PathLike) -> np.ndarray:
@@ -315,10 +384,18 @@ TEMP_MARK = ".sneroadseg-tmp"
 _TEMP_RE = re.compile(r"^\..+" + re.escape(TEMP_MARK) + r"\.[a-z0-9_]{8}[^/]*$")
 
 
+#: NumPy's message for a short write (``tofile``, ``np.save`` to a real file):
+#: an OSError without errno, e.g. "24576 requested and 10208 written".
+_SHORT_WRITE = re.compile(r"\d+ requested and \d+ written")
+
+
 def _is_disk_full(exc: BaseException) -> bool:
-    """True for ENOSPC, also when a library wraps it (torch's writer raises RuntimeError)."""
+    """True for ENOSPC, also when a library wraps it (torch's writer raises RuntimeError)
+    or reports it as a short write (NumPy: "24576 requested and 10208 written": a local
+    file is written short only when its file system is out of space or quota)."""
     if isinstance(exc, OSError):
-        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT) or (
+            exc.errno is None and _SHORT_WRITE.fullmatch(str(exc).strip()) is not None)
     return isinstance(exc, RuntimeError) and ("No space left on device" in str(exc)
                                               or "errno 28" in str(exc).lower())
 
@@ -339,6 +416,19 @@ def is_temp_name(name: str, outputs: tuple[str, ...] = ()) -> bool:
     if _TEMP_RE.match(name):
         return True
     return any(re.fullmatch(re.escape(f".{o}.") + r"[a-z0-9_]{8}(\.[A-Za-z0-9]+)?", name) for o in outputs)
+
+
+def stale_temps_of(path: PathLike, suffix: str = ".tmp") -> list[Path]:
+    """The temporary files ``atomic_path(path, suffix)`` makes that a killed run left beside ``path``.
+
+    Exact names only (``.<name>.sneroadseg-tmp.<8 characters><suffix>``):
+    a writer of ``path`` calls it before writing, and a user's file of any
+    other name is never among them.
+    """
+    path = Path(path)
+    exact = re.compile(re.escape(f".{path.name}{TEMP_MARK}.") + "[a-z0-9_]{8}" + re.escape(suffix))
+    return [p for p in path.parent.glob(f".{glob.escape(path.name)}{TEMP_MARK}.*")
+            if exact.fullmatch(p.name) and p.is_file() and not p.is_symlink()]
 
 
 def remove_stale_temps(folder: PathLike, outputs: tuple[str, ...] = (), recursive: bool = False) -> list[Path]:

@@ -9,6 +9,7 @@ example input size defaults to the checkpoint's training size (``extra.input_siz
 from __future__ import annotations
 
 import argparse
+import contextlib
 
 from . import CLIError
 from ._args import add_size_option
@@ -25,7 +26,7 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
     p.add_argument("--torchscript", metavar="FILE", help="write a traced TorchScript module here")
     add_size_option(p, "example input size, multiples of 32 (default: the checkpoint's training size, else "
                     "1248x384)")
-    p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset, 11..20 (default 17)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime / reload comparison with PyTorch")
     return p
 
@@ -39,7 +40,13 @@ def run(args: argparse.Namespace) -> int:
         if out:
             check_output(out, flag, inputs=[("--checkpoint", args.checkpoint)])
     check_distinct([("--onnx", args.onnx), ("--torchscript", args.torchscript)])
+    from ..model.export import check_opset
+
     if args.onnx:
+        try:
+            check_opset(args.opset)
+        except ValueError as exc:
+            raise CLIError(f"--opset: {exc}") from None
         try:  # before any work: the exporter needs it
             import onnx  # noqa: F401
         except ImportError:
@@ -63,14 +70,26 @@ def run(args: argparse.Namespace) -> int:
     w, h = raw
     check_input_shape(h, w)
     check_size((w, h), where)  # the pixel limit, before the example input is allocated
-    model = model_from_checkpoint(ckpt, levels=levels)
+    model = model_from_checkpoint(ckpt, levels=levels, where=args.checkpoint)
     check = not args.no_check
     if args.onnx:
-        err = export_onnx(model, args.onnx, levels, (h, w), opset=args.opset, check=check)
+        with _memory("--onnx", args.onnx):
+            err = export_onnx(model, args.onnx, levels, (h, w), opset=args.opset, check=check)
         note = "not checked" if err is None else f"max |onnxruntime - PyTorch| = {err:.2g}"
         print(f"wrote {args.onnx}: {model.backbone} RoadSeg+ level {levels}, {w}x{h} example, {note}")
     if args.torchscript:
-        err = export_torchscript(model, args.torchscript, levels, (h, w), check=check)
+        with _memory("--torchscript", args.torchscript):
+            err = export_torchscript(model, args.torchscript, levels, (h, w), check=check)
         note = "not checked" if err is None else f"max |reloaded - PyTorch| = {err:.2g}"
         print(f"wrote {args.torchscript}: {model.backbone} RoadSeg+ level {levels}, {w}x{h} example, {note}")
     return 0
+
+
+@contextlib.contextmanager
+def _memory(flag: str, path: str):
+    """Out of memory while exporting ``path``: a CLIError naming the file, the cause and the fix."""
+    try:
+        yield
+    except MemoryError as exc:
+        why = str(exc) or "the export ran out of memory"
+        raise CLIError(f"{flag} {path}: {why}; nothing was written (try a smaller --size)") from None

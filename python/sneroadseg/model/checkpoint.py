@@ -233,9 +233,10 @@ def _check_layout(ckpt, where: str) -> None:
     state = ckpt.get("state_dict")
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError(f"{where}: checkpoint has no state_dict of tensors")
-    other = sorted({str(v.dtype) for v in state.values() if v.is_floating_point() and v.dtype != torch.float32})
+    other = sorted({str(v.dtype) for v in state.values() if v.dtype not in (torch.float32, torch.int64)})
     if other:
-        raise ValueError(f"{where}: weights are {', '.join(other)}; RoadSeg+ checkpoints hold float32 weights")
+        raise ValueError(f"{where}: weights are {', '.join(other)}; RoadSeg+ checkpoints hold float32 weights "
+                         "(and int64 counters)")
     bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
     if bad:
         raise ValueError(f"{where}: {len(bad)} weight tensors hold NaN or infinite values (e.g. {bad[0]}); "
@@ -245,20 +246,22 @@ def _check_layout(ckpt, where: str) -> None:
 
 
 def model_from_checkpoint(path_or_ckpt: str | os.PathLike | dict, levels: int | None = None, *,
-                          backbone: str | None = None, map_location: str | torch.device = "cpu") -> RoadSegPlus:
+                          backbone: str | None = None, map_location: str | torch.device = "cpu",
+                          where: str | os.PathLike | None = None) -> RoadSegPlus:
     """Build the RoadSegPlus a checkpoint describes, load its weights (strict), optionally prune.
 
     Args:
         path_or_ckpt: a checkpoint file or the dict :func:`load_checkpoint` returned.
         levels: prune to this many levels (<= the checkpoint's), default: all.
         backbone: when given, the checkpoint must be of this backbone.
+        where: the file a dict came from, for messages.
 
     Raises ValueError saying what differs when the weights do not fit the
     configuration (or ``backbone``): backbone, missing/unexpected keys, shapes.
     The model is returned in eval mode.
     """
     if isinstance(path_or_ckpt, dict):
-        ckpt, where = path_or_ckpt, "checkpoint"
+        ckpt, where = path_or_ckpt, ("checkpoint" if where is None else os.fspath(where))
         _check_layout(ckpt, where)
     else:
         ckpt, where = load_checkpoint(path_or_ckpt, map_location), os.fspath(path_or_ckpt)

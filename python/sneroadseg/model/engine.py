@@ -61,8 +61,8 @@ from .roadseg import RoadSegPlus
 
 ENGINES = ("auto", "torch", "onnxruntime", "winograd")
 #: Part of the cache key: bump when the exported graph changes for the same settings
-#: (2: heads in sub-pixel form).
-CACHE_FORMAT = 2
+#: (2: heads in sub-pixel form; 3: the graph refuses sizes that are not multiples of 32).
+CACHE_FORMAT = 3
 #: Largest max |onnxruntime - PyTorch| accepted when a cached model is written.
 PARITY_TOL = 1e-4
 
@@ -448,7 +448,7 @@ def load_predictor(checkpoint: str | os.PathLike, levels: int | None = None, dev
     full = int(ckpt["config"]["levels"])
     if levels is not None and (isinstance(levels, bool) or not isinstance(levels, int) or not 1 <= levels <= full):
         raise ValueError(f"levels must be in 1..{full} for {checkpoint}, got {levels}")
-    model = model_from_checkpoint(ckpt, levels=levels).eval()
+    model = model_from_checkpoint(ckpt, levels=levels, where=checkpoint).eval()
     if size is not None:
         size = check_size(size, "size")
     else:

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..io import atomic_path
+from ..io import atomic_path, stale_temps_of
 from .roadseg import RoadSegPlus, check_input_shape, check_levels
 from .subpixel import subpixel_heads, subpixel_probability
 
@@ -56,10 +56,27 @@ class ProbabilityModel(nn.Module):
         self.eval()
 
     def forward(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        if torch.jit.is_tracing():  # the exported graph: sizes are dynamic, so it checks them itself
+            rgb, normals = _size_guard(rgb, normals)
         if self.heads is None:
             return self.net._probability(rgb, normals, self.levels)
         top = self.net.decoder(self.net._encode(rgb, normals, self.levels), self.levels)
         return subpixel_probability(self.heads, top)
+
+
+def _size_guard(rgb: torch.Tensor, normals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(rgb, normals)`` unchanged, through reshapes that fail unless H and W are multiples of 32.
+
+    Traced into exported graphs (ONNX, TorchScript), whose height and width
+    are dynamic: fed 64 x 127 the network would return a 64 x 128 map; with
+    this, onnxruntime or TorchScript raise an error instead. Two reshapes
+    (views: no copy) per input.
+    """
+    b, c, h, w = rgb.shape
+    rgb = rgb.reshape(b, c, h // 32, 32, w // 32, 32).reshape(b, c, h, w)
+    cn = normals.shape[1]
+    normals = normals.reshape(b, cn, h // 32, 32, w // 32, 32).reshape(b, cn, h, w)
+    return rgb, normals
 
 
 def _example_inputs(model: RoadSegPlus, size: tuple[int, int], seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -73,6 +90,12 @@ def _example_inputs(model: RoadSegPlus, size: tuple[int, int], seed: int = 0) ->
 
 def _suffix(path: str | os.PathLike) -> str:
     return os.path.splitext(os.fspath(path))[1]
+
+
+def _remove_stale_temps(path: str | os.PathLike) -> None:
+    """Remove the temporary files a killed export of ``path`` left (their exact names only)."""
+    for old in stale_temps_of(path, _suffix(path)):
+        old.unlink(missing_ok=True)
 
 
 def check_opset(opset) -> int:
@@ -117,7 +140,9 @@ def onnx_model_bytes(model: RoadSegPlus, levels: int | None = None, size: tuple[
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
             torch.onnx.export(
-                wrapper, (rgb, normals), buf, dynamo=False, opset_version=opset,
+                # A BytesIO: the TorchScript exporter writes file objects (torch's own verification
+                # exports to one), although the signature only names paths.
+                wrapper, (rgb, normals), buf, dynamo=False, opset_version=opset,  # type: ignore[arg-type]
                 input_names=["rgb", "normals"], output_names=["prob"],
                 dynamic_axes={"rgb": {0: "batch", 2: "height", 3: "width"},
                               "normals": {0: "batch", 2: "height", 3: "width"},
@@ -154,6 +179,7 @@ def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None 
         True
     """
     data, err = onnx_model_bytes(model, levels, size, opset=opset, check=check, where=os.fspath(path))
+    _remove_stale_temps(path)
     with atomic_path(path, suffix=_suffix(path)) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
     return err
@@ -199,13 +225,19 @@ def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int 
     """
     wrapper = ProbabilityModel(model, levels)
     rgb, normals = _example_inputs(model, size)
-    with warnings.catch_warnings(), torch.no_grad():
-        warnings.simplefilter("ignore")  # torch.jit deprecation notices
-        traced = torch.jit.trace(wrapper, (rgb, normals), check_trace=False)
-        # Serialised in memory, written by Python: torch's own file writer
-        # aborts the interpreter when the disk fills up (an error in a destructor).
-        buf = io.BytesIO()
-        torch.jit.save(traced, buf)
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")  # torch.jit deprecation notices
+            traced = torch.jit.trace(wrapper, (rgb, normals), check_trace=False)
+            # Serialised in memory, written by Python: torch's own file writer
+            # aborts the interpreter when the disk fills up (an error in a destructor).
+            buf = io.BytesIO()
+            torch.jit.save(traced, buf)
+    except Exception as exc:
+        if is_out_of_memory(exc):
+            raise out_of_memory(exc, f"the TorchScript export at {size[1]}x{size[0]}") from None
+        raise
+    _remove_stale_temps(path)
     with atomic_path(path, suffix=_suffix(path)) as tmp, open(tmp, "wb") as fh:
         fh.write(buf.getbuffer())
     del buf
