@@ -677,6 +677,19 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     changes: list = []
     if cfg.resume:  # the terms first: a changed split is refused before any data is read
         ckpt = load_checkpoint(out / "last.pt")
+        missing = [k for k in ("optimizer", "scheduler", "epoch") if k not in ckpt]
+        missing += [f"extra.{k}" for k in ("best_maxf", "best_epoch", "history") if k not in (ckpt.get("extra") or {})]
+        if missing:
+            raise ValueError(f"{out / 'last.pt'}: holds no training state to resume ({', '.join(missing)} "
+                             "missing): a best.pt or an exported model, not the last.pt a run writes")
+        model = model_from_checkpoint(ckpt)
+        if (model.config["backbone"], model.levels) != (cfg.backbone, cfg.levels):
+            raise ValueError(f"{out / 'last.pt'}: the run was started with backbone "
+                             f"{model.config['backbone']} and {model.levels} levels, not "
+                             f"{cfg.backbone} with {cfg.levels}")
+        if model.missing_normals != cfg.missing_normals:
+            raise ValueError(f"{out / 'last.pt'}: the run was started with missing_normals "
+                             f"{model.missing_normals!r}, not {cfg.missing_normals!r}")
         changes = resume_changes(cfg, ckpt.get("extra") or {})
         if changes and not cfg.allow_changes:
             raise ValueError(f"{out / 'last.pt'}: the run was started with "
@@ -693,19 +706,6 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
 
     state = {"epoch": -1, "best_maxf": -1.0, "best_epoch": -1, "history": [], "changes": []}
     if cfg.resume:
-        missing = [k for k in ("optimizer", "scheduler", "epoch") if k not in ckpt]
-        missing += [f"extra.{k}" for k in ("best_maxf", "best_epoch", "history") if k not in ckpt["extra"]]
-        if missing:
-            raise ValueError(f"{out / 'last.pt'}: holds no training state to resume ({', '.join(missing)} "
-                             "missing): a best.pt or an exported model, not the last.pt a run writes")
-        model = model_from_checkpoint(ckpt)
-        if (model.config["backbone"], model.levels) != (cfg.backbone, cfg.levels):
-            raise ValueError(f"{out / 'last.pt'}: the run was started with backbone "
-                             f"{model.config['backbone']} and {model.levels} levels, not "
-                             f"{cfg.backbone} with {cfg.levels}")
-        if model.missing_normals != cfg.missing_normals:
-            raise ValueError(f"{out / 'last.pt'}: the run was started with missing_normals "
-                             f"{model.missing_normals!r}, not {cfg.missing_normals!r}")
         extra = ckpt.get("extra") or {}
         if list(extra.get("input_size", train_ds.size)) != list(train_ds.size):
             raise ValueError(f"{out / 'last.pt'}: the run used input size {extra['input_size']}, "
