@@ -395,11 +395,14 @@ def test_normals_cache_entries_are_verified(data, tmp_path, capsys):
     for i in range(len(raw) - 64, len(raw) - 4, 7):     # flip exponent bits of a few normals
         raw[i] ^= 0x7F
     entry.write_bytes(bytes(raw))
+    killed = cache / f".{entry.name}.sneroadseg-tmp.abcd1234.tmp"   # a killed writer's temporary file
+    killed.write_bytes(b"partial")
     got = frame_normals(frame, sample.depth, sample.K, cache)
     err = capsys.readouterr().err
     assert np.array_equal(got, want), err
     assert len(err.strip().splitlines()) == 1 and "do not match their hash" in err and str(entry) in err, err
     assert np.array_equal(np.load(entry), want)         # rebuilt under the same name
+    assert not killed.exists()
     # a verified entry is served without a word, a foreign file of another name is left alone
     user = cache / f"{frame.name}.notes.npy"
     np.save(user, np.zeros(3))

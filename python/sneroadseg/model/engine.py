@@ -19,12 +19,17 @@ BatchNorm folded into the convolutions and the heads in the sub-pixel form of
 float rounding) without upsampling 64-channel maps to the input size.
 
 The ONNX model is cached beside the checkpoint, in
-``<checkpoint>.L<levels>-<W>x<H>-<key>.onnx``, where ``key`` is a SHA-256 of
-the checkpoint's bytes and the export settings (levels, size, opset, torch
-version, cache format). A changed checkpoint has another key, so it is never
-served a stale model; the files of its earlier contents are removed when the
-new one is written. Files are written atomically, so two processes exporting
-at once both end with a complete file.
+``<checkpoint>.L<levels>-<W>x<H>-<key>-<tag>.onnx``, where ``key`` is a
+SHA-256 of the checkpoint's bytes (whose stored hash is verified first) and
+the export settings (levels, size, opset, torch version, cache format), and
+``tag`` a SHA-256 of the key and the file's bytes. A changed checkpoint has
+another key, so it is never served a stale model; the files of its earlier
+contents (exactly the names this module writes) are removed when the new
+one is written. A file whose bytes do not give its tag (a flipped bit,
+another model copied over it) is reported in one line on stderr, removed
+and exported again; onnxruntime opens the bytes that were checked. The
+export runs in memory (no ``$TMPDIR``) and files are written atomically, so
+two processes exporting at once both end with a complete file.
 
 Example:
     >>> import os, tempfile, torch

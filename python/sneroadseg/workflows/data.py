@@ -252,6 +252,8 @@ def frame_normals(frame: Frame, depth: np.ndarray, K: np.ndarray,
         return cached
     n = compute_normals(depth, K, choice)
     entry = cache_dir / f"{frame.name}.{key}.{_normals_tag(key, n)}.npy"
+    for old in sio.stale_temps_of(entry):  # a killed writer's (this exact entry's temporary name only)
+        old.unlink(missing_ok=True)
     with sio.atomic_path(entry) as tmp, open(tmp, "wb") as fh:
         np.save(fh, n)
     return n
