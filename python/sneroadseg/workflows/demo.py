@@ -53,8 +53,8 @@ class DemoConfig:
     lr: float = 0.02
     lr_step: int = 7
     lr_gamma: float = 0.5
-    # Training stops before an epoch that would end after this (by the mean epoch
-    # time so far): with rendering (~10 s quiet, ~40 s busy) and evaluation (~20 s
+    # Training stops before an epoch that would end after this (by the slowest of
+    # the last three epochs), or during one before a step that would: with rendering (~10 s quiet, ~40 s busy) and evaluation (~20 s
     # quiet, ~2 min on a busy machine) the demo stays under 10 minutes.
     train_time_limit_s: float | None = 450.0
     levels: int = 4
