@@ -29,9 +29,14 @@ Points as_points(const py::handle& obj, const char* name) {
   return Points::ensure(a);
 }
 
-py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const py::object& z_obj, long height,
-                         long width, const std::string& method, double max_edge, int top_window, int margin,
-                         int num_threads) {
+py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const py::object& z_obj,
+                         const IntArg& height_arg, const IntArg& width_arg, const std::string& method,
+                         double max_edge, const IntArg& top_window_arg, const IntArg& margin_arg,
+                         const IntArg& threads) {
+  const std::int64_t height = int_arg(height_arg, "height"), width = int_arg(width_arg, "width");
+  const std::int64_t top_window = int_arg(top_window_arg, "top_window");
+  const std::int64_t margin = int_arg(margin_arg, "margin");
+  const std::int64_t num_threads = int_arg(threads, "num_threads");
   Points u = as_points(u_obj, "u"), v = as_points(v_obj, "v"), z = as_points(z_obj, "z");
   if (u.shape(0) != v.shape(0) || u.shape(0) != z.shape(0))
     throw py::value_error("u, v, z: lengths differ (" + std::to_string(u.shape(0)) + ", " +
@@ -46,15 +51,19 @@ py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const
   else throw py::value_error("method: expected 'linear' or 'nearest', got '" + method + "'");
   if (std::isnan(max_edge) || max_edge <= 0)
     throw py::value_error("max_edge: must be > 0 pixels (inf keeps every triangle)");
-  if (top_window < -1) throw py::value_error("top_window: must be >= 0, or -1 for no top clip");
+  if (top_window < -1 || top_window > (1 << 20))
+    throw py::value_error("top_window: must be in [0, 2^20] columns, or -1 for no top clip, got " +
+                          std::to_string(top_window));
   if (margin < 0 || margin > 1024) throw py::value_error("margin: must be in [0, 1024] pixels");
   if (height + 2 * margin > 32768 || width + 2 * margin > 32768)
     throw py::value_error("margin: the image plus its margin must stay within 32768 pixels");
-  if (num_threads < 0) throw py::value_error("num_threads: must be >= 0 (0 = default)");
+  if (num_threads < 0 || num_threads > kMaxThreadsArg)
+    throw py::value_error("num_threads: must be between 0 (default) and " + std::to_string(kMaxThreadsArg) +
+                          ", got " + std::to_string(num_threads));
   opt.max_edge = std::isinf(max_edge) ? 0.0 : max_edge;
-  opt.top_window = top_window;
-  opt.margin = margin;
-  opt.num_threads = num_threads;
+  opt.top_window = static_cast<int>(top_window);
+  opt.margin = static_cast<int>(margin);
+  opt.num_threads = static_cast<int>(num_threads);
 
   py::array_t<float> out({static_cast<py::ssize_t>(height), static_cast<py::ssize_t>(width)});
   depth::DensifyStats st;

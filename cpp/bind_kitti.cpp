@@ -65,8 +65,10 @@ Eigen::Matrix3d as_tr33(const py::object& obj) {
   return t;
 }
 
-py::array_t<int64_t> lookup_binding(const py::object& tr33_obj, int64_t width, int64_t height,
-                                    int num_threads) {
+py::array_t<int64_t> lookup_binding(const py::object& tr33_obj, const IntArg& width_arg,
+                                    const IntArg& height_arg, const IntArg& threads) {
+  const int64_t width = int_arg(width_arg, "width"), height = int_arg(height_arg, "height");
+  const int num_threads = threads_arg(threads);
   const Eigen::Matrix3d t = as_tr33(tr33_obj);
   if (width < 1 || height < 1 || width > (1 << 20) || height > (1 << 20) ||
       width * height >= (int64_t{1} << 31))
@@ -106,7 +108,8 @@ py::array gather_typed(const py::array& img, const py::array_t<int64_t>& lookup,
 }
 
 py::array gather_binding(const py::object& image_obj, const py::object& lookup_obj,
-                         int num_threads) {
+                         const IntArg& threads) {
+  const int num_threads = threads_arg(threads);
   py::array img = as_array(image_obj, "image");
   auto lookup = py::array_t<int64_t, py::array::c_style>::ensure(lookup_obj);
   if (!lookup || py::array(lookup_obj).dtype().kind() != 'i')
@@ -127,7 +130,8 @@ py::array gather_binding(const py::object& image_obj, const py::object& lookup_o
   fail("image must be uint8, bool or float32, got " + std::string(py::str(dt)));
 }
 
-py::tuple decode_gt_binding(const py::object& rgb_obj, int num_threads) {
+py::tuple decode_gt_binding(const py::object& rgb_obj, const IntArg& threads) {
+  const int num_threads = threads_arg(threads);
   py::array a = as_array(rgb_obj, "rgb");
   if (!a.dtype().is(py::dtype::of<uint8_t>()))
     fail("rgb must be uint8, got " + std::string(py::str(a.dtype())));
@@ -160,7 +164,8 @@ std::tuple<py::array_t<int64_t>, py::array_t<int64_t>, int64_t, int64_t> counts_
 }
 
 py::tuple counts_binding(const py::object& conf_obj, const py::object& road_obj,
-                         const py::object& valid_obj, int num_threads) {
+                         const py::object& valid_obj, const IntArg& threads) {
+  const int num_threads = threads_arg(threads);
   py::array conf = as_array(conf_obj, "confidence");
   auto road = as_mask(road_obj, "road", conf);
   py::array_t<uint8_t> valid;
@@ -220,7 +225,8 @@ int64_t gt_hist_typed(const py::array& conf, const uint8_t* rgb, int64_t npix,
 
 py::tuple gt_counts_binding(const py::object& conf_obj, const py::object& rgb_obj,
                             const py::object& lookup_obj, const py::object& tr33_obj,
-                            int num_threads) {
+                            const IntArg& threads) {
+  const int num_threads = threads_arg(threads);
   py::array conf = as_array(conf_obj, "confidence");
   py::array rgb_in = as_array(rgb_obj, "gt_rgb");
   if (!rgb_in.dtype().is(py::dtype::of<uint8_t>()) || rgb_in.ndim() != 3 || rgb_in.shape(2) != 3)
@@ -294,23 +300,31 @@ py::tuple reduce_binding(const py::object& fn_obj, const py::object& fp_obj,
   const int64_t *a = fn.data(), *b = fp.data(), *p = pos.data(), *q = neg.data();
   int64_t* oa = sfn.mutable_data();
   int64_t* ob = sfp.mutable_data();
+  const char* bad = nullptr;  // the first argument with a negative count or a sum past 2^63 - 1
   {
     py::gil_scoped_release release;
+    auto add = [&bad](int64_t& sum, int64_t x, const char* name) {
+      if (bad) return;
+      if (x < 0 || __builtin_add_overflow(sum, x, &sum)) bad = name;
+    };
     for (int k = 0; k < kThresholds; ++k) oa[k] = ob[k] = 0;
-    for (int64_t i = 0; i < f; ++i) {
+    for (int64_t i = 0; i < f && !bad; ++i) {
       for (int k = 0; k < kThresholds; ++k) {
-        oa[k] += a[i * kThresholds + k];
-        ob[k] += b[i * kThresholds + k];
+        add(oa[k], a[i * kThresholds + k], "fn");
+        add(ob[k], b[i * kThresholds + k], "fp");
       }
-      spos += p[i];
-      sneg += q[i];
+      add(spos, p[i], "pos");
+      add(sneg, q[i], "neg");
     }
   }
+  if (bad)
+    fail(std::string(bad) + " must hold counts >= 0 whose sum over frames fits in 64 bits");
   return py::make_tuple(sfn, sfp, spos, sneg);
 }
 
-py::dict metrics_binding(const py::object& fn_obj, const py::object& fp_obj, int64_t pos,
-                         int64_t neg) {
+py::dict metrics_binding(const py::object& fn_obj, const py::object& fp_obj, const IntArg& pos_arg,
+                         const IntArg& neg_arg) {
+  const int64_t pos = int_arg(pos_arg, "pos"), neg = int_arg(neg_arg, "neg");
   using I64 = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
   auto fn = I64::ensure(fn_obj), fp = I64::ensure(fp_obj);
   if (!fn || fn.ndim() != 1 || fn.shape(0) != kThresholds) fail("fn must have shape (256,)");

@@ -92,7 +92,9 @@ normals::Intrinsics check_K(const py::object& obj) {
 
 py::array_t<float> estimate_normals(const py::object& depth_obj, const py::object& K_obj,
                                     const std::string& method_name, const std::string& kernel_name,
-                                    int radius, int num_threads) {
+                                    const IntArg& radius_arg, const IntArg& threads) {
+  const std::int64_t radius = int_arg(radius_arg, "radius");
+  const std::int64_t num_threads = int_arg(threads, "num_threads");
   normals::Method method;
   normals::Kernel kernel;
   if (!normals::parse_method(method_name, &method)) {
@@ -112,9 +114,9 @@ py::array_t<float> estimate_normals(const py::object& depth_obj, const py::objec
   const normals::Intrinsics K = check_K(K_obj);
   py::array depth = check_depth(depth_obj);
   if (depth.dtype().is(py::dtype::of<double>())) {
-    return run<double>(depth, K, method, kernel, radius, num_threads);
+    return run<double>(depth, K, method, kernel, int(radius), int(num_threads));
   }
-  return run<float>(depth, K, method, kernel, radius, num_threads);
+  return run<float>(depth, K, method, kernel, int(radius), int(num_threads));
 }
 
 }  // namespace

@@ -115,7 +115,7 @@ def test_full_disk(world, tmp_path, capsys, monkeypatch, command):
     kind, suffix, argv, _ = _spec(world)[command]
     with full_filesystem(tmp_path / "full", monkeypatch) as full:
         before = sorted(p.name for p in full.rglob("*"))
-        err = _check(world, capsys, argv(str(full / f"out{suffix}")), "disk is full")
+        err = _check(world, capsys, argv(str(full / f"out{suffix}")), "disk full")
         assert str(full) in err
         assert temp_files(full) == []
         left = [p for p in full.rglob("*") if p.is_file() and p.stat().st_size > 0 and p.name != ".filler"]

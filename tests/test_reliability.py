@@ -160,7 +160,7 @@ def test_synth_set_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
         return real(split_dir, index, *a, **k)
 
     monkeypatch.setattr(writer, "write_frame", dies_on_second)
-    with pytest.raises(OSError, match="disk is full"):
+    with pytest.raises(OSError, match="disk full"):
         write_dataset(tmp_path, 3, 2, cfg, progress=False, overwrite=True)
     assert tree_digest(split) == before                                # the previous set, untouched
     assert temp_files(tmp_path) == []
@@ -412,7 +412,7 @@ def test_disk_full_names_the_file_and_leaves_nothing(tmp_path, monkeypatch):
     from sneroadseg.model.export import export_torchscript
 
     with full_filesystem(tmp_path / "full", monkeypatch) as full:
-        with pytest.raises(DiskFullError, match="disk is full") as info:
+        with pytest.raises(DiskFullError, match="disk full") as info:
             write_png(full / "a.png", np.zeros((64, 64), np.uint8))
         assert info.value.filename == str(full / "a.png")
         model = RoadSegPlus("resnet18", levels=1)
@@ -437,7 +437,7 @@ def test_export_torchscript_on_a_full_disk_does_not_abort(tmp_path, checkpoint, 
                             "--torchscript", str(full / "m.pt"), "--size", "64x64"],
                            capture_output=True, text=True, env=env, timeout=300)
         assert r.returncode == 2, r.stderr
-        assert "disk is full" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "disk full" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert temp_files(full) == []
 
 

@@ -29,6 +29,17 @@ def check_threads(value, name: str = "num_threads") -> int:
     return check_int(value, name, 0, MAX_THREADS)
 
 
+#: Largest seed any command or config accepts: 2**32 - 1. The seeds are
+#: combined with epoch and frame numbers before they reach torch and NumPy,
+#: whose generators take at most 64 bits.
+MAX_SEED = 2**32 - 1
+
+
+def check_seed(value, name: str = "seed") -> int:
+    """A seed: an integer in ``[0, MAX_SEED]``, else ``ValueError`` naming ``name``."""
+    return check_int(value, name, 0, MAX_SEED)
+
+
 def check_unit_interval(value, name: str, what: str = "a number", note: str = "") -> float:
     """``value`` (an int or float, not a bool) in ``[0, 1]``, else ``ValueError``:
     "``name`` must be ``what`` in [0, 1]``note``, got ...". NaN is refused."""

@@ -81,8 +81,9 @@ def lock_folder(folder: str | os.PathLike, what: str, hint: str = "wait for it o
             break
         os.close(fd)  # the holder before us removed the file it had locked: lock the new one
     try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{what} pid {os.getpid()}\n".encode())
+        with contextlib.suppress(OSError):  # who holds it is for messages only; a full disk is
+            os.ftruncate(fd, 0)             # reported by the run's first real write, naming it
+            os.write(fd, f"{what} pid {os.getpid()}\n".encode())
         yield path
     finally:
         with contextlib.suppress(OSError):

@@ -44,12 +44,14 @@ def parse_calib(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """All entries of a calib file as float64 arrays, reshaped for known keys.
 
     Raises ``ValueError`` naming the file and line for a malformed line, a
-    non-numeric value or a known key with the wrong number of values.
+    non-numeric value, a known key with the wrong number of values or a key
+    given twice (which of the two would be meant is anyone's guess).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such calib file")
     out: dict[str, np.ndarray] = {}
+    first_line: dict[str, int] = {}
     for lineno, raw in enumerate(path.read_text(errors="replace").splitlines(), start=1):
         line = raw.strip()
         if not line or line.startswith("#"):
@@ -58,6 +60,10 @@ def parse_calib(path: str | os.PathLike) -> dict[str, np.ndarray]:
         key = key.strip()
         if not sep or not key or " " in key:
             raise ValueError(f"{path}:{lineno}: malformed line (expected 'KEY: v1 v2 ...'): {raw!r}")
+        if key in first_line:
+            raise ValueError(f"{path}:{lineno}: duplicate key {key} (first on line {first_line[key]}); "
+                             "give each matrix once")
+        first_line[key] = lineno
         try:
             values = np.array([float(t) for t in rest.split()], dtype=np.float64)
         except ValueError:
@@ -101,6 +107,47 @@ def pad4(m: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Largest condition number of a matrix that must be invertible (``Tr_*``, the
+#: left 3 x 3 block of a ``P``); a larger one is taken as singular.
+MAX_CONDITION = 1e12
+
+#: How far ``R0_rect @ R0_rect.T`` may be from the identity (entries are
+#: printed with 7 digits in KITTI's files: about 1e-7 off).
+ROTATION_TOLERANCE = 1e-3
+
+
+def _check_projection(p: np.ndarray, name: str, where: str) -> None:
+    """A camera's 3 x 4 projection: positive focal lengths, an invertible left 3 x 3 block."""
+    fx, fy = float(p[0, 0]), float(p[1, 1])
+    if not (fx > 0 and fy > 0):
+        raise ValueError(f"{where or 'calib: '}{name} has focal lengths fx={fx:g}, fy={fy:g}; "
+                         "both must be positive")
+    if not np.linalg.cond(p[:, :3]) <= MAX_CONDITION:
+        raise ValueError(f"{where or 'calib: '}{name} is singular (its left 3 x 3 block is not invertible)")
+
+
+def _check_rigid(m: np.ndarray, name: str, where: str) -> None:
+    """A 3 x 4 transform ``[R | t]`` that can be inverted."""
+    if not np.linalg.cond(pad4(m)) <= MAX_CONDITION:
+        raise ValueError(f"{where or 'calib: '}{name} is singular (not a rigid transform); "
+                         "an invertible one is needed")
+
+
+def _check_rotation(r: np.ndarray, name: str, where: str) -> None:
+    """A 3 x 3 rotation: orthonormal (within :data:`ROTATION_TOLERANCE`), determinant +1."""
+    off = float(np.abs(r @ r.T - np.eye(3)).max())
+    det = float(np.linalg.det(r))
+    if off > ROTATION_TOLERANCE or det <= 0:
+        what = "singular" if abs(det) < 1e-6 else "not a rotation"
+        raise ValueError(f"{where or 'calib: '}{name} is {what} (R R^T differs from I by {off:.3g}, "
+                         f"det {det:.3g}); a rectifying rotation is needed")
+
+
+#: The check of each matrix a command reads; every Calibration passes them all.
+_CHECKS = {"P2": _check_projection, "P3": _check_projection, "R0_rect": _check_rotation,
+           "Tr_velo_to_cam": _check_rigid, "Tr_cam_to_road": _check_rigid}
+
+
 def _matrix(value, shape: tuple[int, int], name: str, where: str) -> np.ndarray:
     m = np.asarray(value, dtype=np.float64)
     if m.shape == (shape[0] * shape[1],):  # a flat row-major list, as in the file
@@ -122,6 +169,12 @@ class Calibration:
     ``extra`` holds every further matrix (``P3``, ``Tr_velo_to_cam``, ...),
     kept and written back in order. ``source`` is the file it came from, named
     in every error.
+
+    Every calibration is checked once, when it is made, whatever command
+    reads it: ``P2`` and ``P3`` need positive focal lengths and an
+    invertible 3 x 3 block, ``R0_rect`` must be a rotation, ``Tr_velo_to_cam``
+    and ``Tr_cam_to_road`` invertible; ``ValueError`` names the file and
+    the matrix otherwise.
     """
 
     P2: np.ndarray
@@ -138,6 +191,9 @@ class Calibration:
             self.Tr_cam_to_road = _matrix(self.Tr_cam_to_road, (3, 4), "Tr_cam_to_road", where)
         self.extra = {k: (_matrix(v, MATRIX_SHAPES[k], k, where) if k in MATRIX_SHAPES
                           else np.asarray(v, dtype=np.float64)) for k, v in self.extra.items()}
+        for key, value in self.matrices().items():
+            if key in _CHECKS:
+                _CHECKS[key](value, key, where)
 
     def _where(self) -> str:
         return f"{self.source}: " if self.source else ""
@@ -214,11 +270,8 @@ class Calibration:
         image: both are refused, naming the file.
         """
         p = self.P2
-        fx, fy = float(p[0, 0]), float(p[1, 1])
-        if not (fx > 0 and fy > 0):
-            raise ValueError(f"{self._where() or 'calib: '}P2 has focal lengths fx={fx:g}, fy={fy:g}; "
-                             "both must be positive")
-        return fx, fy, float(p[0, 2]), float(p[1, 2])
+        _check_projection(p, "P2", self._where())  # checked when made; P2 may have been replaced since
+        return float(p[0, 0]), float(p[1, 1]), float(p[0, 2]), float(p[1, 2])
 
     @property
     def baseline(self) -> tuple[float, float]:
@@ -253,11 +306,10 @@ class Calibration:
         """
         if self.Tr_cam_to_road is None:
             raise ValueError(f"{self._where()}calibration has no Tr_cam_to_road; the bird's-eye view needs it")
-        m = pad4(self.Tr_cam_to_road)
-        if not np.isfinite(np.linalg.cond(m)) or np.linalg.cond(m) > 1e12:
-            raise ValueError(f"{self._where()}Tr_cam_to_road is singular (not a rigid transform); "
-                             "the bird's-eye view needs an invertible one")
-        tr = self.P2 @ pad4(self.R0_rect) @ np.linalg.inv(m)
+        _check_rigid(self.Tr_cam_to_road, "Tr_cam_to_road", self._where())
+        _check_projection(self.P2, "P2", self._where())
+        _check_rotation(self.R0_rect, "R0_rect", self._where())
+        tr = self.P2 @ pad4(self.R0_rect) @ np.linalg.inv(pad4(self.Tr_cam_to_road))
         return np.ascontiguousarray(tr[:, [0, 2, 3]])
 
 

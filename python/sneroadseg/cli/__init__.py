@@ -8,10 +8,12 @@ functions: ``add_parser(subparsers)`` (returns the argparse parser) and
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import importlib.util
 import sys
+import warnings
 
 # command name -> (module, one-line help). Order is the order of --help.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -38,7 +40,7 @@ def _one_line(exc: BaseException) -> str:
     if isinstance(exc, OSError) and not isinstance(exc, DiskFullError) and exc.strerror and exc.filename:
         text = f"{exc.filename}: {exc.strerror}"
     elif isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT) and not exc.filename:
-        text = f"the disk is full ({exc.strerror})"
+        text = "cannot write: disk full (no space left on device)"
     else:
         text = str(exc)
     return " ".join(text.split()) or type(exc).__name__
@@ -67,12 +69,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _collected_warnings(command: str):
+    """Warnings of a run, shown when it ends: one line each (``sneroadseg CMD: warning: ...``).
+
+    Yields a list; the caller clears it when the run ends in an error, whose
+    one line is then all the user sees. Where the user asked for warnings
+    their own way (``python -W``, ``PYTHONWARNINGS``) they are left alone.
+    """
+    if sys.warnoptions:
+        yield []
+        return
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")  # each distinct warning once per place
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        warnings.filterwarnings("ignore", category=PendingDeprecationWarning)
+        try:
+            yield caught
+        finally:
+            seen = set()
+            for w in caught:
+                line = " ".join(str(w.message).split()) or w.category.__name__
+                if line not in seen:
+                    seen.add(line)
+                    print(f"sneroadseg {command}: warning: {line}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    with _collected_warnings(args.command) as caught:
+        rc = _run(args)
+        if rc != 0:
+            caught.clear()  # the error's one line only
+    return rc
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ..io import _is_disk_full
+
     try:
         return int(args._run(args) or 0)
     except (CLIError, ValueError, FileNotFoundError) as exc:
@@ -80,6 +118,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:  # disk full, a folder where a file goes, permissions, ...
         print(f"sneroadseg {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        if not _is_disk_full(exc):  # torch's writers report a full disk as a RuntimeError
+            raise
+        print(f"sneroadseg {args.command}: error: cannot write: disk full (no space left on device)",
+              file=sys.stderr)
         return 2
     except MemoryError:
         print(f"sneroadseg {args.command}: error: out of memory (try a smaller size or fewer frames)",

@@ -1,7 +1,7 @@
 """Command-line arguments that several subcommands share: one spelling of each flag.
 
 Sizes are ``--size WxH``, outputs ``-o/--out``, frame lists ``--frames a,b``,
-thread counts ``--threads N|auto``, and every command with a progress bar
+thread counts ``--threads N|auto``, seeds ``--seed S`` (0 to 2**32 - 1), and every command with a progress bar
 has ``--quiet`` (see :func:`sneroadseg.progress.progress_bar`).
 """
 from __future__ import annotations
@@ -64,6 +64,23 @@ def parse_frames(text: str) -> list[str]:
     if twice:
         raise argparse.ArgumentTypeError(f"frame {twice[0]} is listed twice in {text!r}")
     return names
+
+
+def parse_seed(text: str) -> int:
+    """``--seed S``: an integer from 0 to 2**32 - 1 (:data:`sneroadseg._checks.MAX_SEED`).
+
+    >>> parse_seed("42")
+    42
+    """
+    from .._checks import MAX_SEED
+
+    try:
+        seed = int(text.strip())
+    except ValueError:
+        seed = None
+    if seed is None or not 0 <= seed <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"a seed must be an integer from 0 to {MAX_SEED}, got {text!r}")
+    return seed
 
 
 FRAMES_HELP = "only these frames, comma-separated, e.g. uu_000000,uu_000001 (default: all)"

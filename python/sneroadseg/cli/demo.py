@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 
 from . import CLIError
-from ._args import add_normal_options, add_out_option, normal_choice, parse_threads
+from ._args import add_normal_options, add_out_option, normal_choice, parse_seed, parse_threads
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -25,7 +25,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                         "(its files stay: a folder that already holds a name the demo writes, data/, model/, "
                         "real/, report.md or a figure, is refused)")
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds, poor accuracy)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scenes and the training (default 0)")
+    p.add_argument("--seed", type=parse_seed, default=0, help="seed of the scenes and the training (default 0)")
     p.add_argument("--epochs", type=int, help="override the number of training epochs")
     p.add_argument("--threads", type=parse_threads, default="auto", metavar="N|auto",
                    help="torch CPU threads (default auto: the cores free before each epoch; "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 
 from . import CLIError
-from ._args import add_out_option, add_size_option
+from ._args import add_out_option, add_size_option, parse_seed
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -20,7 +20,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help, description=__doc__.split("\n\n")[0])
     add_out_option(p, "output root (the split folder goes inside)", required=True)
     p.add_argument("--count", type=int, required=True, help="number of frames")
-    p.add_argument("--seed", type=int, default=0, help="seed of the set (default 0)")
+    p.add_argument("--seed", type=parse_seed, default=0, help="seed of the set (default 0)")
     add_size_option(p, "image WxH (default 1242x375; KITTI intrinsics are scaled to it)", default=(1242, 375))
     p.add_argument("--depth-noise", default="none", choices=DEPTH_NOISE_MODELS,
                    help="measured-depth model written to depth_u16 (default none: exact, 1 mm steps)")

@@ -19,6 +19,7 @@ from ._args import (
     add_size_option,
     normal_choice,
     parse_frames,
+    parse_seed,
     parse_threads,
 )
 
@@ -93,7 +94,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--allow-val-overlap", action="store_true",
                    help="accept validation frames that are also training frames (--val on the --data root, "
                         "overlapping --frames/--val-frames, --rgb-data holding them); refused by default")
-    p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation (0)")
+    p.add_argument("--seed", type=parse_seed, default=0, help="seed of weights, data order and augmentation (0)")
     p.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0)")
     p.add_argument("--no-augment", action="store_true", help="no flips or photometric jitter")

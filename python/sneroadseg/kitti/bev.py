@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 
 from .. import _core
-from ..calib import Calibration
+from ..calib import MAX_CONDITION, Calibration
 from .constants import BEV_HEIGHT, BEV_WIDTH
 
 __all__ = ["BEV_HEIGHT", "BEV_WIDTH", "BevLookup", "bev_lookup", "to_bev"]
@@ -66,6 +66,11 @@ def bev_lookup(calib: Calibration | np.ndarray, image_size: tuple[int, int],
         raise ValueError(f"calib must be a Calibration or a 3x3 road_to_image, got shape {tr33.shape}")
     if not np.all(np.isfinite(tr33)):
         raise ValueError("road_to_image has non-finite entries")
+    if not np.linalg.cond(tr33) <= MAX_CONDITION:  # it would map the whole road plane to a line or a point
+        raise ValueError("road_to_image is singular: it does not map the road plane onto the image")
+    from .._checks import check_threads
+
+    num_threads = check_threads(num_threads)
     if len(image_size) != 2:
         raise ValueError(f"image_size must be (width, height), got {image_size!r}")
     width, height = (int(s) for s in image_size)
@@ -81,7 +86,8 @@ def to_bev(image: np.ndarray, calib_or_lookup: Calibration | BevLookup | np.ndar
     """``image`` (H x W grey / H x W x C; uint8, bool or float32) in BEV: 800 x 400 (x C), same dtype.
 
     Pass a :class:`Calibration` (or 3x3 ``road_to_image``) or a :class:`BevLookup`
-    made for this image size.
+    made for this image size. A singular ``road_to_image`` (it would map the
+    whole grid to one line of pixels) is a ``ValueError``.
     """
     img = np.asarray(image)
     if img.ndim not in (2, 3):

@@ -92,10 +92,13 @@ class Accumulator:
     ``add`` takes a confidence map (uint8, or float in [0, 1]; any shape, e.g. a
     batch N x H x W), the road mask and the valid mask (bool or uint8, same
     shape; ``None`` = all valid). Adding is integer-exact and order-free.
+    ``num_threads``: 0 (the default) to 1024, else ``ValueError``.
     """
 
     def __init__(self, *, num_threads: int = 0) -> None:
-        self.num_threads = num_threads
+        from .._checks import check_threads
+
+        self.num_threads = check_threads(num_threads)
         self.fn = np.zeros(NUM_THRESHOLDS, np.int64)
         self.fp = np.zeros(NUM_THRESHOLDS, np.int64)
         self.pos = 0
