@@ -1,0 +1,431 @@
+"""Prediction on your own camera: a folder, glob or video of images and one camera file (docs/camera.md).
+
+:class:`CameraPredictor` is a checkpoint's network behind one camera:
+``predict(rgb, depth=None)`` undistorts the frame (:mod:`sneroadseg.camera`),
+computes the normals from the depth (none without it: the network's
+missing-normals path), runs the network and returns a :class:`CameraResult`:
+the road probability at the frame's size, its 8-bit confidence, the mask at
+the threshold, the road plane and the metric freespace grid
+(:mod:`sneroadseg.freespace_grid`). The road plane is, in this order, the one
+given (camera height and pitch), the camera file's ``Tr_cam_to_road`` (a
+KITTI calib file), or fitted to the depth of the pixels the network calls
+road (:func:`sneroadseg.road_plane.fit_road_plane`), smoothed over the
+stream (:class:`~sneroadseg.road_plane.PlaneSmoother`); a frame without any
+has no grid. :meth:`CameraPredictor.stream` runs over a stream of frames.
+
+:func:`predict_images` is what ``sneroadseg predict --images`` runs: for each
+input frame (named after its file, or ``<video>_<index>`` for a video) it
+writes
+
+    OUT/<name>.png            8-bit confidence round(255 p), the undistorted frame's size
+    OUT/overlay/<name>.png    the undistorted image, the road at the threshold in green
+    OUT/grid/<name>.png/.npz  the freespace grid (docs/camera.md gives the format)
+    OUT/plane/<name>.json     the road plane used, its source, and the inliers' residual
+
+Depth files pair with images by name (``<name>.png`` 16-bit, ``.npy``,
+``.tif``/``.tiff`` or ``.exr``): integer values are multiplied by
+``depth_scale`` (metres per stored unit; 0.001 for millimetre PNGs), float
+ones are metres. A depth map whose median lies above 1 km or below 1 cm is
+refused as the wrong unit.
+
+>>> from sneroadseg.workflows.camera_predict import list_inputs
+>>> list_inputs("no/such/folder")
+Traceback (most recent call last):
+...
+FileNotFoundError: no/such/folder: no such folder, image, glob match or video
+"""
+from __future__ import annotations
+
+import glob as globlib
+import json
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import io as sio
+from ..camera import Camera, read_camera
+from ..freespace_grid import FreespaceGrid, GridSpec, freespace_grid, write_grid
+from ..road_plane import PlaneSmoother, RoadPlane, fit_road_plane
+
+PathLike = str | os.PathLike
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
+DEPTH_SUFFIXES = (".png", ".npy", ".tif", ".tiff", ".exr")
+
+#: Median depths (m) outside this range are taken for a wrong ``depth_scale``.
+DEPTH_MEDIAN_RANGE = (0.01, 1000.0)
+
+__all__ = ["CameraPredictor", "CameraResult", "predict_images", "list_inputs", "read_depth_file",
+           "pair_depth", "iter_frames", "check_depth_unit"]
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What ``--images`` names: image files (sorted by name) or one video."""
+
+    images: tuple[Path, ...] = ()
+    video: Path | None = None
+
+    @property
+    def names(self) -> list[str] | None:
+        """The frames' names (file stems); ``None`` for a video (known while it is read)."""
+        return None if self.video is not None else [p.stem for p in self.images]
+
+
+def list_inputs(spec: PathLike) -> Inputs:
+    """A folder (its images), a glob pattern, one image or a video; errors name ``spec``."""
+    text = os.fspath(spec)
+    path = Path(text)
+    if path.is_dir():
+        images = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+        if not images:
+            raise ValueError(f"{path}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+    elif path.is_file():
+        if path.suffix.lower() in IMAGE_SUFFIXES:
+            images = [path]
+        else:
+            return Inputs(video=path)
+    elif any(ch in text for ch in "*?["):
+        images = sorted(Path(p) for p in globlib.glob(text)
+                        if Path(p).is_file() and Path(p).suffix.lower() in IMAGE_SUFFIXES)
+        if not images:
+            raise ValueError(f"{text}: the pattern matches no images")
+    else:
+        raise FileNotFoundError(f"{text}: no such folder, image, glob match or video")
+    seen: dict[str, Path] = {}
+    for p in images:
+        if p.stem in seen:
+            raise ValueError(f"{p} and {seen[p.stem]} have the same name {p.stem}: their outputs would collide")
+        seen[p.stem] = p
+    return Inputs(images=tuple(images))
+
+
+def read_image(path: Path) -> np.ndarray:
+    """An image file as H x W x 3 uint8 RGB."""
+    import cv2
+
+    if path.suffix.lower() == ".png":
+        return sio.read_rgb(path)
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"{path}: not a readable image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def iter_frames(inputs: Inputs) -> Iterator[tuple[str, np.ndarray]]:
+    """``(name, rgb)`` of every frame, read one at a time (a video through ``cv2.VideoCapture``)."""
+    import cv2
+
+    if inputs.video is None:
+        for p in inputs.images:
+            yield p.stem, read_image(p)
+        return
+    cap = cv2.VideoCapture(str(inputs.video))
+    try:
+        if not cap.isOpened():
+            raise ValueError(f"{inputs.video}: not a readable video (cv2.VideoCapture cannot open it)")
+        i = 0
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            yield f"{inputs.video.stem}_{i:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            i += 1
+        if i == 0:
+            raise ValueError(f"{inputs.video}: not a readable video (no frame could be decoded)")
+    finally:
+        cap.release()
+
+
+def pair_depth(folder: PathLike, names: list[str] | None) -> tuple[dict[str, Path], list[str]]:
+    """``(name -> depth file, depth files that pair with no image)`` of a depth folder.
+
+    ``names`` None (a video) pairs everything. ``ValueError`` when the folder
+    has no depth files, or two for one name.
+    """
+    d = Path(folder)
+    if not d.is_dir():
+        raise FileNotFoundError(f"{d}: no such depth folder")
+    found: dict[str, Path] = {}
+    for p in sorted(d.iterdir()):
+        if p.is_file() and p.suffix.lower() in DEPTH_SUFFIXES:
+            if p.stem in found:
+                raise ValueError(f"{p} and {found[p.stem]}: two depth files for frame {p.stem}")
+            found[p.stem] = p
+    if not found:
+        raise ValueError(f"{d}: no depth files ({', '.join(DEPTH_SUFFIXES)}) in this folder")
+    if names is None:
+        return found, []
+    wanted = set(names)
+    return {k: v for k, v in found.items() if k in wanted}, sorted(k for k in found if k not in wanted)
+
+
+def _units_per_metre(scale: float) -> float:
+    """``1 / scale``, snapped to a whole number when it is one (1000.0 for 0.001, bit for bit as KITTI's reader)."""
+    inv = 1.0 / scale
+    return float(round(inv)) if abs(inv - round(inv)) <= 1e-9 * inv else inv
+
+
+def read_depth_file(path: PathLike, scale: float = 0.001) -> np.ndarray:
+    """A depth map as H x W float32 metres (0 = none): integers times ``scale``, floats as metres."""
+    import cv2
+
+    p = Path(path)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"depth scale must be a positive number of metres per unit, got {scale!r}")
+    suffix = p.suffix.lower()
+    if suffix == ".png":
+        return sio.read_depth_u16(p, _units_per_metre(scale))
+    if suffix == ".npy":
+        try:
+            raw = np.load(p, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{p}: not a readable .npy depth map ({type(exc).__name__})") from None
+    else:
+        raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+        if raw is None:
+            raise ValueError(f"{p}: not a readable depth image" + (
+                " (OpenCV reads .exr only with OPENCV_IO_ENABLE_OPENEXR=1)" if suffix == ".exr" else ""))
+    raw = np.asarray(raw)
+    if raw.ndim == 3 and raw.shape[2] >= 1:
+        raw = raw[..., 0]
+    if raw.ndim != 2:
+        raise ValueError(f"{p}: depth must be H x W, got shape {raw.shape}")
+    if np.issubdtype(raw.dtype, np.integer):
+        depth = raw.astype(np.float64) * scale
+    elif np.issubdtype(raw.dtype, np.floating):
+        depth = raw.astype(np.float64)
+    else:
+        raise ValueError(f"{p}: depth of dtype {raw.dtype} (integers or floats are read)")
+    depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
+    return depth.astype(np.float32)
+
+
+def check_depth_unit(depth: np.ndarray, where: str, flag: str = "depth_scale") -> None:
+    """``ValueError`` when the median of the depth (m) says the unit is wrong (see :data:`DEPTH_MEDIAN_RANGE`)."""
+    valid = depth[depth > 0]
+    if valid.size == 0:
+        return
+    med = float(np.median(valid))
+    lo, hi = DEPTH_MEDIAN_RANGE
+    if not lo <= med <= hi:
+        raise ValueError(f"{where}: median depth {med:.4g} m looks like the wrong unit; {flag} gives metres "
+                         "per stored unit (0.001 for millimetre PNGs, 1/256 for some datasets)")
+
+
+# --------------------------------------------------------------------------- the predictor
+
+
+@dataclass
+class CameraResult:
+    """One frame's prediction; arrays at the undistorted frame's size (H x W)."""
+
+    probability: np.ndarray          # float32 in [0, 1]
+    confidence: np.ndarray           # uint8, round(255 p): what predict writes
+    mask: np.ndarray                 # bool, confidence >= the threshold's k
+    rgb: np.ndarray                  # the undistorted image
+    depth: np.ndarray | None         # the undistorted depth (m), None without
+    plane: RoadPlane | None
+    plane_source: str | None         # "given", "calibration", "fitted" or None
+    grid: FreespaceGrid | None
+
+
+class CameraPredictor:
+    """A checkpoint's network behind one camera (see the module docstring).
+
+    ``threshold``: the probability at which a pixel counts as road for the
+    mask, the overlays and the plane fit (default 0.5). ``plane``: a fixed
+    road plane (e.g. ``RoadPlane.from_height_pitch``). ``grid``: the
+    freespace grid's cells and ranges (KITTI's BEV by default).
+    ``smoothing``: the fitted planes' exponential weight (1 = no smoothing).
+    """
+
+    def __init__(self, checkpoint: PathLike, camera: Camera | PathLike, *, levels: int | None = 3,
+                 size: tuple[int, int] | None = None, device: str = "cpu", engine: str = "auto",
+                 normals=None, tta: str = "none", threshold: float = 0.5, plane: RoadPlane | None = None,
+                 grid: GridSpec | None = None, smoothing: float = 0.2, seed: int = 0) -> None:
+        from ..device import resolve_device
+        from ..model.engine import load_predictor, resolve_engine
+        from ..model.tta import check_tta
+        from ..normals.choice import NormalChoice
+
+        if not (np.isfinite(threshold) and 0.0 <= threshold <= 1.0):
+            raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")
+        self.camera = camera if isinstance(camera, Camera) else read_camera(camera)
+        self.tta = check_tta(tta)
+        self.device = resolve_device(device)
+        resolve_engine(engine, self.device)  # a missing onnxruntime fails before the checkpoint is read
+        self.model = load_predictor(checkpoint, levels, self.device, engine=engine, size=size, prepare=False)
+        self.trained_normals = self.model.normals or NormalChoice()
+        self.normals = normals or self.trained_normals
+        self.size = self.model.size
+        self.k = int(np.ceil(255 * threshold - 1e-9))
+        self.threshold = threshold
+        self.fixed_plane = plane
+        self.grid_spec = grid or GridSpec()
+        self.smoother = PlaneSmoother(alpha=smoothing)
+        self.seed = seed
+
+    def input_size(self, frame_size: tuple[int, int]) -> tuple[int, int]:
+        """The network's input (W, H): the checkpoint's, else the first frame's in multiples of 32."""
+        if self.size is None:
+            from ..model.roadseg import check_size, nearest_valid_size
+
+            self.size = check_size((nearest_valid_size(frame_size[0]), nearest_valid_size(frame_size[1])))
+        return self.size
+
+    def predict(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> CameraResult:
+        """The prediction of one frame (``rgb`` H x W x 3 uint8, ``depth`` H x W metres or None)."""
+        import torch
+
+        from ..model.inference import confidence_map
+        from ..model.tta import tta_mean
+        from .data import resize_normals, resize_rgb
+
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"rgb must be H x W x 3 uint8, got {rgb.dtype} {rgb.shape}")
+        h, w = rgb.shape[:2]
+        if depth is not None and np.shape(depth) != (h, w):
+            raise ValueError(f"depth is {np.shape(depth)[1::-1]} but the image is {w} x {h}")
+        und = self.camera.undistorter((w, h))
+        rgb_u = und.rgb(rgb)
+        depth_u = None if depth is None else und.depth(np.asarray(depth, np.float32))
+        calib = und.calibration
+        fx, fy, u0, v0 = calib.intrinsics
+        K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
+        n = (np.zeros((h, w, 3), np.float32) if depth_u is None else self.normals.compute(depth_u, K))
+        nw, nh = self.input_size((w, h))
+        with torch.no_grad():
+            rgb_t = resize_rgb(torch.tensor(rgb_u).permute(2, 0, 1).float().div_(255.0), nw, nh)
+            nrm_t = resize_normals(torch.tensor(n).permute(2, 0, 1).contiguous(), nw, nh)
+            prob = tta_mean(self.model.predict, rgb_t[None].to(self.device), nrm_t[None].to(self.device),
+                            self.tta)[0]
+            conf = confidence_map(prob, h, w)
+        mask = conf >= self.k
+        plane, source = self._plane(depth_u, K, mask)
+        grid = None
+        if plane is not None or source == "calibration":
+            grid = freespace_grid(conf, calib, self.grid_spec, plane=None if source == "calibration" else plane)
+        return CameraResult(conf.astype(np.float32) / np.float32(255.0), conf, mask, rgb_u, depth_u, plane,
+                            source, grid)
+
+    def _plane(self, depth: np.ndarray | None, K: np.ndarray, mask: np.ndarray
+               ) -> tuple[RoadPlane | None, str | None]:
+        if self.fixed_plane is not None:
+            return self.fixed_plane, "given"
+        calib = self.camera.calibration
+        if calib.Tr_cam_to_road is not None:
+            return RoadPlane.from_calibration(calib), "calibration"
+        fitted = None
+        if depth is not None:
+            try:
+                fitted = fit_road_plane(depth, K, mask, seed=self.seed)
+            except ValueError:  # too few road pixels with depth in this frame: keep the last plane
+                fitted = None
+        smoothed = self.smoother.update(fitted)
+        if smoothed is None:
+            return None, None
+        return smoothed, "fitted" if fitted is not None else "fitted (previous frames)"
+
+    def stream(self, frames: Iterable[tuple[str, np.ndarray, np.ndarray | None]]
+               ) -> Iterator[tuple[str, CameraResult]]:
+        """``(name, result)`` for each ``(name, rgb, depth or None)``, one frame at a time."""
+        for name, rgb, depth in frames:
+            yield name, self.predict(rgb, depth)
+
+
+# --------------------------------------------------------------------------- the command
+
+
+def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out: PathLike, *,
+                   depth_dir: PathLike | None = None, depth_scale: float = 0.001,
+                   camera_height: float | None = None, camera_pitch: float | None = None,
+                   levels: int | None = 3, size: tuple[int, int] | None = None, device: str = "cpu",
+                   engine: str = "auto", overlays: bool = True, threshold: float = 0.5,
+                   grid: GridSpec | None = None, progress: bool = True, info: list | None = None,
+                   normals=None, tta: str = "none") -> list[Path]:
+    """Write maps, overlays, grids and planes for every frame of ``images``; returns the maps written.
+
+    See the module docstring for the files. Everything that can be checked
+    before the first frame is: the inputs, the camera file, the depth
+    pairing and the first depth map's unit (``ValueError``, nothing written).
+    """
+    from ..kitti import write_confidence
+    from ..progress import progress_bar
+    from .predict import overlay_prediction, rgb_only_note
+
+    if camera_pitch is not None and camera_height is None:
+        raise ValueError("a camera pitch needs the camera height too (--camera-height)")
+    plane = None if camera_height is None else RoadPlane.from_height_pitch(camera_height, camera_pitch or 0.0)
+    inputs = list_inputs(images)
+    cam = read_camera(camera)
+    depth_files: dict[str, Path] = {}
+    if depth_dir is not None:
+        if not (np.isfinite(depth_scale) and depth_scale > 0):
+            raise ValueError(f"depth scale must be a positive number of metres per unit, got {depth_scale!r}")
+        depth_files, unpaired = pair_depth(depth_dir, inputs.names)
+        if not depth_files:
+            raise ValueError(f"{depth_dir}: none of its depth files pairs with an image of {images} by name "
+                             f"(e.g. {unpaired[0]} has no image)")
+        if unpaired and info is not None:
+            more = f" ... (+{len(unpaired) - 3} more)" if len(unpaired) > 3 else ""
+            info.append(f"warning: {len(unpaired)} depth file(s) in {depth_dir} pair with no image: "
+                        f"{', '.join(unpaired[:3])}{more}")
+        first = depth_files[sorted(depth_files)[0]]
+        check_depth_unit(read_depth_file(first, depth_scale), str(first), "--depth-scale")
+    predictor = CameraPredictor(checkpoint, cam, levels=levels, size=size, device=device, engine=engine,
+                                normals=normals, tta=tta, threshold=threshold, plane=plane, grid=grid)
+    if predictor.normals != predictor.trained_normals and info is not None:
+        info.append(f"warning: {checkpoint} was trained on {predictor.trained_normals.label} normals; "
+                    f"predicting with {predictor.normals.label} as asked")
+    predictor.model.prepare()
+    if info is not None:
+        info.append(predictor.model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
+    out = Path(out)
+    written: list[Path] = []
+    rgb_only: list[str] = []
+    planes = {"given": 0, "calibration": 0, "fitted": 0, "none": 0}
+
+    def frames() -> Iterator[tuple[str, np.ndarray, np.ndarray | None]]:
+        for name, rgb in iter_frames(inputs):
+            depth = None
+            if name in depth_files:
+                depth = read_depth_file(depth_files[name], depth_scale)
+                if depth.shape != rgb.shape[:2]:
+                    raise ValueError(f"{depth_files[name]}: depth is {depth.shape[1]} x {depth.shape[0]} but "
+                                     f"image {name} is {rgb.shape[1]} x {rgb.shape[0]}")
+                check_depth_unit(depth, str(depth_files[name]), "--depth-scale")
+            else:
+                rgb_only.append(name)
+            yield name, rgb, depth
+
+    total = None if inputs.video is not None else len(inputs.images)
+    for name, res in progress_bar(predictor.stream(frames()), desc="predict", enabled=progress, total=total):
+        path = out / f"{name}.png"
+        write_confidence(path, res.confidence)
+        written.append(path)
+        if overlays:
+            sio.write_png(out / "overlay" / f"{name}.png", overlay_prediction(res.rgb, res.mask))
+        if res.grid is not None:
+            write_grid(out / "grid" / name, res.grid)
+        record = {"frame": name, "source": res.plane_source,
+                  "plane": None if res.plane is None else res.plane.to_dict()}
+        sio.write_text(out / "plane" / f"{name}.json", json.dumps(record, indent=1) + "\n")
+        planes[(res.plane_source or "none").split(" ")[0]] += 1
+    if info is not None:
+        w, h = predictor.size or (0, 0)
+        info.append(f"network input {w} x {h}; the maps are at each undistorted frame's own size"
+                    + ("" if cam.is_pinhole else f" (lens distortion removed with {camera})"))
+        if rgb_only:
+            info.append(rgb_only_note(rgb_only, getattr(predictor.model.model, "missing_normals", "zeros")))
+        how = ", ".join(f"{v} {k}" for k, v in planes.items() if v)
+        info.append(f"road planes: {how}; grids in {out / 'grid'}, planes in {out / 'plane'}")
+    return written
