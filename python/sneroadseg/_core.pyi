@@ -1,7 +1,8 @@
 """Type stubs for the compiled module sneroadseg._core.
 
-Every kernel takes ``num_threads: int = 0`` (0 = the default, ``max_threads()``) and
-releases the GIL while it computes. Arguments are validated in the binding.
+Every kernel takes ``num_threads: int = 0`` (0 = the default, ``max_threads()``; at most
+1024) and releases the GIL while it computes. Arguments are validated in the binding: an
+integer out of range, or a value that is not an integer, is a ValueError naming it.
 """
 import numpy as np
 import numpy.typing as npt
