@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -142,24 +143,36 @@ def freespace_grid(probability: np.ndarray, calib: Calibration, spec: GridSpec |
 
         calib = with_plane(calib, plane)
     pose = camera_to_road(calib)
+    h, w = p.shape
+    map_x, map_y, seen = _lookup(np.ascontiguousarray(calib.P2[:, :3]).tobytes(), pose.tobytes(), w, h, spec)
+    sampled = cv2.remap(p, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = np.where(seen, sampled, np.nan).astype(np.float32)
+    return FreespaceGrid(out, spec, pose)
+
+
+@lru_cache(maxsize=4)
+def _lookup(k_bytes: bytes, pose_bytes: bytes, w: int, h: int, spec: GridSpec
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each cell's centre projects (float32 maps for ``cv2.remap``) and which cells are seen;
+    made once per camera, pose, image size and grid (a fixed road plane: once per stream)."""
+    k = np.frombuffer(k_bytes, np.float64).reshape(3, 3)
+    pose = np.frombuffer(pose_bytes, np.float64).reshape(4, 4)
     x, z = spec.centres()
     rows, cols = spec.shape
     road = np.stack([np.broadcast_to(x[None, :], (rows, cols)), np.zeros((rows, cols)),
                      np.broadcast_to(z[:, None], (rows, cols)), np.ones((rows, cols))], axis=-1)
     cam = road @ np.linalg.inv(pose).T                 # rows x cols x 4, camera frame
-    k = calib.P2[:, :3]
     img = cam[..., :3] @ k.T
     depth = img[..., 2]
     ahead = depth > 1e-3
     safe = np.where(ahead, depth, 1.0)
     u, v = img[..., 0] / safe, img[..., 1] / safe
-    h, w = p.shape
     seen = ahead & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
     map_x = np.where(seen, u, -10.0).astype(np.float32)
     map_y = np.where(seen, v, -10.0).astype(np.float32)
-    sampled = cv2.remap(p, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    out = np.where(seen, sampled, np.nan).astype(np.float32)
-    return FreespaceGrid(out, spec, pose)
+    for a in (map_x, map_y, seen):
+        a.setflags(write=False)   # shared by every caller of the cache
+    return map_x, map_y, seen
 
 
 def write_grid(path: str | os.PathLike, grid: FreespaceGrid) -> tuple[Path, Path]:
