@@ -158,6 +158,12 @@ def test_hash_walk_of_a_crafted_checkpoint_is_bounded(checkpoint, data, tmp_path
         with _deadline(5):
             rc = main(argv)
         _one_line_error(capsys, rc, str(crafted), "crafted")
+    run = tmp_path / "run"
+    _copy(crafted, run / "last.pt")
+    with _deadline(5):
+        rc = main(["train", "--data", str(data), "--out", str(run), "--resume", "--levels", "1", "--size", "64x32",
+                   "--device", "cpu", "--quiet"])
+    _one_line_error(capsys, rc, str(run / "last.pt"), "crafted")
     # A container holding itself, and one nested too deep, are refused the same way.
     cyclic: list = []
     cyclic.append(cyclic)
