@@ -52,13 +52,13 @@ def test_predict_overlays_are_drawn_at_the_maxf_threshold(pred_setup, tmp_path: 
     assert k != 128, "the untrained model's MaxF threshold must differ from 0.5 for this test to mean anything"
     assert f"p >= {k / 255:.2f} (the MaxF threshold)" in printed
     for name, (rgb, conf, road, valid) in maps.items():
-        assert np.array_equal(sio.read_rgb(out / "overlay" / f"{name}.png"), overlay(rgb, conf >= k, road, valid))
+        assert np.array_equal(sio.read_rgb(out / "overlay" / f"{name}.png")[:rgb.shape[0]], overlay(rgb, conf >= k, road, valid))
     # 0.5 stays available, and gives other pictures
     half = tmp_path / "half"
     assert _predict(pred_setup, half, "--overlay-threshold", "0.5") == 0
     assert "p >= 0.50" in capsys.readouterr().out
     for name, (rgb, conf, road, valid) in maps.items():
-        assert np.array_equal(sio.read_rgb(half / "overlay" / f"{name}.png"), overlay(rgb, conf >= 128, road, valid))
+        assert np.array_equal(sio.read_rgb(half / "overlay" / f"{name}.png")[:rgb.shape[0]], overlay(rgb, conf >= 128, road, valid))
     assert _predict(pred_setup, tmp_path / "bad", "--overlay-threshold", "1.5") == 2
     assert "overlay threshold must be 'maxf' or a number in [0, 1]" in capsys.readouterr().err
 
@@ -73,8 +73,12 @@ def test_predict_without_ground_truth_draws_at_one_half_and_says_so(pred_setup, 
     assert "p >= 0.50 (no ground truth, so no MaxF threshold)" in capsys.readouterr().out
     for im in sorted((data / "training/image_2").glob("*.png")):
         conf = read_confidence(out / im.name.replace("_", "_road_"))
-        assert np.array_equal(sio.read_rgb(out / "overlay" / im.name),
-                              overlay_prediction(sio.read_rgb(im), conf >= 128))
+        rgb = sio.read_rgb(im)
+        drawn = sio.read_rgb(out / "overlay" / im.name)
+        assert np.array_equal(drawn[:rgb.shape[0]], overlay_prediction(rgb, conf >= 128))
+        from sneroadseg.workflows.predict import LEGEND_HEIGHT, TP_COLOUR
+        legend = drawn[rgb.shape[0]:]   # the legend strip under the image: a green swatch, then text
+        assert legend.shape[0] == LEGEND_HEIGHT and (legend == TP_COLOUR).all(axis=2).sum() >= 100
 
 
 def test_overlay_threshold_index() -> None:
@@ -122,13 +126,13 @@ def test_demo_overlays_use_the_maxf_threshold_and_say_so(tmp_path: Path) -> None
     ev, conf, m = _fake_evaluation()
     assert m.threshold_index < 128
     figs = figures(tmp_path, ev, [0.01] * 5, 2, 3)
-    title = figs["overlays.png"].axes[0].get_title()
+    title = figs["overlays.png"].get_suptitle()
     assert f"p >= {m.threshold_index / 255:.2f} (the MaxF threshold)" in title
     drawn = figs["overlays.png"].axes[0].get_images()[0].get_array()
     nat = ev["frames"][0]["nat"]
     assert np.array_equal(np.asarray(drawn), overlay(nat.rgb, conf >= m.threshold_index, nat.road, nat.valid))
     figs = figures(tmp_path, ev, [0.01] * 5, 2, 3, overlay_threshold=0.5)
-    assert "p >= 0.50" in figs["overlays.png"].axes[0].get_title()
+    assert "p >= 0.50" in figs["overlays.png"].get_suptitle()
 
 
 # --------------------------------------------------------------------------- plots
@@ -499,3 +503,23 @@ def test_time_limit_ahead_stops_before_an_epoch_that_would_overrun(pred_setup, t
     behind, ahead = run(False, "a"), run(True, "b")
     assert behind.epochs_run == 2 and behind.time_limited      # the epoch that passed 35 s ran
     assert ahead.epochs_run == 1 and ahead.time_limited        # 20 s + another 20 s would pass 35 s
+
+
+def test_demo_figures_carry_titles_legends_and_keys(tmp_path: Path) -> None:
+    """levels.png from zero with a title and a legend entry for every mark (the grey time bars too);
+    normals.png and overlays.png name their frames; normals.png has a colour key, overlays.png a legend."""
+    from sneroadseg.demo import figures
+
+    ev, _, _ = _fake_evaluation()
+    figs = figures(tmp_path, ev, [0.01] * 5, 2, 3)
+    lv = figs["levels.png"].axes[0]
+    assert lv.get_ylim()[0] == 0 and lv.get_title()
+    assert [t.get_text() for t in lv.get_legend().get_texts()] == ["MaxF perspective", "MaxF BEV",
+                                                                   "forward time (right axis)"]
+    normals = figs["normals.png"]
+    assert "frame: RGB" in [a.get_title() for a in normals.axes]
+    assert any("normal colours" in a.get_title() for a in normals.axes) and normals.get_suptitle()
+    overlays = figs["overlays.png"]
+    assert [a.get_title() for a in overlays.axes] == ["frame", "frame"]
+    assert [t.get_text() for t in overlays.legends[0].get_texts()] == ["road found (TP)", "false road (FP)",
+                                                                       "road missed (FN)"]

@@ -34,8 +34,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                    help="probability at which overlays.png counts a pixel as road: maxf (default, the "
                         "MaxF operating point) or a number in [0, 1] such as 0.5")
     p.add_argument("--kitti", default="auto", metavar="ROOT|auto|none",
-                   help="real KITTI road root: scored in the report, its frames without depth join training "
-                        "(default auto: $SNEROADSEG_KITTI, else ../shared/data/kitti_road if present)")
+                   help="real KITTI road root: the model is scored on its frames in the report (with "
+                        "--train-on-real its frames without depth also join training) (default auto: "
+                        "$SNEROADSEG_KITTI, else ../shared/data/kitti_road if present)")
     p.add_argument("--train-on-real", action="store_true",
                    help="also train on the real frames of --kitti that have no depth (RGB-only, zero normals; "
                         "the test frames stay out), with normal dropout 0.5 on the synthetic ones, in 12 "

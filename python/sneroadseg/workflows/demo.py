@@ -208,28 +208,40 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     from ..normals import normals_to_rgb
     from .predict import overlay, overlay_threshold_index
 
     figs = {}
     frames = ev["frames"][:n]
-    fig, axes = plt.subplots(len(frames), 2, figsize=(9, 1.6 * len(frames) + 0.4), squeeze=False)
+    fig, axes = plt.subplots(len(frames), 2, figsize=(9, 1.6 * len(frames) + 0.9), squeeze=False)
     for row, f in zip(axes, frames):
         row[0].imshow(f["nat"].rgb), row[1].imshow(np.asarray(normals_to_rgb(f["nat"].normals)))
-    axes[0][0].set_title("RGB"), axes[0][1].set_title(f"normals ({ev.get('normals', 'sne_plus r=1')})")
+        name = _frame_name(f["nat"])
+        row[0].set_title(f"{name}: RGB", fontsize=8)
+        row[1].set_title(f"{name}: normals ({ev.get('normals', 'sne_plus r=1')})", fontsize=8)
     for a in axes.ravel():
         a.axis("off")
+    key = fig.add_axes((0.92, 0.78, 0.1, 0.16))   # colour key: the normals of a sphere facing the camera
+    key.imshow(np.asarray(normals_to_rgb(_sphere_normals(64)))), key.axis("off")
+    key.set_title("normal colours:\nsphere seen by\nthe camera", fontsize=7)
+    fig.text(0.5, 0.0, "normal colour = 255 (1 + n) / 2 per channel: red = x (right), green = y (down), "
+             "blue = z (forward, away from the camera); black: no depth", ha="center", fontsize=7)
+    fig.suptitle("validation scenes: image and SNE+ normal input of the network", fontsize=9)
     _save(fig, out / "normals.png")
     figs["normals.png"] = fig
 
-    fig, axes = plt.subplots(len(frames), 1, figsize=(6, 1.6 * len(frames) + 0.4), squeeze=False)
+    fig, axes = plt.subplots(len(frames), 1, figsize=(6, 1.6 * len(frames) + 0.9), squeeze=False)
     k, how = overlay_threshold_index(overlay_threshold, ev["perspective"][level - 1])
     for a, f in zip(axes[:, 0], frames):
         nat = f["nat"]
         a.imshow(overlay(nat.rgb, f["confs"][level - 1] >= k, nat.road, nat.valid))
+        a.set_title(_frame_name(nat), fontsize=8)
         a.axis("off")
-    axes[0][0].set_title(f"level {level} at {how}: TP green, FP blue, FN red", fontsize=9)
+    fig.suptitle(f"level {level} on validation scenes at {how}", fontsize=9)
+    fig.legend(handles=_overlay_handles(Patch), loc="lower center", ncol=3, fontsize=7, frameon=False,
+               bbox_to_anchor=(0.5, -0.02))
     _save(fig, out / "overlays.png")
     figs["overlays.png"] = fig
 
@@ -244,20 +256,46 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
     figs["pr_curves.png"] = fig
 
     lv = np.arange(1, len(times) + 1)
-    fig, a = plt.subplots(figsize=(6, 3.6))
+    fig, a = plt.subplots(figsize=(6, 3.8))
     a.plot(lv, [100 * m.maxf for m in ev["perspective"]], "o-", label="MaxF perspective")
     a.plot(lv, [100 * m.maxf for m in ev["bev"]], "s-", label="MaxF BEV")
     a.set_xlabel("network level L"), a.set_ylabel("validation MaxF (%)"), a.set_xticks(lv), a.grid(alpha=0.3)
+    a.set_ylim(0, 100)   # from zero: a zoomed axis would magnify the differences between levels
+    a.set_title("accuracy and CPU time per pruned level (validation scenes)", fontsize=9)
     b = a.twinx()
-    b.bar(lv, [1000 * t for t in times], alpha=0.25, color="grey", label="forward time")
-    b.set_ylabel("forward time, batch 1 (ms)")
+    bars = b.bar(lv, [1000 * t for t in times], alpha=0.25, color="grey", label="forward time (right axis)")
+    b.set_ylabel("forward time, batch 1 (ms)"), b.set_ylim(0, None)
     a.set_zorder(b.get_zorder() + 1)  # lines in front of the timing bars
     a.patch.set_visible(False)
     # Below the axes, not over them: any corner can hide a level's point.
-    a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, fontsize=7, frameon=False)
+    lines, labels = a.get_legend_handles_labels()
+    a.legend(lines + [bars], labels + [bars.get_label()], loc="upper center", bbox_to_anchor=(0.5, -0.2),
+             ncol=3, fontsize=7, frameon=False)
     _save(fig, out / "levels.png")
     figs["levels.png"] = fig
     return figs
+
+
+def _frame_name(nat) -> str:
+    return nat.frame.name if getattr(nat, "frame", None) is not None else "frame"
+
+
+def _sphere_normals(size: int) -> np.ndarray:
+    """``size x size x 3`` normals of a sphere seen by the camera (x right, y down, facing it: nz < 0),
+    0 outside it: the colour key of the normal maps."""
+    c = (np.arange(size) + 0.5) / size * 2 - 1
+    x, y = np.meshgrid(c, c)
+    r2 = x * x + y * y
+    n = np.stack([x, y, -np.sqrt(np.clip(1 - r2, 0, 1))], axis=-1).astype(np.float32)
+    n[r2 > 1] = 0
+    return n
+
+
+def _overlay_handles(Patch) -> list:
+    from .predict import FN_COLOUR, FP_COLOUR, TP_COLOUR
+
+    return [Patch(color=np.asarray(c) / 255, label=t) for c, t in (
+        (TP_COLOUR, "road found (TP)"), (FP_COLOUR, "false road (FP)"), (FN_COLOUR, "road missed (FN)"))]
 
 
 # --------------------------------------------------------------------------- report
@@ -277,7 +315,11 @@ def real_figure(out: Path, real: dict, level: int, overlay_threshold="maxf") -> 
         a.imshow(overlay(nat.rgb, f["confs"][level - 1] >= k, nat.road, nat.valid))
         a.set_title(nat.frame.name, fontsize=8)
         a.axis("off")
-    fig.suptitle(f"real KITTI frames, level {level} at {how}: TP green, FP blue, FN red", fontsize=9)
+    from matplotlib.patches import Patch
+
+    fig.suptitle(f"real KITTI frames, level {level} at {how}", fontsize=9)
+    fig.legend(handles=_overlay_handles(Patch), loc="lower center", ncol=3, fontsize=7, frameon=False,
+               bbox_to_anchor=(0.5, -0.02))
     _save(fig, out / "real_overlays.png")
     plt.close(fig)
 
@@ -320,7 +362,11 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
         f"{result.epochs_run} epochs, SGD lr {cfg.lr} (x{cfg.lr_gamma} every {cfg.lr_step} epochs), batch "
         f"{cfg.batch_size}; best level-{min(3, cfg.levels)} validation MaxF at epoch {result.best_epoch}.", "",
         "Each level is the pruned network (the mean of its first L heads). MaxF and AP in %, pixels pooled "
-        "over the validation scenes; BEV is the KITTI bird's-eye view (0.05 m cells). Time: median CPU "
+        "over the validation scenes; BEV is the KITTI bird's-eye view (0.05 m cells). Perspective counts "
+        "image pixels, so the near road, which fills the lower image, dominates it; BEV counts 0.05 m cells "
+        "of road area up to 46 m ahead, where a far image row covers metres of road, so the far road and the "
+        "road's edges, which the network sees in few pixels at this input size, weigh much more there: "
+        "that is why BEV MaxF lies below perspective MaxF. Time: median CPU "
         f"forward pass, batch 1, {w} x {h}, {torch.get_num_threads()} threads, through the fastest of "
         "`predict`'s engines (PyTorch, winograd or onnxruntime), named per level.", "",
         "| level | params (M) | MACs (G) | MaxF persp. | AP persp. | MaxF BEV | AP BEV | time (ms) | engine |",

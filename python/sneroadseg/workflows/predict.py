@@ -12,7 +12,9 @@ probability (bilinear) back to the frame's own size and writes
     OUT/overlay/<name>.png           where ground truth exists: the image with true
                                      positives green, false positives blue and false
                                      negatives red (the paper's colours); frames
-                                     without ground truth show the predicted road
+                                     without ground truth show the predicted road;
+                                     a legend strip under the image names the colours,
+                                     the frame and the threshold
 
 Overlays are drawn at the threshold of the MaxF operating point on the
 frames predicted (the KITTI benchmark reports PRE and REC there too), so a
@@ -82,6 +84,36 @@ def overlay_prediction(rgb: np.ndarray, road_pred: np.ndarray, alpha: float = 0.
     m = np.asarray(road_pred, bool)
     out[m] = (1 - alpha) * out[m] + alpha * np.asarray(TP_COLOUR, np.float32)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+#: The legends of predict's overlay PNGs (colour, text).
+GT_LEGEND = ((TP_COLOUR, "road found (TP)"), (FP_COLOUR, "false road (FP)"), (FN_COLOUR, "road missed (FN)"))
+PRED_LEGEND = ((TP_COLOUR, "predicted road"),)
+
+
+def with_legend(img: np.ndarray, entries, note: str = "") -> np.ndarray:
+    """``img`` (H x W x 3 uint8) with a legend strip below it: a colour swatch and its text per
+    entry, then ``note`` (e.g. the threshold). The first H rows are ``img`` unchanged.
+
+    >>> with_legend(np.zeros((4, 300, 3), np.uint8), GT_LEGEND).shape[:2] == (4 + LEGEND_HEIGHT, 300)
+    True
+    """
+    import cv2
+
+    h, w = img.shape[:2]
+    strip = np.full((LEGEND_HEIGHT, w, 3), 255, np.uint8)
+    x = 6
+    for colour, text in entries:
+        cv2.rectangle(strip, (x, 5), (x + 12, 17), tuple(int(c) for c in colour), thickness=-1)
+        cv2.putText(strip, text, (x + 17, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        x += 17 + cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)[0][0] + 14
+    if note:
+        cv2.putText(strip, note, (x, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (80, 80, 80), 1, cv2.LINE_AA)
+    return np.concatenate([np.asarray(img, np.uint8), strip], axis=0)
+
+
+#: Rows of the legend strip under every overlay PNG.
+LEGEND_HEIGHT = 22
 
 
 def parse_overlay_threshold(value) -> str | float:
@@ -311,7 +343,11 @@ class _OverlayQueue:
         self.waiting = []
 
     def _draw(self, frame, rgb, conf, road, valid, k: int) -> None:
-        img = overlay(rgb, conf >= k, road, valid) if road is not None else overlay_prediction(rgb, conf >= k)
+        note = f"{frame.name}, road where p >= {k / 255:.2f}"
+        if road is not None:
+            img = with_legend(overlay(rgb, conf >= k, road, valid), GT_LEGEND, note)
+        else:
+            img = with_legend(overlay_prediction(rgb, conf >= k), PRED_LEGEND, note)
         sio.write_png(self.folder / f"{frame.name}.png", img)
 
 

@@ -254,8 +254,10 @@ def plot_curves(path: Path, history: list[dict]):
     a.set_xlabel("epoch"), a.set_ylabel("training loss"), a.set_yscale("log"), a.legend(fontsize=7)
     for k in [k for k in history[0] if k.startswith("val_maxf_l")]:
         b.plot(ep, [100 * r[k] for r in history], marker=".", label=f"level {k[-1]}")
-    b.set_xlabel("epoch"), b.set_ylabel("validation MaxF (%)"), b.legend(fontsize=7)
+    b.set_xlabel("epoch"), b.set_ylabel("validation MaxF (%, perspective)"), b.legend(fontsize=7)
     b.grid(alpha=0.3), a.grid(alpha=0.3)
+    a.set_title("training loss per head", fontsize=9)
+    b.set_title("validation MaxF per level (perspective)", fontsize=9), b.set_ylim(0, 100)
     for ax in (a, b):
         ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
         if len(ep) == 1:  # one point: half an epoch either side instead of a degenerate range
