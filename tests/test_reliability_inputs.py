@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import os
 import subprocess
 import warnings
 from pathlib import Path
@@ -370,3 +371,31 @@ def test_user_warning_options_are_left_alone(monkeypatch, capsys):
     with pytest.warns(UserWarning, match="shown as Python shows it"), _collected_warnings("x") as caught:
         warnings.warn("shown as Python shows it", UserWarning, stacklevel=1)
     assert caught == [] and capsys.readouterr().err == ""
+
+
+def test_onnx_cache_on_a_full_disk_names_the_file_and_the_cause(tmp_path, monkeypatch):
+    """predict said "the checkpoint's folder is not writable" when the disk was full."""
+    pytest.importorskip("onnxruntime")
+    import torch
+
+    import sneroadseg.io
+    from sneroadseg.io import DiskFullError
+    from sneroadseg.model import RoadSegPlus
+    from sneroadseg.model.checkpoint import save_checkpoint
+    from sneroadseg.model.engine import load_predictor
+
+    torch.manual_seed(0)
+    ck = tmp_path / "best.pt"
+    save_checkpoint(ck, RoadSegPlus("resnet18", levels=1), extra={"input_size": [64, 32]})
+
+    @contextlib.contextmanager
+    def full(path, suffix=".tmp"):
+        raise DiskFullError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        yield
+
+    monkeypatch.setattr(sneroadseg.io, "atomic_path", full)
+    with pytest.warns(UserWarning, match=r"cannot cache the ONNX model \(.*\.onnx: cannot write: disk full"):
+        p = load_predictor(ck, levels=1, engine="onnxruntime", size=(64, 32))
+    line = p.describe()
+    assert p.onnx_path is None and "disk full (no space left on device)" in line and str(tmp_path) in line, line
+    assert "not writable" not in line

@@ -44,6 +44,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import errno
 import glob
 import hashlib
 import json
@@ -334,12 +335,24 @@ def _stale_temps(checkpoint: Path) -> list[Path]:
             if exact.fullmatch(p.name) and p.is_file() and not p.is_symlink()]
 
 
+def _cache_failure(exc: OSError, path: Path) -> str:
+    """Why the ONNX cache ``path`` could not be written, naming the file or folder and the cause."""
+    from ..io import _is_disk_full
+
+    if _is_disk_full(exc):
+        return f"{path}: cannot write: disk full (no space left on device)"
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"the checkpoint's folder {path.parent} is not writable ({exc.strerror})"
+    return f"{path}: {exc.strerror or exc}"
+
+
 def write_cached_onnx(checkpoint: str | os.PathLike, key: str, model: RoadSegPlus, levels: int,
-                      size: tuple[int, int]) -> tuple[Path | None, bytes]:
+                      size: tuple[int, int], problems: list[str] | None = None) -> tuple[Path | None, bytes]:
     """Export and cache the model: (cache file, model bytes); the file is None where it cannot be written.
 
     A folder that cannot be written (read-only, full) gives a warning and an
-    uncached model for this run. Cached models of earlier contents of the
+    uncached model for this run; why (the file or folder and the cause) is
+    also appended to ``problems``. Cached models of earlier contents of the
     checkpoint at the same levels and size are removed, and so are the
     temporary files of its cached models that a killed run left.
     """
@@ -355,8 +368,10 @@ def write_cached_onnx(checkpoint: str | os.PathLike, key: str, model: RoadSegPlu
         with atomic_path(path, suffix=".onnx") as tmp, open(tmp, "wb") as f:
             f.write(data)
     except OSError as exc:
-        warnings.warn(f"{path.parent}: cannot cache the ONNX model there ({exc.strerror or exc}); "
-                      "exported for this run only", stacklevel=2)
+        why = _cache_failure(exc, path)
+        if problems is not None:
+            problems.append(why)
+        warnings.warn(f"cannot cache the ONNX model ({why}); exported for this run only", stacklevel=2)
         return None, data
     for old in _stale(ck, levels, size, path):
         try:
@@ -375,8 +390,9 @@ class Predictor:
     Attributes: ``engine`` ("torch", "onnxruntime" or "winograd"), ``levels``, ``size``
     ((W, H) the engine is prepared for, or None), ``model`` (the pruned
     PyTorch model, also used to check inputs), ``onnx_path`` (onnxruntime:
-    the cache file, None when it could not be written), ``exported`` (True
-    when this predictor exported the ONNX model rather than finding it).
+    the cache file, None when it could not be written; ``cache_problem`` then
+    says why, naming the file and the cause), ``exported`` (True when this
+    predictor exported the ONNX model rather than finding it).
     The onnxruntime session is made by :meth:`prepare`, which the first call
     runs when ``load_predictor(prepare=False)`` left it for later.
     """
@@ -387,6 +403,7 @@ class Predictor:
         self.model, self.engine, self.size, self.levels = model, engine, size, model.levels
         self.normals: NormalChoice | None = None  # the estimator the checkpoint was trained on
         self.onnx_path: Path | None = None
+        self.cache_problem: str | None = None  # why onnx_path is None after an export
         self.exported = False
         self._source = (checkpoint, checkpoint_bytes, num_threads) if engine == "onnxruntime" else None
         self.runner: TorchRunner | WinogradRunner | OnnxRuntimeRunner | None = None
@@ -410,7 +427,9 @@ class Predictor:
                 return self
             except Exception:  # a model this onnxruntime cannot open: export again
                 pass
-        self.onnx_path, blob = write_cached_onnx(checkpoint, key, self.model, self.levels, export_size)
+        problems: list[str] = []
+        self.onnx_path, blob = write_cached_onnx(checkpoint, key, self.model, self.levels, export_size, problems)
+        self.cache_problem = problems[0] if problems else None
         self.runner, self.exported, self._source = OnnxRuntimeRunner(blob, num_threads), True, None
         return self
 
@@ -428,7 +447,8 @@ class Predictor:
             return "engine: torch" + (" (channels_last)" if self.runner.channels_last else "")
         self.prepare()
         if self.onnx_path is None:
-            return "engine: onnxruntime (ONNX model exported for this run; the checkpoint's folder is not writable)"
+            return ("engine: onnxruntime (ONNX model exported for this run only: "
+                    f"{self.cache_problem or 'it could not be cached'})")
         how = "exported to" if self.exported else "cached in"
         return f"engine: onnxruntime (ONNX model {how} {self.onnx_path})"
 
