@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     w, h = (int(t) for t in args.size.lower().split("x"))
 
-    from sneroadseg.train import TrainConfig, train
+    from sneroadseg.workflows.train import TrainConfig, train
 
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

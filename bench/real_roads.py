@@ -62,7 +62,7 @@ def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], s
 
 
 def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
-    from sneroadseg.train import TrainConfig, train
+    from sneroadseg.workflows.train import TrainConfig, train
 
     later = RECIPES.index(recipe)
     depth = "lidar" if later >= 1 else "exact"

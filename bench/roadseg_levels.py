@@ -72,7 +72,7 @@ def calibration_inputs(model: RoadSegPlus, data: str | None, size: tuple[int, in
                        n: int) -> list[dict]:
     """Up to ``n`` (rgb, normals) feeds for static int8 calibration: frames of ``data``, else random."""
     if data:
-        from sneroadseg.data import RoadDataset
+        from sneroadseg.workflows.data import RoadDataset
 
         ds = RoadDataset(data, split="training", size=size)
         return [{"rgb": ds[i]["rgb"][None].numpy(), "normals": ds[i]["normals"][None].numpy()}
@@ -192,8 +192,8 @@ def time_engines(engines: dict[str, list], normal_channels: int, size: tuple[int
 def maxf_engines(engines: dict[str, list], data: str, size: tuple[int, int] | None,
                  val_fraction: float | None, seed: int) -> dict[str, list[float]]:
     """Perspective MaxF of each engine and level on ``data`` (8-bit confidences, as `predict` writes)."""
-    from sneroadseg.data import RoadDataset, split_frames
     from sneroadseg.kitti import Accumulator
+    from sneroadseg.workflows.data import RoadDataset, split_frames
 
     frames = None
     if val_fraction is not None:

@@ -37,7 +37,7 @@ import torch
 
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.threads import auto_threads, free_cores
-from sneroadseg.train import deep_supervision_loss
+from sneroadseg.workflows.train import deep_supervision_loss
 
 
 def cpu_name() -> str:

@@ -15,6 +15,4 @@ echo "[test] pytest: tests/ and the docstring examples of the installed package"
 # From / so that the installed package is found, not the python/ source folder.
 PY="$PWD/.venv/bin/python"
 PKG=$(cd / && "$PY" -c 'import os, sneroadseg; print(os.path.dirname(sneroadseg.__file__))')
-# data/train/predict/demo.py are aliases of sneroadseg.workflows.*: their doctests run there.
-ALIASES=(); for m in data train predict demo; do ALIASES+=(--ignore "$PKG/$m.py"); done
-exec .venv/bin/python -m pytest -q -p no:cacheprovider --doctest-modules "${ALIASES[@]}" tests "$PKG" "$@"
+exec .venv/bin/python -m pytest -q -p no:cacheprovider --doctest-modules tests "$PKG" "$@"

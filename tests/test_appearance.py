@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from conftest import rgb_only_root, synth_root
-from sneroadseg.data import RoadDataset
 from sneroadseg.workflows.appearance import BorrowAppearance, borrow_appearance, flip_sample, pick_real
+from sneroadseg.workflows.data import RoadDataset
 
 
 def sample(h: int, w: int, road_rows: int, seed: int) -> dict:
@@ -91,7 +91,7 @@ def test_borrow_appearance_in_a_dataset(tmp_path: Path) -> None:
 
 
 def test_training_with_real_appearance(tmp_path: Path) -> None:
-    from sneroadseg.train import TrainConfig, train
+    from sneroadseg.workflows.train import TrainConfig, train
 
     synth = synth_root(tmp_path / "s", 4, 0, (64, 32))
     real = rgb_only_root(tmp_path / "r", 3, 9, (64, 32))

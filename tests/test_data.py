@@ -15,7 +15,7 @@ import torch
 
 from sneroadseg import io as sio
 from sneroadseg.calib import write_calib
-from sneroadseg.data import (
+from sneroadseg.workflows.data import (
     Augment,
     RoadDataset,
     check_size,

@@ -13,10 +13,10 @@ import torch
 
 from conftest import synth_root
 from sneroadseg import io as sio
-from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
 from sneroadseg.normals.choice import NormalChoice
+from sneroadseg.workflows.data import RoadDataset
 
 NATIVE, INPUT = (100, 40), (96, 32)
 
@@ -54,7 +54,7 @@ def counts(monkeypatch) -> dict[str, Counter]:
 
 
 def test_predict_decodes_each_frame_once(setup, counts, tmp_path) -> None:
-    from sneroadseg.predict import predict_dir
+    from sneroadseg.workflows.predict import predict_dir
 
     predict_dir(setup["ck"], setup["data"], tmp_path / "out", levels=2, bev=True, progress=False,
                 engine="torch")
@@ -66,7 +66,7 @@ def test_predict_decodes_each_frame_once(setup, counts, tmp_path) -> None:
 
 
 def test_predict_with_a_fixed_overlay_threshold_decodes_once_too(setup, counts, tmp_path) -> None:
-    from sneroadseg.predict import predict_dir
+    from sneroadseg.workflows.predict import predict_dir
 
     predict_dir(setup["ck"], setup["data"], tmp_path / "out", levels=1, progress=False, engine="torch",
                 overlay_threshold=0.5)
@@ -74,7 +74,7 @@ def test_predict_with_a_fixed_overlay_threshold_decodes_once_too(setup, counts, 
 
 
 def test_a_validation_pass_decodes_each_frame_once(setup, counts) -> None:
-    from sneroadseg.train import validate
+    from sneroadseg.workflows.train import validate
 
     ds = RoadDataset(setup["data"], size=INPUT)
     validate(setup["model"], ds, torch.device("cpu"), batch_size=2)
@@ -83,7 +83,7 @@ def test_a_validation_pass_decodes_each_frame_once(setup, counts) -> None:
 
 
 def test_the_demo_evaluation_decodes_each_frame_once(setup, counts) -> None:
-    from sneroadseg.demo import evaluate_levels
+    from sneroadseg.workflows.demo import evaluate_levels
 
     ev = evaluate_levels(setup["model"], setup["data"], INPUT)
     assert len(ev["frames"]) == 3

@@ -25,7 +25,7 @@ def _worker(rank: int, world: int, port: int, data: str, out: str, hashes: str) 
                       WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
     import torch.distributed as dist
 
-    from sneroadseg.train import TrainConfig, train
+    from sneroadseg.workflows.train import TrainConfig, train
 
     torch.set_num_threads(1)
     r = train(TrainConfig(data=data, val_fraction=0.25, size=(64, 32), levels=2, epochs=2, batch_size=2,

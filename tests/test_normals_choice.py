@@ -8,10 +8,10 @@ import torch
 
 from conftest import synth_root
 from sneroadseg.cli import main
-from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import load_checkpoint, save_checkpoint
 from sneroadseg.normals import NormalChoice, estimate_normals
+from sneroadseg.workflows.data import RoadDataset
 
 NATIVE, INPUT = (96, 64), (96, 64)
 FIT = NormalChoice("inverse_depth_fit", 3)
@@ -61,7 +61,7 @@ def test_dataset_uses_the_choice_and_caches_each_apart(data, tmp_path):
 
 
 def test_training_records_the_choice_and_resume_checks_it(data, tmp_path):
-    from sneroadseg.train import TrainConfig, train
+    from sneroadseg.workflows.train import TrainConfig, train
 
     cfg = TrainConfig(data=str(data), levels=2, size=INPUT, epochs=1, batch_size=2, out=str(tmp_path / "run"),
                       device="cpu", progress=False, normal_method=FIT.method, normal_radius=FIT.radius)

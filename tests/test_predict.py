@@ -10,11 +10,11 @@ import torch
 from conftest import synth_root
 from sneroadseg import io as sio
 from sneroadseg.cli import main
-from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
 from sneroadseg.model.inference import upsample_prob
-from sneroadseg.predict import FN_COLOUR, FP_COLOUR, TP_COLOUR, overlay
+from sneroadseg.workflows.data import RoadDataset
+from sneroadseg.workflows.predict import FN_COLOUR, FP_COLOUR, TP_COLOUR, overlay
 
 NATIVE = (100, 40)    # deliberately not a multiple of 32: predict must resize and upsample back
 INPUT = (96, 32)

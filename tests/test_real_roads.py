@@ -9,8 +9,8 @@ import torch
 
 from conftest import rgb_only_root, synth_root
 from sneroadseg import io as sio
-from sneroadseg.data import Augment, MixedDataset, RoadDataset
 from sneroadseg.synth import SceneConfig, write_dataset
+from sneroadseg.workflows.data import Augment, MixedDataset, RoadDataset
 
 SIZE = (160, 48)
 
@@ -88,7 +88,7 @@ def test_mixed_dataset(tmp_path: Path) -> None:
 
 
 def test_training_with_rgb_only_frames(tmp_path: Path) -> None:
-    from sneroadseg.train import TrainConfig, train
+    from sneroadseg.workflows.train import TrainConfig, train
 
     synth = synth_root(tmp_path / "s", 6, 0, (64, 32))
     real = rgb_only_root(tmp_path / "r", 3, 9, (64, 32))

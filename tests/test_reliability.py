@@ -60,7 +60,7 @@ def test_demo_never_deletes_a_folder_it_did_not_create(tmp_path, capsys):
 
 
 def test_demo_folder_rules(tmp_path):
-    from sneroadseg.demo import MARKER, prepare_out
+    from sneroadseg.workflows.demo import MARKER, prepare_out
 
     assert (prepare_out(tmp_path / "new") / MARKER).is_file()          # new folder: marked
     own = tmp_path / "new"
@@ -122,7 +122,7 @@ def test_outputs_never_overwrite_inputs(data, checkpoint, tmp_path, capsys):
 
 
 def test_concurrent_trains_into_one_folder_are_refused(data, tmp_path):
-    from sneroadseg.train import LOCK_NAME, TrainConfig, lock_run_dir, train
+    from sneroadseg.workflows.train import LOCK_NAME, TrainConfig, lock_run_dir, train
 
     out = tmp_path / "run"
     with lock_run_dir(out):   # another run holds the folder
@@ -172,7 +172,7 @@ def test_synth_set_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
 
 
 def test_training_data_must_match_scenes_json(tmp_path):
-    from sneroadseg.data import list_frames
+    from sneroadseg.workflows.data import list_frames
 
     root = make_dataset(tmp_path / "d", 2)
     split = root / "training"
@@ -190,7 +190,7 @@ def test_training_data_must_match_scenes_json(tmp_path):
 
 
 def test_diverged_training_stops_with_a_clear_message(data, tmp_path):
-    from sneroadseg.train import TrainConfig, TrainingDiverged, train
+    from sneroadseg.workflows.train import TrainConfig, TrainingDiverged, train
 
     out = tmp_path / "run"
     cfg = TrainConfig(data=str(data), out=str(out), epochs=4, size=(64, 32), levels=1, device="cpu",
@@ -302,8 +302,8 @@ def test_frame_counts_validates_space(data):
 
 
 def test_fractional_sizes_are_rejected_not_truncated():
-    from sneroadseg.data import check_size
     from sneroadseg.depth import densify
+    from sneroadseg.workflows.data import check_size
 
     with pytest.raises(ValueError, match="whole numbers"):
         check_size((64.5, 32))
@@ -376,8 +376,8 @@ def test_read_normal_gt_checks_the_header_first(tmp_path):
 
 
 def test_image_size_limits(tmp_path, checkpoint, data, capsys):
-    from sneroadseg.data import check_size
     from sneroadseg.io import MAX_IMAGE_PIXELS, read_u16
+    from sneroadseg.workflows.data import check_size
 
     huge = tmp_path / "huge.png"
     huge.write_bytes(png_bytes(12000, 12000, 16, 0, raw=b"\x00" * 100))
@@ -558,8 +558,8 @@ def test_messages_name_the_right_file(data, tmp_path, capsys):
     rc = main(["bev", "--pred", str(pred), "--kitti", str(root), "--out", str(tmp_path / "bev"), "--quiet"])
     _one_line_error(capsys, rc, str(calib), "singular")
     # a ground-truth pixel of no KITTI colour during prediction names the ground-truth file
-    from sneroadseg.data import RoadDataset
     from sneroadseg.io import read_rgb, write_png
+    from sneroadseg.workflows.data import RoadDataset
 
     root2 = tmp_path / "k2"
     shutil.copytree(data, root2)
@@ -578,7 +578,7 @@ def test_messages_name_the_right_file(data, tmp_path, capsys):
 def test_a_run_removes_its_stale_temp_files(data, tmp_path):
     from sneroadseg.io import atomic_path, is_temp_name, remove_stale_temps
     from sneroadseg.model.checkpoint import HASH_KEY, load_checkpoint
-    from sneroadseg.train import RUN_FILES, TrainConfig, train
+    from sneroadseg.workflows.train import RUN_FILES, TrainConfig, train
 
     with pytest.raises(RuntimeError):
         with atomic_path(tmp_path / "x.csv") as tmp:

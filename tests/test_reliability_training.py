@@ -91,7 +91,7 @@ def test_a_second_synth_into_one_root_is_refused(tmp_path, capsys):
 
 def test_synth_and_train_take_one_lock_that_is_removed_when_released(tmp_path, capsys):
     from sneroadseg._lock import LOCK_NAME, lock_folder
-    from sneroadseg.train import lock_run_dir
+    from sneroadseg.workflows.train import lock_run_dir
 
     root = tmp_path / "s"
     with lock_run_dir(root):  # a training writing there blocks a synth too
@@ -141,7 +141,7 @@ def test_resume_keeps_user_files_named_like_checkpoints(data, run, tmp_path, cap
 
 
 def test_demo_overwrite_keeps_the_users_report(tmp_path, capsys):
-    from sneroadseg.demo import prepare_out
+    from sneroadseg.workflows.demo import prepare_out
 
     out = tmp_path / "mine"
     out.mkdir()
@@ -300,8 +300,8 @@ def test_overflowing_optimiser_terms_are_refused(data, tmp_path, capsys, option,
 @pytest.mark.slow
 def test_the_time_limit_is_judged_by_the_slowest_epoch_and_step(data, tmp_path, monkeypatch):
     """Epochs of 20 s and then a slower one: training ends within the limit, not one slow epoch past it."""
-    from sneroadseg import train as train_mod
     from sneroadseg.model.checkpoint import load_checkpoint
+    from sneroadseg.workflows import train as train_mod
 
     clock = [0.0]
     step_cost: list[float] = []       # seconds each training step takes, in order
@@ -336,8 +336,8 @@ def test_a_frame_listed_twice_is_refused(data, tmp_path, capsys):
     import argparse
 
     from sneroadseg.cli._args import parse_frames
-    from sneroadseg.data import list_frames
     from sneroadseg.kitti import KittiRoad
+    from sneroadseg.workflows.data import list_frames
 
     name = KittiRoad(data).frames[0].name
     with pytest.raises(argparse.ArgumentTypeError, match="listed twice"):
@@ -351,8 +351,8 @@ def test_a_frame_listed_twice_is_refused(data, tmp_path, capsys):
 
 def test_any_worker_count_gives_the_same_samples(tmp_path):
     """Augmented samples made in the main process (workers=0) and in two workers are the same bits."""
-    from sneroadseg.data import Augment, RoadDataset
-    from sneroadseg.train import APPEARANCE
+    from sneroadseg.workflows.data import Augment, RoadDataset
+    from sneroadseg.workflows.train import APPEARANCE
 
     root = make_dataset(tmp_path / "big", 2, size=(512, 160))
     ds = RoadDataset(root, size=(512, 160), augment=Augment(zoom=0.3, **APPEARANCE["camera"]),

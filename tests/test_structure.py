@@ -101,19 +101,8 @@ def test_the_math_knows_nothing_of_python():
 def test_the_library_never_imports_the_workflows():
     """calib, io, normals, kitti, depth, synth and model stand without the application layer."""
     graph = import_graph()
-    app = ("sneroadseg.workflows", "sneroadseg.cli", "sneroadseg.data", "sneroadseg.train",
-           "sneroadseg.predict", "sneroadseg.demo")
+    app = ("sneroadseg.workflows", "sneroadseg.cli")
     library = [m for m in graph if not m.startswith(app) and m not in ("sneroadseg", "sneroadseg.__main__")]
     bad = [f"{m} imports {t}" for m in library for t in graph[m] if t.startswith(app)]
     assert not bad, bad
 
-
-def test_the_older_module_names_are_the_workflow_modules():
-    import sneroadseg.data
-    import sneroadseg.workflows.data
-
-    assert sneroadseg.data is sneroadseg.workflows.data
-    from sneroadseg.train import TrainConfig
-    from sneroadseg.workflows.train import TrainConfig as Same
-
-    assert TrainConfig is Same

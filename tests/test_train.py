@@ -10,11 +10,11 @@ import torch
 import torch.nn.functional as F
 
 from sneroadseg.cli import main
-from sneroadseg.data import RoadDataset
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import load_checkpoint, model_from_checkpoint
 from sneroadseg.model.inference import level_probabilities
-from sneroadseg.train import TrainConfig, deep_supervision_loss, train, validate
+from sneroadseg.workflows.data import RoadDataset
+from sneroadseg.workflows.train import TrainConfig, deep_supervision_loss, train, validate
 
 SIZE = (128, 64)   # W x H: small enough for seconds per epoch on two cores
 
@@ -146,7 +146,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(scenes, tmp_path: Pa
 def test_early_stopping_stops_after_patience(scenes, tmp_path: Path, monkeypatch) -> None:
     import types
 
-    import sneroadseg.train as T
+    import sneroadseg.workflows.train as T
 
     scores = iter([0.5, 0.6, 0.55, 0.58, 0.9, 0.95])
     monkeypatch.setattr(T, "validate", lambda *a, **k: [types.SimpleNamespace(maxf=next(scores))])

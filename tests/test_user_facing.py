@@ -14,7 +14,7 @@ from sneroadseg.cli import main
 from sneroadseg.kitti import Accumulator, read_confidence, read_gt
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
-from sneroadseg.predict import overlay, overlay_prediction, overlay_threshold_index
+from sneroadseg.workflows.predict import overlay, overlay_prediction, overlay_threshold_index
 
 NATIVE = (100, 40)
 INPUT = (96, 32)
@@ -104,7 +104,7 @@ def _fake_evaluation(levels: int = 5) -> dict:
     acc = Accumulator()
     acc.add(conf, road, valid)
     m = acc.result()
-    from sneroadseg.data import NativeSample
+    from sneroadseg.workflows.data import NativeSample
 
     nat = NativeSample(frame=None, rgb=np.full((h, w, 3), 90, np.uint8), depth=np.ones((h, w), np.float32),
                        K=np.eye(3), normals=np.dstack([np.zeros((h, w, 2)), -np.ones((h, w))]), road=road, valid=valid)
@@ -121,7 +121,7 @@ def _fake_evaluation(levels: int = 5) -> dict:
 
 
 def test_demo_overlays_use_the_maxf_threshold_and_say_so(tmp_path: Path) -> None:
-    from sneroadseg.demo import figures
+    from sneroadseg.workflows.demo import figures
 
     ev, conf, m = _fake_evaluation()
     assert m.threshold_index < 128
@@ -139,7 +139,7 @@ def test_demo_overlays_use_the_maxf_threshold_and_say_so(tmp_path: Path) -> None
 
 
 def test_levels_legend_hides_no_point(tmp_path: Path) -> None:
-    from sneroadseg.demo import figures
+    from sneroadseg.workflows.demo import figures
 
     ev, _, _ = _fake_evaluation()
     fig = figures(tmp_path, ev, [0.002, 0.006, 0.01, 0.02, 0.03], 2, 3)["levels.png"]
@@ -154,7 +154,7 @@ def test_levels_legend_hides_no_point(tmp_path: Path) -> None:
 
 
 def test_curves_after_one_epoch_show_points_and_integer_epochs(tmp_path: Path) -> None:
-    from sneroadseg.train import plot_curves
+    from sneroadseg.workflows.train import plot_curves
 
     row = {"epoch": 1, "loss": 1.2, "loss_y1": 0.7, "loss_y2": 0.5, "val_maxf_l1": 0.6, "val_maxf_l2": 0.7,
            "lr": 0.02, "time_s": 3.0}
@@ -230,7 +230,7 @@ def cut_short_demo(tmp_path_factory) -> dict:
     """A quick demo whose 3 planned epochs are cut to 1 by a zero time limit."""
     from dataclasses import replace
 
-    from sneroadseg.demo import DemoConfig, run_demo
+    from sneroadseg.workflows.demo import DemoConfig, run_demo
 
     out = tmp_path_factory.mktemp("demo") / "report"
     cfg = replace(DemoConfig.quick(), epochs=3, train_time_limit_s=0.0, expected_maxf=0.92, progress=False)
@@ -238,7 +238,7 @@ def cut_short_demo(tmp_path_factory) -> dict:
 
 
 def test_demo_disk_use_is_the_weights_once_plus_the_resumable_state(cut_short_demo) -> None:
-    from sneroadseg.demo import DemoConfig
+    from sneroadseg.workflows.demo import DemoConfig
 
     out, cfg = cut_short_demo["out"], cut_short_demo["cfg"]
     w = _state_bytes(cfg.levels)
@@ -279,7 +279,7 @@ def test_auto_threads_follow_the_free_cores(monkeypatch) -> None:
 
 def test_training_with_auto_threads_rechooses_them_every_epoch(pred_setup, tmp_path: Path, monkeypatch) -> None:
     from sneroadseg import threads
-    from sneroadseg.train import TrainConfig, train
+    from sneroadseg.workflows.train import TrainConfig, train
 
     counts = iter([1, 2, 1])
     monkeypatch.setattr(threads, "auto_threads", lambda *a, **k: next(counts))
@@ -490,7 +490,7 @@ def test_time_limit_ahead_stops_before_an_epoch_that_would_overrun(pred_setup, t
     import itertools
     import types
 
-    from sneroadseg import train as train_mod
+    from sneroadseg.workflows import train as train_mod
 
     def run(ahead: bool, out: str):
         clock = itertools.count(0, 10)   # every reading of the clock is 10 s later
@@ -508,7 +508,7 @@ def test_time_limit_ahead_stops_before_an_epoch_that_would_overrun(pred_setup, t
 def test_demo_figures_carry_titles_legends_and_keys(tmp_path: Path) -> None:
     """levels.png from zero with a title and a legend entry for every mark (the grey time bars too);
     normals.png and overlays.png name their frames; normals.png has a colour key, overlays.png a legend."""
-    from sneroadseg.demo import figures
+    from sneroadseg.workflows.demo import figures
 
     ev, _, _ = _fake_evaluation()
     figs = figures(tmp_path, ev, [0.01] * 5, 2, 3)
