@@ -31,8 +31,9 @@ Points as_points(const py::handle& obj, const char* name) {
 
 py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const py::object& z_obj,
                          const IntArg& height_arg, const IntArg& width_arg, const std::string& method,
-                         double max_edge, const IntArg& top_window_arg, const IntArg& margin_arg,
+                         const FloatArg& max_edge_arg, const IntArg& top_window_arg, const IntArg& margin_arg,
                          const IntArg& threads) {
+  const double max_edge = float_arg(max_edge_arg, "max_edge");
   const std::int64_t height = int_arg(height_arg, "height"), width = int_arg(width_arg, "width");
   const std::int64_t top_window = int_arg(top_window_arg, "top_window");
   const std::int64_t margin = int_arg(margin_arg, "margin");

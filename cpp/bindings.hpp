@@ -30,6 +30,11 @@ struct SNEROADSEG_HIDDEN IntArg {
   pybind11::object obj;
 };
 
+// A real-number argument exactly as Python passed it; see float_arg.
+struct SNEROADSEG_HIDDEN FloatArg {
+  pybind11::object obj;
+};
+
 // Most threads any kernel accepts (sneroadseg._checks.MAX_THREADS).
 constexpr std::int64_t kMaxThreadsArg = 1024;
 
@@ -60,6 +65,23 @@ inline std::int64_t int_arg(const IntArg& arg, const char* name) {
   return static_cast<std::int64_t>(v);
 }
 
+// The value of a real-number argument (an int or a float, not a bool) as a
+// double; ValueError naming it otherwise, or when an int is too large for one.
+inline double float_arg(const FloatArg& arg, const char* name) {
+  namespace py = pybind11;
+  PyObject* o = arg.obj.ptr();
+  if (o == nullptr || PyBool_Check(o) || !(PyFloat_Check(o) || PyLong_Check(o) || PyIndex_Check(o) ||
+                                           PyObject_HasAttrString(o, "__float__")))
+    throw py::value_error(std::string(name) + " must be a number, got " +
+                          (o ? detail::short_repr(arg.obj) : std::string("nothing")));
+  const double v = PyFloat_AsDouble(o);
+  if (v == -1.0 && PyErr_Occurred()) {
+    PyErr_Clear();
+    throw py::value_error(std::string(name) + " is too large for a float, got " + detail::short_repr(arg.obj));
+  }
+  return v;
+}
+
 // A thread count: 0 (the default) to kMaxThreadsArg, else ValueError naming it.
 inline int threads_arg(const IntArg& arg, const char* name = "num_threads") {
   const std::int64_t n = int_arg(arg, name);
@@ -72,18 +94,29 @@ inline int threads_arg(const IntArg& arg, const char* name = "num_threads") {
 
 namespace pybind11 {
 namespace detail {
-// IntArg accepts any object (named "int" in signatures); int_arg judges it.
-template <>
-struct type_caster<sneroadseg::IntArg> {
-  PYBIND11_TYPE_CASTER(sneroadseg::IntArg, const_name("int"));
+// IntArg and FloatArg accept any object (named "int" and "float" in
+// signatures); int_arg and float_arg judge it.
+template <class Arg>
+struct any_object_caster {
   bool load(handle src, bool) {
     if (!src) return false;
     value.obj = reinterpret_borrow<object>(src);
     return true;
   }
-  static handle cast(const sneroadseg::IntArg& v, return_value_policy, handle) {
-    return v.obj.inc_ref();
-  }
+  static handle cast(const Arg& v, return_value_policy, handle) { return v.obj.inc_ref(); }
+  Arg value;
+  operator Arg*() { return &value; }
+  operator Arg&() { return value; }
+  template <typename T>
+  using cast_op_type = movable_cast_op_type<T>;
+};
+template <>
+struct type_caster<sneroadseg::IntArg> : any_object_caster<sneroadseg::IntArg> {
+  static constexpr auto name = const_name("int");
+};
+template <>
+struct type_caster<sneroadseg::FloatArg> : any_object_caster<sneroadseg::FloatArg> {
+  static constexpr auto name = const_name("float");
 };
 }  // namespace detail
 }  // namespace pybind11

@@ -399,3 +399,18 @@ def test_onnx_cache_on_a_full_disk_names_the_file_and_the_cause(tmp_path, monkey
     line = p.describe()
     assert p.onnx_path is None and "disk full (no space left on device)" in line and str(tmp_path) in line, line
     assert "not writable" not in line
+
+
+def test_a_float_binding_argument_is_checked_too():
+    from sneroadseg import _core
+
+    u = np.arange(3.0)
+    for bad in (10**400, "x", None, True):
+        with pytest.raises(ValueError, match="max_edge"):
+            _core.densify_points(u, u, np.ones(3), 8, 8, "linear", bad)
+    assert _core.densify_points(u, u, np.ones(3), 8, 8, "linear", 2)[0].shape == (8, 8)
+    from sneroadseg.depth import densify
+
+    for bad in (10**400, "x", True, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="max_edge"):
+            densify(u, u, np.ones(3), (8, 8), max_edge=bad)

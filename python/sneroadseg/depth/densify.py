@@ -80,8 +80,13 @@ def densify_stats(u, v, z, shape, method: str = "linear", *, max_edge: float | N
         raise ValueError(f"u, v, z must have the same length, got {u.shape}, {v.shape}, {z.shape}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if max_edge is not None and not (np.isfinite(max_edge) and max_edge > 0):
-        raise ValueError(f"max_edge must be a positive number of pixels or None, got {max_edge}")
+    if max_edge is not None:
+        try:  # float() of a huge int or a string raises; a bool is no length
+            ok = not isinstance(max_edge, bool) and bool(np.isfinite(float(max_edge))) and float(max_edge) > 0
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
+            raise ValueError(f"max_edge must be a positive number of pixels or None, got {max_edge!r:.60}")
     from .._checks import check_int, check_threads
 
     if top_window is not None:
