@@ -417,12 +417,9 @@ def test_docs_examples_run():
         exec(compile(code, f"docs/normals.md block {i}", "exec"), {})
 
 
-def test_threads_is_the_older_name_of_num_threads():
+def test_num_threads_is_the_only_thread_keyword():
     z = np.full((6, 7), 2.0, np.float32)
-    with pytest.warns(DeprecationWarning, match="num_threads"):
-        old = estimate_normals(z, K_SMALL, threads=1)
-    np.testing.assert_array_equal(old, estimate_normals(z, K_SMALL, num_threads=1))
-    with pytest.raises(ValueError, match="num_threads only"):
-        estimate_normals(z, K_SMALL, threads=1, num_threads=1)
+    with pytest.raises(TypeError, match="'threads'"):
+        estimate_normals(z, K_SMALL, threads=1)
     with pytest.raises(TypeError, match="radiuss"):
         estimate_normals(z, K_SMALL, radiuss=2)

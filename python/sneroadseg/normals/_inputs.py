@@ -75,21 +75,6 @@ def as_intrinsics(K) -> tuple[float, float, float, float]:
     return float(fx), float(fy), float(u0), float(v0)
 
 
-def renamed_threads(num_threads, deprecated: dict):
-    """``num_threads``, or the value of the older keyword ``threads`` (with a warning)."""
-    unknown = sorted(set(deprecated) - {"threads"})
-    if unknown:
-        raise TypeError(f"unexpected keyword argument {unknown[0]!r}")
-    if "threads" not in deprecated:
-        return num_threads
-    if num_threads is not None:
-        raise ValueError("give num_threads only (threads is its older name)")
-    import warnings
-
-    warnings.warn("threads= is renamed num_threads=", DeprecationWarning, stacklevel=3)
-    return deprecated["threads"]
-
-
 def check_options(method: str, kernel: str, radius: int, threads: int | None) -> int:
     """Validates the estimator options; returns the thread count for C++ (0 = default)."""
     if method not in METHODS:

@@ -3,12 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._inputs import as_depth, as_intrinsics, check_options, renamed_threads
+from ._inputs import as_depth, as_intrinsics, check_options
 
 
 def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central", radius: int = 1,
-                     *, depth_scale: float | None = None, num_threads: int | None = None,
-                     **deprecated) -> np.ndarray:
+                     *, depth_scale: float | None = None, num_threads: int | None = None) -> np.ndarray:
     """Unit surface normals of a depth image, ``H x W x 3`` float32.
 
     Args:
@@ -19,8 +18,7 @@ def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central"
         method: one of :data:`METHODS`.
         kernel: inverse-depth gradient kernel, one of :data:`KERNELS`.
         radius: neighbour window radius (1 = the paper's 8 neighbours).
-        num_threads: threads (None or 0 = the default). ``threads=`` is the
-            older spelling, still accepted with a DeprecationWarning.
+        num_threads: threads (None or 0 = the default).
 
     Returns:
         Normals facing the camera (``n . q <= 0``), ``(0, 0, 0)`` where invalid.
@@ -32,7 +30,7 @@ def estimate_normals(depth, K, method: str = "sne_plus", kernel: str = "central"
     """
     from .. import _core
 
-    num_threads = check_options(method, kernel, radius, renamed_threads(num_threads, deprecated))
+    num_threads = check_options(method, kernel, radius, num_threads)
     z = as_depth(depth, depth_scale)
     fx, fy, u0, v0 = as_intrinsics(K)
     return _core.estimate_normals(z, (fx, fy, u0, v0), method, kernel, int(radius), num_threads)
