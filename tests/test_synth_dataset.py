@@ -152,7 +152,6 @@ def test_cli_writes_a_set(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["--count", "0"], "--count"),
-    (["--count", "1", "--seed", "-2"], "--seed"),
     (["--count", "1", "--noise-coeff", "-1"], "noise_coeff"),
     (["--count", "1", "--size", "4x4"], "size"),
     (["--count", "1", "--paved-verges", "2"], "paved_verges"),
@@ -160,6 +159,12 @@ def test_cli_writes_a_set(tmp_path, capsys):
 def test_cli_reports_bad_arguments(tmp_path, capsys, argv, message):
     assert main(["synth", "--out", str(tmp_path)] + argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_cli_rejects_a_negative_seed(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:  # refused by the parser, as every --seed (cli/_args.py)
+        main(["synth", "--out", str(tmp_path), "--count", "1", "--seed", "-2"])
+    assert info.value.code == 2 and "--seed" in capsys.readouterr().err
 
 
 def test_cli_rejects_a_malformed_size(tmp_path, capsys):
