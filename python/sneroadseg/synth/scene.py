@@ -311,101 +311,140 @@ def _place(L, s, z, ground=0.0):
     return np.array([L.centre(np.array(z)) + s, ground, z], np.float64)
 
 
-def _sample_objects(rng, L: g.Layout, sides: list[RoadSide], lanes: int, s_cam: float):
-    half = L.width / 2
-    prims, objects, taken = [], [], []
+class _Spots:
+    """Free places for obstacles: a spot is drawn on the road, at its edge or further out, and
+    kept only where the obstacle's circle (radius ``r`` in the road plane) overlaps no earlier
+    one and stays 4 m clear of the camera."""
 
-    def free(s, z, r):
-        return all((s - s2) ** 2 + (z - z2) ** 2 > (r + r2) ** 2 for s2, z2, r2 in taken) and \
-            (s - s_cam) ** 2 + z ** 2 > (r + 4.0) ** 2
+    def __init__(self, rng: np.random.Generator, L: g.Layout, sides: list[RoadSide], s_cam: float):
+        self.rng, self.half, self.sides, self.s_cam = rng, L.width / 2, sides, s_cam
+        self.taken: list[tuple[float, float, float]] = []
 
-    def spot(where, r, zr=(6.0, 60.0)):
+    def _free(self, s: float, z: float, r: float) -> bool:
+        return all((s - s2) ** 2 + (z - z2) ** 2 > (r + r2) ** 2 for s2, z2, r2 in self.taken) and \
+            (s - self.s_cam) ** 2 + z ** 2 > (r + 4.0) ** 2
+
+    def _lateral(self, where: str, side: RoadSide, r: float) -> float | None:
+        """The lateral offset drawn for ``where`` on ``side``, or None where no room is left there."""
+        half = self.half
+        if where == "road":
+            return self.rng.uniform(-half + r, half - r)
+        if where == "edge":  # beside the road: sidewalk or verge
+            reach = side.sidewalk if side.raised else side.shoulder + 2.0
+            if side.wall is not None:
+                reach = min(reach, side.wall - half - 2 * r)
+            if reach < 2 * r:
+                return None
+            return side.sign * (half + self.rng.uniform(r, reach - r) + 0.05)
+        # further out, short of a wall
+        far = (side.wall - half - r) if side.wall is not None else 12.0
+        near = (side.sidewalk if side.raised else 1.0) + r
+        if far <= near:
+            return None
+        return side.sign * (half + self.rng.uniform(near, far))
+
+    def find(self, where: str, r: float, zr: tuple[float, float] = (6.0, 60.0)) -> tuple[float, float, float] | None:
+        """``(s, z, ground)`` of a free spot (30 tries; ground: the surface's height there), or None."""
         for _ in range(30):
-            z = rng.uniform(*zr)
-            side = sides[int(rng.integers(0, 2))]
-            if where == "road":
-                s = rng.uniform(-half + r, half - r)
-            elif where == "edge":  # beside the road: sidewalk or verge
-                reach = side.sidewalk if side.raised else side.shoulder + 2.0
-                if side.wall is not None:
-                    reach = min(reach, side.wall - half - 2 * r)
-                if reach < 2 * r:
-                    continue
-                s = side.sign * (half + rng.uniform(r, reach - r) + 0.05)
-            else:  # further out, short of a wall
-                far = (side.wall - half - r) if side.wall is not None else 12.0
-                near = (side.sidewalk if side.raised else 1.0) + r
-                if far <= near:
-                    continue
-                s = side.sign * (half + rng.uniform(near, far))
-            if free(s, z, r):
-                taken.append((s, z, r))
-                off = abs(s) - half
-                on_side = sides[1] if s > 0 else sides[0]
-                ground = -on_side.curb if (off > 0 and on_side.raised) else 0.0
-                return s, z, ground
+            z = self.rng.uniform(*zr)
+            side = self.sides[int(self.rng.integers(0, 2))]
+            s = self._lateral(where, side, r)
+            if s is None or not self._free(s, z, r):
+                continue
+            self.taken.append((s, z, r))
+            on_side = self.sides[1] if s > 0 else self.sides[0]
+            ground = -on_side.curb if (abs(s) - self.half > 0 and on_side.raised) else 0.0
+            return s, z, ground
         return None
 
+
+def _vehicle(rng: np.random.Generator, L: g.Layout, s: float, z: float, ground: float) -> tuple[int, list[g.Box]]:
+    """A car at ``(s, z)`` along the road: its paint and boxes (body, cabin, two axles)."""
+    length, width = rng.uniform(3.8, 4.8), rng.uniform(1.6, 1.9)
+    yaw = L.heading(z) + rng.normal(0, 0.06)
+    rot = g.yaw_rotation(yaw)
+    base = _place(L, s, z, ground)
+    paint = int(rng.integers(0, 1 << 30))
+    body_top, clearance = 0.95, 0.28
+    boxes = [g.Box(material=g.CAR, tint=paint, center=tuple(base + rot @ [0, -(clearance + body_top) / 2, 0]),
+                   half=(width / 2, (body_top - clearance) / 2, length / 2), rotation=rot)]
+    cab_len = length * rng.uniform(0.45, 0.6)
+    boxes.append(g.Box(material=g.WINDOW, center=tuple(base + rot @ [0, -(body_top + 0.25), -0.1 * length]),
+                       half=(width * 0.43, 0.25, cab_len / 2), rotation=rot))
+    for wz in (-1, 1):  # an axle's pair of wheels as one dark box: cheaper than four cylinders
+        c = base + rot @ [0, -0.3, wz * (length / 2 - 0.75)]
+        boxes.append(g.Box(material=g.TIRE, center=tuple(c), half=(width / 2 - 0.12, 0.3, 0.3), rotation=rot))
+    return paint, boxes
+
+
+def _pedestrian(rng: np.random.Generator, L: g.Layout, s: float, z: float, ground: float) -> list[g.Primitive]:
+    """A person at ``(s, z)``: a body cylinder and a head."""
+    height = rng.uniform(1.5, 1.85)
+    radius = rng.uniform(0.18, 0.25)
+    base = _place(L, s, z, ground)
+    return [g.Cylinder(material=g.PEDESTRIAN, tint=int(rng.integers(0, 1 << 30)), base=tuple(base),
+                       axis=(0, -1, 0), radius=radius, height=height - 0.24),
+            g.Sphere(material=g.SKIN, center=tuple(base + [0, -(height - 0.12), 0]), radius=0.12)]
+
+
+def _pole(rng: np.random.Generator, L: g.Layout, s: float, z: float, ground: float) -> g.Cylinder:
+    return g.Cylinder(material=g.POLE, base=tuple(_place(L, s, z, ground)), axis=(0, -1, 0),
+                      radius=rng.uniform(0.05, 0.12), height=rng.uniform(3.0, 8.0))
+
+
+def _tree(rng: np.random.Generator, L: g.Layout, s: float, z: float, ground: float,
+          crown: float) -> list[g.Primitive]:
+    """A tree at ``(s, z)`` with a crown of radius ``crown``: trunk and crown."""
+    trunk = rng.uniform(1.8, 3.2)
+    base = _place(L, s, z, ground)
+    return [g.Cylinder(material=g.TRUNK, base=tuple(base), axis=(0, -1, 0),
+                       radius=rng.uniform(0.1, 0.25), height=trunk + 0.5 * crown),
+            g.Sphere(material=g.FOLIAGE, center=tuple(base + [0, -(trunk + crown), 0]), radius=crown)]
+
+
+def _sample_objects(rng: np.random.Generator, L: g.Layout, sides: list[RoadSide],
+                    s_cam: float) -> tuple[list[g.Primitive], list[dict], int]:
+    """Obstacles ``(primitives, their meta, how many stand on the road)``.
+
+    The draws, in this order, fix every scene of a seed (tests/test_synth_golden.py): per kind
+    (vehicles, pedestrians, poles, trees) the count, then per object its draws before the spot,
+    the spot's, and the object's own.
+    """
+    spots = _Spots(rng, L, sides, s_cam)
+    prims: list[g.Primitive] = []
+    objects: list[dict] = []
     n_on_road = 0
     for _ in range(int(rng.integers(0, 6))):  # vehicles
-        r = 2.6
-        where = "road" if rng.uniform() < 0.65 else "edge"
-        got = spot(where, r)
+        got = spots.find("road" if rng.uniform() < 0.65 else "edge", 2.6)
         if got is None:
             continue
         s, z, ground = got
-        length, width = rng.uniform(3.8, 4.8), rng.uniform(1.6, 1.9)
-        yaw = L.heading(z) + rng.normal(0, 0.06)
-        rot = g.yaw_rotation(yaw)
-        base = _place(L, s, z, ground)
-        paint = int(rng.integers(0, 1 << 30))
-        body_top, clearance = 0.95, 0.28
-        prims.append(g.Box(material=g.CAR, tint=paint, center=tuple(base + rot @ [0, -(clearance + body_top) / 2, 0]),
-                           half=(width / 2, (body_top - clearance) / 2, length / 2), rotation=rot))
-        cab_len = length * rng.uniform(0.45, 0.6)
-        prims.append(g.Box(material=g.WINDOW, center=tuple(base + rot @ [0, -(body_top + 0.25), -0.1 * length]),
-                           half=(width * 0.43, 0.25, cab_len / 2), rotation=rot))
-        for wz in (-1, 1):  # an axle's pair of wheels as one dark box: cheaper than four cylinders
-            c = base + rot @ [0, -0.3, wz * (length / 2 - 0.75)]
-            prims.append(g.Box(material=g.TIRE, center=tuple(c), half=(width / 2 - 0.12, 0.3, 0.3),
-                               rotation=rot))
-        on = abs(s) < half
-        n_on_road += on
-        objects.append({"kind": "vehicle", "s": s, "z": z, "on_road": bool(on), "paint": paint})
+        paint, boxes = _vehicle(rng, L, s, z, ground)
+        prims += boxes
+        n_on_road += abs(s) < spots.half
+        objects.append({"kind": "vehicle", "s": s, "z": z, "on_road": bool(abs(s) < spots.half), "paint": paint})
     for _ in range(int(rng.integers(0, 4))):  # pedestrians
-        r = 0.35
-        got = spot("road" if rng.uniform() < 0.3 else "edge", r, (5.0, 40.0))
+        got = spots.find("road" if rng.uniform() < 0.3 else "edge", 0.35, (5.0, 40.0))
         if got is None:
             continue
         s, z, ground = got
-        height = rng.uniform(1.5, 1.85)
-        radius = rng.uniform(0.18, 0.25)
-        base = _place(L, s, z, ground)
-        prims.append(g.Cylinder(material=g.PEDESTRIAN, tint=int(rng.integers(0, 1 << 30)), base=tuple(base),
-                                axis=(0, -1, 0), radius=radius, height=height - 0.24))
-        prims.append(g.Sphere(material=g.SKIN, center=tuple(base + [0, -(height - 0.12), 0]), radius=0.12))
-        on = abs(s) < half
-        n_on_road += on
-        objects.append({"kind": "pedestrian", "s": s, "z": z, "on_road": bool(on)})
+        prims += _pedestrian(rng, L, s, z, ground)
+        n_on_road += abs(s) < spots.half
+        objects.append({"kind": "pedestrian", "s": s, "z": z, "on_road": bool(abs(s) < spots.half)})
     for _ in range(int(rng.integers(0, 5))):  # poles
-        got = spot("edge", 0.15, (5.0, 80.0))
+        got = spots.find("edge", 0.15, (5.0, 80.0))
         if got is None:
             continue
         s, z, ground = got
-        prims.append(g.Cylinder(material=g.POLE, base=tuple(_place(L, s, z, ground)), axis=(0, -1, 0),
-                                radius=rng.uniform(0.05, 0.12), height=rng.uniform(3.0, 8.0)))
+        prims.append(_pole(rng, L, s, z, ground))
         objects.append({"kind": "pole", "s": s, "z": z, "on_road": False})
     for _ in range(int(rng.integers(0, 7))):  # trees
         crown = rng.uniform(1.0, 2.5)
-        got = spot("far" if rng.uniform() < 0.7 else "edge", 0.3, (5.0, 90.0))
+        got = spots.find("far" if rng.uniform() < 0.7 else "edge", 0.3, (5.0, 90.0))
         if got is None:
             continue
         s, z, ground = got
-        trunk = rng.uniform(1.8, 3.2)
-        base = _place(L, s, z, ground)
-        prims.append(g.Cylinder(material=g.TRUNK, base=tuple(base), axis=(0, -1, 0),
-                                radius=rng.uniform(0.1, 0.25), height=trunk + 0.5 * crown))
-        prims.append(g.Sphere(material=g.FOLIAGE, center=tuple(base + [0, -(trunk + crown), 0]), radius=crown))
+        prims += _tree(rng, L, s, z, ground, crown)
         objects.append({"kind": "tree", "s": s, "z": z, "on_road": False})
     return prims, objects, n_on_road
 
@@ -436,7 +475,7 @@ def sample_scene(seed: int | Sequence[int], config: SceneConfig | None = None) -
     prims = [RoadSurface(material=g.ROAD, layout=layout, sides=tuple(sides))]
     objects, n_on_road = [], 0
     if config.obstacles:
-        obj_prims, objects, n_on_road = _sample_objects(rng, layout, sides, lanes, -layout.c)
+        obj_prims, objects, n_on_road = _sample_objects(rng, layout, sides, -layout.c)
         prims += obj_prims
     light = _sample_light(rng, grade, config.weather)
     looks = {
