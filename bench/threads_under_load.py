@@ -18,7 +18,7 @@ Training:
 One step = forward, deep-supervision loss, backward and an SGD update of a
 ResNet-18 RoadSeg+ at the demo's 256 x 64, batch 2. "busy" starts one
 ``python -c 'while True: pass'`` process for the measurement (and stops it
-after). "auto" is :func:`sneroadseg.threads.auto_threads`, sampled just before
+after). "auto" is :func:`sneroadseg.workflows.threads.auto_threads`, sampled just before
 the steps, as training does before every epoch. Prints the median step time
 of each case and its ratio to 1 thread under the same load.
 """
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from sneroadseg.model import RoadSegPlus
-from sneroadseg.threads import auto_threads, free_cores
+from sneroadseg.workflows.threads import auto_threads, free_cores
 from sneroadseg.workflows.train import deep_supervision_loss
 
 

@@ -266,7 +266,7 @@ def test_a_time_limited_demo_says_so_plainly(cut_short_demo) -> None:
 
 
 def test_auto_threads_follow_the_free_cores(monkeypatch) -> None:
-    from sneroadseg import threads
+    from sneroadseg.workflows import threads
 
     cpus = sorted(threads.os.sched_getaffinity(0))
     samples = iter([{c: (0, 0) for c in cpus},
@@ -278,7 +278,7 @@ def test_auto_threads_follow_the_free_cores(monkeypatch) -> None:
 
 
 def test_training_with_auto_threads_rechooses_them_every_epoch(pred_setup, tmp_path: Path, monkeypatch) -> None:
-    from sneroadseg import threads
+    from sneroadseg.workflows import threads
     from sneroadseg.workflows.train import TrainConfig, train
 
     counts = iter([1, 2, 1])

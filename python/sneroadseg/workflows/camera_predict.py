@@ -251,10 +251,10 @@ class CameraPredictor:
                  size: tuple[int, int] | None = None, device: str = "cpu", engine: str = "auto",
                  normals=None, tta: str = "none", threshold: float = 0.5, plane: RoadPlane | None = None,
                  grid: GridSpec | None = None, smoothing: float = 0.2, seed: int = 0) -> None:
-        from ..device import resolve_device
         from ..model.engine import load_predictor, resolve_engine
         from ..model.tta import check_tta
         from ..normals.choice import NormalChoice
+        from .device import resolve_device
 
         if not (np.isfinite(threshold) and 0.0 <= threshold <= 1.0):
             raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")

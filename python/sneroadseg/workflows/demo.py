@@ -42,7 +42,7 @@ class DemoConfig:
     (a 5-level best.pt is 114 MB, last.pt 228 MB) and makes a training step
     about 1.5x slower, while the paper's RoadSeg+ is the 3-level network and
     level 4 shows what a deeper level adds. ``num_threads="auto"`` follows the
-    free cores (:mod:`sneroadseg.threads`).
+    free cores (:mod:`sneroadseg.workflows.threads`).
     """
 
     n_train: int = 48
@@ -417,7 +417,7 @@ def folder_mb(path: Path) -> float:
 
 
 def usable_cores() -> int:
-    from ..threads import usable_cores as n
+    from .threads import usable_cores as n
 
     return n()
 
@@ -490,7 +490,7 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     shutil.rmtree(out / "model" / "normals_cache", ignore_errors=True)
     t0 = time.perf_counter()
     if cfg.num_threads == "auto":
-        from ..threads import auto_threads
+        from .threads import auto_threads
 
         torch.set_num_threads(auto_threads())
     model = model_from_checkpoint(out / "model" / "best.pt")

@@ -249,7 +249,7 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     check_tta(tta)
     missing = check_missing_depth(missing_depth or ("skip" if skip_missing_depth else "fail"))
 
-    from ..device import resolve_device
+    from .device import resolve_device
 
     dev = resolve_device(device)
     from ..model.engine import load_predictor, resolve_engine

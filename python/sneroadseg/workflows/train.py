@@ -49,7 +49,6 @@ from tqdm import tqdm
 
 from .._lock import LOCK_NAME as _LOCK_NAME
 from .._lock import lock_folder
-from ..device import resolve_device
 from ..io import atomic_path, remove_stale_temps
 from ..model.inference import level_probabilities, to_confidence_u8
 from ..model.roadseg import MISSING_NORMALS, check_levels
@@ -57,6 +56,7 @@ from ..normals.choice import NormalChoice
 from ..progress import progress_bar
 from .appearance import BorrowAppearance
 from .data import Augment, MixedDataset, RoadDataset, split_frames
+from .device import resolve_device
 
 
 @dataclass
@@ -768,7 +768,7 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
         if cfg.patience is not None and state["best_epoch"] >= 0 and epoch - state["best_epoch"] > cfg.patience:
             break  # a resumed run that had already stopped early
         if auto_threads:
-            from ..threads import auto_threads as free_thread_count
+            from .threads import auto_threads as free_thread_count
 
             n = free_thread_count()  # sampled while this process is idle between epochs
             if n != torch.get_num_threads():
