@@ -145,3 +145,25 @@ def test_cli_fuzz_never_prints_a_traceback(pools, capsys, monkeypatch, command):
         if rc == 2 and not out.err.startswith("usage:"):
             assert len(out.err.strip().splitlines()) == 1, f"{argv}: {out.err}"
     assert Path(pools["base"] / "foreign" / "mine.txt").read_text() == "mine"
+
+
+def test_shared_flags_have_one_spelling_in_every_command():
+    """--threads, -o/--out and --size come from cli/_args.py wherever a command has them."""
+    from sneroadseg.cli import _args
+
+    seen = {"--threads": [], "--out": [], "--size": []}
+    for command, parser in _subparsers().items():
+        for action in parser._actions:
+            flag = _long_flag(action) if action.option_strings else ""
+            if flag == "--threads":
+                assert action.type is _args.parse_threads and action.metavar == "N|auto", command
+            elif flag == "--out":
+                assert action.option_strings == ["-o", "--out"] and action.dest == "out", command
+            elif flag == "--size":
+                assert action.type is _args.parse_size and action.nargs is None, command
+            else:
+                continue
+            seen[flag].append(command)
+    assert {"normals", "depth", "train", "demo"} <= set(seen["--threads"])
+    assert {"normals", "depth", "train", "demo", "synth", "predict", "bev"} <= set(seen["--out"])
+    assert "depth" in seen["--size"]

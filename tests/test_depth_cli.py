@@ -34,7 +34,7 @@ def test_single_scan(frame_files, tmp_path, capsys, method):
     scan, calib = frame_files
     out = tmp_path / "d.png"
     rc = main(["depth", "--velodyne", str(scan), "--calib", str(calib), "-o", str(out),
-               "--size", str(W), str(H), "--method", method])
+               "--size", f"{W}x{H}", "--method", method])
     assert rc == 0 and "wrote" in capsys.readouterr().out
     d = read_depth_u16(out)
     assert d.shape == (H, W) and d.min() == pytest.approx(12.0) and d.max() == pytest.approx(12.0)
@@ -57,7 +57,7 @@ def test_far_depth_saturates(tmp_path, frame_files):
     write_velodyne(scan, _wall_scan(dist=90.0))
     out = tmp_path / "d.png"
     assert main(["depth", "--velodyne", str(scan), "--calib", str(calib), "-o", str(out),
-                 "--size", str(W), str(H)]) == 0
+                 "--size", f"{W}x{H}"]) == 0
     assert read_depth_u16(out).max() == pytest.approx(65.535)
 
 
@@ -98,7 +98,7 @@ def test_kitti_folder_on_a_synthetic_set(tmp_path, capsys):
 def test_errors_name_the_file(tmp_path, capsys, frame_files, case, match):
     scan, calib = frame_files
     args = ["depth", "--velodyne", str(scan), "--calib", str(calib), "-o", str(tmp_path / "d.png"),
-            "--size", str(W), str(H)]
+            "--size", f"{W}x{H}"]
     if case == "odd_size":
         scan.write_bytes(b"\0" * 24)
     elif case == "no_tr":
@@ -106,7 +106,7 @@ def test_errors_name_the_file(tmp_path, capsys, frame_files, case, match):
     elif case == "empty":
         scan.write_bytes(b"")
     elif case == "no_size":
-        args = args[:-3]
+        args = args[:-2]
     elif case == "no_calib":
         args = ["depth", "--velodyne", str(scan), "-o", str(tmp_path / "d.png")]
     assert main(args) == 2

@@ -87,3 +87,17 @@ def test_bad_radius(frame, tmp_path, capsys):
     depth, calib = frame
     rc = main(["normals", str(depth), "--calib", str(calib), "--radius", "0", "-o", str(tmp_path / "o.png")])
     assert rc == 2 and "radius" in capsys.readouterr().err
+
+
+def test_threads_auto_gives_the_same_normals_and_output_is_not_an_option(frame, tmp_path, capsys):
+    depth, calib = frame
+    outs = [tmp_path / f"{t}.npy" for t in ("auto", "one")]
+    for threads, npy in zip(("auto", "1"), outs):
+        assert main(["normals", str(depth), "--calib", str(calib), "-o", str(tmp_path / f"{threads}.png"),
+                     "--npy", str(npy), "--threads", threads]) == 0
+    assert np.array_equal(np.load(outs[0]), np.load(outs[1]))
+    with pytest.raises(SystemExit) as exc:  # -o/--out is the one spelling of the output
+        main(["normals", str(depth), "--calib", str(calib), "-o", str(tmp_path / "n.png"),
+              "--output", str(tmp_path / "m.png")])
+    assert exc.value.code == 2
+    assert "unrecognized arguments: --output" in capsys.readouterr().err

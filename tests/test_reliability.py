@@ -284,7 +284,7 @@ def test_velodyne_rejects_non_positive_focal_length(data, tmp_path, capsys):
     p2 = [line for line in text if line.startswith("P2:")][0].split()
     p2[1] = "0"
     bad.write_text("\n".join([" ".join(p2)] + [line for line in text if not line.startswith("P2:")]) + "\n")
-    rc = main(["depth", "--velodyne", str(scan), "--calib", str(bad), "--size", "64", "32",
+    rc = main(["depth", "--velodyne", str(scan), "--calib", str(bad), "--size", "64x32",
                "-o", str(tmp_path / "d.png")])
     _one_line_error(capsys, rc, str(bad), "focal")
     rc = main(["normals", str(split / "depth_u16" / (scan.stem + ".png")), "--calib", str(bad),
@@ -507,7 +507,7 @@ def test_integer_overflow_arguments(data, tmp_path, capsys):
         err = _one_line_error(capsys, rc, opt)
         assert str(depth) not in err
     scan = sorted((split / "velodyne").glob("*.bin"))[0]
-    rc = main(["depth", "--velodyne", str(scan), "--calib", str(calib), "--size", "64", "32", "-o",
+    rc = main(["depth", "--velodyne", str(scan), "--calib", str(calib), "--size", "64x32", "-o",
                str(tmp_path / "d.png"), "--threads", "2147483648"])
     _one_line_error(capsys, rc, "--threads")
 

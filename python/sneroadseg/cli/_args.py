@@ -24,28 +24,9 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-class _SizeAction(argparse.Action):
-    """``--size WxH``; ``--size W H`` (two numbers) is the older spelling and still works."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        try:
-            if len(values) == 1:
-                size = parse_size(values[0])
-            elif len(values) == 2 and all(v.strip().isdigit() for v in values):
-                size = int(values[0]), int(values[1])
-            else:
-                raise argparse.ArgumentTypeError(f"size must look like WxH, e.g. 1242x375, got {' '.join(values)!r}")
-        except argparse.ArgumentTypeError as exc:
-            raise argparse.ArgumentError(self, str(exc)) from None
-        setattr(namespace, self.dest, size)
-
-
-def add_size_option(p: argparse.ArgumentParser, help: str, default=None, *, older_pair: bool = False) -> None:
-    """``--size WxH`` as ``(W, H)``; with ``older_pair`` the older ``--size W H`` works too."""
-    if older_pair:
-        p.add_argument("--size", nargs="+", action=_SizeAction, default=default, metavar="WxH", help=help)
-    else:
-        p.add_argument("--size", type=parse_size, default=default, metavar="WxH", help=help)
+def add_size_option(p: argparse.ArgumentParser, help: str, default=None) -> None:
+    """``--size WxH`` as ``(W, H)``."""
+    p.add_argument("--size", type=parse_size, default=default, metavar="WxH", help=help)
 
 
 def add_out_option(p: argparse.ArgumentParser, help: str, **kwargs) -> None:
@@ -89,7 +70,12 @@ REQUIRE_DEPTH_HELP = ("fail naming the frames that have no depth map (default: l
 
 
 def parse_threads(text: str) -> int | str:
-    """``"auto"`` (the free cores, see sneroadseg.threads) or a thread count >= 0."""
+    """``"auto"`` (the free cores, see :mod:`sneroadseg.workflows.threads`) or a thread count >= 0
+    (0 = the default of the code that runs; the upper limit is checked where the count is used).
+
+    >>> parse_threads("auto"), parse_threads("4")
+    ('auto', 4)
+    """
     if text.strip().lower() == "auto":
         return "auto"
     try:
@@ -99,6 +85,29 @@ def parse_threads(text: str) -> int | str:
         return n
     except ValueError:
         raise argparse.ArgumentTypeError(f"threads must be auto or a number >= 0, got {text!r}") from None
+
+
+def add_threads_option(p: argparse.ArgumentParser, what: str, zero: str, auto: str,
+                       default: int | str = 0) -> None:
+    """``--threads N|auto``: the one spelling of a thread count. ``what`` says whose threads,
+    ``zero`` what 0 means, ``auto`` when the free cores are counted (see :func:`threads_count`)."""
+    p.add_argument("--threads", type=parse_threads, default=default, metavar="N|auto",
+                   help=f"{what}: N, 0 = {zero}, or auto = the cores free {auto} (default {default})")
+
+
+def threads_count(value: int | str) -> int:
+    """A ``--threads`` value as a count for code that takes one number: ``auto`` is the cores
+    free now; a count above :data:`sneroadseg._checks.MAX_THREADS` is a CLIError naming ``--threads``."""
+    if value == "auto":
+        from ..workflows.threads import auto_threads
+
+        return auto_threads()
+    from .._checks import check_threads
+
+    try:
+        return check_threads(value, "--threads")
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
 
 
 def add_normal_options(p: argparse.ArgumentParser, *, from_checkpoint: bool = False) -> None:

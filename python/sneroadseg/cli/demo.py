@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 
 from . import CLIError
-from ._args import add_normal_options, add_out_option, normal_choice, parse_seed, parse_threads
+from ._args import add_normal_options, add_out_option, add_threads_option, normal_choice, parse_seed
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -27,9 +27,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds, poor accuracy)")
     p.add_argument("--seed", type=parse_seed, default=0, help="seed of the scenes and the training (default 0)")
     p.add_argument("--epochs", type=int, help="override the number of training epochs")
-    p.add_argument("--threads", type=parse_threads, default="auto", metavar="N|auto",
-                   help="torch CPU threads (default auto: the cores free before each epoch; "
-                        "0 = torch's default)")
+    add_threads_option(p, "torch CPU threads", "torch's default (all cores)", "before each epoch",
+                       default="auto")
     p.add_argument("--overlay-threshold", default="maxf", metavar="maxf|P",
                    help="probability at which overlays.png counts a pixel as road: maxf (default, the "
                         "MaxF operating point) or a number in [0, 1] such as 0.5")

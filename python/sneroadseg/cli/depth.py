@@ -5,7 +5,7 @@
     sneroadseg depth --stereo LEFT.png RIGHT.png --calib CALIB.txt -o depth_u16.png [--num-disparities N]
     sneroadseg depth --kitti ROOT [--split training] [--method linear|nearest] [--overwrite]
 
-The image size of a scan comes from --size W H, or --image, or the frame's
+The image size of a scan comes from --size WxH, or --image, or the frame's
 ``image_2/<name>.png`` beside the scan's ``velodyne/`` folder. The folder
 form fills ``<split>/depth_u16/<name>.png`` for every ``<split>/velodyne/<name>.bin``
 (existing maps are kept unless --overwrite). Depth beyond 65.535 m saturates
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import CLIError
-from ._args import add_size_option
+from ._args import add_out_option, add_size_option, add_threads_option, threads_count
 
 #: Largest depth a depth_u16 map holds (millimetres in 16 bits).
 MAX_DEPTH_U16 = 65.535
@@ -39,11 +39,11 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
                      help="a rectified stereo pair (camera 2, camera 3)")
     src.add_argument("--kitti", metavar="ROOT", help="KITTI root: every <split>/velodyne/*.bin")
     p.add_argument("--calib", help="calib file (P2, R0_rect, Tr_velo_to_cam; P3 for disparity and stereo)")
-    p.add_argument("-o", "--out", help="output depth_u16 PNG (single-file forms)")
+    add_out_option(p, "output depth_u16 PNG (single-file forms)")
     p.add_argument("--split", default="training", help="split of the folder form (default: training)")
     p.add_argument("--method", choices=("linear", "nearest"), default="linear",
                    help="densification (default: linear, as griddata)")
-    add_size_option(p, "image size WxH of a scan's depth map (W H also works)", older_pair=True)
+    add_size_option(p, "image size WxH of a scan's depth map")
     p.add_argument("--image", help="image whose size a scan's depth map takes")
     p.add_argument("--max-edge", type=float, default=None, metavar="PX",
                    help="drop triangles with an edge longer than PX pixels (default: keep all)")
@@ -51,7 +51,7 @@ def add_parser(subparsers, name: str, help_: str) -> argparse.ArgumentParser:
                    help="keep hull-interpolated depth above the topmost scan points (griddata's coverage)")
     p.add_argument("--num-disparities", type=int, default=None, metavar="N",
                    help="stereo search range in pixels, a multiple of 16 (default: 128 at KITTI's width, scaled)")
-    p.add_argument("--threads", type=int, default=0, help="threads (0 = default)")
+    add_threads_option(p, "densification threads", "one per usable core", "at the start")
     p.add_argument("--overwrite", action="store_true", help="folder form: replace existing maps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -70,17 +70,17 @@ def _scan_shape(args, scan: Path) -> tuple[int, int]:
     if args.size:
         w, h = args.size
         if w < 1 or h < 1:
-            raise CLIError(f"--size {w} {h}: width and height must be positive")
+            raise CLIError(f"--size {w}x{h}: width and height must be positive")
         from ..io import check_pixels
 
-        check_pixels(w, h, f"--size {w} {h}")
+        check_pixels(w, h, f"--size {w}x{h}")
         return h, w
     if args.image:
         return _image_size(Path(args.image))
     sibling = scan.parent.parent / "image_2" / f"{scan.stem}.png"
     if sibling.is_file():
         return _image_size(sibling)
-    raise CLIError(f"{scan}: image size unknown; give --size W H or --image (no {sibling})")
+    raise CLIError(f"{scan}: image size unknown; give --size WxH or --image (no {sibling})")
 
 
 def _velodyne_depth(args, scan: Path, calib: Path, shape: tuple[int, int]) -> np.ndarray:
@@ -164,11 +164,7 @@ def _folder(args) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .._checks import check_threads
-
-    if args.threads < 0:
-        raise CLIError(f"--threads {args.threads}: must be >= 0")
-    check_threads(args.threads, "--threads")
+    args.threads = threads_count(args.threads)
     if args.kitti:
         return _folder(args)
     if (args.disparity or args.stereo) and (args.max_edge is not None or args.no_top_clip):

@@ -17,6 +17,7 @@ from ..calib import intrinsics_from_calib
 from ..io import DEPTH_U16_SCALE, atomic_path, read_u16, write_png
 from ..normals import KERNELS, METHODS, estimate_normals, normals_to_rgb
 from . import CLIError
+from ._args import add_out_option, add_threads_option, threads_count
 
 
 def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
@@ -29,9 +30,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--radius", type=int, default=1, help="neighbour window radius (default 1: 8 neighbours)")
     p.add_argument("--depth-scale", type=float, default=DEPTH_U16_SCALE,
                    help="PNG value per metre (default 1000: millimetres)")
-    p.add_argument("--threads", type=int, default=0, help="threads (0 = default)")
-    p.add_argument("-o", "--out", "--output", dest="output", required=True,
-                   help="colour picture of the normals (PNG); --output is the older spelling")
+    add_threads_option(p, "estimator threads", "one per usable core", "at the start")
+    add_out_option(p, "colour picture of the normals (PNG)", required=True)
     p.add_argument("--npy", help="also write the raw H x W x 3 float32 normals here")
     return p
 
@@ -61,21 +61,22 @@ def _save_npy(path: str, array: np.ndarray) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # The writers write PNG and .npy bytes: a name that says otherwise is refused, not obeyed silently.
-    if Path(args.output).suffix.lower() != ".png":
-        raise CLIError(f"-o {args.output}: the normals picture is written as PNG; give a .png name")
+    if Path(args.out).suffix.lower() != ".png":
+        raise CLIError(f"-o {args.out}: the normals picture is written as PNG; give a .png name")
     if args.npy and Path(args.npy).suffix.lower() != ".npy":
         raise CLIError(f"--npy {args.npy}: give a .npy name")
     from ._paths import check_distinct, check_output
 
     inputs = [("depth", args.depth), ("--calib", args.calib)]
-    check_output(args.output, "-o", inputs=inputs)
+    check_output(args.out, "-o", inputs=inputs)
     if args.npy:
         check_output(args.npy, "--npy", inputs=inputs)
-    check_distinct([("-o", args.output), ("--npy", args.npy)])
+    check_distinct([("-o", args.out), ("--npy", args.npy)])
     from ..normals._inputs import check_options
 
+    threads = threads_count(args.threads)
     try:  # option errors name the option, not the depth file
-        check_options(args.method, args.kernel, args.radius, args.threads)
+        check_options(args.method, args.kernel, args.radius, threads)
     except ValueError as exc:
         option = {"num_threads": "threads"}.get(str(exc).split()[0], str(exc).split()[0])
         raise CLIError(f"--{option}: {exc}") from None
@@ -86,12 +87,12 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(str(exc)) from None
     try:
         n = estimate_normals(depth, K, method=args.method, kernel=args.kernel, radius=args.radius,
-                             depth_scale=scale, num_threads=args.threads)
+                             depth_scale=scale, num_threads=threads)
     except ValueError as exc:
         raise CLIError(f"{args.depth}: {exc}") from None
-    write_png(args.output, normals_to_rgb(n))
+    write_png(args.out, normals_to_rgb(n))
     if args.npy:
         _save_npy(args.npy, n)
     valid = np.any(n != 0, axis=2).mean()
-    print(f"{args.output}: {n.shape[1]}x{n.shape[0]} {args.method} normals, {100 * valid:.1f}% valid")
+    print(f"{args.out}: {n.shape[1]}x{n.shape[0]} {args.method} normals, {100 * valid:.1f}% valid")
     return 0

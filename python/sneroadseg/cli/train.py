@@ -17,10 +17,10 @@ from ._args import (
     add_normal_options,
     add_out_option,
     add_size_option,
+    add_threads_option,
     normal_choice,
     parse_frames,
     parse_seed,
-    parse_threads,
 )
 
 
@@ -100,9 +100,8 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--no-augment", action="store_true", help="no flips or photometric jitter")
     p.add_argument("--cache-dir", help="normals cache folder (default OUT/normals_cache)")
     add_normal_options(p)
-    p.add_argument("--threads", type=parse_threads, default=0, metavar="N|auto",
-                   help="torch CPU threads: 0 = torch's default (all cores), auto = the cores free "
-                        "before each epoch (best on a shared machine)")
+    add_threads_option(p, "torch CPU threads", "torch's default (all cores)",
+                       "before each epoch, best on a shared machine")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
