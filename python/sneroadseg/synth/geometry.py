@@ -87,16 +87,14 @@ def _polish(t: np.ndarray, a, b, c) -> np.ndarray:
 
 def _nearest(t_min: float, *candidates: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Smallest candidate ``t > t_min`` among ``(t, ok)`` pairs, with the index of its pair."""
-    best = None
-    part = None
-    for k, (t, ok) in enumerate(candidates):
+    t0, ok0 = candidates[0]
+    best = np.where(ok0 & (t0 > t_min), t0, _INF)
+    part = np.zeros(best.shape, np.int8)
+    for k, (t, ok) in enumerate(candidates[1:], start=1):
         tk = np.where(ok & (t > t_min), t, _INF)
-        if best is None:
-            best, part = tk, np.zeros(tk.shape, np.int8)
-        else:
-            closer = tk < best
-            best = np.where(closer, tk, best)
-            part[closer] = k
+        closer = tk < best
+        best = np.where(closer, tk, best)
+        part[closer] = k
     return best, part
 
 

@@ -23,6 +23,7 @@ the cost; the test suite checks that against brute force.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,13 +159,14 @@ def cast_primitives(primitives, o: np.ndarray, d: np.ndarray, t_min: float = 1e-
         sph = np.concatenate([b for b in bounds if b is not None])
         touch = np.zeros((len(primitives), len(blocks.axis)), bool)
         np.logical_or.at(touch, owner, blocks.touching(sph))
-    order = range(len(primitives))
+    order: Sequence[int] = range(len(primitives))
     if any_hit:  # small, culled objects first: the big road surface then sees fewer open rays
         order = sorted(order, key=lambda k: bounds[k] is None)
     for k in order:
         p = primitives[k]
         idx = None
         if bounds[k] is not None:
+            assert touch is not None  # a bounded primitive has spheres, so owner is not empty
             idx = blocks.rays(touch[k])
         if any_hit:
             idx = np.nonzero(prim < 0)[0] if idx is None else idx[prim[idx] < 0]
@@ -194,10 +196,10 @@ def cast_primitives(primitives, o: np.ndarray, d: np.ndarray, t_min: float = 1e-
         by_prim = hit[np.argsort(key, kind="stable")]
         counts = np.bincount(prim[hit], minlength=len(primitives))
         ends = np.cumsum(counts)
-        for k in np.nonzero(counts)[0]:
-            sel = by_prim[ends[k] - counts[k]:ends[k]]
-            normal[sel] = primitives[k].normal(point[sel], part[sel])
-            material[sel] = primitives[k].materials(point[sel], part[sel])
-            tint[sel] = primitives[k].tints(point[sel], part[sel])
+        for j in np.nonzero(counts)[0]:
+            sel = by_prim[ends[j] - counts[j]:ends[j]]
+            normal[sel] = primitives[j].normal(point[sel], part[sel])
+            material[sel] = primitives[j].materials(point[sel], part[sel])
+            tint[sel] = primitives[j].tints(point[sel], part[sel])
     return Hits(t=t, point=point, normal=normal, material=material,
                 freespace=material == road_material, prim=prim, part=part, tint=tint)

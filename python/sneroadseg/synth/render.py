@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .raycast import Hits
 from .scene import Scene
 from .shading import shade, to_srgb8
 from .textures import albedo
@@ -66,7 +67,7 @@ def calib_of(scene: Scene) -> dict[str, np.ndarray]:
             "R0_rect": np.eye(3), "Tr_cam_to_road": scene.tr_cam_to_road}
 
 
-def _image(scene: Scene, origin: np.ndarray, noise_seed) -> tuple[np.ndarray, np.ndarray, object]:
+def _image(scene: Scene, origin: np.ndarray, noise_seed) -> tuple[np.ndarray, np.ndarray, Hits]:
     """``(rgb, rays, hits)`` of the camera at ``origin`` (camera-2 frame, same orientation and K)."""
     w, h = scene.config.size
     d = pixel_rays(scene.K, (w, h))
@@ -74,6 +75,7 @@ def _image(scene: Scene, origin: np.ndarray, noise_seed) -> tuple[np.ndarray, np
     idx = np.nonzero(hits.hit)[0]
     alb = np.zeros((len(d), 3), np.float32)
     if idx.size:
+        assert hits.local_point is not None and hits.tint is not None  # Scene.cast fills both
         alb[idx] = albedo(hits.local_point[idx], hits.material[idx], hits.tint[idx], scene)
     radiance = shade(scene, hits, d, alb)
     rng = np.random.default_rng(noise_seed)

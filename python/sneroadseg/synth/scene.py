@@ -472,8 +472,9 @@ def sample_scene(seed: int | Sequence[int], config: SceneConfig | None = None) -
         _pave_verges(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,))), sides,
                      config.paved_verges)
     walls = _sample_walls(rng, sides)
-    prims = [RoadSurface(material=g.ROAD, layout=layout, sides=tuple(sides))]
-    objects, n_on_road = [], 0
+    prims: list[g.Primitive] = [RoadSurface(material=g.ROAD, layout=layout, sides=tuple(sides))]
+    objects: list[dict] = []
+    n_on_road = 0
     if config.obstacles:
         obj_prims, objects, n_on_road = _sample_objects(rng, layout, sides, -layout.c)
         prims += obj_prims

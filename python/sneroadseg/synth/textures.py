@@ -131,22 +131,22 @@ def albedo(p: np.ndarray, material: np.ndarray, tint: np.ndarray, scene) -> np.n
         elif m == g.CAR:
             col = _palette(scene, "paint", tint[sel])
         elif m == g.WINDOW:
-            col = np.broadcast_to(np.float32([0.05, 0.06, 0.08]), (len(sel), 3))
+            col = np.broadcast_to(np.array([0.05, 0.06, 0.08], np.float32), (len(sel), 3))
         elif m == g.PEDESTRIAN:
             legs = (-q[:, 1] < 0.85)[:, None]
-            col = np.where(legs, np.float32([0.08, 0.08, 0.12]), _palette(scene, "clothes", tint[sel]))
+            col = np.where(legs, np.array([0.08, 0.08, 0.12], np.float32), _palette(scene, "clothes", tint[sel]))
         elif m == g.SKIN:
-            col = np.broadcast_to(np.float32([0.55, 0.4, 0.3]), (len(sel), 3))
+            col = np.broadcast_to(np.array([0.55, 0.4, 0.3], np.float32), (len(sel), 3))
         elif m == g.POLE:
-            col = np.broadcast_to(np.float32([0.4, 0.4, 0.42]), (len(sel), 3))
+            col = np.broadcast_to(np.array([0.4, 0.4, 0.42], np.float32), (len(sel), 3))
         elif m == g.TRUNK:
-            col = np.float32([0.28, 0.19, 0.11]) * (0.7 + 0.5 * value_noise(
+            col = np.array([0.28, 0.19, 0.11], np.float32) * (0.7 + 0.5 * value_noise(
                 q[:, 0] * 8 + q[:, 2] * 8, q[:, 1] * 2, seed + 60))[:, None]
         elif m == g.FOLIAGE:
             n = value_noise(q[:, 0] * 2.5 + q[:, 2] * 1.7, q[:, 1] * 2.5, seed + 70)
-            col = np.float32([0.09, 0.2, 0.05]) * (0.5 + 0.9 * n)[:, None]
+            col = np.array([0.09, 0.2, 0.05], np.float32) * (0.5 + 0.9 * n)[:, None]
         elif m == g.TIRE:
-            col = np.broadcast_to(np.float32([0.04, 0.04, 0.045]), (len(sel), 3))
+            col = np.broadcast_to(np.array([0.04, 0.04, 0.045], np.float32), (len(sel), 3))
         else:
             continue
         out[sel] = col

@@ -93,6 +93,7 @@ def write_frame(split_dir: Path, index: int, seed: int, config: SceneConfig, lid
     if config.depth_noise == "lidar":
         from .lidar import scan_depth
 
+        assert points is not None  # scanned above: depth_noise "lidar" implies the scan
         measured = scan_depth(points, calib, frame.depth.shape)
     else:
         noise_rng = np.random.default_rng(np.random.SeedSequence((seed, index, 1)))
