@@ -33,7 +33,6 @@ target_compile_definitions(sneroadseg_math PUBLIC EIGEN_DONT_PARALLELIZE)
 
 python_add_library(_core MODULE ${SNEROADSEG_BINDINGS} WITH_SOABI)
 target_link_libraries(_core PRIVATE sneroadseg_math pybind11::headers)
-target_compile_definitions(_core PRIVATE VERSION_INFO=${PROJECT_VERSION})
 
 # -O3 without -ffast-math: results must be bit-identical across thread counts
 # and close to the NumPy references, so no reassociation of floating point.

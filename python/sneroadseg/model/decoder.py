@@ -12,11 +12,6 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def node_level(i: int, j: int) -> int:
-    """The network level (1..5) that first contains decoder node F^{i,j}."""
-    return i + j + 1
-
-
 def _conv_bn_relu(c_in: int, c_out: int) -> list[nn.Module]:
     return [nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
 

@@ -182,23 +182,6 @@ def check_missing_depth(value: str) -> str:
     return value
 
 
-def load_model(checkpoint: str | os.PathLike, levels: int | None, device: torch.device):
-    """(model pruned to ``levels``, input size (W, H) or None) from a checkpoint file."""
-    from ..model.checkpoint import load_checkpoint, model_from_checkpoint
-
-    ckpt = load_checkpoint(checkpoint)
-    full_levels = int(ckpt["config"]["levels"])
-    if levels is not None and not 1 <= int(levels) <= full_levels:
-        raise ValueError(f"levels must be in 1..{full_levels} for {checkpoint}, got {levels}")
-    model = model_from_checkpoint(ckpt, levels=levels).to(device).eval()
-    size = (ckpt.get("extra") or {}).get("input_size")
-    if size is None:
-        return model, None
-    from ..model.roadseg import check_size  # limits a checkpoint's size before anything is allocated
-
-    return model, check_size(size, f"{checkpoint}: input_size")
-
-
 @torch.no_grad()
 def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device,
                   tta: str = "none") -> tuple[np.ndarray, NativeSample]:
