@@ -10,6 +10,7 @@ the renderer) are subpackages imported on demand::
     from sneroadseg.model import RoadSegPlus   # needs torch
 """
 
+# The one place of the version: pyproject.toml reads it from here (scikit-build-core's regex provider).
 __version__ = "0.1.0"
 
 # normals: SNE+ and every estimator, C++-backed.
