@@ -313,6 +313,7 @@ def _fake_checkout(tmp_path: Path) -> tuple[Path, Path, dict]:
     (root / "python/sneroadseg/x.py").write_text("X = 1\n")
     (root / "CMakeLists.txt").write_text("project(x)\n")
     (root / "pyproject.toml").write_text("[project]\n")
+    (root / "constraints.txt").write_text("numpy==2.0.0\n")
     log = tmp_path / "calls.log"
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
@@ -342,7 +343,7 @@ def test_setup_rebuilds_only_when_the_sources_changed(tmp_path: Path) -> None:
     assert (root / ".venv/sneroadseg-build.sha256").is_file()
     text, builds = setup()
     assert builds == 0 and "no rebuild" in text
-    for changed in ("python/sneroadseg/x.py", "cpp/a.cpp", "pyproject.toml", "CMakeLists.txt"):
+    for changed in ("python/sneroadseg/x.py", "cpp/a.cpp", "pyproject.toml", "CMakeLists.txt", "constraints.txt"):
         (root / changed).write_text((root / changed).read_text() + "\n")
         text, builds = setup()
         assert builds == 1, changed
