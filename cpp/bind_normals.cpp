@@ -98,11 +98,10 @@ py::array_t<float> estimate_normals(const py::object& depth_obj, const py::objec
   normals::Method method;
   normals::Kernel kernel;
   if (!normals::parse_method(method_name, &method)) {
-    fail("method must be one of sne_plus, sne, three_f2n_mean, three_f2n_median, plane_pca, inverse_depth_fit; got '" +
-         method_name + "'");
+    fail("method must be one of " + normals::method_names() + "; got '" + method_name + "'");
   }
   if (!normals::parse_kernel(kernel_name, &kernel)) {
-    fail("kernel must be one of central, sobel, scharr; got '" + kernel_name + "'");
+    fail("kernel must be one of " + normals::kernel_names() + "; got '" + kernel_name + "'");
   }
   if (radius < 1 || radius > normals::kMaxRadius) {
     fail("radius must be between 1 and " + std::to_string(normals::kMaxRadius) + ", got " +

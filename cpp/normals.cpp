@@ -13,6 +13,7 @@
 // correctly rounded, so the same values as std::sqrt).
 #include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <cstring>
 #include <limits>
 #include <type_traits>
@@ -38,24 +39,44 @@ namespace {
 constexpr std::int64_t kSlack = 32;
 }  // namespace
 
-bool parse_method(const std::string& name, Method* out) {
-  if (name == "sne_plus") *out = Method::SnePlus;
-  else if (name == "sne") *out = Method::Sne;
-  else if (name == "three_f2n_mean") *out = Method::ThreeF2NMean;
-  else if (name == "three_f2n_median") *out = Method::ThreeF2NMedian;
-  else if (name == "plane_pca") *out = Method::PlanePca;
-  else if (name == "inverse_depth_fit") *out = Method::InverseDepthFit;
-  else return false;
-  return true;
+namespace {
+// The one table of names: parsing and the binding's error messages read it.
+template <typename E>
+struct Named {
+  const char* name;
+  E value;
+};
+constexpr Named<Method> kMethods[] = {
+    {"sne_plus", Method::SnePlus},         {"sne", Method::Sne},
+    {"three_f2n_mean", Method::ThreeF2NMean}, {"three_f2n_median", Method::ThreeF2NMedian},
+    {"plane_pca", Method::PlanePca},       {"inverse_depth_fit", Method::InverseDepthFit},
+};
+constexpr Named<Kernel> kKernels[] = {
+    {"central", Kernel::Central}, {"sobel", Kernel::Sobel}, {"scharr", Kernel::Scharr}};
+
+template <typename E, std::size_t N>
+bool parse(const Named<E> (&table)[N], const std::string& name, E* out) {
+  for (const auto& entry : table) {
+    if (name == entry.name) {
+      *out = entry.value;
+      return true;
+    }
+  }
+  return false;
 }
 
-bool parse_kernel(const std::string& name, Kernel* out) {
-  if (name == "central") *out = Kernel::Central;
-  else if (name == "sobel") *out = Kernel::Sobel;
-  else if (name == "scharr") *out = Kernel::Scharr;
-  else return false;
-  return true;
+template <typename E, std::size_t N>
+std::string names(const Named<E> (&table)[N]) {
+  std::string out;
+  for (const auto& entry : table) out += (out.empty() ? "" : ", ") + std::string(entry.name);
+  return out;
 }
+}  // namespace
+
+bool parse_method(const std::string& name, Method* out) { return parse(kMethods, name, out); }
+bool parse_kernel(const std::string& name, Kernel* out) { return parse(kKernels, name, out); }
+std::string method_names() { return names(kMethods); }
+std::string kernel_names() { return names(kKernels); }
 
 namespace detail {
 

@@ -33,6 +33,9 @@ struct Intrinsics {
 // Parses a method / kernel name; returns false for an unknown one.
 bool parse_method(const std::string& name, Method* out);
 bool parse_kernel(const std::string& name, Kernel* out);
+// Every method / kernel name, comma-separated, in the order of the table.
+std::string method_names();
+std::string kernel_names();
 
 // depth: rows x cols float32 or float64, row-major, metres (z along the optical axis).
 // Depth <= 0, NaN or +-inf means "no measurement".

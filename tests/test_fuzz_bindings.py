@@ -4,6 +4,7 @@ would take the test run down with it."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sneroadseg import _core
 
@@ -92,12 +93,34 @@ def test_fuzz_estimate_normals():
 
 
 def test_fuzz_wrong_argument_types():
+    """Each wrong value fails with the exception its kind calls for, and the message names the argument.
+
+    Integers are taken as objects and checked by the binding (ValueError naming them);
+    a string of the wrong value is a ValueError listing the names; a non-string where a
+    name goes is pybind11's TypeError, whose signature names the argument and its type."""
     z = np.ones((4, 4), np.float32)
+    names = ["depth", "K", "method", "kernel", "radius", "num_threads"]
     for bad in [None, 1.5, "2", [1], object(), 2**70]:
         for pos in range(2, 6):
             args = [z, (5.0, 5.0, 2.0, 2.0), "sne_plus", "central", 1, 0]
             args[pos] = bad
-            try:
+            name = names[pos]
+            if pos >= 4 or isinstance(bad, str):
+                expected, words = ValueError, rf"^{name} must be "
+            else:
+                expected, words = TypeError, rf"incompatible function arguments(.|\n)*\b{name}: str\b"
+            with pytest.raises(expected, match=words):
                 _core.estimate_normals(*args)
-            except (TypeError, ValueError):
-                pass
+
+
+def test_the_binding_lists_the_python_method_names():
+    """The C++ error lists the estimators from its own table; Python's METHODS and KERNELS match it."""
+    from sneroadseg.normals import KERNELS, METHODS
+
+    z = np.ones((4, 4), np.float32)
+    with pytest.raises(ValueError) as exc:
+        _core.estimate_normals(z, (5.0, 5.0, 2.0, 2.0), "bogus", "central", 1, 0)
+    assert str(exc.value) == f"method must be one of {', '.join(METHODS)}; got 'bogus'"
+    with pytest.raises(ValueError) as exc:
+        _core.estimate_normals(z, (5.0, 5.0, 2.0, 2.0), "sne_plus", "bogus", 1, 0)
+    assert str(exc.value) == f"kernel must be one of {', '.join(KERNELS)}; got 'bogus'"
