@@ -6,6 +6,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sneroadseg.calib import Calibration
 from sneroadseg.camera import Camera, read_camera, write_opencv_yaml, write_ros_yaml
@@ -263,3 +265,24 @@ def test_rectification_rotates_depth_into_the_rectified_frame(tmp_path: Path):
     rays = np.linalg.inv(und.calibration.K) @ np.vstack([u, v, np.ones_like(u)])
     raw = R.T @ (rays * out[v, u])       # back into the raw camera's frame
     assert np.allclose(raw[2], 5.0, atol=1e-4)
+
+
+# --------------------------------------------------------------------------- robustness
+
+_PIECES = st.sampled_from(["camera_matrix:", " rows: 3", " cols: 3", " data: [1, 0, 2, 0, 1, 2, 0, 0, 1]",
+                           "K: [", "]", "{", "}", "- 1", "  - 0.5", "D: []", "image_width: 64", "height: 0",
+                           "%YAML:1.0", "---", "P2: 1 0 0 0 0 1 0 0 0 0 1 0", "# c", "'x'", "\t", ":", ",",
+                           "1e400", "nan", "-", "distortion_model: plumb_bob", "<opencv_storage>"])
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(lines=st.lists(st.one_of(_PIECES, st.text(max_size=12)), max_size=12))
+def test_any_text_is_a_camera_or_a_value_error(tmp_path_factory, lines):
+    p = tmp_path_factory.mktemp("fuzz") / "cam.yaml"
+    p.write_bytes("\n".join(lines).encode("utf-8", "replace"))
+    try:
+        cam = read_camera(p)
+    except ValueError as exc:
+        assert str(p) in str(exc) and "\n" not in str(exc)
+    else:
+        assert cam.intrinsics[0] > 0 and cam.intrinsics[1] > 0

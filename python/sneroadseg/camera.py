@@ -496,7 +496,12 @@ def _read_filestorage(path: Path, text: str) -> dict[str, Any]:
         raise ValueError(f"{path}: not a readable OpenCV FileStorage file")
     try:
         root = fs.root()
+        if not root.isMap():
+            raise ValueError(f"{path}: not a camera file (no fields at the top level)")
         return {key: _node_value(root.getNode(key)) for key in root.keys()}
+    except (cv2.error, SystemError) as exc:
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{path}: not a readable OpenCV FileStorage file ({first[:160]})") from None
     finally:
         fs.release()
 
