@@ -143,3 +143,17 @@ def test_depth_pairing_and_units(checkpoint, tmp_path):
     assert read_depth_file(depth / "a.png", 1 / 256).max() == np.float32(5 / 256)
     with pytest.raises(ValueError, match="needs the camera height"):
         predict_images(checkpoint, images, cam, tmp_path / "o", camera_pitch=2.0, levels=1, progress=False)
+
+
+def test_an_image_of_another_aspect_ratio_fails_before_any_output(checkpoint, tmp_path):
+    images = tmp_path / "im"
+    sio.write_png(images / "a.png", np.zeros((32, 64, 3), np.uint8))
+    sio.write_png(images / "b.png", np.zeros((40, 64, 3), np.uint8))
+    cam = tmp_path / "cam.yaml"
+    write_ros_yaml(cam, np.array([[60.0, 0, 31.5], [0, 60, 15.5], [0, 0, 1]]), (128, 64))
+    with pytest.raises(ValueError, match=r"b\.png: .*cam\.yaml: the image is 64 x 40 but the camera file is for 128 x 64"):
+        predict_images(checkpoint, images, cam, tmp_path / "out", levels=1, progress=False, engine="torch")
+    assert not (tmp_path / "out").exists()
+    written = predict_images(checkpoint, images / "a.png", cam, tmp_path / "out", levels=1, progress=False,
+                             engine="torch")                       # half the size: intrinsics scaled
+    assert [p.name for p in written] == ["a.png"]

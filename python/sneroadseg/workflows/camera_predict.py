@@ -367,6 +367,13 @@ def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out
     plane = None if camera_height is None else RoadPlane.from_height_pitch(camera_height, camera_pitch or 0.0)
     inputs = list_inputs(images)
     cam = read_camera(camera)
+    for image in inputs.images:  # sizes from the headers: a frame the camera does not fit fails before any work
+        if image.suffix.lower() == ".png":
+            h, w = sio.png_size(image)
+            try:
+                cam.for_size((w, h))
+            except ValueError as exc:
+                raise ValueError(f"{image}: {exc}") from None
     depth_files: dict[str, Path] = {}
     if depth_dir is not None:
         if not (np.isfinite(depth_scale) and depth_scale > 0):
