@@ -106,3 +106,53 @@ def test_the_library_never_imports_the_workflows():
     bad = [f"{m} imports {t}" for m in library for t in graph[m] if t.startswith(app)]
     assert not bad, bad
 
+
+
+def private_imports() -> list[str]:
+    """Every ``from M import _name`` in the package where ``_name`` is M's private name.
+
+    A name that starts with one underscore belongs to its module: no other module
+    imports it. Modules named ``_something.py`` (``_checks``, ``_lock``, ``_inputs``,
+    ``cli/_args``, ...) are how the package shares helpers: importing such a module,
+    or a public name from it, is fine (``from .. import _core``, ``from ._inputs import
+    as_depth``); only underscore names are refused, from any module. Dunder names
+    (``__version__``) are public.
+    """
+    modules = set(import_graph())
+    bad = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        name = _module_name(path)
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1]
+                source = ".".join(base + ([node.module] if node.module else []))
+            else:
+                source = node.module or ""
+            if not source.startswith("sneroadseg"):
+                continue
+            for alias in node.names:
+                private = alias.name.startswith("_") and not alias.name.startswith("__")
+                is_module = f"{source}.{alias.name}" in modules | {"sneroadseg._core"}
+                if private and not is_module:
+                    bad.append(f"{name} imports {alias.name} from {source}")
+    return bad
+
+
+def test_no_module_imports_another_modules_private_names():
+    bad = private_imports()
+    assert not bad, bad
+
+
+def test_the_private_import_check_sees_one(tmp_path, monkeypatch):
+    (tmp_path / "sneroadseg").mkdir()
+    (tmp_path / "sneroadseg" / "__init__.py").write_text("")
+    (tmp_path / "sneroadseg" / "a.py").write_text("def _helper(): pass\n")
+    (tmp_path / "sneroadseg" / "_shared.py").write_text("def helper(): pass\n")
+    (tmp_path / "sneroadseg" / "b.py").write_text("from .a import _helper\nfrom . import _shared\n"
+                                                  "from ._shared import helper\n")
+    monkeypatch.setitem(globals(), "PACKAGE", tmp_path / "sneroadseg")
+    assert private_imports() == ["sneroadseg.b imports _helper from sneroadseg.a"]

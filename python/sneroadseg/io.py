@@ -336,7 +336,8 @@ def read_depth_u16(path: PathLike, scale: float = DEPTH_U16_SCALE) -> np.ndarray
 
 
 @functools.cache
-def _umask() -> int:
+def current_umask() -> int:
+    """The process's umask (the permission bits a new file does not get)."""
     mask = os.umask(0)  # the only way to read it; once, as it changes a process-wide setting
     os.umask(mask)
     return mask
@@ -364,16 +365,16 @@ def atomic_path(path: PathLike, suffix: str = ".tmp") -> Iterator[str]:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}.", suffix=suffix, dir=path.parent)
     except OSError as exc:
-        raise _disk_full(exc, path) from None
+        raise disk_full_error(exc, path) from None
     os.close(fd)
     try:
         yield tmp
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
-        if isinstance(exc, OSError) or _is_disk_full(exc):
-            raise _disk_full(exc, path) from None
+        if isinstance(exc, OSError) or is_disk_full(exc):
+            raise disk_full_error(exc, path) from None
         raise
 
 
@@ -389,7 +390,7 @@ _TEMP_RE = re.compile(r"^\..+" + re.escape(TEMP_MARK) + r"\.[a-z0-9_]{8}[^/]*$")
 _SHORT_WRITE = re.compile(r"\d+ requested and \d+ written")
 
 
-def _is_disk_full(exc: BaseException) -> bool:
+def is_disk_full(exc: BaseException) -> bool:
     """True for ENOSPC, also when a library wraps it (torch's writer raises RuntimeError)
     or reports it as a short write (NumPy: "24576 requested and 10208 written": a local
     file is written short only when its file system is out of space or quota)."""
@@ -400,9 +401,9 @@ def _is_disk_full(exc: BaseException) -> bool:
                                               or "errno 28" in str(exc).lower())
 
 
-def _disk_full(exc: BaseException, path: Path) -> BaseException:
+def disk_full_error(exc: BaseException, path: Path) -> BaseException:
     """A :class:`DiskFullError` naming ``path`` for ENOSPC; other errors as they are."""
-    if _is_disk_full(exc):
+    if is_disk_full(exc):
         return DiskFullError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
     return exc
 

@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..io import _is_disk_full
+    from ..io import is_disk_full
 
     try:
         return int(args._run(args) or 0)
@@ -120,7 +120,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"sneroadseg {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except RuntimeError as exc:
-        if not _is_disk_full(exc):  # torch's writers report a full disk as a RuntimeError
+        if not is_disk_full(exc):  # torch's writers report a full disk as a RuntimeError
             raise
         print(f"sneroadseg {args.command}: error: cannot write: disk full (no space left on device)",
               file=sys.stderr)

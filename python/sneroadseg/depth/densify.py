@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from .. import _core
-from .velodyne import Projection, _check_shape, project_file
+from .velodyne import Projection, check_shape, project_file
 
 METHODS = ("linear", "nearest")
 
@@ -71,7 +71,7 @@ def densify_stats(u, v, z, shape, method: str = "linear", *, max_edge: float | N
                   top_window: int | None = TOP_WINDOW, margin: int = MARGIN,
                   num_threads: int = 0) -> tuple[np.ndarray, dict]:
     """:func:`densify` and the kernel's counts (points in/invalid/outside/unique/skipped, triangles)."""
-    h, w = _check_shape(shape)
+    h, w = check_shape(shape)
     u, v, z = (np.asarray(a) for a in (u, v, z))
     for name, a in (("u", u), ("v", v), ("z", z)):
         if a.ndim != 1:

@@ -116,7 +116,7 @@ def project_points(points: np.ndarray, calib: Calibration | Mapping[str, np.ndar
         raise ValueError(f"points must be N x 3 or N x 4, got shape {pts.shape}")
     if not np.issubdtype(pts.dtype, np.number) or np.iscomplexobj(pts):
         raise ValueError(f"points must be real numbers, got dtype {pts.dtype}")
-    h, w = _check_shape(shape)
+    h, w = check_shape(shape)
     if not (np.isfinite(min_depth) and min_depth > 0):
         raise ValueError(f"min_depth must be a positive number of metres, got {min_depth}")
     calib = Calibration.of(calib)
@@ -147,7 +147,8 @@ def project_file(scan: PathLike, calib: PathLike, shape: tuple[int, int], *, min
                           margin=margin)
 
 
-def _check_shape(shape) -> tuple[int, int]:
+def check_shape(shape) -> tuple[int, int]:
+    """An image ``shape`` (H, W), NumPy's order, as two whole numbers in 1..32768, else ValueError."""
     try:
         vals = [s.item() if hasattr(s, "item") else s for s in shape]
         if len(vals) != 2 or any(isinstance(s, bool) or int(s) != s for s in vals):

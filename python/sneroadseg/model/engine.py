@@ -337,9 +337,9 @@ def _stale_temps(checkpoint: Path) -> list[Path]:
 
 def _cache_failure(exc: OSError, path: Path) -> str:
     """Why the ONNX cache ``path`` could not be written, naming the file or folder and the cause."""
-    from ..io import _is_disk_full
+    from ..io import is_disk_full
 
-    if _is_disk_full(exc):
+    if is_disk_full(exc):
         return f"{path}: cannot write: disk full (no space left on device)"
     if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
         return f"the checkpoint's folder {path.parent} is not writable ({exc.strerror})"

@@ -58,7 +58,7 @@ def matmul(v: np.ndarray, M: np.ndarray) -> np.ndarray:
     return out
 
 
-def _solve_quadratic(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def solve_quadratic(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Both real roots of ``a t^2 + b t + c`` (nan where none), stable also for ``a == 0``.
 
     Uses ``q = -(b + sign(b) sqrt(disc)) / 2``, roots ``q / a`` and ``c / q``:
@@ -76,7 +76,7 @@ def _solve_quadratic(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.nd
     return t1, t2
 
 
-def _polish(t: np.ndarray, a, b, c) -> np.ndarray:
+def polish_roots(t: np.ndarray, a, b, c) -> np.ndarray:
     """One Newton step on ``a t^2 + b t + c`` (removes the last ulps of error)."""
     with np.errstate(invalid="ignore", divide="ignore"):
         f = (a * t + b) * t + c
@@ -206,7 +206,7 @@ class LateralSurface(Primitive):
             with np.errstate(invalid="ignore", divide="ignore"):
                 roots = (-C / B,)
         else:
-            roots = _solve_quadratic(A, B, C)
+            roots = solve_quadratic(A, B, C)
         cands = []
         for t in roots:
             with np.errstate(invalid="ignore"):
@@ -217,7 +217,7 @@ class LateralSurface(Primitive):
         t, _ = _nearest(t_min, *cands)
         if len(roots) == 2:
             hit = np.nonzero(np.isfinite(t))[0]
-            t[hit] = _polish(t[hit], A[hit], B[hit], C[hit])
+            t[hit] = polish_roots(t[hit], A[hit], B[hit], C[hit])
         return t
 
     def normal(self, p, part):
@@ -279,10 +279,10 @@ class Sphere(Primitive):
         A = np.einsum("ij,ij->i", d, d)
         B = 2.0 * np.einsum("ij,ij->i", w, d)
         C = np.einsum("ij,ij->i", w, w) - self.radius ** 2
-        t1, t2 = _solve_quadratic(A, B, C)
+        t1, t2 = solve_quadratic(A, B, C)
         t, _ = _nearest(t_min, (t1, np.isfinite(t1)), (t2, np.isfinite(t2)))
         hit = np.nonzero(np.isfinite(t))[0]
-        t[hit] = _polish(t[hit], A[hit], B[hit], C[hit])
+        t[hit] = polish_roots(t[hit], A[hit], B[hit], C[hit])
         return t, np.zeros(len(d), np.int8)
 
     def normal(self, p, part):
@@ -316,8 +316,8 @@ class Cylinder(Primitive):
         B = 2.0 * np.einsum("ij,ij->i", wp, dp)
         C = np.einsum("ij,ij->i", wp, wp) - self.radius ** 2
         cands = []
-        for t in _solve_quadratic(A, B, C):
-            t = _polish(t, A, B, C)  # cylinders cover few rays: polish both roots
+        for t in solve_quadratic(A, B, C):
+            t = polish_roots(t, A, B, C)  # cylinders cover few rays: polish both roots
             with np.errstate(invalid="ignore"):
                 h = wa + t * da
             cands.append((t, (h >= 0) & (h <= self.height)))

@@ -34,7 +34,7 @@ from functools import cached_property
 import numpy as np
 
 from . import geometry as g
-from .geometry import Layout, _polish, _solve_quadratic
+from .geometry import Layout, polish_roots, solve_quadratic
 
 _INF = np.inf
 
@@ -94,7 +94,7 @@ class RoadSurface(g.Primitive):
         if self.layout.a == 0.0:
             with np.errstate(invalid="ignore", divide="ignore"):
                 return (-C / B,), False
-        return _solve_quadratic(A, B, C), True
+        return solve_quadratic(A, B, C), True
 
     # -------------------------------------------------------------- intersection
 
@@ -179,7 +179,7 @@ class RoadSurface(g.Primitive):
         best = np.full(idx.size, _INF)
         for r in roots:
             if quad:
-                r = _polish(r, a_, b_, c_)
+                r = polish_roots(r, a_, b_, c_)
             y = oi[:, 1] + r * d[idx, 1]
             z = oi[:, 2] + r * d[idx, 2]
             ok = (r > t_min) & (y >= -side.curb) & (y <= 0.0) & self._in_z(z)
@@ -206,7 +206,7 @@ class RoadSurface(g.Primitive):
             which[closer] = 5 + first + k[closer]
         if quad:  # one Newton step on the chosen root only
             hit = np.nonzero(np.isfinite(best))[0]
-            best[hit] = _polish(best[hit], A[hit], B[hit], c_[hit])
+            best[hit] = polish_roots(best[hit], A[hit], B[hit], c_[hit])
         return best, which
 
     # -------------------------------------------------------------- surface data

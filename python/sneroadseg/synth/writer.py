@@ -36,7 +36,7 @@ import numpy as np
 from .._checks import MAX_THREADS
 from .._lock import lock_folder
 from ..calib import Calibration
-from ..io import DEPTH_U16_SCALE, TEMP_MARK, _disk_full, _umask, atomic_path, write_depth_u16, write_png
+from ..io import DEPTH_U16_SCALE, TEMP_MARK, atomic_path, current_umask, disk_full_error, write_depth_u16, write_png
 from ..progress import progress_bar
 from .noise import apply_depth_noise
 from .render import render, render_right
@@ -177,9 +177,9 @@ def _write_locked(final_dir: Path, count: int, seed: int, config: SceneConfig, l
     try:
         split_dir = Path(tempfile.mkdtemp(prefix=f".{split}{TEMP_MARK}.", dir=final_dir.parent))
     except OSError as exc:
-        raise _disk_full(exc, final_dir) from None
+        raise disk_full_error(exc, final_dir) from None
     try:
-        os.chmod(split_dir, 0o777 & ~_umask())  # mkdtemp makes 0700; the set gets the usual mode
+        os.chmod(split_dir, 0o777 & ~current_umask())  # mkdtemp makes 0700; the set gets the usual mode
         metas = _render_all(split_dir, count, seed, config, lidar, progress, workers, stereo)
         summary = {"config": asdict(config), "seed": int(seed), "count": int(count), "frames": metas}
         _write_text(split_dir / "scenes.json", _json(summary))
@@ -187,7 +187,7 @@ def _write_locked(final_dir: Path, count: int, seed: int, config: SceneConfig, l
     except BaseException as exc:
         shutil.rmtree(split_dir, ignore_errors=True)
         if isinstance(exc, OSError):
-            raise _disk_full(exc, final_dir) from None  # name the set, not the hidden folder
+            raise disk_full_error(exc, final_dir) from None  # name the set, not the hidden folder
         raise
     return [m["name"] for m in metas]
 
