@@ -181,7 +181,7 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
 def time_levels(model, size: tuple[int, int], runs: int, engines: list | None = None) -> list[float]:
     """Median seconds of one batch-1 forward per pruned level, at ``size`` (W, H), through the fastest
     of predict's CPU engines (torch, winograd, onnxruntime); ``engines``, a list, receives which per level."""
-    from ..model.engine import time_levels_fastest
+    from .evaluation import time_levels_fastest
 
     timed = time_levels_fastest(model, size, runs)
     if engines is not None:

@@ -46,3 +46,40 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None, 
         keep.append({"nat": nat, "confs": confs})
     return {"perspective": [a.result() for a in persp], "bev": [a.result() for a in bev], "frames": keep,
             "normals": ds.normals.label}
+
+
+def time_levels_fastest(model, size: tuple[int, int], runs: int,
+                        levels: list[int] | None = None) -> list[tuple[float, str]]:
+    """Per level: (median seconds of a batch-1 forward, engine) of the fastest of predict's CPU engines.
+
+    Times the torch engine (channels_last), winograd where NNPACK runs and,
+    when installed, onnxruntime (the pruned network exported at
+    ``size = (W, H)``), alternating them ``runs`` times after a warm-up each.
+    """
+    import statistics
+    import time
+
+    from ..model.engine import OnnxRuntimeRunner, TorchRunner, WinogradRunner, onnx_bytes, onnxruntime_available
+    from ..model.winograd import winograd_available
+
+    w, h = size
+    g = torch.Generator().manual_seed(0)
+    rgb = torch.rand(1, 3, h, w, generator=g)
+    nrm = torch.rand(1, model.normal_channels, h, w, generator=g) * 2 - 1
+    out = []
+    for lv in levels or range(1, model.levels + 1):
+        runners: dict = {"torch": TorchRunner(model.prune(lv), torch.device("cpu"))}
+        if winograd_available():
+            runners["winograd"] = WinogradRunner(model.prune(lv))
+        if onnxruntime_available():
+            runners["onnxruntime"] = OnnxRuntimeRunner(onnx_bytes(model, lv, size))
+        times: dict[str, list[float]] = {k: [] for k in runners}
+        for r in range(runs + 1):  # round 0 warms up allocators and kernel caches
+            for name, run in runners.items():
+                t0 = time.perf_counter()
+                run(rgb, nrm)
+                if r:
+                    times[name].append(time.perf_counter() - t0)
+        best = min(times, key=lambda k: statistics.median(times[k]))
+        out.append((statistics.median(times[best]), best))
+    return out
