@@ -141,7 +141,9 @@ class TorchRunner:
         self.device = torch.device(device)
         self.channels_last = self.device.type == "cpu" if channels_last is None else bool(channels_last)
         net = ProbabilityModel(model).to(self.device)
-        self.model = net.to(memory_format=torch.channels_last) if self.channels_last else net
+        if self.channels_last:  # Module.to takes memory_format, which torch's typed overloads leave out
+            net = net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        self.model = net
 
     @torch.no_grad()
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
@@ -403,7 +405,12 @@ class Predictor:
         self.onnx_path: Path | None = None
         self.cache_problem: str | None = None  # why onnx_path is None after an export
         self.exported = False
-        self._source = (checkpoint, checkpoint_bytes, num_threads) if engine == "onnxruntime" else None
+        # onnxruntime: what prepare() needs to find or export the ONNX model, None once it ran.
+        self._source: tuple[str | os.PathLike, bytes, int | None] | None = None
+        if engine == "onnxruntime":
+            if checkpoint is None or checkpoint_bytes is None:
+                raise ValueError("engine 'onnxruntime' needs the checkpoint's path and bytes")
+            self._source = (checkpoint, checkpoint_bytes, num_threads)
         self.runner: TorchRunner | WinogradRunner | OnnxRuntimeRunner | None = None
         if engine == "torch":
             self.runner = TorchRunner(model, device)
@@ -414,6 +421,7 @@ class Predictor:
         """Find or export the ONNX model and open its session (onnxruntime; nothing for torch)."""
         if self.runner is not None:
             return self
+        assert self._source is not None  # kept until the session exists
         checkpoint, data, num_threads = self._source
         export_size = self.size or (1248, 384)
         key = cache_key(data, self.levels, export_size)
@@ -433,7 +441,9 @@ class Predictor:
 
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
         self.model.check_inputs(rgb, normals)
-        return self.prepare().runner(rgb, normals)
+        runner = self.prepare().runner
+        assert runner is not None  # prepare() made it
+        return runner(rgb, normals)
 
     predict = __call__
 
@@ -442,7 +452,8 @@ class Predictor:
         if self.engine == "winograd":
             return "engine: winograd (PyTorch, 3 x 3 convolutions by NNPACK's Winograd kernels)"
         if self.engine == "torch":
-            return "engine: torch" + (" (channels_last)" if self.runner.channels_last else "")
+            on = isinstance(self.runner, TorchRunner) and self.runner.channels_last
+            return "engine: torch" + (" (channels_last)" if on else "")
         self.prepare()
         if self.onnx_path is None:
             return ("engine: onnxruntime (ONNX model exported for this run only: "

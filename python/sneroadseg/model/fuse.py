@@ -54,7 +54,11 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
     folded = copy.deepcopy(model).eval()
     for mod in list(folded.modules()):
         for conv_name, bn_name in _fold_pairs(mod):
-            mod._modules[conv_name] = fuse_conv_bn_eval(mod._modules[conv_name], mod._modules[bn_name])
+            conv, bn = mod._modules[conv_name], mod._modules[bn_name]
+            assert isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d)  # as _fold_pairs found them
+            mod._modules[conv_name] = fuse_conv_bn_eval(conv, bn)
             mod._modules[bn_name] = nn.Identity()
-    folded.folded = True
+    # A plain flag (read by RoadSegPlus.train and save_checkpoint); nn.Module's stubs type every
+    # attribute set on a module as a Tensor or Module.
+    folded.folded = True  # type: ignore[assignment]
     return folded
