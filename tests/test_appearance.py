@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import rgb_only_root, synth_root
+from helpers import rgb_only_root, synth_root
 from sneroadseg.workflows.appearance import BorrowAppearance, borrow_appearance, flip_sample, pick_real
 from sneroadseg.workflows.data import RoadDataset
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import model_inputs
+from helpers import model_inputs
 
 torch = pytest.importorskip("torch")
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reliability_helpers import make_dataset, png_bytes
+from helpers.reliability import make_dataset, png_bytes
 from sneroadseg.cli import build_parser, main
 
 RUNS_PER_COMMAND = 40

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from reliability_helpers import full_filesystem, make_dataset, temp_files, tree_digest, write_predictions
+from helpers.reliability import full_filesystem, make_dataset, temp_files, tree_digest, write_predictions
 from sneroadseg.cli import main
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import synth_root
+from helpers import synth_root
 from sneroadseg import io as sio
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from conftest import synth_root
+from helpers import synth_root
 
 
 def _free_port() -> int:

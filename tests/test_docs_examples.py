@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import DATA, REPO, _require
+from helpers import DATA, REPO, require_data
 
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 FENCE = re.compile(r"^(`{3,})\s*([\w+-]*)\s*$")
@@ -391,7 +391,7 @@ _RUNS: dict[str, DocRun] = {}
 @pytest.mark.parametrize("ex", EXAMPLES, ids=[ex.id for ex in EXAMPLES])
 def test_documented_example_runs(ex: Example, docs_base: Path, tmp_path_factory) -> None:
     if NEEDS_REAL.search(ex.code()):
-        _require(DATA / "kitti_road")
+        require_data(DATA / "kitti_road")
     if ex.doc not in _RUNS:
         _RUNS[ex.doc] = DocRun(ex.doc, docs_base, tmp_path_factory.mktemp("docs") / Path(ex.doc).stem)
     failure, earlier = _RUNS[ex.doc].result(ex)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import model_inputs, synth_root
+from helpers import model_inputs, synth_root
 from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import model_inputs
+from helpers import model_inputs
 
 torch = pytest.importorskip("torch")
 

@@ -6,7 +6,7 @@ import pytest
 torch = pytest.importorskip("torch")
 import torch.nn.functional as F  # noqa: E402
 
-from conftest import model_inputs  # noqa: E402
+from helpers import model_inputs  # noqa: E402
 from sneroadseg.model import (  # noqa: E402
     RoadSegPlus,
     check_input_shape,

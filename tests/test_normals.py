@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from normals_cases import (
+from helpers.normals_cases import (
     K_SMALL,
     facing,
     max_angle_deg,

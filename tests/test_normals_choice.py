@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import synth_root
+from helpers import synth_root
 from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import load_checkpoint, save_checkpoint

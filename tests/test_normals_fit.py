@@ -8,7 +8,16 @@ import threading
 import numpy as np
 import pytest
 
-from normals_cases import K_SMALL, facing, max_angle_deg, plane_depth, punch_holes, smooth_depth, unit, valid_mask
+from helpers.normals_cases import (
+    K_SMALL,
+    facing,
+    max_angle_deg,
+    plane_depth,
+    punch_holes,
+    smooth_depth,
+    unit,
+    valid_mask,
+)
 from sneroadseg.normals import MAX_RADIUS, angular_error_map, estimate_normals, reference
 from sneroadseg.normals.metrics import road_plane_deviation
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from normals_cases import K_SMALL, assert_parity, plane_depth, punch_holes, smooth_depth, sphere_depth
+from helpers.normals_cases import K_SMALL, assert_parity, plane_depth, punch_holes, smooth_depth, sphere_depth
 from sneroadseg.normals import KERNELS, METHODS, estimate_normals, reference
 
 COMBOS = list(itertools.product(METHODS, KERNELS, (1, 2)))

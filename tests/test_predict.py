@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import synth_root
+from helpers import synth_root
 from sneroadseg import io as sio
 from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import rgb_only_root, synth_root
+from helpers import rgb_only_root, synth_root
 from sneroadseg import io as sio
 from sneroadseg.synth import SceneConfig, write_dataset
 from sneroadseg.workflows.data import Augment, MixedDataset, RoadDataset

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from reliability_helpers import full_filesystem, make_dataset, png_bytes, temp_files, tree_digest, write_predictions
+from helpers.reliability import full_filesystem, make_dataset, png_bytes, temp_files, tree_digest, write_predictions
 from sneroadseg.cli import main
 
 

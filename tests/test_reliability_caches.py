@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from reliability_helpers import make_dataset
+from helpers.reliability import make_dataset
 from sneroadseg.cli import main
 
 SIZE = (64, 32)  # W x H of the fixture checkpoint
@@ -247,7 +247,7 @@ def _flip_middle_byte(path: Path) -> None:
 
 def test_onnx_cache_is_verified_and_rebuilt(tmp_path, capsys):
     pytest.importorskip("onnxruntime")
-    from conftest import model_inputs
+    from helpers import model_inputs
     from sneroadseg.model.checkpoint import model_from_checkpoint
     from sneroadseg.model.engine import load_predictor
 

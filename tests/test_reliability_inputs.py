@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reliability_helpers import full_filesystem, make_dataset, png_bytes, temp_files
+from helpers.reliability import full_filesystem, make_dataset, png_bytes, temp_files
 from sneroadseg.cli import main
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 
-from reliability_helpers import make_dataset, temp_files
+from helpers.reliability import make_dataset, temp_files
 from sneroadseg.cli import main
 
 TRAIN = ["--epochs", "1", "--levels", "1", "--size", "64x32", "--device", "cpu", "--quiet"]

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from conftest import model_inputs
+from helpers import model_inputs
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
 from sneroadseg.model.engine import load_predictor

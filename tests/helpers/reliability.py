@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import synth_root
+from helpers import synth_root
 
 
 def _chunk(ctype: bytes, body: bytes) -> bytes:
