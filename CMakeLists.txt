@@ -41,9 +41,12 @@ target_link_libraries(_core PRIVATE sneroadseg_math pybind11::headers)
 foreach(t sneroadseg_math _core)
   target_compile_options(${t} PRIVATE $<$<CONFIG:Release>:-O3> -ffp-contract=off -Wall -Wextra)
 endforeach()
-# The inverse-depth fit is written branch-free for the vectoriser, which needs
-# these two to vectorise sqrt and selects; neither changes any IEEE result.
-set_source_files_properties(cpp/normals_fit.cpp PROPERTIES COMPILE_OPTIONS "-fno-math-errno;-fno-trapping-math")
+# The inverse-depth fit (cpp/normals_fit*.cpp) is written branch-free for the
+# vectoriser, which needs these two to vectorise sqrt and selects; neither
+# changes any IEEE result.
+set_source_files_properties(cpp/normals_fit.cpp cpp/normals_fit_windows.cpp
+  cpp/normals_fit_windows_avx2.cpp cpp/normals_fit_choose_avx2.cpp
+  PROPERTIES COMPILE_OPTIONS "-fno-math-errno;-fno-trapping-math")
 if(SNEROADSEG_NATIVE)
   target_compile_options(sneroadseg_math PRIVATE -march=native)
   target_compile_options(_core PRIVATE -march=native)

@@ -87,8 +87,9 @@ template <typename T>
 void row_plane_pca(const PaddedDepth<T>& Z, std::int64_t v, const Intrinsics& K, int radius,
                    float* out_row);
 
-// The inverse-depth plane fit over whole images (normals_fit.cpp): its own
-// two passes instead of rows, always in double precision.
+// The inverse-depth plane fit over whole images (normals_fit.cpp; its passes
+// and files in normals_fit.hpp): passes over the image instead of rows,
+// always in double precision.
 template <typename T>
 void inverse_depth_fit(const T* depth, std::int64_t rows, std::int64_t cols, const Intrinsics& K,
                        int radius, int num_threads, float* out);

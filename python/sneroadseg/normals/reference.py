@@ -203,7 +203,7 @@ def _plane_pca(img, radius, fx, fy, u0, v0):
 
 
 # --- inverse-depth plane fit ------------------------------------------------
-# The same operations, in the same order, as cpp/normals_fit.cpp, so the two
+# The same operations, in the same order, as cpp/normals_fit*.cpp, so the two
 # give identical bits: sliding window sums that restart every ROW_BLOCK rows
 # and COL_BLOCK columns, a closed-form least-squares plane of w = 1/z per
 # window centre, then per pixel the centred window unless it straddles a
