@@ -90,6 +90,7 @@ def test_borrow_appearance_in_a_dataset(tmp_path: Path) -> None:
         BorrowAppearance(RoadDataset(real_root, size=size, rgb_only=True), 0.5)
 
 
+@pytest.mark.slow
 def test_training_with_real_appearance(tmp_path: Path) -> None:
     from sneroadseg.workflows.train import TrainConfig, train
 

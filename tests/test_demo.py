@@ -3,9 +3,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from sneroadseg.cli import main
 
 
+@pytest.mark.slow
 def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
     out = tmp_path / "report"
     assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2", "--kitti", "none"]) == 0
@@ -20,6 +23,7 @@ def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
     assert len(list((out / "data/train/training/image_2").glob("*.png"))) == 4
 
 
+@pytest.mark.slow
 def test_quick_demo_scores_the_real_frames(tmp_path: Path, capsys, kitti_root: Path) -> None:
     """With a KITTI root the report adds the real frames (3 RGB-D, 31 held out) and their overlays."""
     out = tmp_path / "report"

@@ -60,6 +60,7 @@ def test_dataset_uses_the_choice_and_caches_each_apart(data, tmp_path):
     assert np.array_equal(fit.load_native(0).normals, b.normals)  # served from the cache
 
 
+@pytest.mark.slow
 def test_training_records_the_choice_and_resume_checks_it(data, tmp_path):
     from sneroadseg.workflows.train import TrainConfig, train
 

@@ -87,6 +87,7 @@ def test_mixed_dataset(tmp_path: Path) -> None:
         MixedDataset(a, RoadDataset(tmp_path / "b", size=(96, 32)))
 
 
+@pytest.mark.slow
 def test_training_with_rgb_only_frames(tmp_path: Path) -> None:
     from sneroadseg.workflows.train import TrainConfig, train
 

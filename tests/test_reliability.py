@@ -189,6 +189,7 @@ def test_training_data_must_match_scenes_json(tmp_path):
 # --------------------------------------------------------------------------- silent wrong results
 
 
+@pytest.mark.slow
 def test_diverged_training_stops_with_a_clear_message(data, tmp_path):
     from sneroadseg.workflows.train import TrainConfig, TrainingDiverged, train
 
@@ -575,6 +576,7 @@ def test_messages_name_the_right_file(data, tmp_path, capsys):
 # --------------------------------------------------------------------------- leftovers
 
 
+@pytest.mark.slow
 def test_a_run_removes_its_stale_temp_files(data, tmp_path):
     from sneroadseg.io import atomic_path, is_temp_name, remove_stale_temps
     from sneroadseg.model.checkpoint import HASH_KEY, load_checkpoint

@@ -294,6 +294,7 @@ def test_a_short_write_is_a_full_disk(tmp_path):
         raise OSError(errno.EIO, "Input/output error: 5 requested and 3 written")
 
 
+@pytest.mark.slow
 def test_nearly_full_disk_names_the_file_and_the_cause(data, tmp_path, capsys, monkeypatch):
     """Writes that ended short said "24576 requested and 10208 written": no file, no cause."""
     frame = _frame(data)

@@ -126,6 +126,7 @@ def test_training_on_synthetic_scenes_reaches_80_percent_maxf(scenes, tmp_path: 
     assert after <= result.best_maxf
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly_like_an_uninterrupted_run(scenes, tmp_path: Path) -> None:
     small = dict(size=(64, 32), levels=2, batch_size=8, val=None, val_fraction=0.25)
     straight = train(_fast(scenes, tmp_path / "a", epochs=2, lr_step=1, **small))
@@ -143,6 +144,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(scenes, tmp_path: Pa
     assert straight.epochs_run == 2
 
 
+@pytest.mark.slow
 def test_early_stopping_stops_after_patience(scenes, tmp_path: Path, monkeypatch) -> None:
     import types
 
@@ -158,11 +160,13 @@ def test_early_stopping_stops_after_patience(scenes, tmp_path: Path, monkeypatch
                        resume=True)).epochs_run == 4
 
 
+@pytest.mark.slow
 def test_time_limit_stops_after_the_epoch_that_passes_it(scenes, tmp_path: Path) -> None:
     r = train(_fast(scenes, tmp_path / "t", epochs=3, time_limit_s=0.0, size=(64, 32), levels=1))
     assert r.epochs_run == 1 and (tmp_path / "t/last.pt").is_file()
 
 
+@pytest.mark.slow
 def test_pretrained_weights_start_both_encoders(scenes, tmp_path: Path) -> None:
     from sneroadseg.model import build_encoder
 
@@ -219,6 +223,7 @@ def test_worker_count_is_bounded(tmp_path) -> None:
         train(TrainConfig(data=str(tmp_path), workers=2 ** 40, out=str(tmp_path / "r"), device="cpu"))
 
 
+@pytest.mark.slow
 def test_gradient_clipping_bounds_every_step(scenes, tmp_path: Path, monkeypatch) -> None:
     norms: list[float] = []
     step = torch.optim.SGD.step
@@ -242,6 +247,7 @@ def test_gradient_clipping_bounds_every_step(scenes, tmp_path: Path, monkeypatch
             train(_fast(scenes, tmp_path / "bad", grad_clip=bad))
 
 
+@pytest.mark.slow
 def test_zoom_is_trained_recorded_and_checked(scenes, tmp_path: Path, capsys) -> None:
     from sneroadseg.model.checkpoint import load_checkpoint
 
@@ -254,6 +260,7 @@ def test_zoom_is_trained_recorded_and_checked(scenes, tmp_path: Path, capsys) ->
     assert "zoom must be a number in [0, 1]" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_missing_normals_choice_is_trained_recorded_and_kept_on_resume(scenes, tmp_path: Path) -> None:
     out = tmp_path / "skip"
     train(_fast(scenes, out, size=(64, 32), levels=1, normal_dropout=0.5, missing_normals="skip"))

@@ -237,6 +237,7 @@ def cut_short_demo(tmp_path_factory) -> dict:
     return {"out": out, "cfg": cfg, "summary": run_demo(out, cfg)}
 
 
+@pytest.mark.slow
 def test_demo_disk_use_is_the_weights_once_plus_the_resumable_state(cut_short_demo) -> None:
     from sneroadseg.workflows.demo import DemoConfig
 
@@ -258,6 +259,7 @@ def test_demo_disk_use_is_the_weights_once_plus_the_resumable_state(cut_short_de
     assert f"Disk: {files / 1e6:.0f} MB" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_a_time_limited_demo_says_so_plainly(cut_short_demo) -> None:
     summary, out = cut_short_demo["summary"], cut_short_demo["out"]
     want = "training cut short by the 0 s time limit: 1 of 3 epochs ran"
@@ -277,6 +279,7 @@ def test_auto_threads_follow_the_free_cores(monkeypatch) -> None:
     assert threads.threads_for(1.7, 2) == 1 and threads.threads_for(1.85, 2) == 2 and threads.threads_for(0, 4) == 1
 
 
+@pytest.mark.slow
 def test_training_with_auto_threads_rechooses_them_every_epoch(pred_setup, tmp_path: Path, monkeypatch) -> None:
     from sneroadseg.workflows import threads
     from sneroadseg.workflows.train import TrainConfig, train
@@ -487,6 +490,7 @@ def test_train_skips_frames_without_depth_or_takes_frames(kitti_root: Path, kitt
     assert "depth" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_time_limit_ahead_stops_before_an_epoch_that_would_overrun(pred_setup, tmp_path: Path, monkeypatch) -> None:
     import itertools
     import types
