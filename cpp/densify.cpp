@@ -119,6 +119,125 @@ std::vector<int> top_clip(const Snapped& s, int height, int width, int M, int wi
   return top;
 }
 
+// Triangles kept by the max_edge filter, given as their three vertex ids
+// (counter-clockwise): every edge at most max_edge pixels long.
+struct EdgeFilter {
+  const i64* X;
+  const i64* Y;
+  bool on;
+  double max_e2;  // (max_edge * kSub)^2, in snapped units
+  bool operator()(const std::int32_t* v) const {
+    if (!on) return true;
+    for (int k = 0; k < 3; ++k) {
+      const int a = v[k], b = v[(k + 1) % 3];
+      const double dx = static_cast<double>(X[a] - X[b]), dy = static_cast<double>(Y[a] - Y[b]);
+      if (dx * dx + dy * dy > max_e2) return false;
+    }
+    return true;
+  }
+};
+
+// The hand-off between the jobs of one share_jobs call: each of the first
+// `count` jobs calls done() when its work is finished, and a later job calls
+// wait() before work that needs theirs. The wait ends because share_jobs
+// claims jobs in order (workers.hpp): when a later job runs, every one of
+// the first `count` has been claimed by a running thread. It spins a few
+// pauses (those jobs are short), then sleeps 20 us at a time, so that a
+// waiting thread does not slow the one it waits for when the two share a core.
+class JobGate {
+ public:
+  explicit JobGate(int count) : count_(count) {}
+  void done() { finished_.fetch_add(1, std::memory_order_acq_rel); }
+  void wait() const {
+    for (int tries = 0; finished_.load(std::memory_order_acquire) < count_;) {
+      if (++tries < 64) {
+#if defined(__x86_64__)
+        __builtin_ia32_pause();
+#endif
+      } else {
+        std::this_thread::sleep_for(std::chrono::microseconds(20));
+      }
+    }
+  }
+
+ private:
+  const int count_;
+  std::atomic<int> finished_{0};
+};
+
+// Per directed primal edge (e / 2) of the mesh, for the linear draw: 2 on the
+// outer face, else 0 (a draw job sets 1 once it has walked the edge's face).
+std::vector<char> outer_face_marks(const Mesh& mesh) {
+  const QuadEdges& m = *mesh.m;
+  std::vector<char> met(m.next.size() / 2, 0);
+  int e = mesh.hull;
+  do {
+    met[e / 2] = 2;
+    e = m.lnext(e);
+  } while (e != mesh.hull);
+  return met;
+}
+
+// What a draw job counts: triangles drawn (kept by the filter) and, for the
+// linear draw, triangles met.
+struct DrawCounts {
+  i64 kept = 0, listed = 0;
+};
+
+// Linear draw job `part` (0 or 1: the two top halves of the edge store):
+// walks the faces met from its own edges and draws those whose lowest edge
+// is its own, so no triangle array is built and no two jobs draw one face.
+DrawCounts draw_part(const Mesh& mesh, int part, const EdgeFilter& keep,
+                     const TriangleRaster& raster, std::vector<char>& met, float* out) {
+  const QuadEdges& m = *mesh.m;
+  const auto [q0, q1] = mesh.ranges[part];
+  auto mine_edge = [q0 = q0, q1 = q1](int e) { return e >= 4 * q0 && e < 4 * q1; };
+  DrawCounts n;
+  for (int f = 4 * q0; f < 4 * q1; f += 2) {
+    if (m.o(f) < 0 || met[f / 2]) continue;
+    const int f1 = m.lnext(f), f2 = m.lnext(f1);
+    for (const int g : {f, f1, f2})
+      if (mine_edge(g)) met[g / 2] = 1;  // only this job's edges: no two jobs write one mark
+    if (!mine_edge(std::min({f, f1, f2}))) continue;  // the other job draws it
+    const std::int32_t v[3] = {mesh.ids[m.o(f)], mesh.ids[m.o(f1)], mesh.ids[m.o(f2)]};
+    ++n.listed;
+    if (!keep(v)) continue;
+    ++n.kept;
+    raster.draw(v, -1, out);
+  }
+  return n;
+}
+
+// Nearest draw job: triangles [t0, t1) of the triangle list.
+DrawCounts draw_chunk(const std::vector<std::int32_t>& tri, int t0, int t1,
+                      const EdgeFilter& keep, const TriangleRaster& raster, float* out) {
+  DrawCounts n;
+  for (int t = t0; t < t1; ++t) {
+    if (!keep(&tri[3 * t])) continue;
+    ++n.kept;
+    raster.draw(&tri[3 * t], -1, out);
+  }
+  return n;
+}
+
+// Centres exactly on the hull belong to the hull's triangles (as in
+// griddata); serial, along the hull, so shared hull vertices are written in
+// a fixed order. The triangle left of Sym(e), for e on the outer face, has
+// the hull edge as its edge 0.
+void draw_hull(const Mesh& mesh, const EdgeFilter& keep, const TriangleRaster& raster,
+               float* out) {
+  const QuadEdges& m = *mesh.m;
+  int e = mesh.hull;
+  do {
+    const int f = QuadEdges::sym(e), f1 = m.lnext(f), f2 = m.lnext(f1);
+    if (m.lnext(f2) == f) {
+      const std::int32_t v[3] = {mesh.ids[m.o(f)], mesh.ids[m.o(f1)], mesh.ids[m.o(f2)]};
+      if (keep(v)) raster.draw(v, 0, out);
+    }
+    e = m.lnext(e);
+  } while (e != mesh.hull);
+}
+
 }  // namespace
 
 DensifyStats densify(const double* u, const double* v, const double* z, std::size_t n, int height,
@@ -132,31 +251,18 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
   const bool nearest = opt.method == DensifyMethod::Nearest;
   const int threads = resolve_threads(opt.num_threads);
   // nearest walks the vertex adjacency, built from a triangle list made up
-  // front; linear draws straight from the edge store (below).
+  // front; linear draws straight from the edge store (draw_part).
   std::vector<std::int32_t> tri;
-  if (nearest) tri = triangle_list(mesh);
-
   std::vector<int> adj_start, adj;
-  if (nearest) adjacency(tri, np, adj_start, adj);
-
+  if (nearest) {
+    tri = triangle_list(mesh);
+    adjacency(tri, np, adj_start, adj);
+  }
   const std::vector<int> top = top_clip(s, height, width, M, opt.top_window);
-
   const bool edge_filter = opt.max_edge > 0 && std::isfinite(opt.max_edge);
-  const double max_e2 = edge_filter ? (opt.max_edge * kSub) * (opt.max_edge * kSub) : 0.0;
-  const i64* X = s.x.data();
-  const i64* Y = s.y.data();
-  // Triangles are given as their three vertex ids (counter-clockwise).
-  auto keep = [&](const std::int32_t* v) {
-    if (!edge_filter) return true;
-    for (int k = 0; k < 3; ++k) {
-      const int a = v[k], b = v[(k + 1) % 3];
-      const double dx = static_cast<double>(X[a] - X[b]), dy = static_cast<double>(Y[a] - Y[b]);
-      if (dx * dx + dy * dy > max_e2) return false;
-    }
-    return true;
-  };
-
-  RasterInput raster_in{X, Y, s.z.data(), top.data(), height, width, M, nearest};
+  const EdgeFilter keep{s.x.data(), s.y.data(), edge_filter,
+                        edge_filter ? (opt.max_edge * kSub) * (opt.max_edge * kSub) : 0.0};
+  RasterInput raster_in{s.x.data(), s.y.data(), s.z.data(), top.data(), height, width, M, nearest};
   if (nearest) {
     raster_in.adj_start = adj_start.data();
     raster_in.adj = adj.data();
@@ -165,94 +271,39 @@ DensifyStats densify(const double* u, const double* v, const double* z, std::siz
 
   // Jobs, claimed in this order by this thread and any helper that is
   // running (workers.hpp): clearing bands of the map (a fresh array: page
-  // faults), then drawing. Each pixel centre belongs to one triangle, so
-  // which thread draws which triangle does not change the map.
-  //   linear: one job per part of the edge store (the two top halves of the
-  //   triangulation); each walks the faces met from its own edges and draws
-  //   those whose lowest edge is its own, so listing and drawing both run
-  //   on two threads, and no triangle array is built.
-  //   nearest: chunks of the triangle list made above.
+  // faults), then drawing, once every band is clear (JobGate). Each pixel
+  // centre belongs to one triangle, so which thread draws which triangle
+  // does not change the map. linear: one job per part of the edge store
+  // (draw_part), so listing and drawing both run on two threads; nearest:
+  // chunks of the triangle list made above.
   constexpr int kBands = 8, kChunk = 256;
-  const QuadEdges& m = *mesh.m;
-  std::vector<char> met;  // per directed primal edge (e / 2): 1 = walked, 2 = outer face
-  if (!nearest && mesh.hull >= 0) {
-    met.assign(m.next.size() / 2, 0);
-    int e = mesh.hull;
-    do {
-      met[e / 2] = 2;
-      e = m.lnext(e);
-    } while (e != mesh.hull);
-  }
-  std::atomic<int> cleared{0};
+  std::vector<char> met;
+  if (!nearest && mesh.hull >= 0) met = outer_face_marks(mesh);
+  const int ntri_list = static_cast<int>(tri.size() / 3);
+  const int draw_jobs = nearest ? (ntri_list + kChunk - 1) / kChunk : (mesh.hull >= 0 ? 2 : 0);
+  JobGate cleared(kBands);
   std::atomic<i64> kept{0}, listed{0};
-  const int draw_jobs =
-      nearest ? (static_cast<int>(tri.size() / 3) + kChunk - 1) / kChunk : (mesh.hull >= 0 ? 2 : 0);
   share_jobs(kBands + draw_jobs, threads, [&](int k) {
     if (k < kBands) {
       const std::size_t r0 = static_cast<std::size_t>(height) * k / kBands;
       const std::size_t r1 = static_cast<std::size_t>(height) * (k + 1) / kBands;
       std::fill(out + r0 * width, out + r1 * width, 0.0f);
-      cleared.fetch_add(1, std::memory_order_acq_rel);
+      cleared.done();
       return;
     }
-    // Claimed after every band was, so the wait ends: a few pauses, then
-    // short sleeps (a waiting thread should not slow the one it waits for
-    // when the two share a core).
-    for (int tries = 0; cleared.load(std::memory_order_acquire) < kBands;) {
-      if (++tries < 64) {
-#if defined(__x86_64__)
-        __builtin_ia32_pause();
-#endif
-      } else {
-        std::this_thread::sleep_for(std::chrono::microseconds(20));
-      }
-    }
-    i64 mine = 0, seen_here = 0;
-    if (nearest) {
-      const int ntri = static_cast<int>(tri.size() / 3);
-      for (int t = (k - kBands) * kChunk, end = std::min(t + kChunk, ntri); t < end; ++t) {
-        if (!keep(&tri[3 * t])) continue;
-        ++mine;
-        raster.draw(&tri[3 * t], -1, out);
-      }
-    } else {
-      const auto [q0, q1] = mesh.ranges[k - kBands];
-      auto mine_edge = [&, q0 = q0, q1 = q1](int e) { return e >= 4 * q0 && e < 4 * q1; };
-      for (int f = 4 * q0; f < 4 * q1; f += 2) {
-        if (m.o(f) < 0 || met[f / 2]) continue;
-        const int f1 = m.lnext(f), f2 = m.lnext(f1);
-        for (const int g : {f, f1, f2})
-          if (mine_edge(g)) met[g / 2] = 1;  // only this job's edges: no two jobs write one mark
-        if (!mine_edge(std::min({f, f1, f2}))) continue;  // the other job draws it
-        const std::int32_t v[3] = {mesh.ids[m.o(f)], mesh.ids[m.o(f1)], mesh.ids[m.o(f2)]};
-        ++seen_here;
-        if (!keep(v)) continue;
-        ++mine;
-        raster.draw(v, -1, out);
-      }
-    }
-    kept.fetch_add(mine, std::memory_order_relaxed);
-    listed.fetch_add(seen_here, std::memory_order_relaxed);
+    cleared.wait();
+    const int t0 = (k - kBands) * kChunk;
+    const DrawCounts c =
+        nearest ? draw_chunk(tri, t0, std::min(t0 + kChunk, ntri_list), keep, raster, out)
+                : draw_part(mesh, k - kBands, keep, raster, met, out);
+    kept.fetch_add(c.kept, std::memory_order_relaxed);
+    listed.fetch_add(c.listed, std::memory_order_relaxed);
   });
-  const int ntri = static_cast<int>(nearest ? tri.size() / 3 : listed.load());
+  const int ntri = static_cast<int>(nearest ? ntri_list : listed.load());
   st.triangles = ntri;
   st.points_skipped = ntri == 0 ? np : 0;  // no triangle: fewer than 3 points, or all collinear
   st.triangles_kept = kept.load();
-  // Centres exactly on the hull belong to the hull's triangles (as in
-  // griddata); serial, along the hull, so shared hull vertices are written in
-  // a fixed order. The triangle left of Sym(e), for e on the outer face, has
-  // the hull edge as its edge 0.
-  if (mesh.hull >= 0 && ntri > 0) {
-    int e = mesh.hull;
-    do {
-      const int f = QuadEdges::sym(e), f1 = m.lnext(f), f2 = m.lnext(f1);
-      if (m.lnext(f2) == f) {
-        const std::int32_t v[3] = {mesh.ids[m.o(f)], mesh.ids[m.o(f1)], mesh.ids[m.o(f2)]};
-        if (keep(v)) raster.draw(v, 0, out);
-      }
-      e = m.lnext(e);
-    } while (e != mesh.hull);
-  }
+  if (mesh.hull >= 0 && ntri > 0) draw_hull(mesh, keep, raster, out);
   return st;
 }
 
