@@ -47,11 +47,23 @@ def read_normal_gt(folder: str | os.PathLike):
     ``K``: ``(fx, fy, u0, v0)`` with zero-based u0, v0.
     ``normals``: 480 x 640 x 3 float32 unit normals, (0, 0, 0) on the background.
 
-    >>> import os
-    >>> folder = "../shared/data/normal_gt/easy_android_3f2nrepo"
-    >>> if os.path.isdir(folder):
-    ...     depth, K, n = read_normal_gt(folder)
-    ...     assert depth.shape == (480, 640) and n.shape == (480, 640, 3)
+    A folder written here (tests/test_normals.py reads the shared real ones):
+
+    >>> import shutil, tempfile
+    >>> import cv2
+    >>> folder = Path(tempfile.mkdtemp())
+    >>> z = np.full(GT_SHAPE, 2.0, "<f4"); z[:, :320] = 1.0        # the left half is background
+    >>> z.tofile(folder / "depth.bin")
+    >>> rgb = np.full(GT_SHAPE + (3,), 32767, np.uint16); rgb[..., 2] = 65535   # n = (0, 0, -1)
+    >>> cv2.imwrite(str(folder / "normal.png"), np.ascontiguousarray(rgb[..., ::-1]))   # OpenCV writes BGR
+    True
+    >>> _ = (folder / "params.txt").write_text("500 500 320.5 240.5")
+    >>> depth, K, n = read_normal_gt(folder)
+    >>> depth.shape, n.shape, K
+    ((480, 640), (480, 640, 3), (500.0, 500.0, 319.5, 239.5))
+    >>> float(depth[0, 0]), float(depth[0, 400]), n[0, 0].tolist(), np.round(n[0, 400], 3).tolist()
+    (0.0, 2.0, [0.0, 0.0, 0.0], [0.0, 0.0, -1.0])
+    >>> shutil.rmtree(folder)
     """
     folder = Path(folder)
     for name in ("depth.bin", "normal.png", "params.txt"):
