@@ -7,6 +7,7 @@ inside the package are followed.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "python" / "sneroadseg"
@@ -156,3 +157,123 @@ def test_the_private_import_check_sees_one(tmp_path, monkeypatch):
                                                   "from ._shared import helper\n")
     monkeypatch.setitem(globals(), "PACKAGE", tmp_path / "sneroadseg")
     assert private_imports() == ["sneroadseg.b imports _helper from sneroadseg.a"]
+
+
+CPP = PACKAGE.parents[1] / "cpp"
+MAX_CPP_FILE_LINES = 900
+MAX_CPP_FUNCTION_LINES = 100
+
+
+def _cpp_code_lines(text: str) -> list[str]:
+    """The lines of C++ source with comments and string and character literals blanked and
+    preprocessor lines (with their continuations) emptied: braces left are the code's."""
+    out, i, n = [], 0, len(text)
+    while i < n:
+        if text.startswith("//", i):
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+        elif text.startswith("/*", i):
+            j = text.find("*/", i + 2)
+            j = n if j < 0 else j + 2
+            out.append(re.sub(r"[^\n]", " ", text[i:j]))
+            i = j
+        elif text[i] in "\"'":
+            j = i + 1
+            while j < n and text[j] != text[i]:
+                j += 2 if text[j] == "\\" else 1
+            out.append(" " * (min(j, n - 1) + 1 - i))
+            i = j + 1
+        else:
+            out.append(text[i])
+            i += 1
+    lines = "".join(out).split("\n")
+    continued = False
+    for k, line in enumerate(lines):
+        if continued or line.lstrip().startswith("#"):
+            continued = line.rstrip().endswith("\\")
+            lines[k] = ""
+    return lines
+
+
+def cpp_functions(text: str) -> list[tuple[str, int, int]]:
+    """(name, first line, length in lines) of each function defined at namespace or class scope.
+
+    A function is a ``{`` at that scope whose head (the code since the last ``;``, ``{`` or
+    ``}``) holds a parameter list and is no namespace, class or initialiser; it runs from the
+    head's first line (``template`` included) to the matching ``}``. Lambdas and local classes
+    count in the function that holds them.
+    """
+    found: list[tuple[str, int, int]] = []
+    stack: list[tuple[str, int, str]] = []  # (kind, head's first line, head) per open brace
+    head, head_line = "", 0
+    for number, line in enumerate(_cpp_code_lines(text), 1):
+        for ch in line + "\n":
+            if ch == "{":
+                kind = "block"
+                h = re.sub(r"__attribute__\s*\(\(.*?\)\)", " ", " ".join(head.split()))
+                if all(k == "scope" for k, _, _ in stack):
+                    before_args = re.sub(r"\boperator\s*[^\s(]+", "operator", h.split("(")[0])
+                    if re.match(r"(inline\s+)?namespace\b|extern\b", h) or re.search(r"\b(struct|class|union)\b[^()]*$", h):
+                        kind = "scope"
+                    elif "(" in h and "=" not in before_args:
+                        kind = "function"
+                stack.append((kind, head_line, h))
+                head = ""
+            elif ch == "}":
+                assert stack, f"unbalanced }} at line {number}"
+                kind, start, h = stack.pop()
+                if kind == "function":
+                    name = re.findall(r"(operator\s*[^\s(]+|[~\w:]+)\s*\(", h)
+                    found.append((name[0] if name else h, start, number - start + 1))
+                head = ""
+            elif ch == ";":
+                head = ""
+            else:
+                if not head.strip() and not ch.isspace():
+                    head_line = number
+                head += ch
+    assert not stack, f"unbalanced {{ (opened at line {stack[-1][1]})"
+    return found
+
+
+def test_the_cpp_function_scan_measures_functions():
+    source = """namespace a {
+namespace {
+// int g() { in a comment
+int f(int x) {
+  auto g = [&](int y) {
+    return "}"[0] + y;
+  };
+  return g(x);
+}
+}  // namespace
+struct S {
+  int m() const { return 1; }
+  int k[2] = {1, 2};
+  bool operator==(const S& o) const { return k[0] == o.k[0]; }
+};
+constexpr int t[] = {1, 2};
+#define M(x) \\
+  { x }
+template <class T>
+__attribute__((target("avx2"))) T h(T v)
+{
+  return v;
+}
+}  // namespace a
+"""
+    assert cpp_functions(source) == [("f", 4, 6), ("m", 12, 1), ("operator==", 14, 1), ("h", 19, 5)]
+
+
+def test_no_cpp_file_over_900_lines_and_no_cpp_function_over_100_lines():
+    """Every C++ source (cpp/*.cpp, *.hpp, *.inc) stays readable: files of at most 900 lines,
+    functions (lambdas counted in the function that holds them) of at most 100."""
+    files = sorted(p for ext in ("cpp", "hpp", "inc") for p in CPP.glob(f"*.{ext}"))
+    functions = {p: cpp_functions(p.read_text()) for p in files}
+    names = {name for found in functions.values() for name, _, _ in found}
+    assert {"inverse_depth_fit", "densify", "share_jobs", "bind_kitti"} <= names  # the scan sees them
+    long_files = [f"{p.name}: {n} lines" for p in files
+                  if (n := len(p.read_text().splitlines())) > MAX_CPP_FILE_LINES]
+    long_functions = [f"{p.name}:{line} {name}: {n} lines" for p, found in functions.items()
+                      for name, line, n in found if n > MAX_CPP_FUNCTION_LINES]
+    assert not long_files and not long_functions, long_files + long_functions
