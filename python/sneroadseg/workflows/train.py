@@ -37,9 +37,10 @@ import io
 import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -51,7 +52,7 @@ from .._lock import LOCK_NAME as _LOCK_NAME
 from .._lock import lock_folder
 from ..io import atomic_path, remove_stale_temps
 from ..model.inference import level_probabilities, to_confidence_u8
-from ..model.roadseg import MISSING_NORMALS, check_levels
+from ..model.roadseg import MISSING_NORMALS, RoadSegPlus, check_levels
 from ..normals.choice import NormalChoice
 from ..progress import progress_bar
 from .appearance import BorrowAppearance
@@ -181,7 +182,9 @@ def deep_supervision_loss(logits: Sequence[torch.Tensor], label: torch.Tensor, v
             raise ValueError(f"head output {tuple(y.shape)} does not match label {tuple(label.shape)}")
         ce = F.cross_entropy(y, label, reduction="none")
         per_head.append((ce * mask).sum() / denom)
-    total = sum(w * h for w, h in zip(weights, per_head))
+    # Summed head by head from a zero (the bits of Python's sum from 0), a tensor also without heads.
+    zero = torch.zeros((), dtype=mask.dtype, device=mask.device)
+    total = sum((w * h for w, h in zip(weights, per_head)), zero)
     return total, per_head
 
 
@@ -201,7 +204,7 @@ def validate(model: torch.nn.Module, dataset: RoadDataset, device: torch.device,
     was_training = model.training
     model.eval()
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
-    accs = None
+    accs: list[Accumulator] = []
     for batch in progress_bar(loader, desc="validate", leave=False, enabled=progress):
         logits = model(batch["rgb"].to(device), batch["normals"].to(device))
         probs = level_probabilities(logits)
@@ -305,11 +308,12 @@ def build_datasets(cfg: TrainConfig) -> tuple[RoadDataset | MixedDataset, RoadDa
     """Training and validation datasets: ``cfg.val`` if given, else a split of ``cfg.data``; the
     frames of ``cfg.rgb_data`` join the training set."""
     cache = cfg.cache_dir or str(Path(cfg.out) / "normals_cache")
-    common = dict(split=cfg.split, size=cfg.size, cache_dir=cache, seed=cfg.seed, in_memory=cfg.in_memory,
-                  skip_missing_depth=cfg.skip_missing_depth,
-                  normals=NormalChoice(cfg.normal_method, cfg.normal_radius))
+    common: dict[str, Any] = dict(split=cfg.split, size=cfg.size, cache_dir=cache, seed=cfg.seed,
+                                  in_memory=cfg.in_memory, skip_missing_depth=cfg.skip_missing_depth,
+                                  normals=NormalChoice(cfg.normal_method, cfg.normal_radius))
     frames = list(cfg.frames) if cfg.frames is not None else None
     augment = _augment(cfg)
+    train_ds: RoadDataset | MixedDataset
     if cfg.val:
         train_ds = RoadDataset(cfg.data, augment=augment, frames=frames, **common)
         common["size"] = train_ds.size
@@ -371,11 +375,15 @@ def _epoch_order(n: int, seed: int, epoch: int) -> list[int]:
     return torch.randperm(n, generator=g).tolist()
 
 
-def _train_loader(ds: RoadDataset, cfg: TrainConfig, epoch: int, world: int) -> torch.utils.data.DataLoader:
+def _train_loader(ds: RoadDataset | MixedDataset, cfg: TrainConfig, epoch: int,
+                  world: int) -> torch.utils.data.DataLoader:
     ds.set_epoch(epoch)
+    sampler: torch.utils.data.Sampler[int] | list[int]
     if world > 1:
-        sampler = torch.utils.data.distributed.DistributedSampler(ds, shuffle=True, seed=cfg.seed)
-        sampler.set_epoch(epoch)
+        shard: torch.utils.data.distributed.DistributedSampler[int] = \
+            torch.utils.data.distributed.DistributedSampler(ds, shuffle=True, seed=cfg.seed)
+        shard.set_epoch(epoch)
+        sampler = shard
     else:
         sampler = _epoch_order(len(ds), cfg.seed, epoch)
     return torch.utils.data.DataLoader(ds, batch_size=cfg.batch_size, sampler=sampler,
@@ -395,6 +403,7 @@ def _average_bn_statistics(model: torch.nn.Module, world: int) -> None:
     for mod in model.modules():
         if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm) and mod.track_running_stats:
             for buf in (mod.running_mean, mod.running_var):
+                assert buf is not None  # kept: track_running_stats
                 dist.all_reduce(buf)
                 buf.div_(world)
 
@@ -415,7 +424,7 @@ class TrainingDiverged(ValueError):
 
 
 @contextlib.contextmanager
-def lock_run_dir(out: Path):
+def lock_run_dir(out: Path) -> Iterator[None]:
     """Hold the exclusive lock of ``out`` (:func:`sneroadseg._lock.lock_folder`; the folder is created).
 
     A second run into the same folder fails at once instead of mixing its
@@ -475,7 +484,8 @@ def resume_changes(cfg: TrainConfig, extra: dict) -> list[tuple[str, object, obj
     was_cfg = extra.get("train_config")
     if not isinstance(was_cfg, dict):
         return []
-    was_roots = extra.get("roots") if isinstance(extra.get("roots"), dict) else {}
+    roots = extra.get("roots")
+    was_roots = roots if isinstance(roots, dict) else {}
     now_cfg = {k: getattr(cfg, k) for k in RESUME_TERMS}
     changes = []
     for name in RESUME_TERMS:
@@ -536,7 +546,7 @@ def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict, model=None, res
 
 
 @contextlib.contextmanager
-def deferred_sigint():
+def deferred_sigint() -> Iterator[None]:
     """Hold Ctrl-C (SIGINT) back while the block runs, then raise ``KeyboardInterrupt`` if one came.
 
     Around the epoch's checkpoint, log and plot writes: torch.save turns an
@@ -631,21 +641,87 @@ def train(cfg: TrainConfig) -> TrainResult:
 
 
 def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
+    auto_threads = _set_threads(cfg)
+    weights, val_level = _check_config(cfg)
+    device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
+    rank, world = _init_distributed(device)
+    out = Path(cfg.out)
+    if rank == 0:
+        _claim_run_dir(out, cfg.resume, cfg.cache_dir is None, held)
+    # The terms first: a changed split is refused before any data is read.
+    resume = _load_resume(cfg, out) if cfg.resume else None
+    torch.manual_seed(cfg.seed)
+    train_ds, val_ds = build_datasets(cfg)
+    if rank == 0 and (train_ds.skipped or val_ds.skipped):
+        from .predict import skipped_note
+
+        print(skipped_note(train_ds.skipped + val_ds.skipped), flush=True)  # before the epochs start
+    if resume is not None:
+        model, state = resume.model, _resume_state(cfg, out, resume, train_ds, val_ds)
+    else:
+        model, state = _new_model(cfg), _RunState()
+    model.to(device)
+    opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
+    if resume is not None:
+        opt.load_state_dict(resume.ckpt["optimizer"])
+        sched.load_state_dict(resume.ckpt["scheduler"])
+        _apply_changes(resume.changes, model, opt, sched)
+    net: torch.nn.Module = model
+    if world > 1:
+        # With missing_normals="skip" a batch without normals leaves the normal stream unused.
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=model.missing_normals == "skip")
+
+    run = _Run(cfg=cfg, out=out, model=model, net=net, opt=opt, sched=sched, train_ds=train_ds, val_ds=val_ds,
+               device=device, rank=rank, world=world, weights=weights, val_level=val_level,
+               show=cfg.progress and rank == 0, state=state,
+               recorded=resume.extra.get("train_config") if resume is not None else None)
+    for epoch in range(state.epoch + 1, cfg.epochs):
+        if cfg.patience is not None and state.best_epoch >= 0 and epoch - state.best_epoch > cfg.patience:
+            break  # a resumed run that had already stopped early
+        if auto_threads:
+            from .threads import auto_threads as free_thread_count
+
+            n = free_thread_count()  # sampled while this process is idle between epochs
+            if n != torch.get_num_threads():
+                torch.set_num_threads(n)
+        run.threads_used.append(torch.get_num_threads())
+        if run.epoch(epoch):
+            break
+
+    return TrainResult(best_maxf=state.best_maxf, best_epoch=state.best_epoch + 1,
+                       epochs_run=len(state.history), out=out, model=model, history=state.history,
+                       epochs_planned=cfg.epochs, time_limited=run.time_limited, threads=run.threads_used,
+                       skipped=train_ds.skipped + val_ds.skipped)
+
+
+# --------------------------------------------------------------------------- a run's steps
+
+
+def _set_threads(cfg: TrainConfig) -> bool:
+    """Apply ``cfg.num_threads``; True for "auto" (chosen again before every epoch)."""
     from .._checks import check_threads
-    from ..model import RoadSegPlus
-    from ..model.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+
+    if cfg.num_threads == "auto":
+        return True
+    n = check_threads(cfg.num_threads, "num_threads")
+    if n > 0:
+        torch.set_num_threads(n)
+    return False
+
+
+def _check_config(cfg: TrainConfig) -> tuple[list[float], int]:
+    """``(loss weights, validation level)``; a ``ValueError`` for any term out of range, before any work."""
+    from .._checks import check_int, check_unit_interval
     from ..model.roadseg import NORMALIZATIONS
 
-    auto_threads = cfg.num_threads == "auto"
-    if not auto_threads and check_threads(cfg.num_threads, "num_threads") > 0:
-        torch.set_num_threads(cfg.num_threads)
     weights = cfg.resolved_weights()
     val_level = cfg.resolved_val_level()
     for name in ("epochs", "batch_size", "lr_step"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
-    from .._checks import check_int, check_unit_interval
-
     check_int(cfg.workers, "workers", 0, 64)  # DataLoader processes: more would only fork-bomb the machine
     numbers = {"lr": cfg.lr, "momentum": cfg.momentum, "weight_decay": cfg.weight_decay, "lr_gamma": cfg.lr_gamma}
     for name, v in numbers.items():
@@ -666,204 +742,274 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     check_unit_interval(cfg.zoom, "zoom", note=" (the largest zoom minus 1)")
     if cfg.missing_normals not in MISSING_NORMALS:  # before any data is read
         raise ValueError(f"missing_normals must be one of {MISSING_NORMALS}, got {cfg.missing_normals!r}")
-    device = resolve_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
-    rank, world = _init_distributed(device)
-    out = Path(cfg.out)
-    if rank == 0:
-        held.enter_context(lock_run_dir(out))  # before the check: two runs cannot both pass it
-        _check_run_dir(out, cfg.resume)
-        remove_stale_temps(out)  # only the atomic writer's marked names: never a user's ".best.pt.backup"
-        if cfg.cache_dir is None:  # the run's own cache (a shared --cache-dir may have other writers)
-            remove_stale_temps(out / "normals_cache")
-    ckpt: dict = {}
-    changes: list = []
-    if cfg.resume:  # the terms first: a changed split is refused before any data is read
-        ckpt = load_checkpoint(out / "last.pt")
-        missing = [k for k in ("optimizer", "scheduler", "epoch") if k not in ckpt]
-        missing += [f"extra.{k}" for k in ("best_maxf", "best_epoch", "history") if k not in (ckpt.get("extra") or {})]
-        if missing:
-            raise ValueError(f"{out / 'last.pt'}: holds no training state to resume ({', '.join(missing)} "
-                             "missing): a best.pt or an exported model, not the last.pt a run writes")
-        model = model_from_checkpoint(ckpt)
-        if (model.config["backbone"], model.levels) != (cfg.backbone, cfg.levels):
-            raise ValueError(f"{out / 'last.pt'}: the run was started with backbone "
-                             f"{model.config['backbone']} and {model.levels} levels, not "
-                             f"{cfg.backbone} with {cfg.levels}")
-        if model.missing_normals != cfg.missing_normals:
-            raise ValueError(f"{out / 'last.pt'}: the run was started with missing_normals "
-                             f"{model.missing_normals!r}, not {cfg.missing_normals!r}")
-        changes = resume_changes(cfg, ckpt.get("extra") or {})
-        if changes and not cfg.allow_changes:
-            raise ValueError(f"{out / 'last.pt'}: the run was started with "
-                             + " and ".join(f"{_option(n)} {_show(w)}" for n, w, _ in changes) + ", not "
-                             + " and ".join(f"{_show(v)}" for _, _, v in changes)
-                             + ": resume with the run's values, or pass --allow-changes to apply the change "
-                             "(it is recorded in the checkpoint)")
-    torch.manual_seed(cfg.seed)
-    train_ds, val_ds = build_datasets(cfg)
-    if rank == 0 and (train_ds.skipped or val_ds.skipped):
-        from .predict import skipped_note
+    return weights, val_level
 
-        print(skipped_note(train_ds.skipped + val_ds.skipped), flush=True)  # before the epochs start
 
-    state = {"epoch": -1, "best_maxf": -1.0, "best_epoch": -1, "history": [], "changes": []}
-    if cfg.resume:
-        extra = ckpt.get("extra") or {}
-        if list(extra.get("input_size", train_ds.size)) != list(train_ds.size):
-            raise ValueError(f"{out / 'last.pt'}: the run used input size {extra['input_size']}, "
-                             f"not {list(train_ds.size)}")
-        was = NormalChoice.from_record(extra.get("normals"), str(out / "last.pt"))
-        if was != train_ds.normals:
-            raise ValueError(f"{out / 'last.pt'}: the run was trained on {was.label} normals, "
-                             f"not {train_ds.normals.label}")
-        used = extra.get("val_frames_used")
-        if not changes and isinstance(used, list) and used and used != val_ds.names:
-            raise ValueError(f"{out / 'last.pt'}: the validation frames are not the run's although the options "
-                             f"are the same ({len(used)} were, {len(val_ds.names)} are; the frames under "
-                             f"{cfg.val or cfg.data} changed): resume with the run's data, or pass "
-                             "--allow-changes")
-        state = {k: extra[k] for k in ("best_maxf", "best_epoch", "history")}
-        state["changes"] = list(extra.get("changes") or [])
-        state["epoch"] = int(ckpt["epoch"])
-        state["changes"] += [{"epoch": state["epoch"] + 2, "option": _option(n), "was": w, "now": v}
-                             for n, w, v in changes]
-        if {n for n, _, _ in changes} & set(SPLIT_TERMS):
-            state["best_maxf"], state["best_epoch"] = -1.0, -1  # best.pt is chosen on one validation set
-        if "torch_rng" in extra:
-            torch.set_rng_state(extra["torch_rng"])
-    else:
-        model = RoadSegPlus(backbone=cfg.backbone, levels=cfg.levels, normalize=cfg.normalize,
-                            missing_normals=cfg.missing_normals)
-        if cfg.pretrained:
-            from ..model import load_pretrained
+def _claim_run_dir(out: Path, resume: bool, own_cache: bool, held: contextlib.ExitStack) -> None:
+    """Lock ``out`` for the run (held until ``held`` closes), check it and remove stale temporaries."""
+    held.enter_context(lock_run_dir(out))  # before the check: two runs cannot both pass it
+    _check_run_dir(out, resume)
+    remove_stale_temps(out)  # only the atomic writer's marked names: never a user's ".best.pt.backup"
+    if own_cache:  # the run's own cache (a shared --cache-dir may have other writers)
+        remove_stale_temps(out / "normals_cache")
 
-            # The paper starts both streams from ImageNet; the normal stream's
-            # conv1 is adapted by load_pretrained when it has another channel count.
-            load_pretrained(model.rgb_encoder, cfg.pretrained)
-            load_pretrained(model.normal_encoder, cfg.pretrained)
-    model.to(device)
-    opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
-    if cfg.resume:
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.load_state_dict(ckpt["scheduler"])
-        _apply_changes(changes, model, opt, sched)
-    recorded = (ckpt.get("extra") or {}).get("train_config") if cfg.resume else None
-    net = model
-    if world > 1:
-        # With missing_normals="skip" a batch without normals leaves the normal stream unused.
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None,
-            find_unused_parameters=model.missing_normals == "skip")
 
-    show = cfg.progress and rank == 0
-    start = state["epoch"] + 1
-    t_start = time.perf_counter()
-    time_limited = False
-    threads_used = []
-    ends = [0.0]        # seconds since t_start at the end of each epoch run here
-    reserve = 0.0       # the last epoch's seconds after its training steps (validation, files)
-    limit = cfg.time_limit_s
-    for epoch in range(start, cfg.epochs):
-        if cfg.patience is not None and state["best_epoch"] >= 0 and epoch - state["best_epoch"] > cfg.patience:
-            break  # a resumed run that had already stopped early
-        if auto_threads:
-            from .threads import auto_threads as free_thread_count
+@dataclass
+class _RunState:
+    """What ``last.pt`` carries of a run beside the weights, the optimizer and the scheduler."""
 
-            n = free_thread_count()  # sampled while this process is idle between epochs
-            if n != torch.get_num_threads():
-                torch.set_num_threads(n)
-        threads_used.append(torch.get_num_threads())
+    epoch: int = -1                  # the last complete epoch (zero-based)
+    best_maxf: float = -1.0
+    best_epoch: int = -1
+    history: list[dict] = field(default_factory=list)
+    changes: list[dict] = field(default_factory=list)  # the terms a resume changed (--allow-changes)
+
+    def record(self) -> dict:
+        return {"best_maxf": self.best_maxf, "best_epoch": self.best_epoch, "history": self.history,
+                "changes": self.changes}
+
+
+@dataclass
+class _Resume:
+    """The ``last.pt`` a resumed run continues, its model and the terms the configuration changes."""
+
+    ckpt: dict
+    model: RoadSegPlus
+    changes: list[tuple[str, object, object]]
+
+    @property
+    def extra(self) -> dict:
+        return self.ckpt.get("extra") or {}
+
+
+def _load_resume(cfg: TrainConfig, out: Path) -> _Resume:
+    """``out/last.pt`` checked against ``cfg`` before any data is read: training state, architecture, terms."""
+    from ..model.checkpoint import load_checkpoint, model_from_checkpoint
+
+    ckpt = load_checkpoint(out / "last.pt")
+    missing = [k for k in ("optimizer", "scheduler", "epoch") if k not in ckpt]
+    missing += [f"extra.{k}" for k in ("best_maxf", "best_epoch", "history") if k not in (ckpt.get("extra") or {})]
+    if missing:
+        raise ValueError(f"{out / 'last.pt'}: holds no training state to resume ({', '.join(missing)} "
+                         "missing): a best.pt or an exported model, not the last.pt a run writes")
+    model = model_from_checkpoint(ckpt)
+    if (model.config["backbone"], model.levels) != (cfg.backbone, cfg.levels):
+        raise ValueError(f"{out / 'last.pt'}: the run was started with backbone "
+                         f"{model.config['backbone']} and {model.levels} levels, not "
+                         f"{cfg.backbone} with {cfg.levels}")
+    if model.missing_normals != cfg.missing_normals:
+        raise ValueError(f"{out / 'last.pt'}: the run was started with missing_normals "
+                         f"{model.missing_normals!r}, not {cfg.missing_normals!r}")
+    changes = resume_changes(cfg, ckpt.get("extra") or {})
+    if changes and not cfg.allow_changes:
+        raise ValueError(f"{out / 'last.pt'}: the run was started with "
+                         + " and ".join(f"{_option(n)} {_show(w)}" for n, w, _ in changes) + ", not "
+                         + " and ".join(f"{_show(v)}" for _, _, v in changes)
+                         + ": resume with the run's values, or pass --allow-changes to apply the change "
+                         "(it is recorded in the checkpoint)")
+    return _Resume(ckpt, model, changes)
+
+
+def _resume_state(cfg: TrainConfig, out: Path, resume: _Resume, train_ds: RoadDataset | MixedDataset,
+                  val_ds: RoadDataset) -> _RunState:
+    """The run's state from ``last.pt``, checked against the data (input size, normals, validation
+    frames); restores torch's RNG."""
+    extra, changes = resume.extra, resume.changes
+    if list(extra.get("input_size", train_ds.size)) != list(train_ds.size):
+        raise ValueError(f"{out / 'last.pt'}: the run used input size {extra['input_size']}, "
+                         f"not {list(train_ds.size)}")
+    was = NormalChoice.from_record(extra.get("normals"), str(out / "last.pt"))
+    if was != train_ds.normals:
+        raise ValueError(f"{out / 'last.pt'}: the run was trained on {was.label} normals, "
+                         f"not {train_ds.normals.label}")
+    used = extra.get("val_frames_used")
+    if not changes and isinstance(used, list) and used and used != val_ds.names:
+        raise ValueError(f"{out / 'last.pt'}: the validation frames are not the run's although the options "
+                         f"are the same ({len(used)} were, {len(val_ds.names)} are; the frames under "
+                         f"{cfg.val or cfg.data} changed): resume with the run's data, or pass "
+                         "--allow-changes")
+    state = _RunState(epoch=int(resume.ckpt["epoch"]), best_maxf=extra["best_maxf"], best_epoch=extra["best_epoch"],
+                      history=extra["history"], changes=list(extra.get("changes") or []))
+    state.changes += [{"epoch": state.epoch + 2, "option": _option(n), "was": w, "now": v} for n, w, v in changes]
+    if {n for n, _, _ in changes} & set(SPLIT_TERMS):
+        state.best_maxf, state.best_epoch = -1.0, -1  # best.pt is chosen on one validation set
+    if "torch_rng" in extra:
+        torch.set_rng_state(extra["torch_rng"])
+    return state
+
+
+def _new_model(cfg: TrainConfig) -> RoadSegPlus:
+    from ..model import RoadSegPlus
+
+    model = RoadSegPlus(backbone=cfg.backbone, levels=cfg.levels, normalize=cfg.normalize,
+                        missing_normals=cfg.missing_normals)
+    if cfg.pretrained:
+        from ..model import load_pretrained
+
+        # The paper starts both streams from ImageNet; the normal stream's
+        # conv1 is adapted by load_pretrained when it has another channel count.
+        load_pretrained(model.rgb_encoder, cfg.pretrained)
+        load_pretrained(model.normal_encoder, cfg.pretrained)
+    return model
+
+
+class _Clock:
+    """The run's wall time against ``TrainConfig.time_limit_s`` (and ``time_limit_ahead``)."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.limit, self.ahead_mode = cfg.time_limit_s, cfg.time_limit_ahead
+        self.t_start = time.perf_counter()
+        self.ends = [0.0]   # seconds since t_start at the end of each epoch run here
+        self.reserve = 0.0  # the last epoch's seconds after its training steps (validation, files)
+
+    def guard(self, world: int) -> Callable[[float, float], bool] | None:
+        """``over_time(now, slowest_step)`` for :func:`_train_epoch` once an epoch has been timed
+        (``time_limit_ahead``, one process), else None."""
+        if not (self.ahead_mode and self.limit is not None and world == 1 and len(self.ends) > 1):
+            return None
+        limit, t_start, reserve = self.limit, self.t_start, self.reserve
+
+        def over_time(now: float, slowest: float) -> bool:
+            return now - t_start + slowest + reserve > limit
+        return over_time
+
+    def epoch_done(self, t_trained: float) -> tuple[float, float]:
+        """``(elapsed, ahead)`` at the end of an epoch whose training steps ended at ``t_trained``:
+        ``ahead`` is one more epoch as slow as the slowest of the last three (a mean hides a slow one)."""
+        elapsed = time.perf_counter() - self.t_start
+        self.ends.append(elapsed)
+        if self.ahead_mode:
+            self.reserve = elapsed - (t_trained - self.t_start)
+        ahead = max([b - a for a, b in zip(self.ends, self.ends[1:])][-3:]) if self.ahead_mode else 0.0
+        return elapsed, ahead
+
+
+@dataclass
+class _Run:
+    """One training's parts while its epochs run (built by :func:`_train`)."""
+
+    cfg: TrainConfig
+    out: Path
+    model: RoadSegPlus
+    net: torch.nn.Module             # the model, or its DistributedDataParallel wrapper
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.StepLR
+    train_ds: RoadDataset | MixedDataset
+    val_ds: RoadDataset
+    device: torch.device
+    rank: int
+    world: int
+    weights: list[float]
+    val_level: int
+    show: bool
+    state: _RunState
+    recorded: dict | None            # the train_config last.pt recorded (a resume), else None
+    time_limited: bool = False
+    threads_used: list[int] = field(default_factory=list)
+    clock: _Clock = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.clock = _Clock(self.cfg)
+
+    def epoch(self, epoch: int) -> bool:
+        """Train, validate and save epoch ``epoch`` (zero-based); True when the run stops after it."""
         t0 = time.perf_counter()
-        lr = opt.param_groups[0]["lr"]
-        loader = _train_loader(train_ds, cfg, epoch, world)
-        guard = None
-        if cfg.time_limit_ahead and limit is not None and world == 1 and len(ends) > 1:
-            def guard(now: float, slowest: float, _reserve: float = reserve) -> bool:
-                return now - t_start + slowest + _reserve > limit
+        lr = self.opt.param_groups[0]["lr"]
+        losses = self._fit(epoch)
+        if losses is None:
+            return True
+        t_trained = time.perf_counter() if self.cfg.time_limit_ahead else 0.0
+        self.sched.step()
+        if self.world > 1:
+            _average_bn_statistics(self.model, self.world)
+        stop = torch.zeros(1)
+        if self.rank == 0 and self._finish(epoch, losses, lr, t0, t_trained):
+            stop[0] = 1
+        if self.world > 1:
+            dist.broadcast(stop, src=0)
+        return bool(stop.item())
+
+    def _fit(self, epoch: int) -> list[float] | None:
+        """The epoch's training steps: its mean losses, or None when the time limit stopped it."""
+        from ..model.checkpoint import load_checkpoint
+
+        cfg = self.cfg
+        loader = _train_loader(self.train_ds, cfg, epoch, self.world)
         try:
-            losses = _train_epoch(net, loader, opt, weights, device, world,
-                                  desc=f"epoch {epoch + 1}/{cfg.epochs}", show=show, grad_clip=cfg.grad_clip,
-                                  over_time=guard)
+            return _train_epoch(self.net, loader, self.opt, self.weights, self.device, self.world,
+                                desc=f"epoch {epoch + 1}/{cfg.epochs}", show=self.show, grad_clip=cfg.grad_clip,
+                                over_time=self.clock.guard(self.world))
         except _OutOfTime:
             # The run stops with the last complete epoch: its checkpoint is the model returned.
-            model.load_state_dict(load_checkpoint(out / "last.pt")["state_dict"])
-            time_limited = True
-            if show:
-                tqdm.write(f"time limit of {limit:.0f} s would be passed: training stops during epoch "
+            self.model.load_state_dict(load_checkpoint(self.out / "last.pt")["state_dict"])
+            self.time_limited = True
+            if self.show:
+                tqdm.write(f"time limit of {self.clock.limit:.0f} s would be passed: training stops during epoch "
                            f"{epoch + 1} of {cfg.epochs} (that epoch is not kept)")
-            break
+            return None
         except (RuntimeError, MemoryError) as exc:
             if not _is_out_of_memory(exc):
                 raise
-            raise ValueError(_oom_message(cfg, train_ds.size, device, f"training epoch {epoch + 1}")) from None
-        t_trained = time.perf_counter() if cfg.time_limit_ahead else 0.0
-        sched.step()
-        if world > 1:
-            _average_bn_statistics(model, world)
+            raise ValueError(_oom_message(cfg, self.train_ds.size, self.device,
+                                          f"training epoch {epoch + 1}")) from None
 
-        stop = torch.zeros(1)
-        if rank == 0:
-            try:
-                metrics = validate(model, val_ds, device, cfg.batch_size, progress=show)
-            except (RuntimeError, MemoryError) as exc:
-                if not _is_out_of_memory(exc):
-                    raise
-                raise ValueError(_oom_message(cfg, train_ds.size, device,
-                                              f"validating epoch {epoch + 1}")) from None
-            row = {"epoch": epoch + 1, "loss": losses[0],
-                   **{f"loss_y{i + 1}": v for i, v in enumerate(losses[1:])},
-                   **{f"val_maxf_l{i + 1}": float(m.maxf) for i, m in enumerate(metrics)},
-                   "lr": lr, "time_s": time.perf_counter() - t0}
-            state["history"].append(row)
-            score = row[f"val_maxf_l{val_level}"]
-            improved = score > state["best_maxf"]
+    def _finish(self, epoch: int, losses: list[float], lr: float, t0: float, t_trained: float) -> bool:
+        """Rank 0 after the training steps: validate, record, save; True when the run stops here."""
+        cfg, state = self.cfg, self.state
+        try:
+            metrics = validate(self.model, self.val_ds, self.device, cfg.batch_size, progress=self.show)
+        except (RuntimeError, MemoryError) as exc:
+            if not _is_out_of_memory(exc):
+                raise
+            raise ValueError(_oom_message(cfg, self.train_ds.size, self.device,
+                                          f"validating epoch {epoch + 1}")) from None
+        row = {"epoch": epoch + 1, "loss": losses[0],
+               **{f"loss_y{i + 1}": v for i, v in enumerate(losses[1:])},
+               **{f"val_maxf_l{i + 1}": float(m.maxf) for i, m in enumerate(metrics)},
+               "lr": lr, "time_s": time.perf_counter() - t0}
+        state.history.append(row)
+        score = row[f"val_maxf_l{self.val_level}"]
+        improved = score > state.best_maxf
+        if improved:
+            state.best_maxf, state.best_epoch = score, epoch
+        state.epoch = epoch
+        self._save(epoch, improved, lr)
+        if self.show:
+            tqdm.write(f"epoch {epoch + 1}: loss {losses[0]:.4f}  val MaxF " +
+                       " ".join(f"L{i + 1} {100 * m.maxf:.2f}" for i, m in enumerate(metrics)) +
+                       f"  (best L{self.val_level} {100 * state.best_maxf:.2f} @ {state.best_epoch + 1})")
+        stop = cfg.patience is not None and epoch - state.best_epoch >= cfg.patience
+        elapsed, ahead = self.clock.epoch_done(t_trained)
+        limit = self.clock.limit
+        if limit is not None and elapsed + ahead > limit:
+            if epoch + 1 < cfg.epochs and not stop:
+                self.time_limited = True
+                if self.show:
+                    tqdm.write(f"time limit of {limit:.0f} s {'would be passed' if ahead else 'reached'}"
+                               f": training stops after epoch {epoch + 1} of {cfg.epochs}")
+            stop = True
+        return stop
+
+    def _save(self, epoch: int, improved: bool, lr: float) -> None:
+        """best.pt (when ``improved``), last.pt, log.csv and curves.png of a finite model."""
+        from ..model.checkpoint import save_checkpoint
+
+        model, out = self.model, self.out
+        if not all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point()):
+            raise TrainingDiverged(f"training diverged in epoch {epoch + 1}: the weights are not finite "
+                                   f"(learning rate {lr:g}); nothing of this epoch was saved: lower --lr")
+        extra = _extra(self.cfg, self.train_ds.size, self.state.record(), model=model, resumed_from=self.recorded,
+                       val_names=self.val_ds.names)
+        # best.pt first: if the run dies between the two writes, last.pt
+        # still describes the previous epoch and that epoch is redone.
+        # Ctrl-C waits until the files are complete (deferred_sigint).
+        with deferred_sigint():
             if improved:
-                state["best_maxf"], state["best_epoch"] = score, epoch
-            state["epoch"] = epoch
-            if not all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point()):
-                raise TrainingDiverged(f"training diverged in epoch {epoch + 1}: the weights are not finite "
-                                       f"(learning rate {lr:g}); nothing of this epoch was saved: lower --lr")
-            extra = _extra(cfg, train_ds.size, {k: state[k] for k in ("best_maxf", "best_epoch", "history",
-                                                                      "changes")},
-                           model=model, resumed_from=recorded, val_names=val_ds.names)
-            # best.pt first: if the run dies between the two writes, last.pt
-            # still describes the previous epoch and that epoch is redone.
-            # Ctrl-C waits until the files are complete (deferred_sigint).
-            with deferred_sigint():
-                if improved:
-                    save_checkpoint(out / "best.pt", model, extra=extra, epoch=epoch)
-                save_checkpoint(out / "last.pt", model, extra=extra, optimizer=opt, scheduler=sched, epoch=epoch)
-                write_log_csv(out / "log.csv", state["history"])
-                plot_curves(out / "curves.png", state["history"])
-            if show:
-                tqdm.write(f"epoch {epoch + 1}: loss {losses[0]:.4f}  val MaxF " +
-                           " ".join(f"L{i + 1} {100 * m.maxf:.2f}" for i, m in enumerate(metrics)) +
-                           f"  (best L{val_level} {100 * state['best_maxf']:.2f} @ {state['best_epoch'] + 1})")
-            if cfg.patience is not None and epoch - state["best_epoch"] >= cfg.patience:
-                stop[0] = 1
-            elapsed = time.perf_counter() - t_start
-            ends.append(elapsed)
-            if cfg.time_limit_ahead:
-                reserve = elapsed - (t_trained - t_start)
-            # One more epoch as slow as the slowest of the last three (a mean hides a slow one).
-            ahead = max([b - a for a, b in zip(ends, ends[1:])][-3:]) if cfg.time_limit_ahead else 0.0
-            if limit is not None and elapsed + ahead > limit:
-                if epoch + 1 < cfg.epochs and not stop[0]:
-                    time_limited = True
-                    if show:
-                        tqdm.write(f"time limit of {limit:.0f} s {'would be passed' if ahead else 'reached'}"
-                                   f": training stops after epoch {epoch + 1} of {cfg.epochs}")
-                stop[0] = 1
-        if world > 1:
-            dist.broadcast(stop, src=0)
-        if stop.item():
-            break
-
-    return TrainResult(best_maxf=state["best_maxf"], best_epoch=state["best_epoch"] + 1,
-                       epochs_run=len(state["history"]), out=out, model=model, history=state["history"],
-                       epochs_planned=cfg.epochs, time_limited=time_limited, threads=threads_used,
-                       skipped=train_ds.skipped + val_ds.skipped)
+                save_checkpoint(out / "best.pt", model, extra=extra, epoch=epoch)
+            save_checkpoint(out / "last.pt", model, extra=extra, optimizer=self.opt, scheduler=self.sched,
+                            epoch=epoch)
+            write_log_csv(out / "log.csv", self.state.history)
+            plot_curves(out / "curves.png", self.state.history)
 
 
 def _oom_message(cfg: TrainConfig, size: tuple[int, int], device: torch.device, where: str) -> str:
