@@ -113,6 +113,13 @@ class DemoConfig:
         """Whether real frames join training: ``real_training`` and a KITTI root found."""
         return self.real_training and self.kitti_root() is not None
 
+    def input_size(self) -> tuple[int, int]:
+        """``size`` as the ``(W, H)`` pair every step takes (also when given as a list)."""
+        size = tuple(self.size)
+        if len(size) != 2:
+            raise ValueError(f"size must be (W, H), got {self.size!r}")
+        return size[0], size[1]
+
     def kitti_root(self) -> Path | None:
         """The real KITTI root to use, or None (``kitti="auto"`` and nothing found)."""
         if self.kitti is None:
@@ -135,7 +142,7 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     data = out / "data"
     if data.exists():  # prepare_out() let it through: a previous demo's own scenes
         shutil.rmtree(data)
-    scene = SceneConfig(size=tuple(cfg.size), depth_noise="lidar" if cfg.scene_depth == "lidar" else "none")
+    scene = SceneConfig(size=cfg.input_size(), depth_noise="lidar" if cfg.scene_depth == "lidar" else "none")
     train_root, val_root = data / "train", data / "validation"
     write_dataset(train_root, cfg.n_train, cfg.seed, scene, split="training", progress=cfg.progress)
     # A distant seed keeps the validation scenes disjoint from the training ones.
@@ -150,12 +157,13 @@ def render_sets(out: Path, cfg: DemoConfig) -> tuple[Path, Path]:
 def real_training_frames(cfg: DemoConfig) -> list[str]:
     """The real RGB-only frames the demo trains on (none without real training): the training part
     of :func:`~sneroadseg.workflows.real.real_splits`, at most ``cfg.real_frames``."""
-    if not cfg.trains_on_real():
+    root = cfg.kitti_root()
+    if not cfg.trains_on_real() or root is None:
         return []
     from ..kitti import KittiRoad
     from .real import real_splits
 
-    return real_splits([f.name for f in KittiRoad(cfg.kitti_root())])[0][: cfg.real_frames]
+    return real_splits([f.name for f in KittiRoad(root)])[0][: cfg.real_frames]
 
 
 def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
@@ -166,7 +174,7 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
     run = out / "model"
     if run.exists():  # prepare_out() let it through: a previous demo's own run
         shutil.rmtree(run)
-    tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=tuple(cfg.size), levels=cfg.levels,
+    tcfg = TrainConfig(data=str(train_root), val=str(val_root), size=cfg.input_size(), levels=cfg.levels,
                        epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, lr_step=cfg.lr_step,
                        lr_gamma=cfg.lr_gamma, patience=None, out=str(run), seed=cfg.seed, device="cpu",
                        in_memory=True, num_threads=cfg.num_threads, progress=cfg.progress,
@@ -255,15 +263,16 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
     _save(fig, out / "pr_curves.png")
     figs["pr_curves.png"] = fig
 
-    lv = np.arange(1, len(times) + 1)
+    levels = np.arange(1, len(times) + 1)
     fig, a = plt.subplots(figsize=(6, 3.8))
-    a.plot(lv, [100 * m.maxf for m in ev["perspective"]], "o-", label="MaxF perspective")
-    a.plot(lv, [100 * m.maxf for m in ev["bev"]], "s-", label="MaxF BEV")
-    a.set_xlabel("network level L"), a.set_ylabel("validation MaxF (%)"), a.set_xticks(lv), a.grid(alpha=0.3)
+    a.plot(levels, [100 * m.maxf for m in ev["perspective"]], "o-", label="MaxF perspective")
+    a.plot(levels, [100 * m.maxf for m in ev["bev"]], "s-", label="MaxF BEV")
+    a.set_xlabel("network level L"), a.set_ylabel("validation MaxF (%)"), a.set_xticks(levels)
+    a.grid(alpha=0.3)
     a.set_ylim(0, 100)   # from zero: a zoomed axis would magnify the differences between levels
     a.set_title("accuracy and CPU time per pruned level (validation scenes)", fontsize=9)
     b = a.twinx()
-    bars = b.bar(lv, [1000 * t for t in times], alpha=0.25, color="grey", label="forward time (right axis)")
+    bars = b.bar(levels, [1000 * t for t in times], alpha=0.25, color="grey", label="forward time (right axis)")
     b.set_ylabel("forward time, batch 1 (ms)"), b.set_ylim(0, None)
     a.set_zorder(b.get_zorder() + 1)  # lines in front of the timing bars
     a.patch.set_visible(False)
@@ -475,8 +484,9 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
         cfg = cfg.for_real_frames()
     from .._checks import check_threads
 
-    if cfg.num_threads != "auto" and check_threads(cfg.num_threads, "num_threads") > 0:
-        torch.set_num_threads(cfg.num_threads)
+    n_threads = 0 if cfg.num_threads == "auto" else check_threads(cfg.num_threads, "num_threads")
+    if n_threads > 0:
+        torch.set_num_threads(n_threads)
     out = prepare_out(out, overwrite)
     seconds = {}
     t0 = time.perf_counter()
@@ -496,19 +506,20 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     model = model_from_checkpoint(out / "model" / "best.pt")
     from ..normals import NormalChoice
 
-    ev = evaluate_levels(model, val_root, tuple(cfg.size), NormalChoice(cfg.normal_method, cfg.normal_radius))
+    ev = evaluate_levels(model, val_root, cfg.input_size(), NormalChoice(cfg.normal_method, cfg.normal_radius))
     engines: list[str] = []
-    times = time_levels(model, tuple(cfg.size), cfg.timing_runs, engines)
+    times = time_levels(model, cfg.input_size(), cfg.timing_runs, engines)
     w, h = cfg.size
     params = [count_parameters(model, levels=lv) for lv in range(1, model.levels + 1)]
     macs = [count_macs(model, levels=lv, size=(h, w)) for lv in range(1, model.levels + 1)]
     figures(out, ev, times, cfg.figure_frames, min(3, model.levels), cfg.overlay_threshold)
     real = None
-    if cfg.kitti_root() is not None:
+    kitti = cfg.kitti_root()
+    if kitti is not None:
         from .real import score_real
 
-        real = score_real(model, cfg.kitti_root(), out / "real", tuple(cfg.size), NormalChoice(cfg.normal_method,
-                                                                                              cfg.normal_radius))
+        real = score_real(model, kitti, out / "real", cfg.input_size(),
+                          NormalChoice(cfg.normal_method, cfg.normal_radius))
         real_figure(out, real, min(3, model.levels), cfg.overlay_threshold)
         # The test root only links the real files (and holds one densified scan): nobody reads it again.
         shutil.rmtree(out / "real", ignore_errors=True)
