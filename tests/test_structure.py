@@ -277,3 +277,23 @@ def test_no_cpp_file_over_900_lines_and_no_cpp_function_over_100_lines():
     long_functions = [f"{p.name}:{line} {name}: {n} lines" for p, found in functions.items()
                       for name, line, n in found if n > MAX_CPP_FUNCTION_LINES]
     assert not long_files and not long_functions, long_files + long_functions
+
+
+MAX_PYTHON_FUNCTION_LINES = 100
+
+
+def python_functions(path: Path) -> list[tuple[str, int, int]]:
+    """``(name, first line, lines)`` of every function and method in ``path``, nested ones too
+    (a nested function also counts in the one that holds it); decorators are not counted."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    return [(node.name, node.lineno, node.end_lineno - node.lineno + 1) for node in ast.walk(tree)
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno is not None]
+
+
+def test_no_python_function_over_100_lines():
+    """Every function in python/sneroadseg stays readable: at most 100 lines, def to last line."""
+    found = {p: python_functions(p) for p in sorted(PACKAGE.rglob("*.py"))}
+    assert {"_train", "_sample_objects", "main"} <= {name for f in found.values() for name, _, _ in f}
+    long_functions = [f"{p.relative_to(PACKAGE)}:{line} {name}: {n} lines" for p, f in found.items()
+                      for name, line, n in f if n > MAX_PYTHON_FUNCTION_LINES]
+    assert not long_functions, long_functions
