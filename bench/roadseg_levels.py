@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for i, L in enumerate(levels):
-        macs = count_macs(model, L, (mh, mw))
+        macs = count_macs(model, L, size=(mw, mh))
         row = f"| {L} | {count_parameters(model, L) / 1e6:.2f} | {macs / 1e9:.2f} |"
         for t in times.values():
             row += (f" {1000 * t['torch'][i]:.0f} | {1000 * t['torch-folded'][i]:.0f} |"
@@ -351,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
         for L in levels:
             print_op_profile(op_profile(model, L, sizes[0], args.threads, args.repeats), L, sizes[0],
-                             count_macs(model, L, sizes[0][::-1]), sgemm_gflops(args.threads))
+                             count_macs(model, L, size=sizes[0]), sgemm_gflops(args.threads))
     if len(levels) > 1:
         plot(Path(args.plot), levels, {k: {"folded": v["torch-folded"]} for k, v in times.items()},
              maxf["torch"] if maxf else None)

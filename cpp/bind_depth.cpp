@@ -30,7 +30,7 @@ Points as_points(const py::handle& obj, const char* name) {
 }
 
 py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const py::object& z_obj,
-                         const IntArg& height_arg, const IntArg& width_arg, const std::string& method,
+                         const IntArg& width_arg, const IntArg& height_arg, const std::string& method,
                          const FloatArg& max_edge_arg, const IntArg& top_window_arg, const IntArg& margin_arg,
                          const IntArg& threads) {
   const double max_edge = float_arg(max_edge_arg, "max_edge");
@@ -91,8 +91,9 @@ py::tuple densify_points(const py::object& u_obj, const py::object& v_obj, const
 }  // namespace
 
 void bind_depth(py::module_& m) {
-  m.def("densify_points", &densify_points, py::arg("u"), py::arg("v"), py::arg("z"), py::arg("height"),
-        py::arg("width"), py::arg("method") = "linear", py::arg("max_edge") = INFINITY, py::arg("top_window") = -1,
+  // width and height by keyword only (a size is (W, H); positional numbers could be given either way round).
+  m.def("densify_points", &densify_points, py::arg("u"), py::arg("v"), py::arg("z"), py::kw_only(), py::arg("width"),
+        py::arg("height"), py::arg("method") = "linear", py::arg("max_edge") = INFINITY, py::arg("top_window") = -1,
         py::arg("margin") = 0, py::arg("num_threads") = 0,
         R"doc(Dense depth (height x width float32, 0 = invalid) from image points (u, v, z).
 

@@ -361,8 +361,9 @@ def test_binding_fuzz_never_crashes():
             with np.errstate(over="ignore", invalid="ignore"):
                 cols.append(a.astype(rng.choice([np.float32, np.float64, np.int32])))
         method = rng.choice(["linear", "nearest"])
-        d, st = _core.densify_points(*cols, h, w, method, float(rng.choice([np.inf, 0.5, 3.0])),
-                                     int(rng.integers(-1, 4)), int(rng.integers(0, 8)), int(rng.integers(0, 3)))
+        d, st = _core.densify_points(*cols, width=w, height=h, method=method,
+                                     max_edge=float(rng.choice([np.inf, 0.5, 3.0])), top_window=int(rng.integers(-1, 4)),
+                                     margin=int(rng.integers(0, 8)), num_threads=int(rng.integers(0, 3)))
         assert d.shape == (h, w) and d.dtype == np.float32
         assert np.all(np.isfinite(d)) and np.all(d >= 0)
         assert st["points_in"] == n

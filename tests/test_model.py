@@ -140,11 +140,11 @@ def test_macs_match_the_analytic_count_at_level_1(r18):
     h, w = 32, 64
     stem = (h // 2) * (w // 2) * 64 * 3 * 7 * 7  # each stream's 7x7 stride-2 conv1
     head = h * w * 2 * 64 * 3 * 3                # conv3x3 64 -> 2 at full size
-    assert count_macs(r18, 1, (h, w)) == 2 * stem + head
-    macs = [count_macs(r18, L, (h, w)) for L in range(1, 6)]
+    assert count_macs(r18, 1, size=(w, h)) == 2 * stem + head
+    macs = [count_macs(r18, L, size=(w, h)) for L in range(1, 6)]
     assert macs == sorted(macs) and len(set(macs)) == 5
     # convolutions scale with the pixel count
-    assert count_macs(r18, 3, (2 * h, 2 * w)) == 4 * macs[2]
+    assert count_macs(r18, 3, size=(2 * w, 2 * h)) == 4 * macs[2]
 
 
 def test_predict_pads_when_asked(r18):
@@ -158,11 +158,11 @@ def test_predict_pads_when_asked(r18):
 
 
 def test_check_input_shape_names_the_nearest_valid_size():
-    assert check_input_shape(384, 1248) == (384, 1248)
+    assert check_input_shape(size=(1248, 384)) == (1248, 384)
     with pytest.raises(ValueError, match="nearest valid size is 1248 x 384"):
-        check_input_shape(375, 1242)
+        check_input_shape(size=(1242, 375))
     with pytest.raises(ValueError, match="height must be a positive integer"):
-        check_input_shape(0, 64)
+        check_input_shape(size=(64, 0))
 
 
 @pytest.mark.parametrize("rgb_shape,nrm_shape,match", [
@@ -204,7 +204,7 @@ def test_bad_values_and_levels(r18):
     with pytest.raises(ValueError, match="normalize"):
         RoadSegPlus("resnet18", normalize="zscore")
     with pytest.raises(ValueError, match="size"):
-        count_macs(r18, 2, (64, 65))
+        count_macs(r18, 2, size=(65, 64))
 
 
 def test_folding_batchnorm_keeps_the_outputs(r18):

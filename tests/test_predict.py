@@ -46,7 +46,7 @@ def test_predict_writes_maps_bev_and_overlays(setup, tmp_path: Path) -> None:
     s = ds[0]
     with torch.no_grad():
         p = setup["model"].predict(s["rgb"][None], s["normals"][None], levels=3)[0]
-    want = torch.round(upsample_prob(p, NATIVE[1], NATIVE[0]) * 255).to(torch.uint8).numpy()
+    want = torch.round(upsample_prob(p, size=NATIVE) * 255).to(torch.uint8).numpy()
     assert np.abs(conf.astype(int) - want.astype(int)).max() <= 1
     # the maps are what the evaluator reads
     from sneroadseg.kitti import evaluate_dir

@@ -176,8 +176,9 @@ def _binding_calls():
         "estimate_normals": (lambda **a: _core.estimate_normals(
             z, k, "sne_plus", "central", a.get("radius", 1), a.get("num_threads", 0)), ["radius", "num_threads"]),
         "densify_points": (lambda **a: _core.densify_points(
-            u, u, np.ones(3), a.get("height", 8), a.get("width", 8), "linear", np.inf, a.get("top_window", -1),
-            a.get("margin", 0), a.get("num_threads", 0)), ["height", "width", "top_window", "margin", "num_threads"]),
+            u, u, np.ones(3), width=a.get("width", 8), height=a.get("height", 8), method="linear", max_edge=np.inf,
+            top_window=a.get("top_window", -1), margin=a.get("margin", 0), num_threads=a.get("num_threads", 0)),
+            ["height", "width", "top_window", "margin", "num_threads"]),
         "kitti_bev_lookup": (lambda **a: _core.kitti_bev_lookup(
             tr, a.get("width", 64), a.get("height", 32), a.get("num_threads", 0)), ["width", "height", "num_threads"]),
         "kitti_bev_gather": (lambda **a: _core.kitti_bev_gather(img, lookup, a.get("num_threads", 0)),
@@ -408,8 +409,8 @@ def test_a_float_binding_argument_is_checked_too():
     u = np.arange(3.0)
     for bad in (10**400, "x", None, True):
         with pytest.raises(ValueError, match="max_edge"):
-            _core.densify_points(u, u, np.ones(3), 8, 8, "linear", bad)
-    assert _core.densify_points(u, u, np.ones(3), 8, 8, "linear", 2)[0].shape == (8, 8)
+            _core.densify_points(u, u, np.ones(3), width=8, height=8, method="linear", max_edge=bad)
+    assert _core.densify_points(u, u, np.ones(3), width=8, height=8, method="linear", max_edge=2)[0].shape == (8, 8)
     from sneroadseg.depth import densify
 
     for bad in (10**400, "x", True, -1.0, float("nan")):

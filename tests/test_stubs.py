@@ -23,6 +23,9 @@ def stub_signatures(text: str) -> dict[str, list[tuple[str, str | None]]]:
             args = node.args.args
             defaults = [None] * (len(args) - len(node.args.defaults)) + [ast.unparse(d) for d in node.args.defaults]
             out[node.name] = [(a.arg, d) for a, d in zip(args, defaults)]
+            if node.args.kwonlyargs:  # keyword-only parameters follow a bare "*", as pybind11 writes them
+                out[node.name] += [("*", None)] + [(a.arg, None if d is None else ast.unparse(d))
+                                                   for a, d in zip(node.args.kwonlyargs, node.args.kw_defaults)]
     return out
 
 
@@ -42,6 +45,9 @@ def bound_signature(fn) -> list[tuple[str, str | None]]:
         cur += ch
     out = []
     for p in params:
+        if p == "*":
+            out.append(("*", None))
+            continue
         name = re.match(r"\w+", p).group(0)
         default = p.split(" = ", 1)[1] if " = " in p else None
         out.append((name, default))

@@ -44,7 +44,7 @@ def kitti_metrics(fn: npt.ArrayLike, fp: npt.ArrayLike, pos: int, neg: int) -> d
 
 # --- depth (cpp/bind_depth.cpp) ---
 
-def densify_points(u: npt.ArrayLike, v: npt.ArrayLike, z: npt.ArrayLike, height: int, width: int,
+def densify_points(u: npt.ArrayLike, v: npt.ArrayLike, z: npt.ArrayLike, *, width: int, height: int,
                    method: str = "linear", max_edge: float = ..., top_window: int = -1, margin: int = 0,
                    num_threads: int = 0) -> tuple[npt.NDArray[np.float32], dict[str, int]]:
     """Dense depth (height x width float32, 0 = invalid) from image points (u, v, z).

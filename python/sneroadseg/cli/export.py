@@ -68,18 +68,18 @@ def run(args: argparse.Namespace) -> int:
     if not (isinstance(raw, (list, tuple)) and len(raw) == 2 and all(type(v) is int for v in raw)):
         raise CLIError(f"{where} must be two whole numbers (W, H), got {raw!r}")
     w, h = raw
-    check_input_shape(h, w)
+    check_input_shape(size=(w, h))
     check_size((w, h), where)  # the pixel limit, before the example input is allocated
     model = model_from_checkpoint(ckpt, levels=levels, where=args.checkpoint)
     check = not args.no_check
     if args.onnx:
         with _memory("--onnx", args.onnx):
-            err = export_onnx(model, args.onnx, levels, (h, w), opset=args.opset, check=check)
+            err = export_onnx(model, args.onnx, levels, size=(w, h), opset=args.opset, check=check)
         note = "not checked" if err is None else f"max |onnxruntime - PyTorch| = {err:.2g}"
         print(f"wrote {args.onnx}: {model.backbone} RoadSeg+ level {levels}, {w}x{h} example, {note}")
     if args.torchscript:
         with _memory("--torchscript", args.torchscript):
-            err = export_torchscript(model, args.torchscript, levels, (h, w), check=check)
+            err = export_torchscript(model, args.torchscript, levels, size=(w, h), check=check)
         note = "not checked" if err is None else f"max |reloaded - PyTorch| = {err:.2g}"
         print(f"wrote {args.torchscript}: {model.backbone} RoadSeg+ level {levels}, {w}x{h} example, {note}")
     return 0

@@ -93,10 +93,10 @@ def densify_stats(u, v, z, shape, method: str = "linear", *, max_edge: float | N
         top_window = check_int(top_window, "top_window", 0, 1 << 20)
     margin = check_int(margin, "margin", 0, 1024)
     num_threads = check_threads(num_threads)
-    depth, stats = _core.densify_points(u, v, z, h, w, method,
-                                        np.inf if max_edge is None else float(max_edge),
-                                        -1 if top_window is None else int(top_window), int(margin),
-                                        int(num_threads))
+    depth, stats = _core.densify_points(u, v, z, width=w, height=h, method=method,
+                                        max_edge=np.inf if max_edge is None else float(max_edge),
+                                        top_window=-1 if top_window is None else int(top_window),
+                                        margin=int(margin), num_threads=int(num_threads))
     if stats["points_invalid"]:
         warnings.warn(f"{stats['points_invalid']} points with non-finite coordinates or depth outside "
                       "(1e-6, 1e6) m were ignored", RuntimeWarning, stacklevel=3)

@@ -26,8 +26,8 @@ def count_parameters(model: RoadSegPlus, levels: int | None = None) -> int:
     return sum(p.numel() for name, p in model.named_parameters() if level_of(name) <= levels)
 
 
-def count_macs(model: RoadSegPlus, levels: int | None = None, size: tuple[int, int] = (384, 1248)) -> int:
-    """Multiply-accumulates of one forward pass at ``size = (H, W)``, batch 1.
+def count_macs(model: RoadSegPlus, levels: int | None = None, *, size: tuple[int, int] = (1248, 384)) -> int:
+    """Multiply-accumulates of one forward pass at ``size = (W, H)``, batch 1.
 
     The count comes from forward hooks on a weightless copy of the
     architecture on PyTorch's ``meta`` device: shapes are propagated, nothing
@@ -35,13 +35,13 @@ def count_macs(model: RoadSegPlus, levels: int | None = None, size: tuple[int, i
 
     Example:
         >>> m = RoadSegPlus("resnet18")
-        >>> count_macs(m, 1, (64, 64)) < count_macs(m, 5, (64, 64))
+        >>> count_macs(m, 1, size=(64, 32)) < count_macs(m, 5, size=(64, 32))
         True
     """
     levels = model.levels if levels is None else check_levels(levels, model.levels)
     if not (isinstance(size, (tuple, list)) and len(size) == 2):
-        raise ValueError(f"size must be (H, W), got {size!r}")
-    h, w = check_input_shape(*size)
+        raise ValueError(f"size must be (W, H), got {size!r}")
+    w, h = check_input_shape(size=size)
     with torch.device("meta"):
         ghost = RoadSegPlus(**{**model.config, "levels": levels}).eval()  # BN in train mode rejects 1x1 maps
         rgb = torch.empty(1, 3, h, w)

@@ -217,7 +217,7 @@ class OnnxRuntimeRunner:
             raise ValueError(f"rgb and normals differ in batch or size: {tuple(rgb.shape)} vs {tuple(normals.shape)}")
         if rgb.shape[0] == 0:
             raise ValueError(f"rgb and normals are empty (shape {tuple(rgb.shape)}); nothing to predict")
-        check_input_shape(int(rgb.shape[2]), int(rgb.shape[3]))
+        check_input_shape(size=(int(rgb.shape[3]), int(rgb.shape[2])))
 
     def __call__(self, rgb: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
         self.check_inputs(rgb, normals)
@@ -236,8 +236,7 @@ def onnx_bytes(model: RoadSegPlus, levels: int, size: tuple[int, int]) -> bytes:
     """
     from .export import onnx_model_bytes
 
-    w, h = size
-    return onnx_model_bytes(model, levels, (h, w), check=True)[0]
+    return onnx_model_bytes(model, levels, size=size, check=True)[0]
 
 
 # --------------------------------------------------------------------------- cache

@@ -80,8 +80,8 @@ def _size_guard(rgb: torch.Tensor, normals: torch.Tensor) -> tuple[torch.Tensor,
 
 
 def _example_inputs(model: RoadSegPlus, size: tuple[int, int], seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random but reproducible (rgb, normals) at ``size = (H, W)``."""
-    h, w = check_input_shape(*size)
+    """Random but reproducible (rgb, normals) at ``size = (W, H)``."""
+    w, h = check_input_shape(size=size)
     g = torch.Generator().manual_seed(seed)
     rgb = torch.rand(1, 3, h, w, generator=g)
     normals = torch.rand(1, model.normal_channels, h, w, generator=g) * 2 - 1
@@ -121,7 +121,7 @@ def out_of_memory(exc: BaseException, what: str) -> MemoryError:
     return MemoryError(f"{what} ran out of memory ({first})")
 
 
-def onnx_model_bytes(model: RoadSegPlus, levels: int | None = None, size: tuple[int, int] = (384, 1248), *,
+def onnx_model_bytes(model: RoadSegPlus, levels: int | None = None, *, size: tuple[int, int] = (1248, 384),
                      opset: int = ONNX_OPSET, check: bool = True,
                      where: str | None = None) -> tuple[bytes, float | None]:
     """``(the ONNX model, max |onnxruntime - PyTorch| or None)``: :func:`export_onnx` in memory.
@@ -131,11 +131,11 @@ def onnx_model_bytes(model: RoadSegPlus, levels: int | None = None, size: tuple[
     ``where`` names the model in the check's messages.
     """
     opset = check_opset(opset)
-    h, w = check_input_shape(*size)
+    w, h = check_input_shape(size=size)
     wrapper = ProbabilityModel(model, levels)
     what = f"the ONNX export at {w}x{h}"
     try:
-        rgb, normals = _example_inputs(model, (h, w))
+        rgb, normals = _example_inputs(model, (w, h))
         buf = io.BytesIO()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
@@ -160,10 +160,10 @@ def onnx_model_bytes(model: RoadSegPlus, levels: int | None = None, size: tuple[
 
 
 def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None = None,
-                size: tuple[int, int] = (384, 1248), *, opset: int = ONNX_OPSET, check: bool = True) -> float | None:
+                *, size: tuple[int, int] = (1248, 384), opset: int = ONNX_OPSET, check: bool = True) -> float | None:
     """Write the ``levels``-level network to ONNX at ``path`` (atomically).
 
-    ``size = (H, W)`` is the example input; batch, height and width stay
+    ``size = (W, H)`` is the example input; batch, height and width stay
     dynamic in the graph (any multiple of 32). With ``check`` and
     onnxruntime installed, the model is run on the example input and the
     maximum absolute difference to PyTorch is returned (None otherwise);
@@ -178,7 +178,7 @@ def export_onnx(model: RoadSegPlus, path: str | os.PathLike, levels: int | None 
         >>> err is None or err <= 1e-4
         True
     """
-    data, err = onnx_model_bytes(model, levels, size, opset=opset, check=check, where=os.fspath(path))
+    data, err = onnx_model_bytes(model, levels, size=size, opset=opset, check=check, where=os.fspath(path))
     _remove_stale_temps(path)
     with atomic_path(path, suffix=_suffix(path)) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
@@ -209,7 +209,7 @@ def check_onnx(reference: nn.Module, model: str | bytes, rgb: torch.Tensor, norm
 
 
 def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int | None = None,
-                       size: tuple[int, int] = (384, 1248), *, check: bool = True) -> float | None:
+                       *, size: tuple[int, int] = (1248, 384), check: bool = True) -> float | None:
     """Write the ``levels``-level network as a traced TorchScript module (atomically).
 
     Tracing records the fixed level structure (the loops over levels unroll);
@@ -235,7 +235,7 @@ def export_torchscript(model: RoadSegPlus, path: str | os.PathLike, levels: int 
             torch.jit.save(traced, buf)
     except Exception as exc:
         if is_out_of_memory(exc):
-            raise out_of_memory(exc, f"the TorchScript export at {size[1]}x{size[0]}") from None
+            raise out_of_memory(exc, f"the TorchScript export at {size[0]}x{size[1]}") from None
         raise
     _remove_stale_temps(path)
     with atomic_path(path, suffix=_suffix(path)) as tmp, open(tmp, "wb") as fh:

@@ -49,8 +49,13 @@ def level_probabilities(logits: Sequence[torch.Tensor]) -> list[torch.Tensor]:
     return out
 
 
-def upsample_prob(prob: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """h x w probability -> height x width, bilinear (the network's grid to the frame's)."""
+def upsample_prob(prob: torch.Tensor, *, size: tuple[int, int]) -> torch.Tensor:
+    """h x w probability -> the frame's ``size = (W, H)``, bilinear (the network's grid to the frame's).
+
+    >>> upsample_prob(torch.zeros(2, 4), size=(8, 3)).shape
+    torch.Size([3, 8])
+    """
+    width, height = size
     if prob.shape[-2:] == (height, width):
         return prob
     return F.interpolate(prob[None, None], size=(height, width), mode="bilinear", align_corners=False)[0, 0]
@@ -61,9 +66,9 @@ def to_confidence_u8(prob: torch.Tensor) -> np.ndarray:
     return torch.round(prob.clamp(0, 1) * 255).to(torch.uint8).cpu().numpy()
 
 
-def confidence_map(prob: torch.Tensor, height: int, width: int) -> np.ndarray:
-    """An h x w probability as the frame's height x width 8-bit confidence map."""
-    return to_confidence_u8(upsample_prob(prob.float().cpu(), height, width))
+def confidence_map(prob: torch.Tensor, *, size: tuple[int, int]) -> np.ndarray:
+    """An h x w probability as the frame's 8-bit confidence map at ``size = (W, H)`` (an H x W array)."""
+    return to_confidence_u8(upsample_prob(prob.float().cpu(), size=size))
 
 
 __all__ = ["road_softmax", "road_probability", "level_probabilities", "upsample_prob", "to_confidence_u8",

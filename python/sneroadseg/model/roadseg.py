@@ -32,19 +32,20 @@ def nearest_valid_size(n: int, multiple: int = 32) -> int:
     return max(multiple, int(round(n / multiple)) * multiple)
 
 
-def check_input_shape(h: int, w: int) -> tuple[int, int]:
-    """Raise ValueError unless ``h`` and ``w`` are positive multiples of 32.
+def check_input_shape(*, size: tuple[int, int]) -> tuple[int, int]:
+    """``size = (W, H)`` of a network input, or ValueError unless both are positive multiples of 32.
 
     The message names the nearest valid size, so the fix is one copy-paste.
 
     Example:
-        >>> check_input_shape(384, 1248)
-        (384, 1248)
-        >>> check_input_shape(375, 1242)
+        >>> check_input_shape(size=(1248, 384))
+        (1248, 384)
+        >>> check_input_shape(size=(1242, 375))
         Traceback (most recent call last):
         ...
         ValueError: input size 1242 x 375 (W x H) is not a multiple of 32 on both sides; the nearest valid size is 1248 x 384
     """
+    w, h = size
     for name, v in (("height", h), ("width", w)):
         if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
             raise ValueError(f"input {name} must be a positive integer, got {v!r}")
@@ -52,7 +53,7 @@ def check_input_shape(h: int, w: int) -> tuple[int, int]:
         raise ValueError(
             f"input size {w} x {h} (W x H) is not a multiple of 32 on both sides; the nearest "
             f"valid size is {nearest_valid_size(w)} x {nearest_valid_size(h)}")
-    return h, w
+    return w, h
 
 
 #: Largest network input (W x H pixels) that training, prediction and export accept:
@@ -203,7 +204,7 @@ class RoadSegPlus(nn.Module):
         if rgb.shape[0] == 0 or h == 0 or w == 0:
             raise ValueError(f"rgb and normals are empty (shape {tuple(rgb.shape)}); nothing to pad or predict")
         if not pad:
-            check_input_shape(h, w)
+            check_input_shape(size=(w, h))
         if not bool(torch.isfinite(rgb).all()) or not bool(torch.isfinite(normals).all()):
             raise ValueError("rgb and normals must be finite (found NaN or inf)")
 

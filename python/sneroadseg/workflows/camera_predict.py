@@ -308,7 +308,7 @@ class CameraPredictor:
             nrm_t = resize_normals(torch.tensor(n).permute(2, 0, 1).contiguous(), nw, nh)
             prob = tta_mean(self.model.predict, rgb_t[None].to(self.device), nrm_t[None].to(self.device),
                             self.tta)[0]
-            conf = confidence_map(prob, h, w)
+            conf = confidence_map(prob, size=(w, h))
         mask = conf >= self.k
         plane, source = self._plane(depth_u, K, mask)
         grid = None

@@ -511,7 +511,7 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     times = time_levels(model, cfg.input_size(), cfg.timing_runs, engines)
     w, h = cfg.size
     params = [count_parameters(model, levels=lv) for lv in range(1, model.levels + 1)]
-    macs = [count_macs(model, levels=lv, size=(h, w)) for lv in range(1, model.levels + 1)]
+    macs = [count_macs(model, levels=lv, size=(w, h)) for lv in range(1, model.levels + 1)]
     figures(out, ev, times, cfg.figure_frames, min(3, model.levels), cfg.overlay_threshold)
     real = None
     kitti = cfg.kitti_root()

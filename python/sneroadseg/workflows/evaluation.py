@@ -39,7 +39,7 @@ def evaluate_levels(model, val_root: Path, size: tuple[int, int], normals=None, 
         bev_road, bev_valid = to_bev(nat.road, calib), to_bev(nat.valid, calib)
         confs = []
         for lv, p in enumerate(probs):
-            conf = confidence_map(p[0], h, w)
+            conf = confidence_map(p[0], size=(w, h))
             persp[lv].add(conf, nat.road, nat.valid)
             bev[lv].add(np.asarray(to_bev(conf, calib), np.uint8), bev_road, bev_valid)
             confs.append(conf)

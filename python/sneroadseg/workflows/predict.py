@@ -191,7 +191,7 @@ def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device,
     s = to_network_sample(nat, dataset.size, i)
     prob = tta_mean(model.predict, s["rgb"][None].to(device), s["normals"][None].to(device), tta)[0]
     h, w = nat.rgb.shape[:2]
-    return confidence_map(prob, h, w), nat
+    return confidence_map(prob, size=(w, h)), nat
 
 
 def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str | os.PathLike,
