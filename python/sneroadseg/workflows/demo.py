@@ -200,10 +200,12 @@ def time_levels(model, size: tuple[int, int], runs: int, engines: list | None = 
 # --------------------------------------------------------------------------- figures
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig, path: Path, tight: bool = True) -> None:
+    """``tight=False`` for a figure laid out before an axes that tight_layout cannot place was added."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    if tight:
+        fig.tight_layout()
     with sio.atomic_path(path, suffix=".png") as tmp:  # a full disk leaves no half-written figure
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")  # keeps a legend placed outside the axes
     plt.close(fig)
@@ -231,13 +233,14 @@ def figures(out: Path, ev: dict, times: list[float], n: int, level: int,
         row[1].set_title(f"{name}: normals ({ev.get('normals', 'sne_plus r=1')})", fontsize=8)
     for a in axes.ravel():
         a.axis("off")
+    fig.tight_layout(rect=(0.0, 0.03, 0.9, 0.95))  # room for the colour key, the note and the title
     key = fig.add_axes((0.92, 0.78, 0.1, 0.16))   # colour key: the normals of a sphere facing the camera
     key.imshow(np.asarray(normals_to_rgb(_sphere_normals(64)))), key.axis("off")
     key.set_title("normal colours:\nsphere seen by\nthe camera", fontsize=7)
     fig.text(0.5, 0.0, "normal colour = 255 (1 + n) / 2 per channel: red = x (right), green = y (down), "
              "blue = z (forward, away from the camera); black: no depth", ha="center", fontsize=7)
     fig.suptitle("validation scenes: image and SNE+ normal input of the network", fontsize=9)
-    _save(fig, out / "normals.png")
+    _save(fig, out / "normals.png", tight=False)
     figs["normals.png"] = fig
 
     fig, axes = plt.subplots(len(frames), 1, figsize=(6, 1.6 * len(frames) + 0.9), squeeze=False)
