@@ -40,6 +40,7 @@ from ..model.tta import check_tta, tta_mean
 from ..normals.choice import NormalChoice
 from ..progress import progress_bar
 from .data import NativeSample, RoadDataset, required_file, to_network_sample
+from .pipeline import DEFAULT_PREFETCH, DEFAULT_WORKERS, OrderedMap, OrderedSink
 
 #: The paper's overlay colours (RGB).
 TP_COLOUR = (0, 255, 0)
@@ -182,13 +183,18 @@ def check_missing_depth(value: str) -> str:
     return value
 
 
+def prepare_frame(dataset: RoadDataset, i: int) -> tuple[NativeSample, dict]:
+    """Frame ``i`` decoded (with its normals) and resized to the network's input: what runs ahead of the network."""
+    nat = dataset.load_native(i)
+    return nat, to_network_sample(nat, dataset.size, i)
+
+
 @torch.no_grad()
 def predict_frame(model, dataset: RoadDataset, i: int, device: torch.device,
                   tta: str = "none") -> tuple[np.ndarray, NativeSample]:
     """(native-size uint8 confidence, native sample) of frame ``i``; the frame is decoded once.
     ``tta``: test-time augmentation, see :mod:`sneroadseg.model.tta`."""
-    nat = dataset.load_native(i)
-    s = to_network_sample(nat, dataset.size, i)
+    nat, s = prepare_frame(dataset, i)
     prob = tta_mean(model.predict, s["rgb"][None].to(device), s["normals"][None].to(device), tta)[0]
     h, w = nat.rgb.shape[:2]
     return confidence_map(prob, size=(w, h)), nat
@@ -201,7 +207,8 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                 frames: list[str] | None = None, overlay_threshold: str | float = "maxf",
                 info: list | None = None, engine: str = "auto", skip_missing_depth: bool = False,
                 normals: NormalChoice | None = None, tta: str = "none",
-                missing_depth: str | None = None) -> list[Path]:
+                missing_depth: str | None = None, prefetch: int = DEFAULT_PREFETCH,
+                workers: int = DEFAULT_WORKERS) -> list[Path]:
     """Write confidence maps (and BEV maps, overlays) for every frame; returns the maps written.
 
     ``engine``: ``"auto"`` (on the CPU winograd for one thread, else
@@ -225,9 +232,11 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     (``"none"``, ``"flip"``, ``"normals"``, ``"flip+normals"``): the mean over
     mirrored inputs and/or over the prediction with and without the normals,
     one forward pass per view.
+    ``prefetch``: frames decoded, given their normals and resized ahead of
+    the network (on ``workers`` threads), while the maps and overlays of the
+    frames before are written on another thread (:mod:`.pipeline`); 0 runs
+    one frame at a time. The files are the same bytes either way.
     """
-    from ..kitti import Accumulator, Calibration, to_bev, write_confidence
-
     spec = parse_overlay_threshold(overlay_threshold)
     check_tta(tta)
     missing = check_missing_depth(missing_depth or ("skip" if skip_missing_depth else "fail"))
@@ -250,43 +259,72 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
     ds = RoadDataset(data, split=split, size=model.size, cache_dir=cache_dir, frames=frames,
                      skip_missing_depth=missing == "skip", rgb_only=missing == "rgb", normals=normals or trained)
     if info is not None:
-        w, h = ds.size
-        how = ("as asked" if size is not None else "the checkpoint's training size; --size WxH sets another"
-               if model.size is not None else "the first frame's size in multiples of 32: the checkpoint "
-               "records no training size")
-        info.append(f"network input {w} x {h} ({how}); the maps are upsampled to each frame's own size")
-        if ds.skipped:
-            info.append(skipped_note(ds.skipped, PREDICT_SKIP_HINT))
-        rgb_frames = [f.name for f in ds.frames if f.depth is None]
-        if rgb_frames:
-            info.append(rgb_only_note(rgb_frames, getattr(model.model, "missing_normals", "zeros")))
+        info += _input_notes(ds, model, size)
     model.prepare()  # the ONNX export (if any) once the data has been found
     if info is not None:
         info.append(model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
     out = Path(out)
-    written = []
-    acc = Accumulator()
-    drawn = _OverlayQueue(out / "overlay")
     fixed = None if spec == "maxf" else overlay_threshold_index(spec)
-    for i in progress_bar(range(len(ds)), desc="predict", enabled=progress):
-        conf, nat = predict_frame(model, ds, i, dev, tta)
-        frame = nat.frame
-        path = out / frame.gt_file
-        write_confidence(path, conf)
-        written.append(path)
-        if bev:
-            bev_conf = to_bev(conf, Calibration.from_file(required_file(frame, "calib")))
-            sio.write_png(out / "bev" / frame.gt_file, np.asarray(bev_conf, np.uint8))
-        if nat.road is not None:
-            acc.add(conf, nat.road, nat.valid)
-        if overlays:
-            drawn.add(nat, conf, fixed[0] if fixed else None)
+    finish = _FrameWriter(out, bev, overlays, fixed[0] if fixed else None)
+    with OrderedMap(lambda i: prepare_frame(ds, i), range(len(ds)), prefetch=prefetch, workers=workers,
+                    name_of=lambda i: ds.frames[i].name) as prepared, OrderedSink(prefetch) as sink:
+        for nat, s in progress_bar(prepared, desc="predict", enabled=progress, total=len(ds)):
+            with torch.no_grad():
+                prob = tta_mean(model.predict, s["rgb"][None].to(dev), s["normals"][None].to(dev), tta)[0]
+            sink.submit(finish, nat, prob, name=nat.frame.name)
+    drawn, acc = finish.drawn, finish.acc
     if overlays and len(drawn):
         k, how = fixed or overlay_threshold_index(spec, acc.result() if acc.pos > 0 else None)
-        drawn.flush(k)
+        # the network is done: every core draws
+        drawn.flush(k, workers=max(workers, torch.get_num_threads()) if prefetch else 0)
         if info is not None:
             info.append(f"overlays in {out / 'overlay'} at {how}")
-    return written
+    return finish.written
+
+
+def _input_notes(ds: RoadDataset, model, size: tuple[int, int] | None) -> list[str]:
+    """predict's lines about the network input, the skipped and the RGB-only frames."""
+    w, h = ds.size
+    how = ("as asked" if size is not None else "the checkpoint's training size; --size WxH sets another"
+           if model.size is not None else "the first frame's size in multiples of 32: the checkpoint "
+           "records no training size")
+    notes = [f"network input {w} x {h} ({how}); the maps are upsampled to each frame's own size"]
+    if ds.skipped:
+        notes.append(skipped_note(ds.skipped, PREDICT_SKIP_HINT))
+    rgb_frames = [f.name for f in ds.frames if f.depth is None]
+    if rgb_frames:
+        notes.append(rgb_only_note(rgb_frames, getattr(model.model, "missing_normals", "zeros")))
+    return notes
+
+
+class _FrameWriter:
+    """What predict does with a frame after the network, called in frame order (one thread): the
+    map upsampled and written, its BEV, the scores counted, the overlay drawn or kept."""
+
+    def __init__(self, out: Path, bev: bool, overlays: bool, k: int | None) -> None:
+        from ..kitti import Accumulator
+
+        self.out, self.bev, self.overlays, self.k = out, bev, overlays, k
+        self.written: list[Path] = []
+        self.acc = Accumulator()
+        self.drawn = _OverlayQueue(out / "overlay")
+
+    def __call__(self, nat: NativeSample, prob: torch.Tensor) -> None:
+        from ..kitti import Calibration, to_bev, write_confidence
+
+        frame = nat.frame
+        h, w = nat.rgb.shape[:2]
+        conf = confidence_map(prob, size=(w, h))
+        path = self.out / frame.gt_file
+        write_confidence(path, conf)
+        self.written.append(path)
+        if self.bev:
+            bev_conf = to_bev(conf, Calibration.from_file(required_file(frame, "calib")))
+            sio.write_png(self.out / "bev" / frame.gt_file, np.asarray(bev_conf, np.uint8))
+        if nat.road is not None:
+            self.acc.add(conf, nat.road, nat.valid)
+        if self.overlays:
+            self.drawn.add(nat, conf, self.k)
 
 
 class _OverlayQueue:
@@ -314,16 +352,23 @@ class _OverlayQueue:
         else:
             self.waiting.append((nat.frame, None, conf, None, None))
 
-    def flush(self, k: int) -> None:
-        from ..kitti import read_gt
+    def flush(self, k: int, workers: int = 0) -> None:
+        """Draw the waiting overlays at ``k``: on ``workers`` threads, or one at a time with 0."""
+        def draw(entry: tuple) -> None:
+            from ..kitti import read_gt
 
-        for frame, rgb, conf, road, valid in self.waiting:
+            frame, rgb, conf, road, valid = entry
             if rgb is None:  # past the memory budget: read again
                 rgb = sio.read_rgb(frame.image)
                 if frame.gt is not None:
                     road, valid = (np.asarray(m, bool) for m in read_gt(frame.gt))
             self._draw(frame, rgb, conf, road, valid, k)
-        self.waiting = []
+
+        waiting, self.waiting = self.waiting, []
+        with OrderedMap(draw, waiting, prefetch=2 * workers, workers=max(1, workers),
+                        name_of=lambda e: e[0].name) as done:
+            for _ in done:
+                pass
 
     def _draw(self, frame, rgb, conf, road, valid, k: int) -> None:
         note = f"{frame.name}, road where p >= {k / 255:.2f}"
