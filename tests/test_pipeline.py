@@ -178,3 +178,16 @@ def test_predict_pipelined_names_a_frame_that_fails(small, tmp_path, monkeypatch
                     overlays=False)
     assert f"(while processing frame {bad})" in info.value.__notes__
     assert not _pipeline_threads()
+
+
+def test_predict_cli_prefetch_zero_and_default_write_the_same_files(small, tmp_path, capsys) -> None:
+    from sneroadseg.cli import main
+
+    args = ["predict", "--checkpoint", str(small["ck"]), "--data", str(small["data"]), "--levels", "1",
+            "--engine", "torch", "--quiet", "--out"]
+    assert main(args + [str(tmp_path / "serial"), "--prefetch", "0"]) == 0
+    assert main(args + [str(tmp_path / "piped")]) == 0
+    assert _tree(tmp_path / "serial") == _tree(tmp_path / "piped") and len(_tree(tmp_path / "piped")) == 12
+    with pytest.raises(SystemExit):
+        main(args + [str(tmp_path / "x"), "--prefetch", "-1"])
+    assert "--prefetch: expected a whole number >= 0" in capsys.readouterr().err

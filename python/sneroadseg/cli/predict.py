@@ -86,9 +86,23 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                         "input with and without its normals (normals), or both; one forward pass per view "
                         "(default none)")
     p.add_argument("--cache-dir", help="normals cache folder")
+    p.add_argument("--prefetch", type=_prefetch, default=2, metavar="N",
+                   help="frames decoded, given their normals and resized ahead of the network while the "
+                        "maps of the frames before are written (default 2; 0: one frame at a time; the "
+                        "same files either way)")
     add_normal_options(p, from_checkpoint=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+def _prefetch(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return n
 
 
 def _normals(args: argparse.Namespace):
@@ -121,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
                           bev=args.bev, overlays=not args.no_overlays, size=args.size, device=args.device,
                           cache_dir=args.cache_dir, progress=not args.quiet, frames=args.frames,
                           overlay_threshold=threshold, info=info, engine=args.engine,
-                          missing_depth=missing_depth, normals=_normals(args), tta=args.tta)
+                          missing_depth=missing_depth, normals=_normals(args), tta=args.tta,
+                          prefetch=args.prefetch)
     print(f"wrote {len(written)} confidence maps to {args.out}" + (" (and bev/)" if args.bev else ""))
     for line in info:
         print(line)
