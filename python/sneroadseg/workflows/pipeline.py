@@ -83,7 +83,15 @@ class OrderedMap(Generic[T, R]):
     # -- the calling thread
 
     def __enter__(self) -> OrderedMap[T, R]:
+        self.start()
         return self
+
+    def start(self) -> None:
+        """Start preparing the first items now (``with`` does it; iterating does it otherwise)."""
+        if self.prefetch and self._feeder is None and not self._stop.is_set():
+            self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="sneroadseg-prep")
+            self._feeder = threading.Thread(target=self._feed, name="sneroadseg-feed", daemon=True)
+            self._feeder.start()
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
@@ -105,9 +113,7 @@ class OrderedMap(Generic[T, R]):
             yield result
 
     def _pipelined(self) -> Iterator[R]:
-        self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="sneroadseg-prep")
-        self._feeder = threading.Thread(target=self._feed, name="sneroadseg-feed", daemon=True)
-        self._feeder.start()
+        self.start()
         try:
             while True:
                 entry = self._queue.get()
@@ -141,7 +147,7 @@ class OrderedMap(Generic[T, R]):
         pool, self._pool = self._pool, None
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-        if hasattr(self.items, "close") and self._started:
+        if hasattr(self.items, "close") and (self._started or self.prefetch):
             try:
                 self.items.close()  # a generator: its finally blocks run (a video is released)
             except Exception:  # a generator that is still running elsewhere, or fails on close

@@ -260,14 +260,14 @@ def predict_dir(checkpoint: str | os.PathLike, data: str | os.PathLike, out: str
                      skip_missing_depth=missing == "skip", rgb_only=missing == "rgb", normals=normals or trained)
     if info is not None:
         info += _input_notes(ds, model, size)
-    model.prepare()  # the ONNX export (if any) once the data has been found
-    if info is not None:
-        info.append(model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
     out = Path(out)
     fixed = None if spec == "maxf" else overlay_threshold_index(spec)
     finish = _FrameWriter(out, bev, overlays, fixed[0] if fixed else None)
     with OrderedMap(lambda i: prepare_frame(ds, i), range(len(ds)), prefetch=prefetch, workers=workers,
                     name_of=lambda i: ds.frames[i].name) as prepared, OrderedSink(prefetch) as sink:
+        model.prepare()  # the ONNX export (if any) once the data has been found, as the first frames are read
+        if info is not None:
+            info.append(model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
         for nat, s in progress_bar(prepared, desc="predict", enabled=progress, total=len(ds)):
             with torch.no_grad():
                 prob = tta_mean(model.predict, s["rgb"][None].to(dev), s["normals"][None].to(dev), tta)[0]
