@@ -79,7 +79,8 @@ def add_camera_options(p: argparse.ArgumentParser) -> None:
                    help="degrees the camera looks down (with --camera-height; default 0)")
     g.add_argument("--grid-cell", type=_float, metavar="M", help="freespace grid cell (m, default 0.05)")
     g.add_argument("--grid-x", type=parse_range, metavar="MIN,MAX",
-                   help="the grid's range to the right (m, default -10,10)")
+                   help="the grid's range to the right (m, default -10,10; write --grid-x=-5,5 when MIN "
+                        "is negative)")
     g.add_argument("--grid-z", type=parse_range, metavar="MIN,MAX",
                    help="the grid's range ahead (m, default 6,46)")
 

@@ -2,6 +2,7 @@
 
     sneroadseg predict --checkpoint runs/r18/best.pt --data data --levels 3 --out pred [--bev]
     sneroadseg evaluate --pred pred --kitti data       # then score them
+    sneroadseg predict --checkpoint runs/r18/best.pt --images frames/ --camera camera.yaml --out pred
 
 Maps are 8-bit PNGs named like the KITTI ground truth (um_road_000000.png) at
 each frame's own size; --bev also writes the 400x800 bird's-eye views to
@@ -41,6 +42,19 @@ to each frame's own size.
 The normal input is made with the estimator the checkpoint was trained on
 (recorded in it; SNE+ for older checkpoints). --normals / --normal-radius
 override it, with a warning: the network never saw such normals.
+
+Your own camera (docs/camera.md): --images DIR|GLOB|VIDEO with --camera FILE
+(a ROS camera_info or OpenCV FileStorage YAML/XML, a KITTI calib file, or
+'fx fy cx cy [k1 k2 p1 p2 k3]') instead of --data. Lens distortion is
+removed before the normals; --depth DIR pairs depth maps with the images by
+name (--depth-scale S: metres per stored unit, 0.001 by default); frames
+without depth are predicted from RGB alone. Maps are named after the inputs
+(a video's frames <video>_<index>); OUT/overlay/ shows the road at
+--overlay-threshold (0.5 for maxf: no ground truth); OUT/grid/ holds each
+frame's road probability on a metric ground grid (PNG + .npz, --grid-cell,
+--grid-x, --grid-z), OUT/plane/ its road plane: fitted to the depth of the
+pixels called road and smoothed over the frames, or --camera-height H
+[--camera-pitch P].
 """
 from __future__ import annotations
 
@@ -61,7 +75,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help, description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", required=True, help="a RoadSeg+ checkpoint (best.pt)")
-    p.add_argument("--data", required=True, help="KITTI-layout root")
+    p.add_argument("--data", help="KITTI-layout root (or --images with --camera: your own camera, below)")
     p.add_argument("--split", default="training", help="training or testing (default training)")
     p.add_argument("--frames", type=parse_frames, help=FRAMES_HELP)
     p.add_argument("--missing-depth", choices=("skip", "rgb", "fail"), default=None,
@@ -91,6 +105,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                         "maps of the frames before are written (default 2; 0: one frame at a time; the "
                         "same files either way)")
     add_normal_options(p, from_checkpoint=True)
+    from ._camera_args import add_camera_options
+
+    add_camera_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -119,6 +136,10 @@ def _normals(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from ..workflows.predict import parse_overlay_threshold, predict_dir
+    from ._camera_args import check_mode, run_images
+
+    if check_mode(args):  # --images --camera: plain inputs, one camera file (docs/camera.md)
+        return run_images(args, _normals(args))
 
     threshold = parse_overlay_threshold(args.overlay_threshold)  # a bad value fails before any work
     if args.require_depth and args.missing_depth not in (None, "fail"):

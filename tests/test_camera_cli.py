@@ -1,0 +1,117 @@
+"""``sneroadseg predict --images ... --camera ...``: outputs and refusals (one line, exit 2)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sneroadseg import io as sio
+from sneroadseg.cli import main
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory) -> dict:
+    from sneroadseg.model import RoadSegPlus
+    from sneroadseg.model.checkpoint import save_checkpoint
+    from sneroadseg.synth import SceneConfig, render, sample_scene
+
+    base = tmp_path_factory.mktemp("camcli")
+    torch.manual_seed(0)
+    ck = base / "best.pt"
+    save_checkpoint(ck, RoadSegPlus("resnet18", levels=1), extra={"input_size": [64, 32]})
+    images, depth = base / "images", base / "depth"
+    for i in range(2):
+        f = render(sample_scene(10 + i, SceneConfig(size=(128, 64))))
+        sio.write_png(images / f"frame_{i}.png", f.rgb)
+        if i == 0:
+            sio.write_depth_u16(depth / f"frame_{i}.png", np.where(f.depth < 60, f.depth, 0))
+    k = f.K
+    cam = base / "camera.txt"
+    cam.write_text(" ".join(repr(float(v)) for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])) + " -0.02\n")
+    return {"base": base, "ck": ck, "images": images, "depth": depth, "camera": cam}
+
+
+def _argv(w, out, *extra) -> list[str]:
+    return ["predict", "--checkpoint", str(w["ck"]), "--images", str(w["images"]), "--camera", str(w["camera"]),
+            "--levels", "1", "--out", str(out), "--quiet", "--engine", "torch", *extra]
+
+
+def test_predict_images_writes_maps_grids_and_planes(world, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(_argv(world, out, "--depth", str(world["depth"]), "--grid-cell", "0.2", "--grid-z", "4,30")) == 0
+    text = capsys.readouterr().out
+    assert "wrote 2 confidence maps" in text and "from RGB alone" in text and "frame_1" in text
+    for name in ("frame_0", "frame_1"):
+        assert sio.read_gray8(out / f"{name}.png").shape == (64, 128)
+        assert (out / "overlay" / f"{name}.png").is_file() and (out / "plane" / f"{name}.json").is_file()
+    grid = np.load(out / "grid" / "frame_0.npz")
+    assert float(grid["cell_size"]) == 0.2 and grid["probability"].shape == (130, 100)
+
+
+def test_predict_images_with_height_and_pitch(world, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(_argv(world, out, "--camera-height", "1.6", "--camera-pitch", "0.5", "--no-overlays",
+                      "--grid-x=-5,5")) == 0
+    assert "2 given" in capsys.readouterr().out
+    assert sio.read_gray8(out / "grid" / "frame_1.png").shape == (800, 200)
+    assert not (out / "overlay").exists()
+
+
+@pytest.mark.parametrize("extra, drop, needle", [
+    ([], "--camera", "--images needs --camera FILE"),
+    (["--data", "somewhere"], None, "--data and --images are two ways in"),
+    (["--bev"], None, "--bev is for --data"),
+    (["--frames", "a"], None, "--frames is for --data"),
+    (["--camera-pitch", "2"], None, "--camera-pitch needs --camera-height"),
+    (["--depth-scale", "0.001"], None, "--depth-scale needs --depth DIR"),
+    (["--grid-cell", "-1"], None, "grid cell must be a positive number"),
+    (["--camera-height", "-1"], None, "camera height must be a positive number"),
+])
+def test_refusals(world, tmp_path, capsys, extra, drop, needle):
+    argv = _argv(world, tmp_path / "out", *extra)
+    if drop:
+        i = argv.index(drop)
+        del argv[i:i + 2]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--depth-scale", "0"], "--depth-scale: must be positive"),
+    (["--depth-scale", "mm"], "expected metres per stored unit"),
+    (["--grid-x", "5,-5"], "expected MIN,MAX with MIN < MAX"),
+    (["--camera-pitch", "nan"], "expected a finite number"),
+])
+def test_bad_option_values(world, tmp_path, capsys, extra, needle):
+    with pytest.raises(SystemExit) as info:
+        main(_argv(world, tmp_path / "out", *extra))
+    assert info.value.code == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_depth_scale_fraction():
+    from sneroadseg.cli._camera_args import parse_scale
+
+    assert parse_scale("1/256") == 1 / 256 and parse_scale("0.001") == 0.001
+
+
+def test_bad_camera_file_and_inputs(world, tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("image_width: 128\nimage_height: 64\ndistortion_model: plumb_bob\n")
+    argv = _argv(world, tmp_path / "out")
+    argv[argv.index("--camera") + 1] = str(bad)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml: missing camera_matrix" in err and len(err.strip().splitlines()) == 1
+    argv = _argv(world, tmp_path / "out")
+    argv[argv.index("--images") + 1] = str(tmp_path / "nothing" / "*.png")
+    assert main(argv) == 2
+    assert "the pattern matches no images" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    assert main(["predict", "--checkpoint", str(world["ck"]), "--out", str(tmp_path / "o")]) == 2
+    assert "give --data ROOT" in capsys.readouterr().err
+    assert main(["predict", "--checkpoint", str(world["ck"]), "--data", "x", "--camera", "c",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "--camera needs --images" in capsys.readouterr().err
