@@ -115,3 +115,27 @@ def test_bad_camera_file_and_inputs(world, tmp_path, capsys):
     assert main(["predict", "--checkpoint", str(world["ck"]), "--data", "x", "--camera", "c",
                  "--out", str(tmp_path / "o")]) == 2
     assert "--camera needs --images" in capsys.readouterr().err
+
+
+def test_a_kitti_frame_through_a_ros_file_on_the_command_line(world, kitti_root, tmp_path, capsys):
+    import os
+
+    from sneroadseg.calib import Calibration
+    from sneroadseg.camera import write_ros_yaml
+
+    train = kitti_root / "training"
+    calib = Calibration.from_file(train / "calib" / "uu_000000.txt")
+    images, depth = tmp_path / "images", tmp_path / "depth"
+    images.mkdir()
+    depth.mkdir()
+    os.symlink(train / "image_2" / "uu_000000.png", images / "uu_000000.png")
+    os.symlink(train / "depth_u16" / "uu_000000.png", depth / "uu_000000.png")
+    write_ros_yaml(tmp_path / "camera.yaml", calib.K, (1242, 375), P=calib.P2)
+    common = ["--checkpoint", str(world["ck"]), "--levels", "1", "--quiet", "--engine", "torch", "--no-overlays"]
+    assert main(["predict", "--data", str(kitti_root), "--frames", "uu_000000", "--out", str(tmp_path / "a"),
+                 *common]) == 0
+    assert main(["predict", "--images", str(images), "--camera", str(tmp_path / "camera.yaml"), "--depth",
+                 str(depth), "--out", str(tmp_path / "b"), *common]) == 0
+    capsys.readouterr()
+    assert np.array_equal(sio.read_gray8(tmp_path / "a" / "uu_road_000000.png"),
+                          sio.read_gray8(tmp_path / "b" / "uu_000000.png"))
