@@ -139,3 +139,39 @@ def test_a_kitti_frame_through_a_ros_file_on_the_command_line(world, kitti_root,
     capsys.readouterr()
     assert np.array_equal(sio.read_gray8(tmp_path / "a" / "uu_road_000000.png"),
                           sio.read_gray8(tmp_path / "b" / "uu_000000.png"))
+
+
+def test_predict_images_with_velodyne_scans(world, kitti_root, tmp_path, capsys):
+    """A real scan through --velodyne: the same depth as the KITTI tools densify, and a fitted road plane."""
+    import json
+    import shutil
+
+    from sneroadseg.camera import read_camera
+    from sneroadseg.depth import depth_from_velodyne
+    from sneroadseg.workflows.camera_predict import depth_from_scan
+
+    calib = kitti_root / "training/calib/um_000000.txt"
+    scan = kitti_root / "training/velodyne/um_000000.bin"
+    rgb = sio.read_rgb(kitti_root / "training/image_2/um_000000.png")
+    assert np.array_equal(depth_from_scan(scan, read_camera(calib), rgb.shape[:2]),
+                          depth_from_velodyne(scan, calib, rgb.shape[:2]))
+    images, scans = tmp_path / "images", tmp_path / "scans"
+    images.mkdir(), scans.mkdir()
+    shutil.copy(kitti_root / "training/image_2/um_000000.png", images / "um_000000.png")
+    shutil.copy(kitti_root / "training/image_2/um_000052.png", images / "um_000052.png")
+    shutil.copy(scan, scans / "um_000000.bin")
+    out = tmp_path / "out"
+    argv = ["predict", "--checkpoint", str(world["ck"]), "--images", str(images), "--camera", str(calib),
+            "--velodyne", str(scans), "--levels", "1", "--out", str(out), "--quiet", "--engine", "torch",
+            "--no-overlays"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "wrote 2 confidence maps" in text and "from RGB alone" in text and "um_000052" in text
+    plane = json.loads((out / "plane" / "um_000000.json").read_text())
+    assert plane["plane"] is not None or plane["source"] == "calibration"
+    # A camera file without the LiDAR transform, or depth given twice: one line, exit 2.
+    plain = [str(world["camera"]) if a == str(calib) else str(tmp_path / "o2") if a == str(out) else a for a in argv]
+    assert main(plain) == 2
+    assert "Tr_velo_to_cam" in capsys.readouterr().err
+    assert main([*argv, "--depth", str(world["depth"])]) == 2
+    assert "two sources of depth" in capsys.readouterr().err

@@ -1,7 +1,7 @@
 """``predict --images``: the options of plain inputs with one camera file, and their run (docs/camera.md).
 
     sneroadseg predict --checkpoint best.pt --images frames/ --camera camera.yaml --out pred \\
-        [--depth depth/ --depth-scale 0.001] [--camera-height 1.65 --camera-pitch 0.5]
+        [--depth depth/ --depth-scale 0.001 | --velodyne velodyne/] [--camera-height 1.65 --camera-pitch 0.5]
 
 ``--images`` is a folder, a glob pattern (quoted) or a video; ``--camera`` a
 KITTI calib file, a ROS ``camera_info`` YAML, an OpenCV ``FileStorage``
@@ -21,6 +21,7 @@ KITTI_ONLY = (("--frames", "frames", None), ("--split", "split", "training"), ("
 
 #: The --images options that need --images (flag, attribute, default).
 IMAGES_ONLY = (("--camera", "camera", None), ("--depth", "depth", None), ("--depth-scale", "depth_scale", None),
+               ("--velodyne", "velodyne", None),
                ("--camera-height", "camera_height", None), ("--camera-pitch", "camera_pitch", None),
                ("--grid-cell", "grid_cell", None), ("--grid-x", "grid_x", None), ("--grid-z", "grid_z", None))
 
@@ -69,6 +70,9 @@ def add_camera_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--depth", metavar="DIR",
                    help="depth maps paired with the images by name (.png 16-bit, .npy, .tif/.tiff, .exr); "
                         "frames without one are predicted from RGB alone")
+    g.add_argument("--velodyne", metavar="DIR",
+                   help="KITTI Velodyne scans (.bin) paired with the images by name, densified into depth "
+                        "(needs a KITTI calib file with Tr_velo_to_cam as --camera; instead of --depth)")
     g.add_argument("--depth-scale", type=parse_scale, metavar="S",
                    help="metres per stored unit of integer depth (default 0.001: millimetre PNGs; 1/256 for "
                         "some datasets); float depth is in metres")
@@ -104,6 +108,8 @@ def check_mode(args: argparse.Namespace) -> bool:
                        "and grids in metres go to OUT/grid/")
     if args.camera_pitch is not None and args.camera_height is None:
         raise CLIError("--camera-pitch needs --camera-height")
+    if args.velodyne is not None and args.depth is not None:
+        raise CLIError("--depth and --velodyne are two sources of depth: give one")
     if args.depth_scale is not None and args.depth is None:
         raise CLIError("--depth-scale needs --depth DIR")
     return True
@@ -122,6 +128,7 @@ def run_images(args: argparse.Namespace, normals) -> int:
     threshold = 0.5 if isinstance(spec, str) else float(spec)  # "maxf": no ground truth, so no MaxF
     images = Path(args.images)
     inputs = [("--checkpoint", args.checkpoint), ("--camera", args.camera), ("--depth", args.depth),
+              ("--velodyne", args.velodyne),
               ("--images", images if images.exists() else images.parent)]
     check_output(args.out, "--out", kind="dir", inputs=inputs)
     defaults = GridSpec()
@@ -132,6 +139,7 @@ def run_images(args: argparse.Namespace, normals) -> int:
         raise CLIError(f"--grid-cell/--grid-x/--grid-z: {exc}") from None
     info: list[str] = []
     written = predict_images(args.checkpoint, args.images, args.camera, args.out, depth_dir=args.depth,
+                             velodyne_dir=args.velodyne,
                              depth_scale=args.depth_scale or 0.001, camera_height=args.camera_height,
                              camera_pitch=args.camera_pitch, levels=args.levels, size=args.size,
                              device=args.device, engine=args.engine, overlays=not args.no_overlays,

@@ -167,6 +167,47 @@ def pair_depth(folder: PathLike, names: list[str] | None) -> tuple[dict[str, Pat
     return {k: v for k, v in found.items() if k in wanted}, sorted(k for k in found if k not in wanted)
 
 
+def pair_scans(folder: PathLike, names: list[str] | None) -> tuple[dict[str, Path], list[str]]:
+    """``(name -> Velodyne .bin scan, scans that pair with no image)`` of a scan folder (as :func:`pair_depth`)."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise FileNotFoundError(f"{d}: no such Velodyne folder")
+    found = {p.stem: p for p in sorted(d.iterdir()) if p.is_file() and p.suffix.lower() == ".bin"}
+    if not found:
+        raise ValueError(f"{d}: no Velodyne scans (.bin) in this folder")
+    if names is None:
+        return found, []
+    wanted = set(names)
+    return {k: v for k, v in found.items() if k in wanted}, sorted(k for k in found if k not in wanted)
+
+
+def check_lidar_camera(cam: Camera, where: PathLike) -> None:
+    """``ValueError`` unless ``cam`` can place LiDAR points: ``Tr_velo_to_cam`` given, no lens distortion.
+
+    A scan is projected with ``P2 R0_rect Tr_velo_to_cam`` straight into the
+    pinhole image; with lens distortion the depth would have to skip the
+    undistortion that the image goes through, so such cameras are refused.
+    """
+    if "Tr_velo_to_cam" not in cam.calibration.extra:
+        raise ValueError(f"{where}: --velodyne needs the LiDAR-to-camera transform Tr_velo_to_cam, which "
+                         "only a KITTI calib file carries; give one with --camera")
+    if not cam.is_pinhole:
+        raise ValueError(f"{where}: --velodyne needs a camera without lens distortion or rectification")
+
+
+def depth_from_scan(scan: PathLike, cam: Camera, shape: tuple[int, int]) -> np.ndarray:
+    """Dense depth (H x W metres) of a Velodyne ``.bin`` scan in the image of ``cam`` (Delaunay-linear)."""
+    from ..depth import read_velodyne
+    from ..depth.densify import MARGIN, densify_projection
+    from ..depth.velodyne import project_points
+
+    proj = project_points(read_velodyne(scan), cam.calibration, shape, margin=MARGIN)
+    h, w = shape
+    if not ((proj.u >= -0.5) & (proj.u < w - 0.5) & (proj.v >= -0.5) & (proj.v < h - 0.5)).any():
+        raise ValueError(f"{scan}: no scan point projects into the {w} x {h} image")
+    return densify_projection(proj, shape, margin=MARGIN)
+
+
 def _units_per_metre(scale: float) -> float:
     """``1 / scale``, snapped to a whole number when it is one (1000.0 for 0.001, bit for bit as KITTI's reader)."""
     inv = 1.0 / scale
@@ -347,6 +388,7 @@ class CameraPredictor:
 
 def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out: PathLike, *,
                    depth_dir: PathLike | None = None, depth_scale: float = 0.001,
+                   velodyne_dir: PathLike | None = None,
                    camera_height: float | None = None, camera_pitch: float | None = None,
                    levels: int | None = 3, size: tuple[int, int] | None = None, device: str = "cpu",
                    engine: str = "auto", overlays: bool = True, threshold: float = 0.5,
@@ -388,6 +430,17 @@ def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out
                         f"{', '.join(unpaired[:3])}{more}")
         first = depth_files[sorted(depth_files)[0]]
         check_depth_unit(read_depth_file(first, depth_scale), str(first), "--depth-scale")
+    scan_files: dict[str, Path] = {}
+    if velodyne_dir is not None:
+        if depth_dir is not None:
+            raise ValueError("depth maps and Velodyne scans are two sources of depth: give one")
+        check_lidar_camera(cam, camera)
+        scan_files, unpaired = pair_scans(velodyne_dir, inputs.names)
+        if not scan_files:
+            raise ValueError(f"{velodyne_dir}: none of its scans pairs with an image of {images} by name "
+                             f"(e.g. {unpaired[0]} has no image)")
+        if unpaired and info is not None:
+            info.append(f"warning: {len(unpaired)} scan(s) in {velodyne_dir} pair with no image")
     predictor = CameraPredictor(checkpoint, cam, levels=levels, size=size, device=device, engine=engine,
                                 normals=normals, tta=tta, threshold=threshold, plane=plane, grid=grid)
     if predictor.normals != predictor.trained_normals and info is not None:
@@ -410,6 +463,9 @@ def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out
                     raise ValueError(f"{depth_files[name]}: depth is {depth.shape[1]} x {depth.shape[0]} but "
                                      f"image {name} is {rgb.shape[1]} x {rgb.shape[0]}")
                 check_depth_unit(depth, str(depth_files[name]), "--depth-scale")
+            elif name in scan_files:
+                depth = depth_from_scan(scan_files[name], cam.for_size((rgb.shape[1], rgb.shape[0])),
+                                        rgb.shape[:2])
             else:
                 rgb_only.append(name)
             yield name, rgb, depth
