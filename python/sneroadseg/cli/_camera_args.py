@@ -23,7 +23,8 @@ KITTI_ONLY = (("--frames", "frames", None), ("--split", "split", "training"), ("
 IMAGES_ONLY = (("--camera", "camera", None), ("--depth", "depth", None), ("--depth-scale", "depth_scale", None),
                ("--velodyne", "velodyne", None),
                ("--camera-height", "camera_height", None), ("--camera-pitch", "camera_pitch", None),
-               ("--grid-cell", "grid_cell", None), ("--grid-x", "grid_x", None), ("--grid-z", "grid_z", None))
+               ("--grid-cell", "grid_cell", None), ("--grid-x", "grid_x", None), ("--grid-z", "grid_z", None),
+               ("--video-out", "video_out", None))
 
 
 def parse_scale(text: str) -> float:
@@ -87,6 +88,9 @@ def add_camera_options(p: argparse.ArgumentParser) -> None:
                         "is negative)")
     g.add_argument("--grid-z", type=parse_range, metavar="MIN,MAX",
                    help="the grid's range ahead (m, default 6,46)")
+    g.add_argument("--video-out", metavar="FILE.mp4",
+                   help="also write the overlays as one video (OpenCV, codec mp4v; .mp4, .m4v, .mov, .avi or "
+                        ".mkv), at the input video's frame rate (10 per second for images)")
 
 
 def check_mode(args: argparse.Namespace) -> bool:
@@ -131,6 +135,8 @@ def run_images(args: argparse.Namespace, normals) -> int:
               ("--velodyne", args.velodyne),
               ("--images", images if images.exists() else images.parent)]
     check_output(args.out, "--out", kind="dir", inputs=inputs)
+    if args.video_out is not None:
+        check_output(args.video_out, "--video-out", kind="file", inputs=inputs)
     defaults = GridSpec()
     try:
         grid = GridSpec(args.grid_cell if args.grid_cell is not None else defaults.cell,
@@ -144,7 +150,8 @@ def run_images(args: argparse.Namespace, normals) -> int:
                              camera_pitch=args.camera_pitch, levels=args.levels, size=args.size,
                              device=args.device, engine=args.engine, overlays=not args.no_overlays,
                              threshold=threshold, grid=grid, progress=not args.quiet, info=info,
-                             normals=normals, tta=args.tta)
+                             normals=normals, tta=args.tta, video_out=args.video_out,
+                             prefetch=args.prefetch)
     print(f"wrote {len(written)} confidence maps to {args.out} (overlay/, grid/, plane/ beside them)")
     for line in info:
         print(line)

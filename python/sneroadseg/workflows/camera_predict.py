@@ -21,6 +21,12 @@ writes
     OUT/overlay/<name>.png    the undistorted image, the road at the threshold in green
     OUT/grid/<name>.png/.npz  the freespace grid (docs/camera.md gives the format)
     OUT/plane/<name>.json     the road plane used, its source, and the inliers' residual
+    VIDEO_OUT (video_out)     the overlays as one video (:class:`VideoOut`, codec mp4v)
+
+The frames are pipelined (:mod:`.pipeline`): the next frames are read,
+undistorted, given their normals and resized while the network runs, and
+the frames before are finished (plane, grid) and written on another thread,
+in order; ``prefetch=0`` runs one frame at a time, with the same files.
 
 Depth files pair with images by name (``<name>.png`` 16-bit, ``.npy``,
 ``.tif``/``.tiff`` or ``.exr``): integer values are multiplied by
@@ -42,6 +48,7 @@ import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +56,12 @@ from .. import io as sio
 from ..camera import Camera, read_camera
 from ..freespace_grid import FreespaceGrid, GridSpec, freespace_grid, write_grid
 from ..road_plane import PlaneSmoother, RoadPlane, fit_road_plane
+from .pipeline import DEFAULT_PREFETCH, DEFAULT_WORKERS, OrderedMap, OrderedSink
+
+if TYPE_CHECKING:
+    import torch
+
+    from ..calib import Calibration
 
 PathLike = str | os.PathLike
 
@@ -265,6 +278,18 @@ def check_depth_unit(depth: np.ndarray, where: str, flag: str = "depth_scale") -
 
 
 @dataclass
+class PreparedFrame:
+    """A frame ready for the network (:meth:`CameraPredictor.prepare`)."""
+
+    rgb: np.ndarray                  # the undistorted image, H x W x 3 uint8
+    depth: np.ndarray | None         # the undistorted depth (m), None without
+    calibration: Calibration         # the undistorted frame's
+    K: np.ndarray                    # 3 x 3 intrinsics of the undistorted frame
+    rgb_t: torch.Tensor              # 3 x h x w at the network's input size
+    normals_t: torch.Tensor          # 3 x h x w
+
+
+@dataclass
 class CameraResult:
     """One frame's prediction; arrays at the undistorted frame's size (H x W)."""
 
@@ -324,10 +349,13 @@ class CameraPredictor:
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> CameraResult:
         """The prediction of one frame (``rgb`` H x W x 3 uint8, ``depth`` H x W metres or None)."""
+        prepared = self.prepare(rgb, depth)
+        return self.finish(prepared, self.forward(prepared))
+
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> PreparedFrame:
+        """What runs before the network: the frame undistorted, its normals, both resized to the input."""
         import torch
 
-        from ..model.inference import confidence_map
-        from ..model.tta import tta_mean
         from .data import resize_normals, resize_rgb
 
         rgb = np.asarray(rgb)
@@ -339,24 +367,39 @@ class CameraPredictor:
         und = self.camera.undistorter((w, h))
         rgb_u = und.rgb(rgb)
         depth_u = None if depth is None else und.depth(np.asarray(depth, np.float32))
-        calib = und.calibration
-        fx, fy, u0, v0 = calib.intrinsics
+        fx, fy, u0, v0 = und.calibration.intrinsics
         K = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]], np.float64)
         n = (np.zeros((h, w, 3), np.float32) if depth_u is None else self.normals.compute(depth_u, K))
         nw, nh = self.input_size((w, h))
         with torch.no_grad():
             rgb_t = resize_rgb(torch.tensor(rgb_u).permute(2, 0, 1).float().div_(255.0), nw, nh)
             nrm_t = resize_normals(torch.tensor(n).permute(2, 0, 1).contiguous(), nw, nh)
-            prob = tta_mean(self.model.predict, rgb_t[None].to(self.device), nrm_t[None].to(self.device),
-                            self.tta)[0]
-            conf = confidence_map(prob, size=(w, h))
+        return PreparedFrame(rgb_u, depth_u, und.calibration, K, rgb_t, nrm_t)
+
+    def forward(self, prepared: PreparedFrame):
+        """The network's road probability (h x w tensor at the input size) of a prepared frame."""
+        import torch
+
+        from ..model.tta import tta_mean
+
+        with torch.no_grad():
+            return tta_mean(self.model.predict, prepared.rgb_t[None].to(self.device),
+                            prepared.normals_t[None].to(self.device), self.tta)[0]
+
+    def finish(self, prepared: PreparedFrame, prob) -> CameraResult:
+        """What runs after the network, in frame order (the plane is smoothed over the stream)."""
+        from ..model.inference import confidence_map
+
+        h, w = prepared.rgb.shape[:2]
+        conf = confidence_map(prob, size=(w, h))
         mask = conf >= self.k
-        plane, source = self._plane(depth_u, K, mask)
+        plane, source = self._plane(prepared.depth, prepared.K, mask)
         grid = None
         if plane is not None or source == "calibration":
-            grid = freespace_grid(conf, calib, self.grid_spec, plane=None if source == "calibration" else plane)
-        return CameraResult(conf.astype(np.float32) / np.float32(255.0), conf, mask, rgb_u, depth_u, plane,
-                            source, grid)
+            grid = freespace_grid(conf, prepared.calibration, self.grid_spec,
+                                  plane=None if source == "calibration" else plane)
+        return CameraResult(conf.astype(np.float32) / np.float32(255.0), conf, mask, prepared.rgb, prepared.depth,
+                            plane, source, grid)
 
     def _plane(self, depth: np.ndarray | None, K: np.ndarray, mask: np.ndarray
                ) -> tuple[RoadPlane | None, str | None]:
@@ -376,11 +419,25 @@ class CameraPredictor:
             return None, None
         return smoothed, "fitted" if fitted is not None else "fitted (previous frames)"
 
-    def stream(self, frames: Iterable[tuple[str, np.ndarray, np.ndarray | None]]
+    def stream(self, frames: Iterable[tuple[str, np.ndarray, np.ndarray | None]], *,
+               prefetch: int = DEFAULT_PREFETCH, workers: int = DEFAULT_WORKERS
                ) -> Iterator[tuple[str, CameraResult]]:
-        """``(name, result)`` for each ``(name, rgb, depth or None)``, one frame at a time."""
-        for name, rgb, depth in frames:
-            yield name, self.predict(rgb, depth)
+        """``(name, result)`` for each ``(name, rgb, depth or None)``, in order.
+
+        The next ``prefetch`` frames are read and prepared (:meth:`prepare`)
+        on ``workers`` threads while the network runs (:mod:`.pipeline`); 0:
+        one frame at a time. The results are the same either way.
+        """
+        for name, prepared in self.prepare_stream(frames, prefetch=prefetch, workers=workers):
+            yield name, self.finish(prepared, self.forward(prepared))
+
+    def prepare_stream(self, frames: Iterable[tuple[str, np.ndarray, np.ndarray | None]], *,
+                       prefetch: int = DEFAULT_PREFETCH, workers: int = DEFAULT_WORKERS
+                       ) -> Iterator[tuple[str, PreparedFrame]]:
+        """``(name, prepared frame)`` in order, read and prepared up to ``prefetch`` frames ahead."""
+        with OrderedMap(lambda f: (f[0], self.prepare(f[1], f[2])), frames, prefetch=prefetch, workers=workers,
+                        name_of=lambda f: f[0]) as prepared:
+            yield from prepared
 
 
 # --------------------------------------------------------------------------- the command
@@ -393,16 +450,20 @@ def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out
                    levels: int | None = 3, size: tuple[int, int] | None = None, device: str = "cpu",
                    engine: str = "auto", overlays: bool = True, threshold: float = 0.5,
                    grid: GridSpec | None = None, progress: bool = True, info: list | None = None,
-                   normals=None, tta: str = "none") -> list[Path]:
+                   normals=None, tta: str = "none", video_out: PathLike | None = None,
+                   prefetch: int = DEFAULT_PREFETCH, workers: int = DEFAULT_WORKERS) -> list[Path]:
     """Write maps, overlays, grids and planes for every frame of ``images``; returns the maps written.
 
     See the module docstring for the files. Everything that can be checked
     before the first frame is: the inputs, the camera file, the depth
-    pairing and the first depth map's unit (``ValueError``, nothing written).
+    pairing, the first depth map's unit and that ``video_out`` can be
+    written (``ValueError``, nothing written). ``video_out``: the overlays
+    as one video too (:class:`VideoOut`). ``prefetch``, ``workers``: frames
+    read and prepared ahead of the network while the frames before are
+    written (:mod:`.pipeline`; 0: one frame at a time, the same files).
     """
-    from ..kitti import write_confidence
     from ..progress import progress_bar
-    from .predict import overlay_prediction, rgb_only_note
+    from .predict import rgb_only_note
 
     if camera_pitch is not None and camera_height is None:
         raise ValueError("a camera pitch needs the camera height too (--camera-height)")
@@ -416,6 +477,60 @@ def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out
                 cam.for_size((w, h))
             except ValueError as exc:
                 raise ValueError(f"{image}: {exc}") from None
+    depth_files, scan_files = _depth_sources(inputs, images, cam, camera, depth_dir, depth_scale, velodyne_dir, info)
+    video = None if video_out is None else VideoOut(video_out, video_fps(inputs))
+    predictor = CameraPredictor(checkpoint, cam, levels=levels, size=size, device=device, engine=engine,
+                                normals=normals, tta=tta, threshold=threshold, plane=plane, grid=grid)
+    if predictor.normals != predictor.trained_normals and info is not None:
+        info.append(f"warning: {checkpoint} was trained on {predictor.trained_normals.label} normals; "
+                    f"predicting with {predictor.normals.label} as asked")
+    predictor.model.prepare()
+    if info is not None:
+        info.append(predictor.model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
+    out = Path(out)
+    rgb_only: list[str] = []
+
+    def frames() -> Iterator[tuple[str, np.ndarray, np.ndarray | None]]:
+        for name, rgb in iter_frames(inputs):
+            depth = None
+            if name in depth_files:
+                depth = read_depth_file(depth_files[name], depth_scale)
+                if depth.shape != rgb.shape[:2]:
+                    raise ValueError(f"{depth_files[name]}: depth is {depth.shape[1]} x {depth.shape[0]} but "
+                                     f"image {name} is {rgb.shape[1]} x {rgb.shape[0]}")
+                check_depth_unit(depth, str(depth_files[name]), "--depth-scale")
+            elif name in scan_files:
+                depth = depth_from_scan(scan_files[name], cam.for_size((rgb.shape[1], rgb.shape[0])),
+                                        rgb.shape[:2])
+            else:
+                rgb_only.append(name)
+            yield name, rgb, depth
+
+    total = None if inputs.video is not None else len(inputs.images)
+    writer = _FrameWriter(predictor, out, overlays, video)
+    try:
+        with OrderedSink(prefetch) as sink:  # the frames after the network, in order, on a thread of their own
+            for name, prepared in progress_bar(predictor.prepare_stream(frames(), prefetch=prefetch, workers=workers),
+                                               desc="predict", enabled=progress, total=total):
+                sink.submit(writer, name, prepared, predictor.forward(prepared), name=name)
+    finally:
+        writer.close()
+    written, planes = writer.written, writer.planes
+    if info is not None:
+        w, h = predictor.size or (0, 0)
+        info.append(f"network input {w} x {h}; the maps are at each undistorted frame's own size"
+                    + ("" if cam.is_pinhole else f" (lens distortion removed with {camera})"))
+        if rgb_only:
+            info.append(rgb_only_note(rgb_only, getattr(predictor.model.model, "missing_normals", "zeros")))
+        how = ", ".join(f"{v} {k}" for k, v in planes.items() if v)
+        info.append(f"road planes: {how}; grids in {out / 'grid'}, planes in {out / 'plane'}")
+    return written
+
+
+def _depth_sources(inputs: Inputs, images: PathLike, cam: Camera, camera: PathLike, depth_dir: PathLike | None,
+                   depth_scale: float, velodyne_dir: PathLike | None, info: list | None
+                   ) -> tuple[dict[str, Path], dict[str, Path]]:
+    """``(name -> depth file, name -> Velodyne scan)`` of predict_images, checked before any work."""
     depth_files: dict[str, Path] = {}
     if depth_dir is not None:
         if not (np.isfinite(depth_scale) and depth_scale > 0):
@@ -441,54 +556,121 @@ def predict_images(checkpoint: PathLike, images: PathLike, camera: PathLike, out
                              f"(e.g. {unpaired[0]} has no image)")
         if unpaired and info is not None:
             info.append(f"warning: {len(unpaired)} scan(s) in {velodyne_dir} pair with no image")
-    predictor = CameraPredictor(checkpoint, cam, levels=levels, size=size, device=device, engine=engine,
-                                normals=normals, tta=tta, threshold=threshold, plane=plane, grid=grid)
-    if predictor.normals != predictor.trained_normals and info is not None:
-        info.append(f"warning: {checkpoint} was trained on {predictor.trained_normals.label} normals; "
-                    f"predicting with {predictor.normals.label} as asked")
-    predictor.model.prepare()
-    if info is not None:
-        info.append(predictor.model.describe() + ("" if tta == "none" else f"; test-time augmentation: {tta}"))
-    out = Path(out)
-    written: list[Path] = []
-    rgb_only: list[str] = []
-    planes = {"given": 0, "calibration": 0, "fitted": 0, "none": 0}
+    return depth_files, scan_files
 
-    def frames() -> Iterator[tuple[str, np.ndarray, np.ndarray | None]]:
-        for name, rgb in iter_frames(inputs):
-            depth = None
-            if name in depth_files:
-                depth = read_depth_file(depth_files[name], depth_scale)
-                if depth.shape != rgb.shape[:2]:
-                    raise ValueError(f"{depth_files[name]}: depth is {depth.shape[1]} x {depth.shape[0]} but "
-                                     f"image {name} is {rgb.shape[1]} x {rgb.shape[0]}")
-                check_depth_unit(depth, str(depth_files[name]), "--depth-scale")
-            elif name in scan_files:
-                depth = depth_from_scan(scan_files[name], cam.for_size((rgb.shape[1], rgb.shape[0])),
-                                        rgb.shape[:2])
-            else:
-                rgb_only.append(name)
-            yield name, rgb, depth
 
-    total = None if inputs.video is not None else len(inputs.images)
-    for name, res in progress_bar(predictor.stream(frames()), desc="predict", enabled=progress, total=total):
+#: Containers ``--video-out`` writes (OpenCV's VideoWriter, the MPEG-4 part 2 codec ``mp4v``).
+VIDEO_OUT_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv")
+#: Frames per second of the overlay video of an image folder (a video keeps its own rate).
+IMAGES_FPS = 10.0
+
+
+def video_fps(inputs: Inputs) -> float:
+    """The input video's frame rate (``IMAGES_FPS`` for images, or where the video gives none)."""
+    if inputs.video is None:
+        return IMAGES_FPS
+    import cv2
+
+    cap = cv2.VideoCapture(str(inputs.video))
+    try:
+        fps = float(cap.get(cv2.CAP_PROP_FPS)) if cap.isOpened() else 0.0
+    finally:
+        cap.release()
+    return fps if np.isfinite(fps) and 0 < fps <= 1000 else IMAGES_FPS
+
+
+class VideoOut:
+    """The overlays as one video (``cv2.VideoWriter``, fourcc ``mp4v``), opened at the first frame's size.
+
+    Made before any work: the suffix must be one of
+    :data:`VIDEO_OUT_SUFFIXES`, and a probe writer must open at the path
+    (the folder, made if need be, is writable, OpenCV has the codec), else a
+    ``ValueError`` naming the file. Frames of odd width or height are padded
+    with one black column or row (the codec takes even sizes); every frame
+    is put at the first one's size.
+    """
+
+    def __init__(self, path: PathLike, fps: float) -> None:
+        import cv2
+
+        self.path, self.fps = Path(path), float(fps)
+        if self.path.suffix.lower() not in VIDEO_OUT_SUFFIXES:
+            raise ValueError(f"{self.path}: the overlay video must be one of {', '.join(VIDEO_OUT_SUFFIXES)}")
+        if self.path.is_dir():
+            raise ValueError(f"{self.path}: is a folder; give the overlay video's file name")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"{self.path}: cannot make its folder ({exc.strerror or exc})") from None
+        existed = self.path.exists()
+        probe = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), self.fps, (16, 16))
+        ok = probe.isOpened()
+        probe.release()
+        if not existed:
+            self.path.unlink(missing_ok=True)
+        if not ok:
+            raise ValueError(f"{self.path}: OpenCV cannot write this video (codec mp4v in a "
+                             f"{self.path.suffix} file; check the folder is writable)")
+        self.writer: cv2.VideoWriter | None = None
+        self.size: tuple[int, int] | None = None
+        self.frames = 0
+
+    def write(self, rgb: np.ndarray) -> None:
+        import cv2
+
+        h, w = rgb.shape[:2]
+        if self.size is None:
+            self.size = (w + w % 2, h + h % 2)
+            self.writer = writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), self.fps,
+                                                   self.size)
+            if not writer.isOpened():
+                raise ValueError(f"{self.path}: OpenCV cannot write a {self.size[0]} x {self.size[1]} video here")
+        bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+        if (w, h) != self.size:
+            bgr = cv2.resize(bgr, (min(w, self.size[0]), min(h, self.size[1])))
+            bgr = cv2.copyMakeBorder(bgr, 0, self.size[1] - bgr.shape[0], 0, self.size[0] - bgr.shape[1],
+                                     cv2.BORDER_CONSTANT, value=(0, 0, 0))
+        assert self.writer is not None
+        self.writer.write(bgr)
+        self.frames += 1
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+
+
+class _FrameWriter:
+    """What ``predict --images`` does with a frame after the network, called in frame order (one
+    thread): the plane, grid and mask (:meth:`CameraPredictor.finish`), then the files."""
+
+    def __init__(self, predictor: CameraPredictor, out: Path, overlays: bool, video: VideoOut | None) -> None:
+        self.predictor, self.out, self.overlays, self.video = predictor, out, overlays, video
+        self.written: list[Path] = []
+        self.planes = {"given": 0, "calibration": 0, "fitted": 0, "none": 0}
+
+    def __call__(self, name: str, prepared: PreparedFrame, prob) -> None:
+        from ..kitti import write_confidence
+        from .predict import overlay_prediction
+
+        res = self.predictor.finish(prepared, prob)
+        out = self.out
         path = out / f"{name}.png"
         write_confidence(path, res.confidence)
-        written.append(path)
-        if overlays:
-            sio.write_png(out / "overlay" / f"{name}.png", overlay_prediction(res.rgb, res.mask))
+        self.written.append(path)
+        if self.overlays or self.video is not None:
+            drawn = overlay_prediction(res.rgb, res.mask)
+            if self.overlays:
+                sio.write_png(out / "overlay" / f"{name}.png", drawn)
+            if self.video is not None:
+                self.video.write(drawn)
         if res.grid is not None:
             write_grid(out / "grid" / name, res.grid)
         record = {"frame": name, "source": res.plane_source,
                   "plane": None if res.plane is None else res.plane.to_dict()}
         sio.write_text(out / "plane" / f"{name}.json", json.dumps(record, indent=1) + "\n")
-        planes[(res.plane_source or "none").split(" ")[0]] += 1
-    if info is not None:
-        w, h = predictor.size or (0, 0)
-        info.append(f"network input {w} x {h}; the maps are at each undistorted frame's own size"
-                    + ("" if cam.is_pinhole else f" (lens distortion removed with {camera})"))
-        if rgb_only:
-            info.append(rgb_only_note(rgb_only, getattr(predictor.model.model, "missing_normals", "zeros")))
-        how = ", ".join(f"{v} {k}" for k, v in planes.items() if v)
-        info.append(f"road planes: {how}; grids in {out / 'grid'}, planes in {out / 'plane'}")
-    return written
+        self.planes[(res.plane_source or "none").split(" ")[0]] += 1
+
+    def close(self) -> None:
+        if self.video is not None:
+            self.video.close()
