@@ -459,14 +459,21 @@ def write_text(path: PathLike, text: str) -> None:
 
 #: zlib level of written PNGs (6, zlib's default: the sizes Pillow wrote).
 PNG_COMPRESSION = 6
+#: zlib level of overlay PNGs (pictures for people): about 5x faster to write than
+#: level 6 on a 1248 x 384 frame for a file about 10 % larger, which keeps a
+#: pipelined ``predict`` closer to the network's own rate.
+FAST_PNG_COMPRESSION = 1
 
 
-def write_png(path: PathLike, array: np.ndarray) -> None:
+def write_png(path: PathLike, array: np.ndarray, compression: int = PNG_COMPRESSION) -> None:
     """Write uint8 (``H x W`` grey or ``H x W x 3|4`` RGB/RGBA) or uint16 ``H x W`` as PNG, atomically.
 
     ``path`` must end in ``.png``: a name of another format is refused, not
-    written as PNG under it.
+    written as PNG under it. ``compression`` is zlib's level, 0..9 (the
+    pixels are the same at every level).
     """
+    if isinstance(compression, bool) or not isinstance(compression, int) or not 0 <= compression <= 9:
+        raise ValueError(f"compression must be a zlib level 0..9, got {compression!r}")
     if Path(path).suffix.lower() != ".png":
         raise ValueError(f"{path}: give a .png name (images are written as PNG)")
     a = np.asarray(array)
@@ -478,7 +485,7 @@ def write_png(path: PathLike, array: np.ndarray) -> None:
         raise ValueError(f"write_png: unsupported array {a.dtype} of shape {a.shape}")
     if 0 in a.shape[:2]:
         raise ValueError(f"write_png: an empty image ({a.shape}) cannot be written")
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(out), [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(out), [cv2.IMWRITE_PNG_COMPRESSION, compression])
     if not ok:
         raise ValueError(f"{path}: the PNG encoder failed")
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:

@@ -184,6 +184,9 @@ def ort_session(path: str | os.PathLike | bytes, num_threads: int | None = None,
     so.graph_optimization_level = levels[optimization]
     so.intra_op_num_threads = int(num_threads or torch.get_num_threads())
     so.inter_op_num_threads = 1
+    # Idle intra-op threads sleep instead of spinning: in predict the frame
+    # preparation and writing threads need the cores between two runs.
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
     so.log_severity_level = 3  # errors only: no per-node layout notices on stderr
     model = path if isinstance(path, bytes) else os.fspath(path)
     return ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])

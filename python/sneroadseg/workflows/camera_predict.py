@@ -661,7 +661,7 @@ class _FrameWriter:
         if self.overlays or self.video is not None:
             drawn = overlay_prediction(res.rgb, res.mask)
             if self.overlays:
-                sio.write_png(out / "overlay" / f"{name}.png", drawn)
+                sio.write_png(out / "overlay" / f"{name}.png", drawn, compression=sio.FAST_PNG_COMPRESSION)
             if self.video is not None:
                 self.video.write(drawn)
         if res.grid is not None:

@@ -376,7 +376,7 @@ class _OverlayQueue:
             img = with_legend(overlay(rgb, conf >= k, road, valid), GT_LEGEND, note)
         else:
             img = with_legend(overlay_prediction(rgb, conf >= k), PRED_LEGEND, note)
-        sio.write_png(self.folder / f"{frame.name}.png", img)
+        sio.write_png(self.folder / f"{frame.name}.png", img, compression=sio.FAST_PNG_COMPRESSION)
 
 
 #: Memory the overlays drawn at the MaxF threshold may hold while they wait for it (1 GiB:
