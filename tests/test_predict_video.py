@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import REPO, synth_root
+from helpers import synth_root
 from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
@@ -80,8 +81,7 @@ def test_a_300_frame_video_runs_with_flat_memory_and_writes_its_overlay_video(vi
             "--camera-height", "1.6", "--no-overlays", "--video-out", str(video_out), "--quiet"]
     # a fresh process: the peak RSS is this run's alone
     proc = subprocess.run([sys.executable, "-c", SAMPLER, *argv], capture_output=True, text=True, timeout=300,
-                          env={"PYTHONPATH": str(REPO / "python"), "PATH": "/usr/bin:/bin",
-                               "OMP_NUM_THREADS": "1"})
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})  # the same sneroadseg as this run
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert res["rc"] == 0 and res["frames"] == 300
