@@ -16,6 +16,17 @@ cumulative, same seed, scenes and time budget each:
     real     + the 93 real RGB-only frames, normals dropped on half the synthetic samples
     camera   + the 'camera' augmentation (white balance, sensor noise, blur)
 
+and the pretrained recipe (``--backbone``, default efficientnet_lite0), on the
+same seed and budget:
+
+    imagenet   ImageNet-initialised encoders (input normalised by ImageNet's
+               statistics), AdamW with the encoders at --encoder-lr and the
+               decoder at --lr, a cosine schedule, batch --batch-size; 81 real
+               RGB-only frames and the synthetic scenes (the only samples with
+               normals, which train the normal stream; real frames skip it);
+               best.pt chosen on 12 real frames (real_validation_split)
+    scratch    the same from random weights (what ImageNet is worth)
+
 For each recipe and level it prints MaxF and AP in perspective and in the
 benchmark's bird's-eye view on both test sets, and writes the predicted
 confidence maps and TP/FP/FN overlays of the RGB-D frames (level 3, at the
@@ -40,7 +51,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-RECIPES = ("demo", "lidar", "real", "camera")
+RECIPES = ("demo", "lidar", "real", "camera", "imagenet", "scratch")
+PRETRAINED_RECIPES = ("imagenet", "scratch")
 
 
 def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], seed: int, depth: str,
@@ -61,9 +73,34 @@ def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], s
     return tr, va
 
 
+def pretrained_config(recipe: str, args, kitti: Path, real_train: list[str], run: Path):
+    """The TrainConfig of a recipe of PRETRAINED_RECIPES."""
+    from sneroadseg.workflows.real import real_validation_split
+    from sneroadseg.workflows.train import TrainConfig
+
+    tr, _ = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, "lidar",
+                           args.lidar_range_noise, args.paved_verges)
+    fit, pick = real_validation_split(real_train)
+    epochs, limit = (args.epochs, None) if args.epochs else (args.max_epochs, 60 * args.minutes)
+    return TrainConfig(
+        data=str(tr), val=str(kitti), val_frames=pick, val_rgb_only=True, rgb_data=str(kitti), rgb_frames=fit,
+        backbone=args.backbone, pretrained="imagenet" if recipe == "imagenet" else None, normalize="imagenet",
+        size=args.size, levels=args.levels, epochs=epochs, batch_size=args.batch_size, optimizer="adamw",
+        schedule="cosine", lr=args.lr, encoder_lr=args.encoder_lr, weight_decay=1e-4, patience=None,
+        out=str(run), seed=args.seed, device="cpu", in_memory=True, num_threads="auto", progress=False,
+        time_limit_s=limit, time_limit_ahead=limit is not None, missing_normals="skip", zoom=args.zoom,
+        appearance="camera", normal_method=args.normals.method, normal_radius=args.normals.radius)
+
+
 def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
     from sneroadseg.workflows.train import TrainConfig, train
 
+    if recipe in PRETRAINED_RECIPES:
+        run = args.out / f"{recipe}_{args.backbone}" / "model"
+        shutil.rmtree(run, ignore_errors=True)
+        t = time.perf_counter()
+        result = train(pretrained_config(recipe, args, kitti, real_train, run))
+        return result, time.perf_counter() - t, run / "best.pt"
     later = RECIPES.index(recipe)
     depth = "lidar" if later >= 1 else "exact"
     tr, va = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, depth,
@@ -134,6 +171,12 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="320x96", help="network input WxH (default 320x96)")
     p.add_argument("--render-size", default="621x188", help="synthetic scene WxH (default 621x188)")
     p.add_argument("--levels", type=int, default=3)
+    p.add_argument("--backbone", default="efficientnet_lite0", help="pretrained recipes' backbone")
+    p.add_argument("--lr", type=float, default=1e-3, help="pretrained recipes: decoder lr (AdamW; 1e-3)")
+    p.add_argument("--encoder-lr", type=float, default=3e-4, help="pretrained recipes: encoder lr (3e-4)")
+    p.add_argument("--batch-size", type=int, default=4, help="pretrained recipes: batch (4)")
+    p.add_argument("--max-epochs", type=int, default=30,
+                   help="pretrained recipes under a time budget: the cosine schedule's length (30)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grad-clip", type=float, default=None, help="largest gradient norm per step (default: none)")
     p.add_argument("--missing-normals", choices=("zeros", "skip"), default="zeros",
@@ -191,7 +234,9 @@ def main(argv=None) -> int:
     rows = {}
     for recipe in recipes:
         result, secs, best = run_recipe(recipe, args, kitti, real_train)
-        rows[recipe] = (result, secs, score(best, kitti, args.size, args.out / recipe, args.normals))
+        name = f"{recipe}_{args.backbone}" if recipe in PRETRAINED_RECIPES else recipe
+        rows[name] = (result, secs, score(best, kitti, args.size, args.out / name, args.normals))
+        recipe = name
         s = rows[recipe][2]
         print(f"{recipe}: {result.epochs_run} epochs in {secs:.0f} s; level 3 real RGB-D MaxF "
               f"{100 * s['rgbd']['perspective'][2].maxf:.1f} % / BEV {100 * s['rgbd']['bev'][2].maxf:.1f} %",
@@ -199,11 +244,13 @@ def main(argv=None) -> int:
 
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
     budget = f"{args.epochs} epochs" if args.epochs else f"{args.minutes:g} min"
-    print(f"\nRoadSeg+ (ResNet-18, {args.levels} levels) trained {budget} per recipe on {cpu} "
+    print(f"\nRoadSeg+ ({args.levels} levels; ResNet-18, pretrained recipes {args.backbone} with AdamW "
+          f"lr {args.lr:g} / encoders {args.encoder_lr:g}, batch {args.batch_size}, cosine over "
+          f"{args.epochs or args.max_epochs} epochs) trained {budget} per recipe on {cpu} "
           f"(num_threads auto), {args.train} + {args.val} synthetic scenes at {args.render_size[0]} x "
           f"{args.render_size[1]}, input {args.size[0]} x {args.size[1]}, seed {args.seed}, "
           f"{'no gradient clipping' if args.grad_clip is None else f'gradient norm clipped to {args.grad_clip:g}'}, "
-          f"missing normals {args.missing_normals}, normals {args.normals.label}, "
+          f"missing normals {args.missing_normals} (pretrained recipes: skip), normals {args.normals.label}, "
           f"real appearance {args.real_appearance:g}, LiDAR range noise {args.lidar_range_noise:g} m, "
           f"zoom {args.zoom:g}, paved verges {args.paved_verges:g}; "
           f"{len(real_train)} real RGB-only training frames, {len(held_out)} held out\n")
@@ -219,7 +266,7 @@ def main(argv=None) -> int:
                   f"| {100 * m[2].ap:.1f} | {100 * m[3].ap:.1f} | {100 * s['rgbd_rgb']['perspective'][lv].maxf:.1f} "
                   f"| {100 * s['rgbd_rgb']['bev'][lv].maxf:.1f} |")
     if modes:
-        cks = [args.out / r / "model" / n for r in rows for n in ("best.pt", "last.pt")]
+        cks = [args.out / r / "model" / n for r in rows for n in ("best.pt", "last.pt")]  # r: the folder name
         tta_table([c for c in cks if c.is_file()], modes, kitti, args.size, args.out, args.normals)
     return 0
 

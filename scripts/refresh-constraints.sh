@@ -17,7 +17,7 @@ PIP=("$TMP/venv/bin/python" -m pip --disable-pip-version-check -q)
 TORCH=$(grep -E '^torch==' constraints.txt)
 "${PIP[@]}" install "$TORCH"
 "${PIP[@]}" install scikit-build-core pybind11 ninja
-"${PIP[@]}" install --no-build-isolation ".[test,export]"
+"${PIP[@]}" install --no-build-isolation ".[test,export,pretrained]"
 HEADER=$(sed -n '/^[^#]/q;p' constraints.txt)
 { echo "$HEADER"
   "$TMP/venv/bin/python" -m pip freeze --all | grep -v '^sneroadseg' | sed -E 's/^(torch==[^+]*)\+.*$/\1/'

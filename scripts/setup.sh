@@ -71,7 +71,7 @@ else
   # the package: all at their pins, replacing any installed version that differs.
   pip_ install "${PINS[@]}" pip setuptools
   pip_ install "${PINS[@]}" scikit-build-core pybind11 ninja
-  pip_ install --no-build-isolation "${PINS[@]}" ".[test,export]"
+  pip_ install --no-build-isolation "${PINS[@]}" ".[test,export,pretrained]"
   echo "$HASH" > "$STAMP"
   took
 fi

@@ -1,8 +1,11 @@
 """``sneroadseg demo``: the out-of-the-box run, no data needed.
 
-Renders a small synthetic train/validation set, trains RoadSeg+ (ResNet-18)
-on the CPU, evaluates every level in perspective and bird's-eye view, and
-writes a report folder (report.md, figures, the checkpoint). About 8 minutes
+Renders a small synthetic train/validation set, trains RoadSeg+ on the CPU
+(EfficientNet-Lite0 from its ImageNet weights, with the real KITTI frames
+without depth where a KITTI root is found; ResNet-18 from random weights
+without sneroadseg[pretrained] or with --no-pretrained), evaluates every
+level in perspective and bird's-eye view, and writes a report folder
+(report.md, figures, the checkpoint). About 8 minutes
 at most: training stops within 450 s, and on a machine too slow or busy for
 all its epochs the summary says so. About 90 MB of disk. --quick is a smoke
 run of well under a minute.
@@ -40,6 +43,9 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                    help="also train on the real frames of --kitti that have no depth (RGB-only, zero normals; "
                         "the test frames stay out), with normal dropout 0.5 on the synthetic ones, in 12 "
                         "epochs (lr halved every 5) instead of 20 to fit the same time budget")
+    p.add_argument("--no-pretrained", action="store_true",
+                   help="train ResNet-18 from random weights (the recipe without sneroadseg[pretrained]) "
+                        "instead of EfficientNet-Lite0 from its ImageNet weights with the real frames")
     add_normal_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -53,10 +59,11 @@ def run(args: argparse.Namespace) -> int:
     if args.epochs is not None:
         if args.epochs < 1:
             raise ValueError("--epochs must be >= 1")
-        cfg.epochs = cfg.real_epochs = args.epochs
+        cfg.epochs = cfg.real_epochs = cfg.pretrained_epochs = args.epochs
     cfg.num_threads = args.threads
     cfg.kitti = None if args.kitti.lower() == "none" else args.kitti
     cfg.real_training = args.train_on_real
+    cfg.pretrained = None if args.no_pretrained else "auto"
     if cfg.kitti not in (None, "auto") and not (Path(cfg.kitti) / "training" / "image_2").is_dir():
         raise CLIError(f"--kitti {cfg.kitti}: not a KITTI road root (no training/image_2)")
     from ..workflows.predict import parse_overlay_threshold

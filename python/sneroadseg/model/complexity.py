@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .roadseg import RoadSegPlus, check_input_shape, check_levels, level_of
+from .roadseg import RoadSegPlus, check_input_shape, check_levels
 
 
 def count_parameters(model: RoadSegPlus, levels: int | None = None) -> int:
@@ -23,7 +23,7 @@ def count_parameters(model: RoadSegPlus, levels: int | None = None) -> int:
         True
     """
     levels = model.levels if levels is None else check_levels(levels, model.levels)
-    return sum(p.numel() for name, p in model.named_parameters() if level_of(name) <= levels)
+    return sum(p.numel() for name, p in model.named_parameters() if model.level_of(name) <= levels)
 
 
 def count_macs(model: RoadSegPlus, levels: int | None = None, *, size: tuple[int, int] = (1248, 384)) -> int:

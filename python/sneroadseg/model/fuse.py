@@ -17,26 +17,16 @@ import copy
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from .encoder import Encoder, sequential_pairs
 
-def _fold_pairs(module: nn.Module) -> list[tuple[str, str]]:
-    """Names of (conv, bn) children where the BN directly consumes the conv's output.
 
-    Two patterns exist in this package: ``Sequential(conv, bn, ...)`` (decoder,
-    ResNet downsample) and torchvision's ``convK`` / ``bnK`` attributes, which
-    the ResNet blocks always apply back to back.
-    """
-    kids = module._modules
-    pairs = []
-    if isinstance(module, nn.Sequential):
-        names = list(kids)
-        pairs = [(a, b) for a, b in zip(names, names[1:])
-                 if isinstance(kids[a], nn.Conv2d) and isinstance(kids[b], nn.BatchNorm2d)]
-    else:
-        for k in (1, 2, 3):
-            a, b = f"conv{k}", f"bn{k}"
-            if isinstance(kids.get(a), nn.Conv2d) and isinstance(kids.get(b), nn.BatchNorm2d):
-                pairs.append((a, b))
-    return pairs
+def _fold_pairs(model: nn.Module) -> list[tuple[nn.Module, str, str]]:
+    """``(parent, conv name, bn name)`` of every pair to fold: each encoder says which of its own
+    (``Encoder.conv_bn_pairs``); elsewhere (the decoder) ``Sequential(conv, bn, ...)``."""
+    encoders = [m for m in model.modules() if isinstance(m, Encoder)]
+    inside = {id(m) for enc in encoders for m in enc.modules()}
+    pairs = [p for enc in encoders for p in enc.conv_bn_pairs()]
+    return pairs + [p for p in sequential_pairs(model) if id(p[0]) not in inside]
 
 
 def fold_batchnorm(model: nn.Module) -> nn.Module:
@@ -52,12 +42,11 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
         True
     """
     folded = copy.deepcopy(model).eval()
-    for mod in list(folded.modules()):
-        for conv_name, bn_name in _fold_pairs(mod):
-            conv, bn = mod._modules[conv_name], mod._modules[bn_name]
-            assert isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d)  # as _fold_pairs found them
-            mod._modules[conv_name] = fuse_conv_bn_eval(conv, bn)
-            mod._modules[bn_name] = nn.Identity()
+    for mod, conv_name, bn_name in _fold_pairs(folded):
+        conv, bn = mod._modules[conv_name], mod._modules[bn_name]
+        assert isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d)  # as _fold_pairs found them
+        mod._modules[conv_name] = fuse_conv_bn_eval(conv, bn)
+        mod._modules[bn_name] = nn.Identity()
     # A plain flag (read by RoadSegPlus.train and save_checkpoint); nn.Module's stubs type every
     # attribute set on a module as a Tensor or Module.
     folded.folded = True  # type: ignore[assignment]

@@ -6,13 +6,21 @@ torchvision loads by name, but there is no classifier: RoadSeg+ only needs the
 feature levels. An encoder built with ``num_levels < 5`` simply does not own
 the deeper layers, which is how pruned networks stay small.
 
-Encoder levels (``roadseg_plus.md``): 0 = conv1+bn1+relu (stride 2),
+Encoder levels (docs/model.md): 0 = conv1+bn1+relu (stride 2),
 1 = maxpool+layer1 (stride 4), 2 = layer2, 3 = layer3, 4 = layer4 (stride 32).
 """
 from __future__ import annotations
 
+import re
+
 import torch
 from torch import nn
+
+from .encoder import Encoder, adapt_first_conv, sequential_pairs
+
+# torchvision's classifier; RoadSeg+ has none, so these keys are dropped on load.
+_CLASSIFIER = re.compile(r"^fc\.")
+_LAYER = re.compile(r"^layer(\d)(?:\.|$)")
 
 
 def _conv3x3(c_in: int, c_out: int, stride: int = 1) -> nn.Conv2d:
@@ -70,7 +78,7 @@ class Bottleneck(nn.Module):
         return self.relu(y + shortcut)
 
 
-class ResNetEncoder(nn.Module):
+class ResNetEncoder(Encoder):
     """A ResNet trunk returning one feature map per level.
 
     Args:
@@ -88,17 +96,11 @@ class ResNetEncoder(nn.Module):
     def __init__(self, block: type[BasicBlock] | type[Bottleneck], layers: tuple[int, ...],
                  in_channels: int = 3, num_levels: int = 5) -> None:
         super().__init__()
-        if not 1 <= num_levels <= 5:
-            raise ValueError(f"num_levels must be in 1..5, got {num_levels}")
-        if in_channels < 1:
-            raise ValueError(f"in_channels must be >= 1, got {in_channels}")
-        self.in_channels = in_channels
-        self.num_levels = num_levels
+        self._check(in_channels, num_levels)
         self.conv1 = nn.Conv2d(in_channels, 64, 7, stride=2, padding=3, bias=False)
         self.bn1 = nn.BatchNorm2d(64)
         self.relu = nn.ReLU(inplace=True)
-        self.widths = [64] + [64 * 2 ** s * block.expansion for s in range(4)]
-        self.widths = self.widths[:num_levels]
+        self.widths = tuple([64] + [64 * 2 ** s * block.expansion for s in range(4)])[:num_levels]
         c_in = 64
         for stage in range(num_levels - 1):
             width = 64 * 2 ** stage
@@ -130,18 +132,43 @@ class ResNetEncoder(nn.Module):
 
     def level(self, index: int, x: torch.Tensor) -> torch.Tensor:
         """Run encoder level ``index`` (0..num_levels-1) on the previous level's output."""
-        if not 0 <= index < self.num_levels:
-            raise ValueError(f"level index must be in 0..{self.num_levels - 1}, got {index}")
+        self._check_index(index)
         if index == 0:
             return self.relu(self.bn1(self.conv1(x)))
         if index == 1:
             x = self.maxpool(x)
         return getattr(self, f"layer{index}")(x)
 
-    def levels(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """All level outputs of a single stream (no fusion), shallow to deep."""
-        feats = []
-        for i in range(self.num_levels):
-            x = self.level(i, x)
-            feats.append(x)
-        return feats
+    @classmethod
+    def level_of(cls, name: str) -> int:
+        """Encoder level (0..4) of a name below the encoder: ``conv1``/``bn1`` 0, ``maxpool`` 1,
+        ``layerK...`` K; the encoder itself ("") 0."""
+        m = _LAYER.match(name)
+        if m:
+            return int(m.group(1))
+        return 1 if name.split(".")[0] == "maxpool" else 0
+
+    def conv_bn_pairs(self) -> list[tuple[nn.Module, str, str]]:
+        """The downsample ``Sequential(conv, bn)`` pairs, and torchvision's ``convK``/``bnK``
+        attributes, which the stem and every block apply back to back."""
+        pairs = sequential_pairs(self)
+        for mod in self.modules():
+            kids = mod._modules
+            for k in (1, 2, 3):
+                a, b = f"conv{k}", f"bn{k}"
+                if isinstance(kids.get(a), nn.Conv2d) and isinstance(kids.get(b), nn.BatchNorm2d):
+                    pairs.append((mod, a, b))
+        return pairs
+
+    def adapt_state_dict(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A torchvision ResNet state dict fitted to this encoder: ``fc.*`` (the ImageNet
+        classifier) dropped, ``layerK.*`` beyond its levels dropped (a pruned encoder), a
+        3-channel ``conv1.weight`` adapted to ``in_channels`` (:func:`adapt_first_conv`)."""
+        out = {}
+        for key, value in state.items():
+            if _CLASSIFIER.match(key) or self.level_of(key) >= self.num_levels:
+                continue
+            out[key] = value
+        if "conv1.weight" in out:
+            out["conv1.weight"] = adapt_first_conv(out["conv1.weight"], self.in_channels, "conv1.weight")
+        return out

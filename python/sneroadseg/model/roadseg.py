@@ -1,4 +1,4 @@
-"""RoadSeg+: two ResNet streams fused by summation, a nested decoder, five heads.
+"""RoadSeg+: two encoder streams fused by summation, a nested decoder, five heads.
 
 See ``docs/model.md``. The one idea that shapes this file:
 network level ``L`` needs encoder levels ``0..L-1``, decoder nodes with
@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from .decoder import Head, NestedDecoder
-from .encoders import build_encoder, encoder_spec
+from .encoders import build_encoder, encoder_class, encoder_spec
 from .inference import road_probability
 
 MAX_LEVELS = 5
@@ -92,13 +92,14 @@ def check_levels(levels: int, available: int = MAX_LEVELS) -> int:
     return levels
 
 
-_ENC = re.compile(r"^(rgb_encoder|normal_encoder)(?:\.(\w+))?")
+_ENC = re.compile(r"^(rgb_encoder|normal_encoder)(?:\.(.*))?$")
 _NODE = re.compile(r"^decoder\.nodes\.(\d)_(\d)")
 _HEAD = re.compile(r"^heads\.(\d)")
 
 
-def level_of(name: str) -> int:
-    """The first network level (1..5) that computes submodule/parameter ``name``.
+def level_of(name: str, backbone: str = "resnet18") -> int:
+    """The first network level (1..5) that computes submodule/parameter ``name`` of a RoadSeg+
+    of ``backbone``; the encoder's part is the encoder's answer (``Encoder.level_of``).
 
     Containers shared by every level (the model itself, ``decoder``,
     ``heads``, ...) are level 1.
@@ -106,15 +107,12 @@ def level_of(name: str) -> int:
     Example:
         >>> level_of("rgb_encoder.layer2.0.conv1.weight"), level_of("decoder.nodes.1_2.up")
         (3, 4)
+        >>> level_of("normal_encoder.level3.0.expand.0.weight", "efficientnet_lite0")
+        4
     """
     m = _ENC.match(name)
     if m:
-        part = m.group(2)
-        if part is None or part in ("conv1", "bn1", "relu"):
-            return 1
-        if part == "maxpool":
-            return 2
-        return int(part[len("layer"):]) + 1
+        return encoder_class(backbone).level_of(m.group(2) or "") + 1
     m = _NODE.match(name)
     if m:
         return int(m.group(1)) + int(m.group(2)) + 1
@@ -128,7 +126,7 @@ class RoadSegPlus(nn.Module):
     """The RoadSeg+ data-fusion network with deep supervision, prunable by level.
 
     Args:
-        backbone: one of ``ENCODERS`` (resnet18/34/50/101/152), both streams.
+        backbone: one of ``ENCODERS`` (resnet18..152, efficientnet_lite0..2), both streams.
         levels: network levels this model owns (1..5); a 5-level model can be
             run at, or pruned to, any smaller level.
         normal_channels: channels of the second stream (3 = SNE+ normals, 1 = depth).
@@ -182,6 +180,10 @@ class RoadSegPlus(nn.Module):
         return {"backbone": self.backbone, "levels": self.levels,
                 "normal_channels": self.normal_channels, "normalize": self.normalize,
                 "missing_normals": self.missing_normals}
+
+    def level_of(self, name: str) -> int:
+        """:func:`level_of` for this model's backbone."""
+        return level_of(name, self.backbone)
 
     # ----------------------------------------------------------------- checks
     def _levels(self, levels: int | None) -> int:
@@ -317,7 +319,7 @@ class RoadSegPlus(nn.Module):
         levels = check_levels(levels, self.levels)
         if self.folded:
             raise RuntimeError("prune the unfolded model, then fold: model.prune(L).fold_batchnorm()")
-        state = {k: v for k, v in self.state_dict().items() if level_of(k) <= levels}
+        state = {k: v for k, v in self.state_dict().items() if self.level_of(k) <= levels}
         small = RoadSegPlus.from_state_dict({**self.config, "levels": levels}, copy.deepcopy(state))
         return small.train(self.training)
 

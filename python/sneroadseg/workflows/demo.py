@@ -29,6 +29,9 @@ import torch
 from .. import io as sio
 from .evaluation import evaluate_levels  # noqa: F401 (part of this module's API)
 
+#: The encoder of the demo's pretrained recipe.
+PRETRAINED_BACKBONE = "efficientnet_lite0"
+
 
 @dataclass
 class DemoConfig:
@@ -88,19 +91,32 @@ class DemoConfig:
     real_normal_dropout: float = 0.5
     # Level-3 synthetic validation MaxF of a complete run of that recipe (quiet 2-core machine).
     real_expected_maxf: float | None = 0.89
+    # The pretrained recipe's input size, synthetic training scenes and epochs (pretrained_recipe()).
+    pretrained_size: tuple[int, int] = (384, 128)
+    pretrained_scenes: int = 32
+    pretrained_epochs: int = 10
     scene_depth: str = "exact"               # "exact" or "lidar" (densified simulated scans)
     normal_dropout: float = 0.0              # chance a training sample's normals are zeroed
     appearance: str = "basic"                # photometric augmentation preset (train.APPEARANCE)
     # Frames without normals get no normal-stream term (RoadSegPlus(missing_normals=...)):
     # the same network on frames with normals, and one that still works on frames without.
     missing_normals: str = "skip"
+    backbone: str = "resnet18"
+    optimizer: str = "sgd"
+    schedule: str = "step"
+    weight_decay: float = 5e-4
+    encoder_lr: float | None = None
+    # "auto": the pretrained recipe (pretrained_recipe()) when the ImageNet weights of its encoder
+    # are installed (sneroadseg[pretrained]); "imagenet": that recipe, or an error naming the
+    # package; None: the recipe above, from random weights.
+    pretrained: str | None = "auto"
 
     @classmethod
     def quick(cls) -> DemoConfig:
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
         return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
                    train_time_limit_s=None, expected_maxf=None, real_frames=4, real_epochs=1,
-                   real_expected_maxf=None)
+                   real_expected_maxf=None, pretrained_size=(128, 64), pretrained_scenes=4, pretrained_epochs=1)
 
     def for_real_frames(self) -> DemoConfig:
         """This recipe with the real RGB-only frames in training: their epochs, learning-rate step,
@@ -108,6 +124,33 @@ class DemoConfig:
         return replace(self, epochs=self.real_epochs, lr_step=self.real_lr_step,
                        normal_dropout=self.real_normal_dropout,
                        expected_maxf=self.real_expected_maxf)
+
+    def uses_pretrained(self) -> bool:
+        """Whether :meth:`pretrained_recipe` applies: ``pretrained`` asks for it and (``"auto"``)
+        the weights are installed."""
+        if self.pretrained is None:
+            return False
+        from ..model.encoders import imagenet_weights_path
+
+        try:
+            imagenet_weights_path(PRETRAINED_BACKBONE)
+        except FileNotFoundError:
+            if self.pretrained == "imagenet":
+                raise
+            return False
+        return True
+
+    def pretrained_recipe(self) -> DemoConfig:
+        """EfficientNet-Lite0 from its ImageNet weights, trained with AdamW (encoders at 3e-4, the
+        decoder at 1e-3) on a cosine schedule, batch 4, at 384 x 128, on fewer synthetic scenes and,
+        where a KITTI root is found, the real frames without depth: what fits the demo's minutes
+        (docs/training.md, the demo's recipes)."""
+        return replace(self, backbone=PRETRAINED_BACKBONE, pretrained="imagenet", optimizer="adamw",
+                       schedule="cosine", lr=1e-3, encoder_lr=3e-4, weight_decay=1e-4, batch_size=4,
+                       size=self.pretrained_size, n_train=self.pretrained_scenes, epochs=self.pretrained_epochs,
+                       real_epochs=self.pretrained_epochs, real_lr_step=self.lr_step, real_normal_dropout=0.0,
+                       real_training=self.kitti_root() is not None or self.real_training,
+                       expected_maxf=None, real_expected_maxf=None)
 
     def trains_on_real(self) -> bool:
         """Whether real frames join training: ``real_training`` and a KITTI root found."""
@@ -182,7 +225,10 @@ def train_model(out: Path, train_root: Path, val_root: Path, cfg: DemoConfig):
                        time_limit_s=cfg.train_time_limit_s, time_limit_ahead=True,
                        rgb_data=str(kitti) if kitti is not None else None, rgb_frames=rgb_frames or None,
                        normal_dropout=cfg.normal_dropout, appearance=cfg.appearance,
-                       missing_normals=cfg.missing_normals)
+                       missing_normals=cfg.missing_normals, backbone=cfg.backbone, optimizer=cfg.optimizer,
+                       schedule=cfg.schedule, weight_decay=cfg.weight_decay, encoder_lr=cfg.encoder_lr,
+                       pretrained=cfg.pretrained if cfg.pretrained == "imagenet" else None,
+                       normalize="imagenet" if cfg.pretrained == "imagenet" else "none")
     return train(tcfg)
 
 
@@ -364,14 +410,16 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
                     f"{100 * p.ap:.2f} | {100 * b.maxf:.2f} | {100 * b.ap:.2f} | {1000 * times[lv]:.1f} | "
                     f"{engines[lv] if engines else 'torch'} |")
     n_real = len(real_training_frames(cfg))
-    real_note = (f" and {n_real} real KITTI frames without depth (RGB-only; normals of the synthetic "
-                 f"scenes dropped at random with p = {cfg.normal_dropout:g})") if n_real else ""
+    real_note = (f" and {n_real} real KITTI frames without depth (RGB-only" +
+                 (f"; normals of the synthetic scenes dropped at random with p = {cfg.normal_dropout:g})"
+                  if cfg.normal_dropout else ")")) if n_real else ""
     text = "\n".join([
         "# sneroadseg demo report", "",
-        f"RoadSeg+ (ResNet-18, {cfg.levels} levels, deep supervision) trained on {cfg.n_train} synthetic "
+        f"RoadSeg+ ({cfg.backbone}{' from ImageNet weights' if cfg.pretrained else ''}, {cfg.levels} levels, "
+        f"deep supervision) trained on {cfg.n_train} synthetic "
         f"scenes{real_note} and validated on {cfg.n_val} other synthetic scenes, all at {w} x {h} "
         f"(seed {cfg.seed}).",
-        f"{result.epochs_run} epochs, SGD lr {cfg.lr} (x{cfg.lr_gamma} every {cfg.lr_step} epochs), batch "
+        f"{result.epochs_run} epochs, {optimiser_note(cfg)}, batch "
         f"{cfg.batch_size}; best level-{min(3, cfg.levels)} validation MaxF at epoch {result.best_epoch}.", "",
         "Each level is the pruned network (the mean of its first L heads). MaxF and AP in %, pixels pooled "
         "over the validation scenes; BEV is the KITTI bird's-eye view (0.05 m cells). Perspective counts "
@@ -410,6 +458,15 @@ def write_report(out: Path, cfg: DemoConfig, result, ev: dict, times: list[float
             " / ".join(f"{100 * m.maxf:.1f}" for m in ev["perspective"]) +
             (f"; {cut}" if cut else f"; {result.epochs_run} epochs") +
             f"; total {sum(seconds.values()):.0f} s; report in {out / 'report.md'}")
+
+
+def optimiser_note(cfg: DemoConfig) -> str:
+    """The optimiser and schedule in words, for the report."""
+    name = "SGD" if cfg.optimizer == "sgd" else "AdamW"
+    lr = f"lr {cfg.lr:g}" + (f" (encoders {cfg.encoder_lr:g})" if cfg.encoder_lr is not None else "")
+    if cfg.schedule == "cosine":
+        return f"{name} {lr}, cosine schedule"
+    return f"{name} {lr} (x{cfg.lr_gamma} every {cfg.lr_step} epochs)"
 
 
 def cut_short_note(cfg: DemoConfig, result) -> str:
@@ -483,6 +540,10 @@ def run_demo(out: str | Path = "demo_report", cfg: DemoConfig | None = None, ove
     from ..model.checkpoint import model_from_checkpoint
 
     cfg = cfg or DemoConfig()
+    if cfg.uses_pretrained():
+        cfg = cfg.pretrained_recipe()
+    else:
+        cfg = replace(cfg, pretrained=None)
     if cfg.trains_on_real():
         cfg = cfg.for_real_frames()
     from .._checks import check_threads

@@ -31,6 +31,17 @@ def real_splits(names: Sequence[str]) -> tuple[list[str], list[str]]:
     return [n for i, n in enumerate(others) if i % 4], [n for i, n in enumerate(others) if i % 4 == 0]
 
 
+def real_validation_split(trainable: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(training frames, model-selection frames) among the trainable real frames of
+    :func:`real_splits`: every 8th in name order picks ``best.pt`` (12 of 93), the rest train.
+
+    >>> real_validation_split([f"a_{i}" for i in range(10)])
+    (['a_1', 'a_2', 'a_3', 'a_4', 'a_5', 'a_6', 'a_7', 'a_9'], ['a_0', 'a_8'])
+    """
+    names = sorted(trainable)
+    return [n for i, n in enumerate(names) if i % 8], [n for i, n in enumerate(names) if i % 8 == 0]
+
+
 def rgbd_test_root(kitti: str | os.PathLike, out: str | os.PathLike, split: str = "training",
                    with_depth: bool = True) -> Path:
     """A KITTI root in ``out`` holding the RGB-D test frames of ``kitti``: links to the real files,

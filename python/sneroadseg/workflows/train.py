@@ -71,15 +71,20 @@ class TrainConfig:
     backbone: str = "resnet18"
     levels: int = 5
     normalize: str = "none"                     # "imagenet" with ImageNet weights
-    pretrained: str | None = None               # local torchvision ResNet state dict for both encoders
+    pretrained: str | None = None               # ImageNet weights for both encoders: "imagenet" (the
+                                                # backbone's own, encoders.imagenet_weights_path; a ResNet
+                                                # file is downloaded once) or a local state dict file
     size: tuple[int, int] | None = None         # (W, H); None = first frame's, rounded to /32
     epochs: int = 100
     batch_size: int = 2
     lr: float = 1e-3
-    momentum: float = 0.9
+    momentum: float = 0.9                       # SGD only
     weight_decay: float = 5e-4
-    lr_step: int = 25                           # lr x lr_gamma every lr_step epochs
+    lr_step: int = 25                           # schedule "step": lr x lr_gamma every lr_step epochs
     lr_gamma: float = 0.9
+    optimizer: str = "sgd"                      # "sgd" (momentum, L2 decay) or "adamw" (decoupled decay)
+    schedule: str = "step"                      # "step" (above) or "cosine" (lr to 0 over ``epochs``)
+    encoder_lr: float | None = None             # the two encoders' lr (pretrained ones learn slower); None = lr
     grad_clip: float | None = None              # largest gradient norm per step (None = no clipping)
     loss_weights: Sequence[float] | None = None  # alpha_1..alpha_L, default all 1
     val_level: int | None = None                # level whose MaxF picks best.pt; None = min(3, levels)
@@ -450,7 +455,12 @@ def _check_run_dir(out: Path, resume: bool) -> None:
 #: state, the model's input normalisation). A resume that gives other values is refused unless
 #: ``allow_changes``; then they are applied and recorded (``extra["changes"]``).
 RESUME_TERMS = ("data", "val", "split", "val_fraction", "frames", "val_frames", "rgb_data", "rgb_frames",
-                "seed", "lr", "momentum", "weight_decay", "lr_step", "lr_gamma", "normalize")
+                "seed", "lr", "momentum", "weight_decay", "lr_step", "lr_gamma", "normalize", "optimizer",
+                "schedule", "encoder_lr")
+#: Resume terms no resume may change (the optimizer's and scheduler's saved state are of their kind).
+FIXED_TERMS = ("optimizer", "schedule")
+OPTIMIZERS = ("sgd", "adamw")
+SCHEDULES = ("step", "cosine")
 #: The terms that choose the validation frames (a change starts best.pt's choice afresh).
 SPLIT_TERMS = ("data", "val", "split", "val_fraction", "frames", "val_frames", "seed")
 _ROOTS = ("data", "val", "rgb_data")
@@ -501,26 +511,72 @@ def _option(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _apply_changes(changes, model, opt: torch.optim.Optimizer, sched) -> None:
+def check_fixed_terms(changes, cfg: TrainConfig) -> None:
+    """ValueError when a resume changes what the saved optimizer state fixes: its kind, the
+    schedule's kind, or the number of parameter groups (``encoder_lr`` set or unset)."""
+    fixed = sorted({n for n, _, _ in changes} & set(FIXED_TERMS))
+    was_enc = next((was for n, was, _ in changes if n == "encoder_lr"), cfg.encoder_lr)
+    if (was_enc is None) != (cfg.encoder_lr is None):
+        fixed.append("encoder_lr set or unset")
+    if fixed:
+        raise ValueError(f"a resumed run keeps its {' and '.join(fixed)} (last.pt holds the optimizer's state "
+                         "of that kind); start a new run in another --out instead")
+
+
+def _apply_changes(changes, cfg: TrainConfig, model, opt: torch.optim.Optimizer, sched) -> None:
     """Make a resumed run use the changed optimisation terms (the data terms act through the datasets)."""
     names = {n for n, _, _ in changes}
     new = {n: v for n, _, v in changes}
     if "normalize" in new:
         model.normalize = new["normalize"]
-    if "lr_step" in new:
-        sched.step_size = int(new["lr_step"])
-    if "lr_gamma" in new:
-        sched.gamma = float(new["lr_gamma"])
-    if "lr" in new:
-        sched.base_lrs = [float(new["lr"]) for _ in opt.param_groups]
+    if isinstance(sched, torch.optim.lr_scheduler.StepLR):
+        if "lr_step" in new:
+            sched.step_size = int(new["lr_step"])
+        if "lr_gamma" in new:
+            sched.gamma = float(new["lr_gamma"])
+    if names & {"lr", "encoder_lr"}:
+        sched.base_lrs = [g["lr"] for g in param_groups(model, cfg)]
     for group, base in zip(opt.param_groups, sched.base_lrs):
-        if "lr" in new:
+        if names & {"lr", "encoder_lr"}:
             group["initial_lr"] = base
-        if names & {"lr", "lr_step", "lr_gamma"}:
-            group["lr"] = base * sched.gamma ** (sched.last_epoch // sched.step_size)
+        if names & {"lr", "encoder_lr", "lr_step", "lr_gamma"}:
+            group["lr"] = base * _schedule_factor(sched)
         for term in ("momentum", "weight_decay"):
-            if term in new:
+            if term in new and term in group:
                 group[term] = float(new[term])
+
+
+def param_groups(model: RoadSegPlus, cfg: TrainConfig) -> list[dict]:
+    """The optimizer's parameter groups: one (all at ``lr``), or with ``encoder_lr`` the decoder
+    and heads at ``lr`` (the first group, whose rate log.csv records) and the two encoders at
+    ``encoder_lr``."""
+    if cfg.encoder_lr is None:
+        return [{"params": list(model.parameters()), "lr": float(cfg.lr)}]
+    enc = [p for n, p in model.named_parameters() if n.startswith(("rgb_encoder.", "normal_encoder."))]
+    rest = [p for n, p in model.named_parameters() if not n.startswith(("rgb_encoder.", "normal_encoder."))]
+    return [{"params": rest, "lr": float(cfg.lr)}, {"params": enc, "lr": float(cfg.encoder_lr)}]
+
+
+def make_optimizer(model: RoadSegPlus, cfg: TrainConfig):
+    """``(optimizer, per-epoch scheduler)`` as ``cfg`` asks."""
+    groups = param_groups(model, cfg)
+    if cfg.optimizer == "adamw":
+        opt: torch.optim.Optimizer = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    else:
+        opt = torch.optim.SGD(groups, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    sched: torch.optim.lr_scheduler.LRScheduler
+    if cfg.schedule == "cosine":
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
+    else:
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
+    return opt, sched
+
+
+def _schedule_factor(sched) -> float:
+    """The schedule's lr factor at its current epoch (closed form)."""
+    if isinstance(sched, torch.optim.lr_scheduler.CosineAnnealingLR):
+        return 0.5 * (1.0 + math.cos(math.pi * min(sched.last_epoch, sched.T_max) / sched.T_max))
+    return sched.gamma ** (sched.last_epoch // sched.step_size)
 
 
 def _extra(cfg: TrainConfig, size: tuple[int, int], state: dict, model=None, resumed_from: dict | None = None,
@@ -661,12 +717,12 @@ def _train(cfg: TrainConfig, held: contextlib.ExitStack) -> TrainResult:
     else:
         model, state = _new_model(cfg), _RunState()
     model.to(device)
-    opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
+    opt, sched = make_optimizer(model, cfg)
     if resume is not None:
+        check_fixed_terms(resume.changes, cfg)
         opt.load_state_dict(resume.ckpt["optimizer"])
         sched.load_state_dict(resume.ckpt["scheduler"])
-        _apply_changes(resume.changes, model, opt, sched)
+        _apply_changes(resume.changes, cfg, model, opt, sched)
     net: torch.nn.Module = model
     if world > 1:
         # With missing_normals="skip" a batch without normals leaves the normal stream unused.
@@ -734,6 +790,13 @@ def _check_config(cfg: TrainConfig) -> tuple[list[float], int]:
             raise ValueError(f"{name} must be at most {top:g}, got {getattr(cfg, name):g}")
     if cfg.normalize not in NORMALIZATIONS:
         raise ValueError(f"normalize must be one of {NORMALIZATIONS}, got {cfg.normalize!r}")
+    if cfg.optimizer not in OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {cfg.optimizer!r}")
+    if cfg.schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, got {cfg.schedule!r}")
+    if cfg.encoder_lr is not None and (isinstance(cfg.encoder_lr, bool) or not isinstance(cfg.encoder_lr, (int, float))
+                                       or not 0 < cfg.encoder_lr <= LIMITS["lr"]):
+        raise ValueError(f"encoder_lr must be None or a number in (0, {LIMITS['lr']:g}], got {cfg.encoder_lr!r}")
     if cfg.grad_clip is not None and (isinstance(cfg.grad_clip, bool) or not isinstance(cfg.grad_clip, (int, float))
                                       or not math.isfinite(cfg.grad_clip) or cfg.grad_clip <= 0):
         raise ValueError(f"grad_clip must be None or a finite number > 0, got {cfg.grad_clip!r}")
@@ -844,12 +907,14 @@ def _new_model(cfg: TrainConfig) -> RoadSegPlus:
     model = RoadSegPlus(backbone=cfg.backbone, levels=cfg.levels, normalize=cfg.normalize,
                         missing_normals=cfg.missing_normals)
     if cfg.pretrained:
-        from ..model import load_pretrained
+        from ..model.encoders import imagenet_weights_path, load_pretrained
 
-        # The paper starts both streams from ImageNet; the normal stream's
-        # conv1 is adapted by load_pretrained when it has another channel count.
-        load_pretrained(model.rgb_encoder, cfg.pretrained)
-        load_pretrained(model.normal_encoder, cfg.pretrained)
+        # The paper starts both streams from ImageNet; the normal stream's first
+        # layer is adapted by the encoder when it has another channel count.
+        path = (imagenet_weights_path(cfg.backbone, download=True) if cfg.pretrained == "imagenet"
+                else cfg.pretrained)
+        load_pretrained(model.rgb_encoder, path)
+        load_pretrained(model.normal_encoder, path)
     return model
 
 
@@ -893,7 +958,7 @@ class _Run:
     model: RoadSegPlus
     net: torch.nn.Module             # the model, or its DistributedDataParallel wrapper
     opt: torch.optim.Optimizer
-    sched: torch.optim.lr_scheduler.StepLR
+    sched: torch.optim.lr_scheduler.LRScheduler
     train_ds: RoadDataset | MixedDataset
     val_ds: RoadDataset
     device: torch.device
