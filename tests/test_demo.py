@@ -58,3 +58,37 @@ def test_real_frames_join_training_with_their_own_schedule(kitti_root: Path) -> 
     assert len(frames) == 93 and not {"um_000000", "uu_000000", "uu_000001"} & set(frames)
     # without a KITTI root: the synthetic recipe, no real frames
     assert real_training_frames(DemoConfig(kitti=None, real_training=True)) == []
+
+
+def test_the_pretrained_recipe_is_the_default_when_its_weights_are_installed(kitti_root: Path) -> None:
+    from sneroadseg.workflows.demo import PRETRAINED_BACKBONE, DemoConfig
+
+    cfg = DemoConfig(kitti=str(kitti_root))
+    assert cfg.uses_pretrained()
+    pre = cfg.pretrained_recipe()
+    assert (pre.backbone, pre.pretrained, pre.optimizer, pre.schedule) == (PRETRAINED_BACKBONE, "imagenet",
+                                                                          "adamw", "cosine")
+    assert pre.trains_on_real() and pre.encoder_lr < pre.lr  # the real frames join; the encoders learn slower
+    assert not DemoConfig(kitti=None).pretrained_recipe().trains_on_real()
+    assert not DemoConfig(pretrained=None).uses_pretrained()
+
+
+@pytest.mark.slow
+def test_quick_pretrained_demo_starts_from_imagenet(tmp_path: Path, capsys, kitti_root: Path) -> None:
+    import torch
+
+    from sneroadseg.model.encoders import imagenet_weights_path
+
+    out = tmp_path / "report"
+    assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2", "--kitti", str(kitti_root)]) == 0
+    report = (out / "report.md").read_text()
+    assert "efficientnet_lite0 from ImageNet weights" in report and "AdamW lr 0.001 (encoders 0.0003)" in report
+    ckpt = torch.load(out / "model" / "best.pt", weights_only=True)
+    assert ckpt["config"]["backbone"] == "efficientnet_lite0" and ckpt["config"]["normalize"] == "imagenet"
+    assert ckpt["extra"]["train_config"]["rgb_data"] == str(kitti_root)
+    stem = ckpt["state_dict"]["rgb_encoder.stem.1.weight"]
+    raw = torch.load(imagenet_weights_path("efficientnet_lite0"), weights_only=True)["_conv_stem.weight"]
+    assert (stem - raw).abs().max() < 0.05  # one short epoch from the ImageNet stem, not from a random one
+    assert main(["demo", "--quick", "--out", str(tmp_path / "r2"), "--quiet", "--kitti", "none",
+                 "--no-pretrained"]) == 0
+    assert "resnet18" in (tmp_path / "r2" / "report.md").read_text()

@@ -227,13 +227,15 @@ def _state_bytes(levels: int) -> int:
 
 @pytest.fixture(scope="module")
 def cut_short_demo(tmp_path_factory) -> dict:
-    """A quick demo whose 3 planned epochs are cut to 1 by a zero time limit."""
+    """A quick demo of the from-scratch ResNet-18 recipe whose 3 planned epochs are cut to 1 by a
+    zero time limit."""
     from dataclasses import replace
 
     from sneroadseg.workflows.demo import DemoConfig, run_demo
 
     out = tmp_path_factory.mktemp("demo") / "report"
-    cfg = replace(DemoConfig.quick(), epochs=3, train_time_limit_s=0.0, expected_maxf=0.92, progress=False)
+    cfg = replace(DemoConfig.quick(), epochs=3, train_time_limit_s=0.0, expected_maxf=0.92, progress=False,
+                  pretrained=None)
     return {"out": out, "cfg": cfg, "summary": run_demo(out, cfg)}
 
 
