@@ -124,11 +124,6 @@ def encoder_class(name: str) -> type[Encoder]:
     return encoder_spec(name).family
 
 
-def adapt_state_dict(encoder: Encoder, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """``encoder.adapt_state_dict(state)``: an ImageNet state dict fitted to ``encoder``."""
-    return encoder.adapt_state_dict(state)
-
-
 def load_pretrained(encoder: Encoder, path: str | os.PathLike, sha256: str | None = None) -> Encoder:
     """Load a local ImageNet state dict file of the encoder's family into ``encoder`` (in place).
 

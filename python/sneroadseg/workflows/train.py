@@ -535,7 +535,7 @@ def _apply_changes(changes, cfg: TrainConfig, model, opt: torch.optim.Optimizer,
         if "lr_gamma" in new:
             sched.gamma = float(new["lr_gamma"])
     if names & {"lr", "encoder_lr"}:
-        sched.base_lrs = [g["lr"] for g in param_groups(model, cfg)]
+        sched.base_lrs = _group_rates(cfg)
     for group, base in zip(opt.param_groups, sched.base_lrs):
         if names & {"lr", "encoder_lr"}:
             group["initial_lr"] = base
@@ -550,11 +550,18 @@ def param_groups(model: RoadSegPlus, cfg: TrainConfig) -> list[dict]:
     """The optimizer's parameter groups: one (all at ``lr``), or with ``encoder_lr`` the decoder
     and heads at ``lr`` (the first group, whose rate log.csv records) and the two encoders at
     ``encoder_lr``."""
-    if cfg.encoder_lr is None:
-        return [{"params": list(model.parameters()), "lr": float(cfg.lr)}]
-    enc = [p for n, p in model.named_parameters() if n.startswith(("rgb_encoder.", "normal_encoder."))]
-    rest = [p for n, p in model.named_parameters() if not n.startswith(("rgb_encoder.", "normal_encoder."))]
-    return [{"params": rest, "lr": float(cfg.lr)}, {"params": enc, "lr": float(cfg.encoder_lr)}]
+    rates = _group_rates(cfg)
+    if len(rates) == 1:
+        return [{"params": list(model.parameters()), "lr": rates[0]}]
+    named = list(model.named_parameters())
+    enc = [p for n, p in named if n.startswith(("rgb_encoder.", "normal_encoder."))]
+    rest = [p for n, p in named if not n.startswith(("rgb_encoder.", "normal_encoder."))]
+    return [{"params": rest, "lr": rates[0]}, {"params": enc, "lr": rates[1]}]
+
+
+def _group_rates(cfg: TrainConfig) -> list[float]:
+    """The base learning rate of each group of :func:`param_groups`, in its order."""
+    return [float(cfg.lr)] if cfg.encoder_lr is None else [float(cfg.lr), float(cfg.encoder_lr)]
 
 
 def make_optimizer(model: RoadSegPlus, cfg: TrainConfig):
