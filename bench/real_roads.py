@@ -24,7 +24,8 @@ same seed and budget:
                decoder at --lr, a cosine schedule, batch --batch-size; 81 real
                RGB-only frames and the synthetic scenes (the only samples with
                normals, which train the normal stream; real frames skip it);
-               best.pt chosen on 12 real frames (real_validation_split)
+               best.pt chosen on 12 real frames (real_validation_split), or
+               with --select synthetic on the synthetic validation scenes
     scratch    the same from random weights (what ImageNet is worth)
 
 For each recipe and level it prints MaxF and AP in perspective and in the
@@ -78,12 +79,16 @@ def pretrained_config(recipe: str, args, kitti: Path, real_train: list[str], run
     from sneroadseg.workflows.real import real_validation_split
     from sneroadseg.workflows.train import TrainConfig
 
-    tr, _ = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, "lidar",
-                           args.lidar_range_noise, args.paved_verges)
+    tr, va = synthetic_sets(args.out, args.train, args.val, args.render_size, args.seed, "lidar",
+                            args.lidar_range_noise, args.paved_verges)
     fit, pick = real_validation_split(real_train)
+    # --select synthetic: best.pt by the synthetic validation scenes (the from-scratch recipes' rule);
+    # the 12 real validation frames then stay out of training too, so only the choice differs.
+    val: dict = (dict(val=str(kitti), val_frames=pick, val_rgb_only=True) if args.select == "real"
+                 else dict(val=str(va)))
     epochs, limit = (args.epochs, None) if args.epochs else (args.max_epochs, 60 * args.minutes)
     return TrainConfig(
-        data=str(tr), val=str(kitti), val_frames=pick, val_rgb_only=True, rgb_data=str(kitti), rgb_frames=fit,
+        data=str(tr), **val, rgb_data=str(kitti), rgb_frames=fit,
         backbone=args.backbone, pretrained="imagenet" if recipe == "imagenet" else None, normalize="imagenet",
         size=args.size, levels=args.levels, epochs=epochs, batch_size=args.batch_size, optimizer="adamw",
         schedule="cosine", lr=args.lr, encoder_lr=args.encoder_lr, weight_decay=1e-4, patience=None,
@@ -92,11 +97,18 @@ def pretrained_config(recipe: str, args, kitti: Path, real_train: list[str], run
         appearance="camera", normal_method=args.normals.method, normal_radius=args.normals.radius)
 
 
+def run_name(recipe: str, args) -> str:
+    """The output folder of a recipe: pretrained ones name their backbone and a non-default selection."""
+    if recipe not in PRETRAINED_RECIPES:
+        return recipe
+    return f"{recipe}_{args.backbone}" + ("_synthselect" if args.select == "synthetic" else "")
+
+
 def run_recipe(recipe: str, args, kitti: Path, real_train: list[str]):
     from sneroadseg.workflows.train import TrainConfig, train
 
     if recipe in PRETRAINED_RECIPES:
-        run = args.out / f"{recipe}_{args.backbone}" / "model"
+        run = args.out / run_name(recipe, args) / "model"
         shutil.rmtree(run, ignore_errors=True)
         t = time.perf_counter()
         result = train(pretrained_config(recipe, args, kitti, real_train, run))
@@ -177,6 +189,11 @@ def main(argv=None) -> int:
     p.add_argument("--batch-size", type=int, default=4, help="pretrained recipes: batch (4)")
     p.add_argument("--max-epochs", type=int, default=30,
                    help="pretrained recipes under a time budget: the cosine schedule's length (30)")
+    p.add_argument("--select", choices=("real", "synthetic"), default="real",
+                   help="pretrained recipes: choose best.pt on the 12 real validation frames (default) or on "
+                        "the synthetic validation scenes")
+    p.add_argument("--score-last", action="store_true",
+                   help="also score each recipe's last.pt (the last epoch, no model selection)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grad-clip", type=float, default=None, help="largest gradient norm per step (default: none)")
     p.add_argument("--missing-normals", choices=("zeros", "skip"), default="zeros",
@@ -234,8 +251,11 @@ def main(argv=None) -> int:
     rows = {}
     for recipe in recipes:
         result, secs, best = run_recipe(recipe, args, kitti, real_train)
-        name = f"{recipe}_{args.backbone}" if recipe in PRETRAINED_RECIPES else recipe
+        name = run_name(recipe, args)
         rows[name] = (result, secs, score(best, kitti, args.size, args.out / name, args.normals))
+        if args.score_last:
+            rows[f"{name} (last.pt)"] = (result, secs, score(best.with_name("last.pt"), kitti, args.size,
+                                                             args.out / name / "last", args.normals))
         recipe = name
         s = rows[recipe][2]
         print(f"{recipe}: {result.epochs_run} epochs in {secs:.0f} s; level 3 real RGB-D MaxF "
@@ -266,7 +286,7 @@ def main(argv=None) -> int:
                   f"| {100 * m[2].ap:.1f} | {100 * m[3].ap:.1f} | {100 * s['rgbd_rgb']['perspective'][lv].maxf:.1f} "
                   f"| {100 * s['rgbd_rgb']['bev'][lv].maxf:.1f} |")
     if modes:
-        cks = [args.out / r / "model" / n for r in rows for n in ("best.pt", "last.pt")]  # r: the folder name
+        cks = [args.out / r / "model" / n for r in rows if not r.endswith("(last.pt)") for n in ("best.pt", "last.pt")]
         tta_table([c for c in cks if c.is_file()], modes, kitti, args.size, args.out, args.normals)
     return 0
 

@@ -1,0 +1,44 @@
+"""bench/real_roads.py's pretrained recipes: which frames train, which choose best.pt, per --select."""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("torch")
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "real_roads.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("real_roads", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _args(out: Path, select: str) -> argparse.Namespace:
+    from sneroadseg.normals import NormalChoice
+
+    return argparse.Namespace(out=out, train=1, val=1, render_size=(64, 32), seed=0, lidar_range_noise=0.02,
+                              paved_verges=0.0, select=select, epochs=2, max_epochs=30, minutes=8.0,
+                              backbone="efficientnet_lite0", size=(64, 32), levels=3, batch_size=4, lr=1e-3,
+                              encoder_lr=3e-4, zoom=0.0, normals=NormalChoice("sne_plus", 1))
+
+
+@pytest.mark.parametrize("select", ["real", "synthetic"])
+def test_selection_rule_changes_only_what_chooses_best_pt(tmp_path: Path, select: str) -> None:
+    bench = _bench()
+    trainable = [f"um_{i:06d}" for i in range(20)]
+    cfg = bench.pretrained_config("imagenet", _args(tmp_path, select), Path("/kitti"), trainable, tmp_path / "run")
+    picked = trainable[::8]                                   # real_validation_split: every 8th frame
+    assert list(cfg.rgb_frames) == [n for n in trainable if n not in picked]   # the same training frames
+    if select == "real":
+        assert (cfg.val, list(cfg.val_frames), cfg.val_rgb_only) == ("/kitti", picked, True)
+    else:
+        assert cfg.val == str(tmp_path / "synth_lidar" / "val") and cfg.val_frames is None
+        assert (Path(cfg.val) / "training" / "scenes.json").is_file()
+    assert bench.run_name("imagenet", _args(tmp_path, select)) == (
+        "imagenet_efficientnet_lite0" + ("_synthselect" if select == "synthetic" else ""))
