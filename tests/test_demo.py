@@ -69,7 +69,9 @@ def test_the_pretrained_recipe_is_the_default_when_its_weights_are_installed(kit
     assert (pre.backbone, pre.pretrained, pre.optimizer, pre.schedule) == (PRETRAINED_BACKBONE, "imagenet",
                                                                           "adamw", "cosine")
     assert pre.trains_on_real() and pre.encoder_lr < pre.lr  # the real frames join; the encoders learn slower
-    assert not DemoConfig(kitti=None).pretrained_recipe().trains_on_real()
+    assert pre.for_real_frames().epochs == cfg.pretrained_real_epochs == 10   # an epoch holds the real frames too
+    synthetic_only = DemoConfig(kitti=None).pretrained_recipe()
+    assert not synthetic_only.trains_on_real() and synthetic_only.epochs == cfg.pretrained_epochs == 24
     assert not DemoConfig(pretrained=None).uses_pretrained()
 
 

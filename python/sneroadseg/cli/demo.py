@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     if args.epochs is not None:
         if args.epochs < 1:
             raise ValueError("--epochs must be >= 1")
-        cfg.epochs = cfg.real_epochs = cfg.pretrained_epochs = args.epochs
+        cfg.epochs = cfg.real_epochs = cfg.pretrained_epochs = cfg.pretrained_real_epochs = args.epochs
     cfg.num_threads = args.threads
     cfg.kitti = None if args.kitti.lower() == "none" else args.kitti
     cfg.real_training = args.train_on_real

@@ -91,10 +91,14 @@ class DemoConfig:
     real_normal_dropout: float = 0.5
     # Level-3 synthetic validation MaxF of a complete run of that recipe (quiet 2-core machine).
     real_expected_maxf: float | None = 0.89
-    # The pretrained recipe's input size, synthetic training scenes and epochs (pretrained_recipe()).
+    # The pretrained recipe's input size, synthetic training scenes and epochs (pretrained_recipe()):
+    # with the real frames an epoch holds 93 more samples, so 10 epochs fill the time limit; on the
+    # synthetic scenes alone 10 epochs end at 79.6 % level-3 validation MaxF and 24 reach about 95 %
+    # (bench/RESULTS.md, the demo section).
     pretrained_size: tuple[int, int] = (384, 128)
     pretrained_scenes: int = 32
-    pretrained_epochs: int = 10
+    pretrained_epochs: int = 24
+    pretrained_real_epochs: int = 10
     scene_depth: str = "exact"               # "exact" or "lidar" (densified simulated scans)
     normal_dropout: float = 0.0              # chance a training sample's normals are zeroed
     appearance: str = "basic"                # photometric augmentation preset (train.APPEARANCE)
@@ -116,7 +120,8 @@ class DemoConfig:
         """A smoke run: a handful of tiny scenes, one epoch (accuracy is not the point)."""
         return cls(n_train=4, n_val=2, size=(128, 64), epochs=1, batch_size=2, timing_runs=1, figure_frames=2,
                    train_time_limit_s=None, expected_maxf=None, real_frames=4, real_epochs=1,
-                   real_expected_maxf=None, pretrained_size=(128, 64), pretrained_scenes=4, pretrained_epochs=1)
+                   real_expected_maxf=None, pretrained_size=(128, 64), pretrained_scenes=4, pretrained_epochs=1,
+                   pretrained_real_epochs=1)
 
     def for_real_frames(self) -> DemoConfig:
         """This recipe with the real RGB-only frames in training: their epochs, learning-rate step,
@@ -148,7 +153,7 @@ class DemoConfig:
         return replace(self, backbone=PRETRAINED_BACKBONE, pretrained="imagenet", optimizer="adamw",
                        schedule="cosine", lr=1e-3, encoder_lr=3e-4, weight_decay=1e-4, batch_size=4,
                        size=self.pretrained_size, n_train=self.pretrained_scenes, epochs=self.pretrained_epochs,
-                       real_epochs=self.pretrained_epochs, real_lr_step=self.lr_step, real_normal_dropout=0.0,
+                       real_epochs=self.pretrained_real_epochs, real_lr_step=self.lr_step, real_normal_dropout=0.0,
                        real_training=self.kitti_root() is not None or self.real_training,
                        expected_maxf=None, real_expected_maxf=None)
 
