@@ -50,8 +50,6 @@ def run(args: argparse.Namespace) -> int:
 
     if not 1 <= args.count <= MAX_FRAMES:
         raise CLIError(f"--count must be from 1 to {MAX_FRAMES}, got {args.count}")
-    if args.seed < 0:
-        raise CLIError(f"--seed must be >= 0, got {args.seed}")
     if not 1 <= args.workers <= MAX_THREADS:
         raise CLIError(f"--workers must be from 1 to {MAX_THREADS}, got {args.workers}")
     try:
