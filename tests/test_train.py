@@ -218,6 +218,13 @@ def test_an_absurd_level_count_is_refused_before_anything_is_sized_by_it(tmp_pat
         cfg.resolved_weights()
 
 
+@pytest.mark.parametrize("seed", [-1, 2 ** 32, 1.5, True])
+def test_a_seed_out_of_range_is_refused(tmp_path, seed) -> None:
+    with pytest.raises(ValueError, match="seed"):
+        train(TrainConfig(data=str(tmp_path), seed=seed, out=str(tmp_path / "r"), device="cpu"))
+    assert not (tmp_path / "r").exists()                   # refused before the run folder is made
+
+
 def test_worker_count_is_bounded(tmp_path) -> None:
     with pytest.raises(ValueError, match="workers"):
         train(TrainConfig(data=str(tmp_path), workers=2 ** 40, out=str(tmp_path / "r"), device="cpu"))

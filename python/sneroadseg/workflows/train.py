@@ -777,9 +777,10 @@ def _set_threads(cfg: TrainConfig) -> bool:
 
 def _check_config(cfg: TrainConfig) -> tuple[list[float], int]:
     """``(loss weights, validation level)``; a ``ValueError`` for any term out of range, before any work."""
-    from .._checks import check_int, check_unit_interval
+    from .._checks import check_int, check_seed, check_unit_interval
     from ..model.roadseg import NORMALIZATIONS
 
+    check_seed(cfg.seed)  # torch.manual_seed takes larger ones and silently wraps them
     weights = cfg.resolved_weights()
     val_level = cfg.resolved_val_level()
     for name in ("epochs", "batch_size", "lr_step"):
