@@ -2,21 +2,13 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 from pathlib import Path
 
 import pytest
 
+from helpers import load_bench
+
 pytest.importorskip("torch")
-
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "real_roads.py"
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("real_roads", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _args(out: Path, select: str) -> argparse.Namespace:
@@ -30,7 +22,7 @@ def _args(out: Path, select: str) -> argparse.Namespace:
 
 @pytest.mark.parametrize("select", ["real", "synthetic"])
 def test_selection_rule_changes_only_what_chooses_best_pt(tmp_path: Path, select: str) -> None:
-    bench = _bench()
+    bench = load_bench("real_roads")
     trainable = [f"um_{i:06d}" for i in range(20)]
     cfg = bench.pretrained_config("imagenet", _args(tmp_path, select), Path("/kitti"), trainable, tmp_path / "run")
     picked = trainable[::8]                                   # real_validation_split: every 8th frame

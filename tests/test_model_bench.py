@@ -1,26 +1,16 @@
 """bench/roadseg_levels.py still runs (a tiny size, one round): the benchmark cannot rot silently."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+
+from helpers import load_bench
 
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "roadseg_levels.py"
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("roadseg_levels", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
 
 def test_level_benchmark_prints_a_row_per_level(tmp_path, capsys):
-    bench = _bench()
+    bench = load_bench("roadseg_levels")
     plot = tmp_path / "levels.png"
     assert bench.main(["--sizes", "40x32", "--warmup", "0", "--repeats", "1", "--threads", "1",
                        "--levels", "1,3,5", "--plot", str(plot)]) == 0
