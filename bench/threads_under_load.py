@@ -1,6 +1,7 @@
 """C++ kernels and training steps at 1 thread and at the default, quiet and with a busy core.
 
-    PYTHONPATH=python .venv/bin/python bench/threads_under_load.py [--part kernels|training|all]
+    PYTHONPATH=python .venv/bin/python bench/threads_under_load.py
+        [--part kernels|python-threads|training|all]
         [--reps 15] [--steps 5] [--levels 4]
 
 Kernels: every C++ kernel on the real KITTI frame um_000000 (1242 x 375:
@@ -13,6 +14,12 @@ added; a ``while True: pass`` process pinned to one core
 processes, each worker timing its own calls while the other runs at the same
 time. Prints the median ms of each and the median ratio default / 1 thread
 of consecutive pairs of calls.
+
+Python threads: two Python threads each calling ``sne_plus(num_threads=1)``
+on um_000000's depth at the same time, against the same two calls one after
+the other, interleaved. The C++ layer releases the GIL, so on two free cores
+the pair finishes in about the time of one call; the tests assert the release
+itself (the calls overlap in time), this part the wall-clock gain it buys.
 
 Training:
 One step = forward, deep-supervision loss, backward and an SGD update of a
@@ -220,17 +227,60 @@ def bench_kernels(reps: int) -> None:
     print(f"# ratio: the median of default / 1 thread over consecutive pairs of calls; worst {worst:.2f}")
 
 
+def bench_python_threads(reps: int) -> None:
+    import threading
+
+    from sneroadseg import sne_plus
+    from sneroadseg.calib import intrinsics_from_calib
+    from sneroadseg.io import read_depth_u16
+
+    test = DATA / "kitti_road" / "testing"
+    z = read_depth_u16(test / "depth_u16" / "um_000000.png")
+    K = intrinsics_from_calib(test / "calib" / "um_000000.txt")
+    expected = sne_plus(z, K, num_threads=1)
+    results: list[np.ndarray] = []
+    differs = 0
+
+    def call() -> None:
+        results.append(sne_plus(z, K, num_threads=1))
+
+    seq, con = [], []
+    for _ in range(reps):
+        t = time.perf_counter()
+        call()
+        call()
+        seq.append(time.perf_counter() - t)
+        workers = [threading.Thread(target=call) for _ in range(2)]
+        t = time.perf_counter()
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        con.append(time.perf_counter() - t)
+        differs += sum(not np.array_equal(r, expected) for r in results)  # outside the timed spans
+        results.clear()
+    assert differs == 0, f"{differs} threaded calls differ from the serial one"
+    s, c = statistics.median(seq) * 1e3, statistics.median(con) * 1e3
+    print(f"# python threads: two sne_plus(num_threads=1) calls on um_000000, median ms of {reps} "
+          f"interleaved repeats; load average {os.getloadavg()[0]:.2f} at start")
+    print("| one after the other | two Python threads at once | ratio |")
+    print("| ---: | ---: | ---: |")
+    print(f"| {s:.2f} | {c:.2f} | {c / s:.2f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=5, help="timed steps per case (after one warm-up)")
     ap.add_argument("--levels", type=int, default=4, help="network levels (the demo trains 4)")
-    ap.add_argument("--part", choices=("kernels", "training", "all"), default="all")
+    ap.add_argument("--part", choices=("kernels", "python-threads", "training", "all"), default="all")
     ap.add_argument("--reps", type=int, default=15, help="timed calls per kernel and thread count")
     args = ap.parse_args()
     print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {cpu_name()}")
     if args.part in ("kernels", "all"):
         bench_kernels(args.reps)
-    if args.part == "kernels":
+    if args.part in ("python-threads", "all"):
+        bench_python_threads(args.reps)
+    if args.part in ("kernels", "python-threads"):
         return
     print(f"cores usable: {len(os.sched_getaffinity(0))}, load average {os.getloadavg()[0]:.2f} at start")
     print("| load | free cores | threads | median step (s) | x 1 thread |")

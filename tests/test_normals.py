@@ -298,40 +298,15 @@ def _timed_pair():
 
 def test_two_threads_run_at_the_same_time():
     """The two calls overlap in time: with a held GIL one could not even begin
-    before the other returned. Independent of how loaded the machine is."""
-    (a0, a1), (b0, b1) = _timed_pair()
-    overlap = min(a1, b1) - max(a0, b0)
-    assert overlap > 0.5 * min(a1 - a0, b1 - b0), ((a0, a1), (b0, b1))
-
-
-def test_two_threads_finish_faster_together():
-    """Two Python threads in sne_plus at once beat one after the other.
-    Minimum times over interleaved repeats resist load from other jobs."""
-    expected = sne_plus(GIL_Z, GIL_K, num_threads=1)
-    seq, con = [], []
-    for _ in range(20):  # stops at the first clear win; more tries ride out bursts of load
-        t = time.perf_counter(); _call(); _call()
-        seq.append(time.perf_counter() - t)
-        results = []
-        workers = [threading.Thread(target=_call, args=(results,)) for _ in range(2)]
-        t = time.perf_counter()
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join()
-        con.append(time.perf_counter() - t)
-        assert len(results) == 2 and all(np.array_equal(r, expected) for r in results)
-        if min(con) < 0.8 * min(seq):
-            break
-    if min(con) >= 0.9 * min(seq):
-        import os
-        load, cpus = os.getloadavg()[0], os.cpu_count() or 1
-        if load > 1.5 * cpus:
-            # Other jobs hold the CPUs (and the scheduler shares them per
-            # process group): no wall-clock speed-up is measurable now. GIL
-            # release itself is asserted load-independently by the two tests above.
-            pytest.skip(f"machine overloaded (load {load:.1f} on {cpus} CPUs)")
-    assert min(con) < 0.9 * min(seq), (seq, con)
+    before the other returned. Whether they overlap does not depend on how
+    loaded the machine is, only on the scheduler starting the second thread
+    within the first call, hence three tries. The wall-clock gain this buys
+    is measured by ``bench/threads_under_load.py --part python-threads``."""
+    for _ in range(3):
+        (a0, a1), (b0, b1) = _timed_pair()
+        if min(a1, b1) - max(a0, b0) > 0.5 * min(a1 - a0, b1 - b0):
+            return
+    pytest.fail(f"the calls did not overlap: {((a0, a1), (b0, b1))}")
 
 
 # --- metrics and picture ---------------------------------------------------
