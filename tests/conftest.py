@@ -11,7 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from helpers import DATA, require_data
+from helpers import DATA, require_data, worker_threads
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # torch starts one thread per CPU in every process; under pytest-xdist each worker takes its share.
+    import torch
+
+    torch.set_num_threads(min(torch.get_num_threads(), worker_threads()))
 
 
 @pytest.fixture(scope="session")

@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from helpers import worker_threads
 from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import load_checkpoint, model_from_checkpoint
@@ -33,7 +34,7 @@ def scenes(tmp_path_factory) -> dict[str, Path]:
 
 def _fast(scenes, out: Path, **kw) -> TrainConfig:
     base = dict(data=str(scenes["train"]), val=str(scenes["val"]), size=SIZE, levels=3, epochs=1,
-                batch_size=4, lr=0.02, patience=None, out=str(out), num_threads=2, progress=False,
+                batch_size=4, lr=0.02, patience=None, out=str(out), num_threads=worker_threads(), progress=False,
                 in_memory=True, seed=0)
     base.update(kw)
     return TrainConfig(**base)
@@ -99,7 +100,6 @@ def test_level_probabilities_equal_the_pruned_networks() -> None:
 
 @pytest.mark.slow
 def test_training_on_synthetic_scenes_reaches_80_percent_maxf(scenes, tmp_path: Path) -> None:
-    torch.set_num_threads(2)
     cfg = _fast(scenes, tmp_path / "run", epochs=7, batch_size=2, lr_step=5, lr_gamma=0.5)
     torch.manual_seed(0)
     untrained = RoadSegPlus("resnet18", levels=3)
@@ -133,7 +133,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(scenes, tmp_path: Pa
     train(_fast(scenes, tmp_path / "b", epochs=1, lr_step=1, **small))        # "killed" after epoch 1
     assert main(["train", "--data", str(scenes["train"]), "--size", "64x32", "--levels", "2",
                  "--batch-size", "8", "--lr", "0.02", "--lr-step", "1", "--epochs", "2", "--patience", "0",
-                 "--val-fraction", "0.25", "--out", str(tmp_path / "b"), "--resume", "--threads", "2",
+                 "--val-fraction", "0.25", "--out", str(tmp_path / "b"), "--resume", "--threads", str(worker_threads()),
                  "--quiet"]) == 0
     a, b = load_checkpoint(tmp_path / "a/last.pt"), load_checkpoint(tmp_path / "b/last.pt")
     assert a["epoch"] == b["epoch"] == 1

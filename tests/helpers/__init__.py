@@ -18,6 +18,16 @@ SHARED = Path(os.environ.get("SNEROADSEG_SHARED", REPO.parent / "shared"))
 DATA = SHARED / "data"
 
 
+def worker_threads() -> int:
+    """This test process's share of the CPUs: all of them in one pytest process, an equal part
+    under pytest-xdist. Tests that pick a thread count use it, so that two workers never run four
+    busy threads on two cores (torch's threads spin while they wait, and then cost several times
+    their work)."""
+    cpus = len(os.sched_getaffinity(0))
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    return max(1, cpus // max(1, workers))
+
+
 def load_bench(name: str) -> ModuleType:
     """The benchmark script ``bench/<name>.py`` as a module (the bench folder is not a package)."""
     spec = importlib.util.spec_from_file_location(name, REPO / "bench" / f"{name}.py")
