@@ -13,6 +13,16 @@ Levels (strides 2, 4, 8, 16, 32): 0 = the stem (32 channels), 1 = stages 1-2,
 classifier are not part of the encoder; :class:`EfficientNetLiteClassifier`
 adds them back to check the ImageNet weights.
 
+The ``_dilated`` variants (``efficientnet_lite0_dilated``) keep the same
+weights but move stages 4-5 to stride 8, so that level 2 holds stages 3-5
+(112 channels for Lite0) and a 3-level RoadSeg+ keeps most of the pretrained
+trunk instead of ending after stage 3 (40 channels). As in DeepLab's atrous
+backbones, the stride that stage 4 drops becomes a dilation of 2 in every
+later depthwise kernel, so each kernel still spans the image distance it was
+trained on; stage 6 (level 3) and stage 7 (level 4) then stride to 16 and 32,
+keeping the contract's strides. The price: stages 4-6 run on four times the
+pixels.
+
 Example:
     >>> enc = EfficientNetLiteEncoder("efficientnet_lite0")
     >>> enc.widths, [tuple(f.shape[1:]) for f in enc.levels(torch.zeros(1, 3, 64, 64))][-1]
@@ -41,10 +51,19 @@ _STAGES = {
     "efficientnet_lite2": ((3, 1, 1, 16, 1), (3, 2, 6, 24, 3), (5, 2, 6, 48, 3), (3, 2, 6, 88, 4),
                            (5, 1, 6, 120, 4), (5, 2, 6, 208, 5), (3, 1, 6, 352, 1)),
 }
-VARIANTS = tuple(_STAGES)
-# Which stages (1-based) make encoder levels 1..4.
-_LEVEL_STAGES = ((1, 2), (3,), (4, 5), (6, 7))
+_DILATED = "_dilated"
+VARIANTS = tuple(_STAGES) + tuple(v + _DILATED for v in _STAGES)
+# Which stages (1-based) make encoder levels 1..4, per layout.
+_LEVEL_STAGES = {False: ((1, 2), (3,), (4, 5), (6, 7)), True: ((1, 2), (3, 4, 5), (6,), (7,))}
+# The dilated layout's (stride, dilation) per stage: of its first block, of the others.
+_DILATION = {4: ((1, 1), (1, 2)), 5: ((1, 2), (1, 2)), 6: ((2, 2), (1, 2)), 7: ((2, 2), (1, 2))}
 _STEM, _HEAD = 32, 1280
+
+
+def _split(variant: str) -> tuple[str, bool]:
+    """``("efficientnet_lite0", True)`` for ``"efficientnet_lite0_dilated"``."""
+    dilated = variant.endswith(_DILATED)
+    return (variant[:-len(_DILATED)] if dilated else variant), dilated
 
 
 class SamePad(nn.Module):
@@ -53,7 +72,7 @@ class SamePad(nn.Module):
 
     def __init__(self, kernel: int, stride: int) -> None:
         super().__init__()
-        self.kernel, self.stride = kernel, stride
+        self.kernel, self.stride = kernel, stride  # kernel: its span, dilation included
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         pads = []
@@ -64,14 +83,14 @@ class SamePad(nn.Module):
 
 
 def _conv_bn(c_in: int, c_out: int, kernel: int = 1, stride: int = 1, groups: int = 1,
-             act: bool = True) -> nn.Sequential:
+             act: bool = True, dilation: int = 1) -> nn.Sequential:
     """``[SamePad,] Conv, BN[, ReLU6]``; stride-1 convolutions pad inside (symmetric, as SAME is)."""
     mods: list[nn.Module] = []
-    padding = kernel // 2
+    padding = dilation * (kernel // 2)
     if stride != 1:
-        mods.append(SamePad(kernel, stride))
+        mods.append(SamePad(dilation * (kernel - 1) + 1, stride))
         padding = 0
-    mods += [nn.Conv2d(c_in, c_out, kernel, stride, padding, groups=groups, bias=False),
+    mods += [nn.Conv2d(c_in, c_out, kernel, stride, padding, dilation=dilation, groups=groups, bias=False),
              nn.BatchNorm2d(c_out, eps=_BN_EPS, momentum=_BN_MOMENTUM)]
     if act:
         mods.append(nn.ReLU6(inplace=True))
@@ -82,11 +101,11 @@ class MBConv(nn.Module):
     """Inverted residual: 1x1 expansion (absent at expansion 1), depthwise k x k, 1x1
     projection; identity shortcut when the shape is kept."""
 
-    def __init__(self, c_in: int, c_out: int, kernel: int, stride: int, expansion: int) -> None:
+    def __init__(self, c_in: int, c_out: int, kernel: int, stride: int, expansion: int, dilation: int = 1) -> None:
         super().__init__()
         mid = c_in * expansion
         self.expand = _conv_bn(c_in, mid) if expansion != 1 else None
-        self.depthwise = _conv_bn(mid, mid, kernel, stride, groups=mid)
+        self.depthwise = _conv_bn(mid, mid, kernel, stride, groups=mid, dilation=dilation)
         self.project = _conv_bn(mid, c_out, act=False)
         self.residual = stride == 1 and c_in == c_out
 
@@ -96,12 +115,16 @@ class MBConv(nn.Module):
         return y + x if self.residual else y
 
 
-def _block_specs(variant: str) -> list[tuple[int, int, int, int, int, int]]:
-    """``(stage, c_in, c_out, kernel, stride, expansion)`` of every block, in the weights' order."""
+def _block_specs(variant: str) -> list[tuple[int, int, int, int, int, int, int]]:
+    """``(stage, c_in, c_out, kernel, stride, expansion, dilation)`` of every block, in the weights' order."""
+    base, dilated = _split(variant)
     specs, c_in = [], _STEM
-    for stage, (k, s, e, c_out, reps) in enumerate(_STAGES[variant], start=1):
+    for stage, (k, s, e, c_out, reps) in enumerate(_STAGES[base], start=1):
         for r in range(reps):
-            specs.append((stage, c_in, c_out, k, s if r == 0 else 1, e))
+            stride, dilation = s if r == 0 else 1, 1
+            if dilated and stage in _DILATION:
+                stride, dilation = _DILATION[stage][r > 0]
+            specs.append((stage, c_in, c_out, k, stride, e, dilation))
             c_in = c_out
     return specs
 
@@ -117,16 +140,17 @@ class EfficientNetLiteEncoder(Encoder):
 
     def __init__(self, variant: str = "efficientnet_lite0", in_channels: int = 3, num_levels: int = 5) -> None:
         super().__init__()
-        if variant not in _STAGES:
+        if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         self._check(in_channels, num_levels)
         self.variant = variant
         self.stem = _conv_bn(in_channels, _STEM, 3, 2)
         specs = _block_specs(variant)
+        level_stages = _LEVEL_STAGES[_split(variant)[1]]
         widths = [_STEM]
         for level in range(1, num_levels):
-            stages = _LEVEL_STAGES[level - 1]
-            blocks = [MBConv(ci, co, k, s, e) for st, ci, co, k, s, e in specs if st in stages]
+            stages = level_stages[level - 1]
+            blocks = [MBConv(ci, co, k, s, e, d) for st, ci, co, k, s, e, d in specs if st in stages]
             setattr(self, f"level{level}", nn.Sequential(*blocks))
             widths.append(next(co for st, _, co, *_ in reversed(specs) if st == stages[-1]))
         self.widths = tuple(widths)
@@ -183,16 +207,19 @@ def map_weight_name(key: str, variant: str) -> str | None:
         'level2.0.depthwise.1.weight'
         >>> map_weight_name("_conv_stem.weight", "efficientnet_lite0")
         'stem.1.weight'
+        >>> map_weight_name("_blocks.6._depthwise_conv.weight", "efficientnet_lite0_dilated")  # stage 4, no stride
+        'level2.3.depthwise.0.weight'
     """
     m = re.match(r"^_blocks\.(\d+)\.(\w+)\.(\w+)$", key)
     if m:
         specs = _block_specs(variant)
+        level_stages = _LEVEL_STAGES[_split(variant)[1]]
         n, part, leaf = int(m.group(1)), m.group(2), m.group(3)
         if n >= len(specs) or part not in _PARTS:
             return None
         stage, stride = specs[n][0], specs[n][4]
-        level = next(i for i, st in enumerate(_LEVEL_STAGES, start=1) if stage in st)
-        index = sum(1 for s in specs[:n] if s[0] in _LEVEL_STAGES[level - 1])
+        level = next(i for i, st in enumerate(level_stages, start=1) if stage in st)
+        index = sum(1 for s in specs[:n] if s[0] in level_stages[level - 1])
         c, b = (1, 2) if stride != 1 else (0, 1)
         return f"level{level}.{index}.{_PARTS[part].format(c=c, b=b)}.{leaf}"
     m = re.match(r"^(_\w+?)\.(\w+)$", key)
