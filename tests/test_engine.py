@@ -13,6 +13,7 @@ from sneroadseg.cli import main
 from sneroadseg.model import RoadSegPlus
 from sneroadseg.model.checkpoint import save_checkpoint
 from sneroadseg.model.engine import load_predictor, resolve_engine
+from sneroadseg.model.inference import level_probabilities
 from sneroadseg.model.winograd import winograd_available
 
 torch.set_num_threads(1)  # spin-waiting threads cost more than they save on a shared machine
@@ -66,8 +67,9 @@ def test_every_engine_equals_pytorch_at_the_benchmark_sizes(ckpt, size) -> None:
     pytest.importorskip("onnxruntime")
     engines = ["onnxruntime", "torch"] + (["winograd"] if winograd_available() else [])
     rgb, nrm = _inputs(size, seed=9)
-    for levels in range(1, 6):
-        want = ckpt["model"].predict(rgb, nrm, levels=levels)
+    with torch.no_grad():  # every level's eager map from one full pass (equal to predict(levels=L))
+        wants = level_probabilities(ckpt["model"](rgb, nrm))
+    for levels, want in enumerate(wants, start=1):
         for engine in engines:
             p = load_predictor(ckpt["path"], levels=levels, engine=engine, size=size)
             got = p(rgb, nrm)
