@@ -16,8 +16,9 @@ cumulative, same seed, scenes and time budget each:
     real     + the 93 real RGB-only frames, normals dropped on half the synthetic samples
     camera   + the 'camera' augmentation (white balance, sensor noise, blur)
 
-and the pretrained recipe (``--backbone``, default efficientnet_lite0), on the
-same seed and budget:
+and the pretrained recipe (``--backbone``, default efficientnet_lite0; also
+efficientnet_lite0_dilated, whose level 3 holds stages 1-5), on the same seed
+and budget:
 
     imagenet   ImageNet-initialised encoders (input normalised by ImageNet's
                statistics), AdamW with the encoders at --encoder-lr and the

@@ -17,7 +17,7 @@ def test_quick_demo_writes_the_report(tmp_path: Path, capsys) -> None:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     rows = [line for line in report.splitlines() if line.startswith("| ") and line[2].isdigit()]
-    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3", "4"]  # the demo trains 4 levels
+    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3"]  # the pretrained recipe trains 3 levels
     summary = capsys.readouterr().out
     assert "level 3 validation MaxF" in summary and "report.md" in summary
     assert len(list((out / "data/train/training/image_2").glob("*.png"))) == 4
@@ -33,7 +33,7 @@ def test_quick_demo_scores_the_real_frames(tmp_path: Path, capsys, kitti_root: P
     real = report[report.index("## Real KITTI road frames"):]
     assert "3 real RGB-D frames" in real and "31 held-out real frames" in real
     rows = [line for line in real.splitlines() if line.startswith("| ") and line[2].isdigit()]
-    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3", "4"]
+    assert [r.split("|")[1].strip() for r in rows] == ["1", "2", "3"]
     assert all(0 <= float(v) <= 100 for r in rows for v in r.split("|")[2:-1])
     assert (out / "real_overlays.png").stat().st_size > 0
     assert "real RGB-D frames" in capsys.readouterr().out
@@ -69,7 +69,8 @@ def test_the_pretrained_recipe_is_the_default_when_its_weights_are_installed(kit
     assert (pre.backbone, pre.pretrained, pre.optimizer, pre.schedule) == (PRETRAINED_BACKBONE, "imagenet",
                                                                           "adamw", "cosine")
     assert pre.trains_on_real() and pre.encoder_lr < pre.lr  # the real frames join; the encoders learn slower
-    assert pre.for_real_frames().epochs == cfg.pretrained_real_epochs == 10   # an epoch holds the real frames too
+    assert pre.levels == cfg.pretrained_levels == 3 and PRETRAINED_BACKBONE == "efficientnet_lite0_dilated"
+    assert pre.for_real_frames().epochs == cfg.pretrained_real_epochs == 6   # an epoch holds the real frames too
     synthetic_only = DemoConfig(kitti=None).pretrained_recipe()
     assert not synthetic_only.trains_on_real() and synthetic_only.epochs == cfg.pretrained_epochs == 24
     assert not DemoConfig(pretrained=None).uses_pretrained()
@@ -84,9 +85,11 @@ def test_quick_pretrained_demo_starts_from_imagenet(tmp_path: Path, capsys, kitt
     out = tmp_path / "report"
     assert main(["demo", "--quick", "--out", str(out), "--quiet", "--threads", "2", "--kitti", str(kitti_root)]) == 0
     report = (out / "report.md").read_text()
-    assert "efficientnet_lite0 from ImageNet weights" in report and "AdamW lr 0.001 (encoders 0.0003)" in report
+    assert "efficientnet_lite0_dilated from ImageNet weights" in report
+    assert "AdamW lr 0.001 (encoders 0.0003)" in report
     ckpt = torch.load(out / "model" / "best.pt", weights_only=True)
-    assert ckpt["config"]["backbone"] == "efficientnet_lite0" and ckpt["config"]["normalize"] == "imagenet"
+    assert ckpt["config"]["backbone"] == "efficientnet_lite0_dilated" and ckpt["config"]["normalize"] == "imagenet"
+    assert ckpt["config"]["levels"] == 3
     assert ckpt["extra"]["train_config"]["rgb_data"] == str(kitti_root)
     stem = ckpt["state_dict"]["rgb_encoder.stem.1.weight"]
     raw = torch.load(imagenet_weights_path("efficientnet_lite0"), weights_only=True)["_conv_stem.weight"]

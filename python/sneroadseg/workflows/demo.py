@@ -29,8 +29,9 @@ import torch
 from .. import io as sio
 from .evaluation import evaluate_levels  # noqa: F401 (part of this module's API)
 
-#: The encoder of the demo's pretrained recipe.
-PRETRAINED_BACKBONE = "efficientnet_lite0"
+#: The encoder of the demo's pretrained recipe: Lite0 with stages 4-5 at stride 8, so that the
+#: 3-level network holds stages 1-5 of the ImageNet trunk (model/efficientnet.py).
+PRETRAINED_BACKBONE = "efficientnet_lite0_dilated"
 
 
 @dataclass
@@ -91,14 +92,15 @@ class DemoConfig:
     real_normal_dropout: float = 0.5
     # Level-3 synthetic validation MaxF of a complete run of that recipe (quiet 2-core machine).
     real_expected_maxf: float | None = 0.89
-    # The pretrained recipe's input size, synthetic training scenes and epochs (pretrained_recipe()):
-    # with the real frames an epoch holds 93 more samples, so 10 epochs fill the time limit; on the
-    # synthetic scenes alone 10 epochs end at 79.6 % level-3 validation MaxF and 24 reach about 95 %
-    # (bench/RESULTS.md, the demo section).
+    # The pretrained recipe's input size, levels, synthetic training scenes and epochs
+    # (pretrained_recipe()): with the real frames an epoch holds 93 more samples, so 6 epochs fill
+    # the time limit; on the synthetic scenes alone 10 epochs of plain Lite0 ended at 79.6 %
+    # level-3 validation MaxF and 24 at about 95 % (bench/RESULTS.md, the demo section).
     pretrained_size: tuple[int, int] = (384, 128)
+    pretrained_levels: int = 3
     pretrained_scenes: int = 32
     pretrained_epochs: int = 24
-    pretrained_real_epochs: int = 10
+    pretrained_real_epochs: int = 6
     scene_depth: str = "exact"               # "exact" or "lidar" (densified simulated scans)
     normal_dropout: float = 0.0              # chance a training sample's normals are zeroed
     appearance: str = "basic"                # photometric augmentation preset (train.APPEARANCE)
@@ -146,11 +148,12 @@ class DemoConfig:
         return True
 
     def pretrained_recipe(self) -> DemoConfig:
-        """EfficientNet-Lite0 from its ImageNet weights, trained with AdamW (encoders at 3e-4, the
-        decoder at 1e-3) on a cosine schedule, batch 4, at 384 x 128, on fewer synthetic scenes and,
-        where a KITTI root is found, the real frames without depth: what fits the demo's minutes
-        (docs/training.md, the demo's recipes)."""
-        return replace(self, backbone=PRETRAINED_BACKBONE, pretrained="imagenet", optimizer="adamw",
+        """The 3-level RoadSeg+ of :data:`PRETRAINED_BACKBONE` from its ImageNet weights, trained with
+        AdamW (encoders at 3e-4, the decoder at 1e-3) on a cosine schedule, batch 4, at 384 x 128, on
+        fewer synthetic scenes and, where a KITTI root is found, the real frames without depth: what
+        fits the demo's minutes (docs/training.md, the demo's recipes)."""
+        return replace(self, backbone=PRETRAINED_BACKBONE, levels=self.pretrained_levels,
+                       pretrained="imagenet", optimizer="adamw",
                        schedule="cosine", lr=1e-3, encoder_lr=3e-4, weight_decay=1e-4, batch_size=4,
                        size=self.pretrained_size, n_train=self.pretrained_scenes, epochs=self.pretrained_epochs,
                        real_epochs=self.pretrained_real_epochs, real_lr_step=self.lr_step, real_normal_dropout=0.0,
