@@ -185,18 +185,20 @@ def test_the_port_recognises_street_scenes_and_random_weights_do_not():
     assert float(q.max()) < 0.01                    # random weights: no class stands out
 
 
-def test_the_dilated_trunk_computes_the_plain_features_on_a_denser_grid():
+@pytest.mark.parametrize("name", [n for n in LITE if n.endswith("_dilated")])
+def test_the_dilated_trunk_computes_the_plain_features_on_a_denser_grid(name):
     """Stages 4-5 at stride 8 with dilated kernels are the plain trunk evaluated at twice the density:
     its odd rows and columns are the plain stage-5 map exactly, and both end in the same features."""
     from sneroadseg.model.efficientnet import EfficientNetLiteClassifier
 
-    raw = torch.load(imagenet_weights_path("efficientnet_lite0"), weights_only=True)
-    plain, dilated = (EfficientNetLiteClassifier(n).load_imagenet(raw).eval().encoder
-                      for n in ("efficientnet_lite0", "efficientnet_lite0_dilated"))
+    base = name.removesuffix("_dilated")
+    raw = torch.load(imagenet_weights_path(base), weights_only=True)
+    plain, dilated = (EfficientNetLiteClassifier(n).load_imagenet(raw).eval().encoder for n in (base, name))
     x = torch.randn(1, 3, 64, 96, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         p, d = plain.levels(x), dilated.levels(x)
-    assert d[2].shape[1:] == (112, 8, 12) and p[3].shape[1:] == (112, 4, 6)
+    width = ENCODERS[name].widths[2]
+    assert width == ENCODERS[base].widths[3] and d[2].shape[1:] == (width, 8, 12) and p[3].shape[1:] == (width, 4, 6)
     # equal up to float rounding (convolution kernels may sum in another order; here they agree to the bit)
     assert float((d[2][:, :, 1::2, 1::2] - p[3]).abs().max()) <= 1e-5
     assert float((d[4] - p[4]).abs().max()) <= 1e-5

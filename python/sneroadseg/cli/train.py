@@ -62,7 +62,7 @@ def add_parser(subparsers, name: str, help: str) -> argparse.ArgumentParser:
                         "(0 <= Z <= 1; default 0 = none)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="validation share without --val (0.2)")
     p.add_argument("--backbone", default="resnet18",
-                   help="resnet18|34|50|101|152, efficientnet_lite0|1|2 or efficientnet_lite0_dilated "
+                   help="resnet18|34|50|101|152, efficientnet_lite0|1|2 or efficientnet_lite0|2_dilated "
                         "(default resnet18)")
     p.add_argument("--levels", type=int, default=5, help="levels to train (1..5, default 5)")
     p.add_argument("--normalize", choices=("none", "imagenet"), default=None,

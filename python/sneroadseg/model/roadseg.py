@@ -126,7 +126,7 @@ class RoadSegPlus(nn.Module):
     """The RoadSeg+ data-fusion network with deep supervision, prunable by level.
 
     Args:
-        backbone: one of ``ENCODERS`` (resnet18..152, efficientnet_lite0..2, efficientnet_lite0_dilated),
+        backbone: one of ``ENCODERS`` (resnet18..152, efficientnet_lite0..2, efficientnet_lite0/2_dilated),
             both streams.
         levels: network levels this model owns (1..5); a 5-level model can be
             run at, or pruned to, any smaller level.
