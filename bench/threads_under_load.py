@@ -78,18 +78,26 @@ def step_times(levels: int, threads: int, steps: int) -> list[float]:
 DATA = Path(os.environ.get("SNEROADSEG_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "data"
 
 
+def frame_depth() -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """um_000000's depth_u16 map in metres and its intrinsics (fx, fy, cx, cy)."""
+    from sneroadseg.calib import intrinsics_from_calib
+    from sneroadseg.io import read_depth_u16
+
+    test = DATA / "kitti_road" / "testing"
+    return (read_depth_u16(test / "depth_u16" / "um_000000.png"),
+            intrinsics_from_calib(test / "calib" / "um_000000.txt"))
+
+
 def kernel_cases() -> dict:
     """name -> fn(num_threads): every C++ kernel on one KITTI frame."""
     from sneroadseg import _core
-    from sneroadseg.calib import Calibration, intrinsics_from_calib
+    from sneroadseg.calib import Calibration
     from sneroadseg.depth import MARGIN, densify
     from sneroadseg.depth.velodyne import project_file
-    from sneroadseg.io import read_depth_u16, read_rgb
+    from sneroadseg.io import read_rgb
 
     train = DATA / "kitti_road" / "training"
-    test = DATA / "kitti_road" / "testing"
-    z = read_depth_u16(test / "depth_u16" / "um_000000.png")
-    K = intrinsics_from_calib(test / "calib" / "um_000000.txt")
+    z, K = frame_depth()
     rgb = read_rgb(train / "gt_image_2" / "um_road_000000.png")
     h, w = rgb.shape[:2]
     calib = Calibration.from_file(train / "calib" / "um_000000.txt")
@@ -231,12 +239,8 @@ def bench_python_threads(reps: int) -> None:
     import threading
 
     from sneroadseg import sne_plus
-    from sneroadseg.calib import intrinsics_from_calib
-    from sneroadseg.io import read_depth_u16
 
-    test = DATA / "kitti_road" / "testing"
-    z = read_depth_u16(test / "depth_u16" / "um_000000.png")
-    K = intrinsics_from_calib(test / "calib" / "um_000000.txt")
+    z, K = frame_depth()
     expected = sne_plus(z, K, num_threads=1)
     results: list[np.ndarray] = []
     differs = 0

@@ -62,8 +62,8 @@ _STEM, _HEAD = 32, 1280
 
 def _split(variant: str) -> tuple[str, bool]:
     """``("efficientnet_lite0", True)`` for ``"efficientnet_lite0_dilated"``."""
-    dilated = variant.endswith(_DILATED)
-    return (variant[:-len(_DILATED)] if dilated else variant), dilated
+    base = variant.removesuffix(_DILATED)
+    return base, base != variant
 
 
 class SamePad(nn.Module):
