@@ -28,6 +28,9 @@ and budget:
                best.pt chosen on 12 real frames (real_validation_split), or
                with --select synthetic on the synthetic validation scenes
     scratch    the same from random weights (what ImageNet is worth)
+    rgb_only   the imagenet recipe with every sample's normals zeroed, so the
+               normal stream never trains: the RGB-only network of the same
+               encoder, recipe and budget (what the fusion is measured against)
 
 For each recipe and level it prints MaxF and AP in perspective and in the
 benchmark's bird's-eye view on both test sets, and writes the predicted
@@ -53,8 +56,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-RECIPES = ("demo", "lidar", "real", "camera", "imagenet", "scratch")
-PRETRAINED_RECIPES = ("imagenet", "scratch")
+RECIPES = ("demo", "lidar", "real", "camera", "imagenet", "scratch", "rgb_only")
+PRETRAINED_RECIPES = ("imagenet", "scratch", "rgb_only")
 
 
 def synthetic_sets(out: Path, n_train: int, n_val: int, size: tuple[int, int], seed: int, depth: str,
@@ -90,7 +93,8 @@ def pretrained_config(recipe: str, args, kitti: Path, real_train: list[str], run
     epochs, limit = (args.epochs, None) if args.epochs else (args.max_epochs, 60 * args.minutes)
     return TrainConfig(
         data=str(tr), **val, rgb_data=str(kitti), rgb_frames=fit,
-        backbone=args.backbone, pretrained="imagenet" if recipe == "imagenet" else None, normalize="imagenet",
+        backbone=args.backbone, pretrained=None if recipe == "scratch" else "imagenet", normalize="imagenet",
+        normal_dropout=1.0 if recipe == "rgb_only" else 0.0,
         size=args.size, levels=args.levels, epochs=epochs, batch_size=args.batch_size, optimizer="adamw",
         schedule="cosine", lr=args.lr, encoder_lr=args.encoder_lr, weight_decay=1e-4, patience=None,
         out=str(run), seed=args.seed, device="cpu", in_memory=True, num_threads="auto", progress=False,

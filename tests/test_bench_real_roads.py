@@ -34,3 +34,16 @@ def test_selection_rule_changes_only_what_chooses_best_pt(tmp_path: Path, select
         assert (Path(cfg.val) / "training" / "scenes.json").is_file()
     assert bench.run_name("imagenet", _args(tmp_path, select)) == (
         "imagenet_efficientnet_lite0" + ("_synthselect" if select == "synthetic" else ""))
+
+
+def test_rgb_only_recipe_is_the_imagenet_recipe_with_every_normal_map_zeroed(tmp_path: Path) -> None:
+    bench = load_bench("real_roads")
+    trainable = [f"um_{i:06d}" for i in range(20)]
+    args = _args(tmp_path, "real")
+    rgb = bench.pretrained_config("rgb_only", args, Path("/kitti"), trainable, tmp_path / "a")
+    both = bench.pretrained_config("imagenet", args, Path("/kitti"), trainable, tmp_path / "b")
+    assert (rgb.pretrained, rgb.normal_dropout, rgb.missing_normals) == ("imagenet", 1.0, "skip")
+    assert both.normal_dropout == 0.0
+    differ = {k for k in vars(rgb) if getattr(rgb, k) != getattr(both, k)}
+    assert differ == {"normal_dropout", "out"}
+    assert bench.run_name("rgb_only", args) == "rgb_only_efficientnet_lite0"
