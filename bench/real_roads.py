@@ -17,7 +17,8 @@ cumulative, same seed, scenes and time budget each:
     camera   + the 'camera' augmentation (white balance, sensor noise, blur)
 
 and the pretrained recipe (``--backbone``, default efficientnet_lite0; also
-efficientnet_lite0_dilated, whose level 3 holds stages 1-5), on the same seed
+efficientnet_lite0_dilated and efficientnet_lite2_dilated, whose level 3
+holds stages 1-5), on the same seed
 and budget:
 
     imagenet   ImageNet-initialised encoders (input normalised by ImageNet's
